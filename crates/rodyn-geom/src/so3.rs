@@ -45,6 +45,9 @@ impl So3 {
         if !n.is_finite() || n < 1e-12 {
             return None;
         }
+        // Already unit to rounding: keep the values as given, so that written quaternions read
+        // back bit-identical.
+        let n = if (n - 1.0).abs() <= 4.0 * f64::EPSILON { 1.0 } else { n };
         Some(Self {
             q: Quat::new_unchecked(Quaternion::new(w / n, x / n, y / n, z / n)),
         })

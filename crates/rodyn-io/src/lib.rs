@@ -1,14 +1,41 @@
-pub fn add(left: u64, right: u64) -> u64 {
-    left + right
-}
+//! Reading and writing rodyn's data: RGB-D sequences, trajectories, images.
+//!
+//! - [`TumSequence`]: a sequence in the TUM RGB-D layout (`rgb.txt`, `depth.txt`,
+//!   `groundtruth.txt`, `rgb/`, `depth/`), with colour/depth/pose association by timestamp and
+//!   lazy frame loading ([`TumSequence::frame`], [`TumSequence::stream`] with read-ahead on a
+//!   background thread), so a long sequence is never held in memory.
+//! - [`CameraConfig`]: intrinsics, distortion and depth scale, from a preset
+//!   ([`CameraPreset`]: fr1, fr2, fr3, bonn) or a TOML file.
+//! - [`Trajectory`]: TUM trajectory files (`timestamp tx ty tz qx qy qz qw`, camera-to-world),
+//!   read and written at full precision (what evo and the TUM tools read).
+//! - [`image_io`]: PNG/JPEG colour, 16-bit PNG depth, PNG writers.
+//!
+//! Every error names the file (and line) and what was expected: see [`IoError`].
+//!
+//! ```no_run
+//! use rodyn_io::{TumSequence, TumOptions};
+//! let seq = TumSequence::open("../shared/data/tum_fr1_rpy_250", &TumOptions::default())?;
+//! for frame in seq.stream(4) {
+//!     let frame = frame?;
+//!     println!("{} {}x{}", frame.timestamp_s, frame.rgb.width(), frame.rgb.height());
+//! }
+//! # Ok::<(), rodyn_io::IoError>(())
+//! ```
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+mod camera_config;
+mod error;
+mod fsutil;
+pub mod image_io;
+mod lists;
+mod trajectory;
+mod tum;
 
-    #[test]
-    fn it_works() {
-        let result = add(2, 2);
-        assert_eq!(result, 4);
-    }
-}
+pub use camera_config::{CameraConfig, CameraPreset, CameraSource};
+pub use error::IoError;
+pub use fsutil::write_atomic;
+pub use lists::associate;
+pub use trajectory::{StampedPose, Trajectory};
+pub use tum::{FrameEntry, FrameStream, RgbdFrame, SequenceInfo, TumOptions, TumSequence};
+
+/// Result type of this crate.
+pub type Result<T, E = IoError> = std::result::Result<T, E>;
