@@ -1,1 +1,50 @@
-fn main() {}
+//! `rodyn`: dense RGB-D SLAM for dynamic scenes. See `rodyn --help`.
+
+mod demo;
+mod eval_cmd;
+mod info;
+mod plot;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// rodyn: robust dense RGB-D SLAM for dynamic scenes (RoDyn-SLAM, on the CPU).
+#[derive(Parser, Debug)]
+#[command(name = "rodyn", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Describe an RGB-D sequence (TUM layout): frames, timing, camera, depth and
+    /// ground-truth coverage, association gaps.
+    Info(info::InfoArgs),
+    /// Evaluate a trajectory against ground truth.
+    #[command(subcommand)]
+    Eval(eval_cmd::EvalCommand),
+    /// Run the demo on data rodyn makes itself: writes a small synthetic RGB-D sequence,
+    /// describes it and evaluates a drifting trajectory estimate against its ground truth.
+    Demo(demo::DemoArgs),
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Info(a) => info::run(&a),
+        Command::Eval(c) => eval_cmd::run(&c),
+        Command::Demo(a) => demo::run(&a),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -96,7 +96,10 @@ pub struct RpeResult {
 /// Associated (gt, est) pose pairs.
 fn pairs(gt: &Trajectory, est: &Trajectory, max_diff_s: f64) -> Result<Vec<(usize, usize)>, EvalError> {
     if !(max_diff_s.is_finite() && max_diff_s >= 0.0) {
-        return Err(EvalError::InvalidOption { field: "max_time_diff_s", message: format!("{max_diff_s} is not a non-negative number") });
+        return Err(EvalError::InvalidOption {
+            field: "max_time_diff_s",
+            message: format!("{max_diff_s} is not a non-negative number"),
+        });
     }
     let p = associate(&gt.timestamps(), &est.timestamps(), max_diff_s);
     if p.is_empty() {
@@ -151,7 +154,11 @@ pub fn ate(gt: &Trajectory, est: &Trajectory, options: &AteOptions) -> Result<At
     let est_positions_aligned: Vec<Vec3> =
         est_positions.iter().map(|x| gt_from_est.rotation.rotate(x) * scale + gt_from_est.translation).collect();
     let errors_m: Vec<f64> = gt_positions.iter().zip(&est_positions_aligned).map(|(a, b)| (a - b).norm()).collect();
-    let stats = ErrorStats::of(&errors_m).ok_or(EvalError::NoPairs { gt: gt.len(), est: est.len(), max_diff_s: options.max_time_diff_s })?;
+    let stats = ErrorStats::of(&errors_m).ok_or(EvalError::NoPairs {
+        gt: gt.len(),
+        est: est.len(),
+        max_diff_s: options.max_time_diff_s,
+    })?;
     Ok(AteResult {
         stats,
         gt_from_est,
@@ -202,7 +209,14 @@ mod tests {
                     let t = i as f64 * 0.1;
                     StampedPose {
                         timestamp_s: 10.0 + t,
-                        world_from_cam: Se3::exp(&Vec6::new(t.cos(), t.sin(), 0.2 * t, 0.1 * t, -0.05 * t, 0.3 * t.sin())),
+                        world_from_cam: Se3::exp(&Vec6::new(
+                            t.cos(),
+                            t.sin(),
+                            0.2 * t,
+                            0.1 * t,
+                            -0.05 * t,
+                            0.3 * t.sin(),
+                        )),
                     }
                 })
                 .collect(),

@@ -132,7 +132,11 @@ impl PinholeCamera {
         }
         for (field, value) in [("fx", fx), ("fy", fy)] {
             if !(value.is_finite() && value > 0.0) {
-                return Err(CameraError::InvalidParameter { field, value, expected: "a positive focal length in pixels" });
+                return Err(CameraError::InvalidParameter {
+                    field,
+                    value,
+                    expected: "a positive focal length in pixels",
+                });
             }
         }
         for (field, value) in [("width", width), ("height", height)] {
@@ -146,7 +150,7 @@ impl PinholeCamera {
     /// Projects a point in the camera frame to pixel coordinates (with distortion); `None` if it
     /// is not in front of the camera. The pixel may lie outside the image: see [`Self::contains`].
     pub fn project(&self, point_in_cam: &Vec3) -> Option<(f64, f64)> {
-        if !(point_in_cam.z > 1e-12) {
+        if point_in_cam.z.is_nan() || point_in_cam.z <= 1e-12 {
             return None;
         }
         let (x, y) = (point_in_cam.x / point_in_cam.z, point_in_cam.y / point_in_cam.z);
@@ -355,7 +359,11 @@ mod tests {
         let cam = fr1();
         // A synthetic distorted image of a checkerboard defined on the undistorted plane.
         let pattern = |x: f64, y: f64| -> u8 {
-            if ((x * 10.0).floor() as i64 + (y * 10.0).floor() as i64) % 2 == 0 { 250 } else { 5 }
+            if ((x * 10.0).floor() as i64 + (y * 10.0).floor() as i64) % 2 == 0 {
+                250
+            } else {
+                5
+            }
         };
         let distorted = Image::from_fn(cam.width, cam.height, |u, v| {
             let (x, y) = cam.unproject_normalized(u as f64, v as f64).unwrap();

@@ -29,11 +29,7 @@ pub struct Image<T> {
 impl<T: Clone> Image<T> {
     /// An image filled with `value`.
     pub fn filled(width: usize, height: usize, value: T) -> Self {
-        Self {
-            width,
-            height,
-            data: vec![value; width * height],
-        }
+        Self { width, height, data: vec![value; width * height] }
     }
 }
 

@@ -158,10 +158,7 @@ fn q_block(rho: &Vec3, phi: &Vec3) -> Mat3 {
     let theta2 = phi.norm_squared();
     let theta = theta2.sqrt();
     let (c1, c2) = if theta < 1e-2 {
-        (
-            1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0,
-            1.0 / 24.0 - theta2 / 720.0 + theta2 * theta2 / 40320.0,
-        )
+        (1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0, 1.0 / 24.0 - theta2 / 720.0 + theta2 * theta2 / 40320.0)
     } else {
         let (s, c) = theta.sin_cos();
         ((theta - s) / (theta2 * theta), (theta2 + 2.0 * c - 2.0) / (2.0 * theta2 * theta2))
@@ -293,7 +290,11 @@ mod tests {
                 let (tp, tm) = (Se3::exp(&(xi + d)), Se3::exp(&(xi - d)));
                 let left = ((tp * t_inv).log() - (tm * t_inv).log()) / (2.0 * h);
                 let right = ((t_inv * tp).log() - (t_inv * tm).log()) / (2.0 * h);
-                assert!((jl.column(i) - left).norm() < NUMERIC_TOL, "J_l col {i} at {xi:?}: {} vs {left}", jl.column(i));
+                assert!(
+                    (jl.column(i) - left).norm() < NUMERIC_TOL,
+                    "J_l col {i} at {xi:?}: {} vs {left}",
+                    jl.column(i)
+                );
                 assert!((jr.column(i) - right).norm() < NUMERIC_TOL, "J_r col {i} at {xi:?}");
             }
             assert!((Se3::left_jacobian_inverse(&xi) * jl - Mat6::identity()).norm() < 1e-10);

@@ -48,17 +48,13 @@ impl So3 {
         // Already unit to rounding: keep the values as given, so that written quaternions read
         // back bit-identical.
         let n = if (n - 1.0).abs() <= 4.0 * f64::EPSILON { 1.0 } else { n };
-        Some(Self {
-            q: Quat::new_unchecked(Quaternion::new(w / n, x / n, y / n, z / n)),
-        })
+        Some(Self { q: Quat::new_unchecked(Quaternion::new(w / n, x / n, y / n, z / n)) })
     }
 
     /// From a rotation matrix; the nearest rotation is used if `m` is not exactly orthonormal.
     pub fn from_matrix(m: &Mat3) -> Self {
         let rot = nalgebra::Rotation3::from_matrix_eps(m, 1e-15, 100, nalgebra::Rotation3::identity());
-        Self {
-            q: Quat::from_rotation_matrix(&rot),
-        }
+        Self { q: Quat::from_rotation_matrix(&rot) }
     }
 
     /// The unit quaternion.
@@ -88,9 +84,7 @@ impl So3 {
         } else {
             ((0.5 * theta).cos(), (0.5 * theta).sin() / theta)
         };
-        Self {
-            q: Quat::new_normalize(Quaternion::new(w, s * phi.x, s * phi.y, s * phi.z)),
-        }
+        Self { q: Quat::new_normalize(Quaternion::new(w, s * phi.x, s * phi.y, s * phi.z)) }
     }
 
     /// Logarithm map, angle in `[0, pi]`; stable near 0 and near pi.
@@ -131,10 +125,7 @@ impl So3 {
         let theta = theta2.sqrt();
         let k = hat(phi);
         let (a, b) = if theta < 1e-2 {
-            (
-                0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0,
-                1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0,
-            )
+            (0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0, 1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0)
         } else {
             ((1.0 - theta.cos()) / theta2, (theta - theta.sin()) / (theta2 * theta))
         };

@@ -37,14 +37,10 @@ impl CameraPreset {
     pub fn from_name(name: &str) -> Result<Self> {
         let n = name.to_ascii_lowercase();
         let n = n.strip_prefix("freiburg").map(|s| format!("fr{s}")).unwrap_or(n);
-        Self::ALL
-            .iter()
-            .find(|(k, _)| *k == n)
-            .map(|&(_, p)| p)
-            .ok_or_else(|| IoError::UnknownPreset {
-                name: name.to_string(),
-                known: Self::ALL.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", "),
-            })
+        Self::ALL.iter().find(|(k, _)| *k == n).map(|&(_, p)| p).ok_or_else(|| IoError::UnknownPreset {
+            name: name.to_string(),
+            known: Self::ALL.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", "),
+        })
     }
 
     /// Guesses the preset from a sequence folder name (`rgbd_dataset_freiburg1_rpy`,
@@ -70,7 +66,9 @@ impl CameraPreset {
             Self::Fr1 => (517.3, 516.5, 318.6, 255.3, [0.2624, -0.9531, -0.0054, 0.0026, 1.1633]),
             Self::Fr2 => (520.9, 521.0, 325.1, 249.7, [0.2312, -0.7849, -0.0033, -0.0001, 0.9172]),
             Self::Fr3 => (535.4, 539.2, 320.1, 247.6, [0.0; 5]),
-            Self::Bonn => (542.822841, 542.576870, 315.593520, 237.756098, [0.039903, -0.099343, -0.00073, -0.000144, 0.0]),
+            Self::Bonn => {
+                (542.822841, 542.576870, 315.593520, 237.756098, [0.039903, -0.099343, -0.00073, -0.000144, 0.0])
+            }
         };
         CameraConfig {
             width: 640,
@@ -243,7 +241,8 @@ mod tests {
         std::fs::write(&path, "width = 640\nheight = 480\nfx = 5\nfy = 500\ncx = 320\ncy = 240\nfocal = 3\n").unwrap();
         let e = CameraConfig::read_toml(&path).unwrap_err().to_string();
         assert!(e.contains("focal"), "{e}");
-        std::fs::write(&path, "width = 640\nheight = 480\nfx = 5\nfy = 500\ncx = 320\ncy = 240\ndepth_scale = 0\n").unwrap();
+        std::fs::write(&path, "width = 640\nheight = 480\nfx = 5\nfy = 500\ncx = 320\ncy = 240\ndepth_scale = 0\n")
+            .unwrap();
         assert!(CameraConfig::read_toml(&path).unwrap_err().to_string().contains("depth_scale"));
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -33,7 +33,13 @@ fn decode_png(path: &Path, bytes: &[u8], expand: bool) -> Result<RawPng> {
     let mut data = vec![0; reader.output_buffer_size()];
     let info = reader.next_frame(&mut data).map_err(|e| image_err(path, e))?;
     data.truncate(info.buffer_size());
-    Ok(RawPng { width: info.width as usize, height: info.height as usize, color: info.color_type, bits: info.bit_depth, data })
+    Ok(RawPng {
+        width: info.width as usize,
+        height: info.height as usize,
+        color: info.color_type,
+        bits: info.bit_depth,
+        data,
+    })
 }
 
 /// Reads an 8-bit colour image (PNG of any colour type, or JPEG, chosen by content).
@@ -89,11 +95,8 @@ pub fn read_depth_raw(path: &Path) -> Result<Image<u16>> {
 pub fn read_depth_m(path: &Path, depth_scale: f64, invalid: Option<u16>) -> Result<Image<f32>> {
     let raw = read_depth_raw(path)?;
     let inv = 1.0 / depth_scale;
-    let px = raw
-        .data()
-        .iter()
-        .map(|&d| if d == 0 || Some(d) == invalid { 0.0 } else { (d as f64 * inv) as f32 })
-        .collect();
+    let px =
+        raw.data().iter().map(|&d| if d == 0 || Some(d) == invalid { 0.0 } else { (d as f64 * inv) as f32 }).collect();
     Image::from_vec(raw.width(), raw.height(), px).map_err(|e| image_err(path, e))
 }
 
@@ -121,13 +124,17 @@ pub fn write_rgb_png(path: &Path, img: &Image<Rgb8>) -> Result<()> {
 
 /// Writes an 8-bit grayscale PNG (atomically), e.g. label masks.
 pub fn write_gray8_png(path: &Path, img: &Image<u8>) -> Result<()> {
-    write_atomic(path, |w| encode_png(w, img.width(), img.height(), png::ColorType::Grayscale, png::BitDepth::Eight, img.data()))
+    write_atomic(path, |w| {
+        encode_png(w, img.width(), img.height(), png::ColorType::Grayscale, png::BitDepth::Eight, img.data())
+    })
 }
 
 /// Writes a 16-bit grayscale PNG (atomically), e.g. depth in sensor units.
 pub fn write_gray16_png(path: &Path, img: &Image<u16>) -> Result<()> {
     let data: Vec<u8> = img.data().iter().flat_map(|v| v.to_be_bytes()).collect();
-    write_atomic(path, |w| encode_png(w, img.width(), img.height(), png::ColorType::Grayscale, png::BitDepth::Sixteen, &data))
+    write_atomic(path, |w| {
+        encode_png(w, img.width(), img.height(), png::ColorType::Grayscale, png::BitDepth::Sixteen, &data)
+    })
 }
 
 #[cfg(test)]

@@ -23,9 +23,7 @@ pub(crate) fn data_lines(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)>
 
 /// Parses a finite float, naming the file, line and field on failure.
 pub(crate) fn parse_f64(path: &Path, line: usize, field: &str, what: &str) -> Result<f64> {
-    let v: f64 = field
-        .parse()
-        .map_err(|_| IoError::parse(path, line, format!("{what} `{field}` is not a number")))?;
+    let v: f64 = field.parse().map_err(|_| IoError::parse(path, line, format!("{what} `{field}` is not a number")))?;
     if !v.is_finite() {
         return Err(IoError::parse(path, line, format!("{what} is {field}; expected a finite number")));
     }

@@ -162,9 +162,9 @@ impl TumSequence {
                 rgb_path: dir.join(&rgb[i].1),
                 depth_timestamp_s: depth[j].0,
                 depth_path: dir.join(&depth[j].1),
-                world_from_cam_gt: gt.as_ref().and_then(|g| {
-                    nearest(&gt_t, rgb[i].0, options.max_time_diff_s).map(|k| g.poses[k].world_from_cam)
-                }),
+                world_from_cam_gt: gt
+                    .as_ref()
+                    .and_then(|g| nearest(&gt_t, rgb[i].0, options.max_time_diff_s).map(|k| g.poses[k].world_from_cam)),
             })
             .collect();
 
@@ -234,7 +234,9 @@ impl TumSequence {
             self.inner
                 .entries
                 .iter()
-                .filter_map(|e| e.world_from_cam_gt.map(|p| crate::StampedPose { timestamp_s: e.timestamp_s, world_from_cam: p }))
+                .filter_map(|e| {
+                    e.world_from_cam_gt.map(|p| crate::StampedPose { timestamp_s: e.timestamp_s, world_from_cam: p })
+                })
                 .collect(),
         )
     }

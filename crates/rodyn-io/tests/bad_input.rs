@@ -177,6 +177,8 @@ fn no_camera_anywhere() {
 fn bad_tolerance() {
     let dir = temp_dir("bad-tol");
     write_tiny_sequence(&dir, 2, 8, 8);
-    let e = TumSequence::open(&dir, &TumOptions { max_time_diff_s: f64::NAN, ..Default::default() }).unwrap_err().to_string();
+    let e = TumSequence::open(&dir, &TumOptions { max_time_diff_s: f64::NAN, ..Default::default() })
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("max_time_diff_s"), "{e}");
 }

@@ -26,7 +26,11 @@ fn opens_the_real_slice_and_associates_every_frame() {
 #[test]
 fn frames_load_with_plausible_depth_and_stream_equals_random_access() {
     let Some(dir) = common::tum_slice() else { return };
-    let seq = TumSequence::open(&dir, &TumOptions { camera: CameraSource::Preset(rodyn_io::CameraPreset::Fr1), ..Default::default() }).unwrap();
+    let seq = TumSequence::open(
+        &dir,
+        &TumOptions { camera: CameraSource::Preset(rodyn_io::CameraPreset::Fr1), ..Default::default() },
+    )
+    .unwrap();
     let f0 = seq.frame(0).unwrap();
     assert_eq!((f0.rgb.width(), f0.rgb.height()), (640, 480));
     let valid: Vec<f32> = f0.depth_m.data().iter().copied().filter(|&d| d > 0.0).collect();

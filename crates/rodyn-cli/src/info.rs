@@ -1,0 +1,157 @@
+//! `rodyn info SEQ`.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use rodyn_io::{CameraConfig, CameraPreset, CameraSource, TumOptions, TumSequence};
+use std::path::{Path, PathBuf};
+
+/// Options naming a sequence and how to read it, shared by the commands that read sequences.
+#[derive(Args, Debug, Clone)]
+pub struct SequenceArgs {
+    /// Sequence folder in the TUM RGB-D layout (rgb.txt, depth.txt, optional groundtruth.txt).
+    pub seq: PathBuf,
+    /// Camera: a preset (fr1, fr2, fr3, bonn) or a camera TOML file. Default: camera.toml in the
+    /// sequence folder, else a preset named in the folder name.
+    #[arg(long)]
+    pub camera: Option<String>,
+    /// Largest colour-depth and colour-ground-truth time difference, seconds.
+    #[arg(long, default_value_t = 0.02)]
+    pub max_time_diff: f64,
+    /// Depth PNG units per metre (overrides the camera's; TUM/BONN 5000, 7-Scenes 1000).
+    #[arg(long)]
+    pub depth_scale: Option<f64>,
+}
+
+impl SequenceArgs {
+    /// Opens the sequence.
+    pub fn open(&self) -> Result<TumSequence> {
+        let camera = match &self.camera {
+            None => CameraSource::Auto,
+            Some(c) if Path::new(c).is_file() || c.ends_with(".toml") => CameraSource::File(PathBuf::from(c)),
+            Some(c) => CameraSource::Preset(CameraPreset::from_name(c)?),
+        };
+        let options = TumOptions { max_time_diff_s: self.max_time_diff, camera, depth_scale: self.depth_scale };
+        TumSequence::open(&self.seq, &options).with_context(|| format!("opening sequence {}", self.seq.display()))
+    }
+}
+
+/// Arguments of `rodyn info`.
+#[derive(Args, Debug)]
+pub struct InfoArgs {
+    #[command(flatten)]
+    pub seq: SequenceArgs,
+    /// Frames read to measure depth coverage (evenly spaced; 0 = all).
+    #[arg(long, default_value_t = 30)]
+    pub sample_frames: usize,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Depth statistics over a sample of frames.
+struct DepthCoverage {
+    frames_read: usize,
+    mean_valid: f64,
+    min_valid: f64,
+    median_depth_m: f64,
+}
+
+fn depth_coverage(seq: &TumSequence, sample: usize) -> Result<DepthCoverage> {
+    let n = seq.len();
+    let k = if sample == 0 { n } else { sample.min(n) };
+    let indices: Vec<usize> = (0..k).map(|i| if k == 1 { 0 } else { i * (n - 1) / (k - 1) }).collect();
+    let (mut sum, mut min) = (0.0, f64::INFINITY);
+    let mut depths = Vec::new();
+    for &i in &indices {
+        let f = seq.frame(i)?;
+        let d = f.depth_m.data();
+        let valid = d.iter().filter(|&&v| v > 0.0).count() as f64 / d.len() as f64;
+        sum += valid;
+        min = min.min(valid);
+        depths.extend(d.iter().step_by(97).copied().filter(|&v| v > 0.0));
+    }
+    depths.sort_by(f32::total_cmp);
+    Ok(DepthCoverage {
+        frames_read: indices.len(),
+        mean_valid: sum / indices.len() as f64,
+        min_valid: min,
+        median_depth_m: depths.get(depths.len() / 2).copied().unwrap_or(0.0) as f64,
+    })
+}
+
+pub fn run(args: &InfoArgs) -> Result<()> {
+    let seq = args.seq.open()?;
+    let info = seq.info().clone();
+    let cam = seq.camera();
+    let cfg: &CameraConfig = seq.camera_config();
+    let cov = depth_coverage(&seq, args.sample_frames)?;
+    let fps = if info.median_frame_gap_s > 0.0 { 1.0 / info.median_frame_gap_s } else { 0.0 };
+    if args.json {
+        let j = serde_json::json!({
+            "sequence": seq.dir().display().to_string(),
+            "frames": info.frames,
+            "rgb_listed": info.rgb_listed,
+            "depth_listed": info.depth_listed,
+            "rgb_without_depth": info.rgb_without_depth,
+            "duration_s": info.duration_s,
+            "fps": fps,
+            "max_frame_gap_s": info.max_frame_gap_s,
+            "max_rgb_depth_diff_s": info.max_rgb_depth_diff_s,
+            "width": cam.width,
+            "height": cam.height,
+            "camera": seq.camera_origin(),
+            "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+                "k1": cfg.k1, "k2": cfg.k2, "p1": cfg.p1, "p2": cfg.p2, "k3": cfg.k3,
+                "depth_scale": cfg.depth_scale},
+            "depth_valid_mean": cov.mean_valid,
+            "depth_valid_min": cov.min_valid,
+            "depth_median_m": cov.median_depth_m,
+            "depth_frames_sampled": cov.frames_read,
+            "gt_poses": info.gt_poses,
+            "frames_with_gt": info.frames_with_gt,
+        });
+        println!("{j}");
+        return Ok(());
+    }
+    println!("sequence      {}", seq.dir().display());
+    println!(
+        "frames        {} associated ({} colour, {} depth listed; {} colour frames without depth within {} s)",
+        info.frames, info.rgb_listed, info.depth_listed, info.rgb_without_depth, args.seq.max_time_diff
+    );
+    println!(
+        "duration      {:.3} s, {:.2} fps (median frame gap {:.1} ms)",
+        info.duration_s,
+        fps,
+        info.median_frame_gap_s * 1e3
+    );
+    println!(
+        "gaps          largest frame gap {:.1} ms, largest colour-depth offset {:.1} ms",
+        info.max_frame_gap_s * 1e3,
+        info.max_rgb_depth_diff_s * 1e3
+    );
+    println!("resolution    {}x{}", cam.width, cam.height);
+    println!("camera        {}", seq.camera_origin());
+    println!("intrinsics    fx {} fy {} cx {} cy {}", cam.fx, cam.fy, cam.cx, cam.cy);
+    println!("distortion    k1 {} k2 {} p1 {} p2 {} k3 {}", cfg.k1, cfg.k2, cfg.p1, cfg.p2, cfg.k3);
+    println!("depth scale   {} units per metre", cfg.depth_scale);
+    println!(
+        "depth         {:.1}% of pixels valid on average (min {:.1}%), median depth {:.2} m ({} frames sampled)",
+        cov.mean_valid * 100.0,
+        cov.min_valid * 100.0,
+        cov.median_depth_m,
+        cov.frames_read
+    );
+    if info.gt_poses == 0 {
+        println!("ground truth  none (no groundtruth.txt)");
+    } else {
+        println!(
+            "ground truth  {} poses; {} of {} frames ({:.1}%) have a pose within {} s",
+            info.gt_poses,
+            info.frames_with_gt,
+            info.frames,
+            100.0 * info.frames_with_gt as f64 / info.frames as f64,
+            args.seq.max_time_diff
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,182 @@
+//! The `rodyn` binary end to end: real data, JSON output, help, and bad input (clear error,
+//! non-zero exit, no panic).
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn rodyn(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rodyn")).args(args).output().unwrap()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Fails with a clear message, non-zero, and without a panic.
+fn assert_clean_failure(o: &Output, expect: &[&str]) {
+    let err = stderr(o);
+    assert!(!o.status.success(), "expected failure, got success: {err}");
+    assert!(!err.contains("panicked"), "panic: {err}");
+    for e in expect {
+        assert!(err.contains(e), "stderr lacks `{e}`: {err}");
+    }
+}
+
+fn data_dir() -> Option<PathBuf> {
+    let base = std::env::var_os("RODYN_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
+    let d = base.join("tum_fr1_rpy_250");
+    if d.exists() {
+        Some(d)
+    } else {
+        eprintln!("SKIPPED: {} not found (set RODYN_DATA)", d.display());
+        None
+    }
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rodyn-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn golden_est() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../rodyn-eval/tests/golden/est_perturbed.txt")
+}
+
+/// Reads a number after `"key":` in a flat JSON object.
+fn json_number(text: &str, key: &str) -> f64 {
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    v[key].as_f64().unwrap_or_else(|| panic!("no number `{key}` in {text}"))
+}
+
+#[test]
+fn info_on_the_real_slice() {
+    let Some(d) = data_dir() else { return };
+    let o = rodyn(&["info", d.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j = stdout(&o);
+    assert_eq!(json_number(&j, "frames"), 250.0);
+    assert_eq!(json_number(&j, "width"), 640.0);
+    assert_eq!(json_number(&j, "frames_with_gt"), 250.0);
+    let cov = json_number(&j, "depth_valid_mean");
+    assert!(cov > 0.5 && cov < 1.0, "{cov}");
+    let text = rodyn(&["info", d.to_str().unwrap(), "--sample-frames", "3"]);
+    assert!(stdout(&text).contains("fx 517.3 fy 516.5 cx 318.6 cy 255.3"), "{}", stdout(&text));
+}
+
+#[test]
+fn eval_ate_json_matches_evo_and_plot_is_a_png() {
+    let Some(d) = data_dir() else { return };
+    let dir = temp_dir("ate");
+    let plot = dir.join("ate.png");
+    let gt = d.join("groundtruth.txt");
+    let o = rodyn(&[
+        "eval",
+        "ate",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--est",
+        golden_est().to_str().unwrap(),
+        "--json",
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j = stdout(&o);
+    let v: serde_json::Value = serde_json::from_str(j.trim()).unwrap();
+    let keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    for k in ["rmse_m", "mean_m", "median_m", "std_m", "min_m", "max_m", "pairs"] {
+        assert!(keys.contains(&k), "missing {k} in {j}");
+    }
+    // evo_ape's rmse for this pair (golden/evo_stats.json).
+    assert!((json_number(&j, "rmse_m") - 0.018987477363239136).abs() < 1e-6);
+    assert_eq!(json_number(&j, "pairs"), 344.0);
+    let bytes = std::fs::read(&plot).unwrap();
+    assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000);
+}
+
+#[test]
+fn eval_rpe_runs() {
+    let Some(d) = data_dir() else { return };
+    let gt = d.join("groundtruth.txt");
+    let o = rodyn(&["eval", "rpe", "--gt", gt.to_str().unwrap(), "--est", golden_est().to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(json_number(&stdout(&o), "trans_rmse_m") > 0.0);
+}
+
+#[test]
+fn help_is_complete_for_every_subcommand() {
+    for args in [vec!["--help"], vec!["info", "--help"], vec!["eval", "ate", "--help"], vec!["eval", "rpe", "--help"], vec!["demo", "--help"]] {
+        let o = rodyn(&args);
+        assert!(o.status.success());
+        assert!(stdout(&o).contains("Usage"), "{args:?}");
+    }
+    let top = stdout(&rodyn(&["--help"]));
+    for sub in ["info", "eval", "demo"] {
+        assert!(top.contains(sub));
+    }
+    let ate = stdout(&rodyn(&["eval", "ate", "--help"]));
+    for flag in ["--gt", "--est", "--json", "--plot", "--align", "--max-time-diff"] {
+        assert!(ate.contains(flag), "{flag}");
+    }
+}
+
+#[test]
+fn bad_inputs_fail_cleanly() {
+    let dir = temp_dir("bad");
+    assert_clean_failure(&rodyn(&["info", "/nonexistent/seq"]), &["/nonexistent/seq"]);
+    let Some(d) = data_dir() else { return };
+    assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--camera", "kinect9"]), &["kinect9", "fr1, fr2, fr3, bonn"]);
+    let nan = dir.join("nan.txt");
+    std::fs::write(&nan, "1 0 0 0 0 0 0 1\n2 0 0 NaN 0 0 0 1\n").unwrap();
+    let gt = d.join("groundtruth.txt");
+    assert_clean_failure(
+        &rodyn(&["eval", "ate", "--gt", gt.to_str().unwrap(), "--est", nan.to_str().unwrap()]),
+        &["nan.txt:2", "tz", "finite"],
+    );
+    // No overlap in time.
+    let far = dir.join("far.txt");
+    std::fs::write(&far, "1 0 0 0 0 0 0 1\n2 0 0 1 0 0 0 1\n3 0 1 1 0 0 0 1\n").unwrap();
+    assert_clean_failure(
+        &rodyn(&["eval", "ate", "--gt", gt.to_str().unwrap(), "--est", far.to_str().unwrap()]),
+        &["within 0.02 s"],
+    );
+    // A plot that cannot be written leaves no partial file and says where.
+    let o = rodyn(&[
+        "eval",
+        "ate",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--est",
+        golden_est().to_str().unwrap(),
+        "--plot",
+        "/nonexistent/dir/ate.png",
+    ]);
+    assert_clean_failure(&o, &["/nonexistent/dir/ate.png"]);
+    assert_clean_failure(&rodyn(&["eval", "ate", "--gt", "missing_gt.txt", "--est", "x"]), &["missing_gt.txt"]);
+}
+
+#[test]
+fn demo_runs_and_refuses_to_overwrite_foreign_folders() {
+    let dir = temp_dir("demo");
+    let out = dir.join("out");
+    let o = rodyn(&["demo", "--out", out.to_str().unwrap(), "--frames", "12"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("rmse"));
+    assert!(out.join("ate.png").exists() && out.join("groundtruth.txt").exists());
+    // Rerun into its own output is fine.
+    assert!(rodyn(&["demo", "--out", out.to_str().unwrap(), "--frames", "5"]).status.success());
+    let foreign = dir.join("foreign");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("keep.txt"), "precious").unwrap();
+    assert_clean_failure(&rodyn(&["demo", "--out", foreign.to_str().unwrap()]), &["not empty"]);
+    assert_eq!(std::fs::read_to_string(foreign.join("keep.txt")).unwrap(), "precious");
+}
