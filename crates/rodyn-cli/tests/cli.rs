@@ -114,7 +114,13 @@ fn eval_rpe_runs() {
 
 #[test]
 fn help_is_complete_for_every_subcommand() {
-    for args in [vec!["--help"], vec!["info", "--help"], vec!["eval", "ate", "--help"], vec!["eval", "rpe", "--help"], vec!["demo", "--help"]] {
+    for args in [
+        vec!["--help"],
+        vec!["info", "--help"],
+        vec!["eval", "ate", "--help"],
+        vec!["eval", "rpe", "--help"],
+        vec!["demo", "--help"],
+    ] {
         let o = rodyn(&args);
         assert!(o.status.success());
         assert!(stdout(&o).contains("Usage"), "{args:?}");
@@ -134,7 +140,10 @@ fn bad_inputs_fail_cleanly() {
     let dir = temp_dir("bad");
     assert_clean_failure(&rodyn(&["info", "/nonexistent/seq"]), &["/nonexistent/seq"]);
     let Some(d) = data_dir() else { return };
-    assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--camera", "kinect9"]), &["kinect9", "fr1, fr2, fr3, bonn"]);
+    assert_clean_failure(
+        &rodyn(&["info", d.to_str().unwrap(), "--camera", "kinect9"]),
+        &["kinect9", "fr1, fr2, fr3, bonn"],
+    );
     let nan = dir.join("nan.txt");
     std::fs::write(&nan, "1 0 0 0 0 0 0 1\n2 0 0 NaN 0 0 0 1\n").unwrap();
     let gt = d.join("groundtruth.txt");
