@@ -1,0 +1,93 @@
+//! Adam with per-group learning rates and epsilons (SPEC section 5).
+
+use rayon::prelude::*;
+use std::ops::Range;
+
+/// A parameter group: a range of the flat parameter vector with its own rate and epsilon.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AdamGroup {
+    /// Parameters of the group.
+    pub range: Range<usize>,
+    /// Learning rate.
+    pub lr: f32,
+    /// Epsilon (1e-15 for the hash table, as Co-SLAM; 1e-8 otherwise).
+    pub eps: f32,
+}
+
+/// Adam (Kingma & Ba) with bias correction over a flat f32 parameter vector.
+#[derive(Clone, Debug)]
+pub struct Adam {
+    /// First-moment decay (0.9).
+    pub beta1: f32,
+    /// Second-moment decay (0.99 in Co-SLAM).
+    pub beta2: f32,
+    /// Groups.
+    pub groups: Vec<AdamGroup>,
+    m: Vec<f32>,
+    v: Vec<f32>,
+    step: i32,
+}
+
+impl Adam {
+    /// Optimiser state for `n` parameters.
+    pub fn new(n: usize, groups: Vec<AdamGroup>, beta1: f32, beta2: f32) -> Self {
+        Self { beta1, beta2, groups, m: vec![0.0; n], v: vec![0.0; n], step: 0 }
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> i32 {
+        self.step
+    }
+
+    /// One step: `params -= lr * m_hat / (sqrt(v_hat) + eps)` in every group.
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        self.step += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let c1 = 1.0 - b1.powi(self.step);
+        let c2 = 1.0 - b2.powi(self.step);
+        for g in &self.groups {
+            let r = g.range.clone();
+            let (lr, eps) = (g.lr, g.eps);
+            const CHUNK: usize = 1 << 14;
+            params[r.clone()]
+                .par_chunks_mut(CHUNK)
+                .zip(grad[r.clone()].par_chunks(CHUNK))
+                .zip(self.m[r.clone()].par_chunks_mut(CHUNK).zip(self.v[r.clone()].par_chunks_mut(CHUNK)))
+                .for_each(|((p, gr), (m, v))| {
+                    for i in 0..p.len() {
+                        m[i] = b1 * m[i] + (1.0 - b1) * gr[i];
+                        v[i] = b2 * v[i] + (1.0 - b2) * gr[i] * gr[i];
+                        p[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+                    }
+                });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn minimises_a_quadratic_with_group_rates() {
+        // f = sum (p_i - 3)^2; group 0 fast, group 1 frozen (lr 0).
+        let mut p = vec![0.0f32; 4];
+        let mut adam = Adam::new(
+            4,
+            vec![AdamGroup { range: 0..2, lr: 0.1, eps: 1e-8 }, AdamGroup { range: 2..4, lr: 0.0, eps: 1e-8 }],
+            0.9,
+            0.99,
+        );
+        for _ in 0..500 {
+            let g: Vec<f32> = p.iter().map(|x| 2.0 * (x - 3.0)).collect();
+            adam.step(&mut p, &g);
+        }
+        assert!((p[0] - 3.0).abs() < 1e-2 && (p[1] - 3.0).abs() < 1e-2, "{p:?}");
+        assert_eq!(&p[2..], &[0.0, 0.0]);
+        // First step moves by lr exactly (bias-corrected).
+        let mut q = vec![1.0f32];
+        let mut a = Adam::new(1, vec![AdamGroup { range: 0..1, lr: 0.01, eps: 1e-15 }], 0.9, 0.99);
+        a.step(&mut q, &[5.0]);
+        assert!((q[0] - 0.99).abs() < 1e-6);
+    }
+}

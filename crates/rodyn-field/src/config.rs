@@ -1,0 +1,223 @@
+//! Configuration of the map, the renderer and the losses (SPEC sections 1-3).
+
+use crate::FieldError;
+
+/// Levels of the hash grid (fixed: the decoder input width depends on it).
+pub const LEVELS: usize = 16;
+/// Features per level (fixed).
+pub const FEATURES: usize = 2;
+/// Grid feature width, `LEVELS * FEATURES`.
+pub const GRID_DIM: usize = LEVELS * FEATURES;
+/// OneBlob bins per axis (fixed).
+pub const BINS: usize = 16;
+/// OneBlob width, `3 * BINS`.
+pub const ENC_DIM: usize = 3 * BINS;
+/// Hidden width of both decoders (fixed).
+pub const HIDDEN: usize = 32;
+/// Geometry decoder outputs: SDF + 15 geometry features.
+pub const GEO_OUT: usize = 16;
+/// Geometry decoder input width.
+pub const GEO_IN: usize = ENC_DIM + GRID_DIM;
+/// Colour decoder input width: OneBlob + 15 geometry features.
+pub const COL_IN: usize = ENC_DIM + GEO_OUT - 1;
+
+/// The scene box in world coordinates, metres. A point maps to `(p - min) / (max - min)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SceneBox {
+    /// Lower corner.
+    pub min: [f64; 3],
+    /// Upper corner.
+    pub max: [f64; 3],
+}
+
+impl SceneBox {
+    /// Checks that the box is finite and non-degenerate.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        for k in 0..3 {
+            if !(self.min[k].is_finite() && self.max[k].is_finite() && self.max[k] > self.min[k]) {
+                return Err(FieldError::Config {
+                    field: "bound",
+                    message: format!(
+                        "axis {k}: min {} / max {} must be finite with max > min",
+                        self.min[k], self.max[k]
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Largest side length, metres.
+    pub fn max_extent(&self) -> f64 {
+        (0..3).map(|k| self.max[k] - self.min[k]).fold(0.0, f64::max)
+    }
+}
+
+/// The hash-grid map (SPEC section 1).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FieldConfig {
+    /// log2 of the table size per level (16: 65,536 entries, as Co-SLAM).
+    pub log2_table_size: u32,
+    /// Coarsest level resolution (16).
+    pub base_resolution: f64,
+    /// Finest voxel size in metres: the finest resolution is `max extent / finest_voxel_m`
+    /// (0.02 m).
+    pub finest_voxel_m: f64,
+    /// SDF truncation `tr` in metres (0.05); the decoder's SDF is in units of `tr`.
+    pub truncation_m: f64,
+    /// Seed of the parameter initialisation.
+    pub seed: u64,
+}
+
+impl Default for FieldConfig {
+    fn default() -> Self {
+        Self { log2_table_size: 16, base_resolution: 16.0, finest_voxel_m: 0.02, truncation_m: 0.05, seed: 0 }
+    }
+}
+
+impl FieldConfig {
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if !(4..=24).contains(&self.log2_table_size) {
+            return Err(FieldError::Config {
+                field: "log2_table_size",
+                message: format!("{} is outside 4..=24", self.log2_table_size),
+            });
+        }
+        let pos = |field, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(FieldError::Config { field, message: format!("{v} must be a positive number") })
+            }
+        };
+        pos("base_resolution", self.base_resolution)?;
+        pos("finest_voxel_m", self.finest_voxel_m)?;
+        pos("truncation_m", self.truncation_m)
+    }
+}
+
+/// How rays are sampled and rendered (SPEC section 2).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderConfig {
+    /// Uniform samples in `[near_m, far_m]` (64).
+    pub n_uniform: usize,
+    /// Samples evenly spaced in `[D - surface_range_m, D + surface_range_m]` around the
+    /// measured depth (21); rays without depth get `n_uniform + n_surface` uniform samples.
+    pub n_surface: usize,
+    /// Near plane, metres along the camera z axis (0).
+    pub near_m: f64,
+    /// Far plane, metres (5).
+    pub far_m: f64,
+    /// Half width of the near-surface interval, metres (0.25).
+    pub surface_range_m: f64,
+    /// Stratified jitter of the uniform samples (on while mapping).
+    pub jitter: bool,
+    /// Seed of the jitter (each ray draws from its own stream: thread-count independent).
+    pub seed: u64,
+}
+
+impl Default for RenderConfig {
+    fn default() -> Self {
+        Self { n_uniform: 64, n_surface: 21, near_m: 0.0, far_m: 5.0, surface_range_m: 0.25, jitter: false, seed: 0 }
+    }
+}
+
+impl RenderConfig {
+    /// Samples per ray.
+    pub fn samples_per_ray(&self) -> usize {
+        self.n_uniform + self.n_surface
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if self.n_uniform < 2 {
+            return Err(FieldError::Config {
+                field: "n_uniform",
+                message: format!("{} must be at least 2", self.n_uniform),
+            });
+        }
+        if !(self.near_m.is_finite() && self.far_m.is_finite() && self.near_m >= 0.0 && self.far_m > self.near_m) {
+            return Err(FieldError::Config {
+                field: "near_m/far_m",
+                message: format!("need 0 <= near ({}) < far ({})", self.near_m, self.far_m),
+            });
+        }
+        if !(self.surface_range_m.is_finite() && self.surface_range_m >= 0.0) {
+            return Err(FieldError::Config {
+                field: "surface_range_m",
+                message: format!("{} must be >= 0", self.surface_range_m),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Form of the depth loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum DepthLoss {
+    /// `(D^ - D)^2` (the reference code).
+    #[default]
+    Plain,
+    /// `(D^ - D)^2 / (V + eps)` (the paper).
+    VarianceNormalised,
+}
+
+/// Loss weights (SPEC section 3, TUM values).
+///
+/// With `N` rays of `S` samples, `n_fs`, `n_mid`, `n_tail` the counts of free-space, middle-band
+/// and tail-band samples over rays with depth, and `n = n_fs + n_mid + n_tail`:
+/// - `rgb * 1/(3N) sum_r |C_r - C*_r|^2`
+/// - `depth * 1/N_d sum_{r: D>0} (D^_r - D_r)^2` (optionally `/ (V_r + variance_eps)`)
+/// - `free_space * (1 - n_fs/n) * 1/(N S) sum_{z < D - tr} (s - 1)^2`
+/// - `sdf_middle * (1 - n_mid/n) * 1/(N S) sum_{|z - D| < 0.4 tr} (z + s tr - D)^2`
+/// - `sdf_tail * (1 - n_tail/n) * 1/(N S) sum_{0.4 tr <= |z - D| <= tr} (z + s tr - D)^2`
+///
+/// This is Co-SLAM's normalisation (`term * (1 - n_band/n_total) * mean over all samples`),
+/// with the SDF band split in two as the paper does. Every ray's terms are multiplied by its
+/// `weight` (0 drops a ray, e.g. a moving pixel).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LossConfig {
+    /// Colour weight (1).
+    pub rgb: f64,
+    /// Depth weight (0.1).
+    pub depth: f64,
+    /// Depth loss form.
+    pub depth_form: DepthLoss,
+    /// Added to the variance in the variance-normalised depth loss, m^2 (1e-4).
+    pub variance_eps: f64,
+    /// Free-space weight (10).
+    pub free_space: f64,
+    /// Middle SDF band weight (2000, paper).
+    pub sdf_middle: f64,
+    /// Tail SDF band weight (500, paper).
+    pub sdf_tail: f64,
+    /// Middle band half width as a fraction of `tr` (0.4).
+    pub middle_band: f64,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self {
+            rgb: 1.0,
+            depth: 0.1,
+            depth_form: DepthLoss::Plain,
+            variance_eps: 1e-4,
+            free_space: 10.0,
+            sdf_middle: 2000.0,
+            sdf_tail: 500.0,
+            middle_band: 0.4,
+        }
+    }
+}
+
+/// What a pass computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Forward only: rendered colour/depth/variance and the loss.
+    Render,
+    /// Tracking: loss and the pose gradients only (no weight gradients, no table scatter).
+    Track,
+    /// Mapping: loss and every gradient (table, decoders, poses).
+    Map,
+}

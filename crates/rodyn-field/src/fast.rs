@@ -1,0 +1,709 @@
+//! The fast path: one fused kernel per ray (sample, encode, decode, render, loss, backward),
+//! f32, vectorised over the 32 hidden units, sparse in the OneBlob inputs (only 3 of 16 bins
+//! per axis are non-zero), skipping the colour decoder where the weight is zero and the
+//! backward where a sample has no gradient. Rays are split in fixed contiguous chunks, one per
+//! worker with its own gradient buffer (merged without atomics), so results depend on the
+//! thread count only, not on scheduling.
+//!
+//! The kernel is compiled twice: portable (autovectorised for the baseline target) and, on
+//! x86-64, with AVX2+FMA, chosen at run time.
+
+use crate::config::*;
+use crate::encoding::{quartic_cdf_f32, quartic_pdf_f32};
+use crate::field::Field;
+use crate::rays::{band, loss_norms, sample_depths, Band, LossNorms, RayBatch};
+use crate::{FieldError, LossBreakdown};
+use rayon::prelude::*;
+
+/// Largest samples per ray the engine supports.
+pub const MAX_SAMPLES: usize = 512;
+
+/// Which kernel variant runs on this machine.
+pub fn simd_level() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return "avx2+fma";
+        }
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        return "neon";
+    }
+    #[allow(unreachable_code)]
+    "portable"
+}
+
+/// What a pass did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PassStats {
+    /// Loss terms.
+    pub loss: LossBreakdown,
+    /// Samples evaluated (geometry decoder).
+    pub samples: usize,
+    /// Samples whose colour decoder ran (non-zero weight).
+    pub colour_samples: usize,
+    /// Samples that went through the backward pass.
+    pub backward_samples: usize,
+}
+
+impl std::ops::AddAssign for PassStats {
+    fn add_assign(&mut self, o: Self) {
+        let (a, b) = (&mut self.loss, o.loss);
+        a.rgb += b.rgb;
+        a.depth += b.depth;
+        a.free_space += b.free_space;
+        a.sdf_middle += b.sdf_middle;
+        a.sdf_tail += b.sdf_tail;
+        a.total += b.total;
+        self.samples += o.samples;
+        self.colour_samples += o.colour_samples;
+        self.backward_samples += o.backward_samples;
+    }
+}
+
+/// Per-sample forward state kept for the backward.
+#[derive(Clone, Copy)]
+struct Sample {
+    p: [f32; 3],
+    inside: [bool; 3],
+    /// OneBlob rows (bin indices) of the 3x3 window, their values and derivatives.
+    rows: [usize; 9],
+    val: [f32; 9],
+    dval: [f32; 9],
+    grid: [f32; GRID_DIM],
+    dgrid: [[f32; 3]; GRID_DIM],
+    a1: [f32; HIDDEN],
+    out: [f32; GEO_OUT],
+    a2: [f32; HIDDEN],
+    c: [f32; 3],
+}
+
+impl Default for Sample {
+    fn default() -> Self {
+        Self {
+            p: [0.0; 3],
+            inside: [false; 3],
+            rows: [0; 9],
+            val: [0.0; 9],
+            dval: [0.0; 9],
+            grid: [0.0; GRID_DIM],
+            dgrid: [[0.0; 3]; GRID_DIM],
+            a1: [0.0; HIDDEN],
+            out: [0.0; GEO_OUT],
+            a2: [0.0; HIDDEN],
+            c: [0.0; 3],
+        }
+    }
+}
+
+/// A worker's buffers (allocated once, reused every pass).
+struct Worker {
+    samples: Vec<Sample>,
+    z: Vec<f64>,
+    grad: Vec<f32>,
+    pose_grad: Vec<[f64; 6]>,
+    renders: Vec<[f32; 5]>,
+    stats: PassStats,
+}
+
+impl Worker {
+    fn new() -> Self {
+        Self {
+            samples: vec![Sample::default(); MAX_SAMPLES],
+            z: vec![0.0; MAX_SAMPLES],
+            grad: Vec::new(),
+            pose_grad: Vec::new(),
+            renders: Vec::new(),
+            stats: PassStats::default(),
+        }
+    }
+}
+
+/// Read-only view of everything the kernel needs.
+struct Ctx<'a> {
+    field: &'a Field,
+    params: &'a [f32],
+    batch: &'a RayBatch,
+    render: &'a RenderConfig,
+    loss: &'a LossConfig,
+    norms: LossNorms,
+    mode: Mode,
+    min: [f32; 3],
+    inv_ext: [f32; 3],
+    /// Per level: scale, size, dense, resolution, offset.
+    levels: [(f32, u32, bool, u32, usize); LEVELS],
+}
+
+/// The fast engine. Keeps per-worker buffers between passes: no allocation per iteration once
+/// warm.
+pub struct Engine {
+    workers: Vec<Worker>,
+    /// Merged parameter gradient of the last Map pass (layout of [`Field::params`]).
+    pub grad: Vec<f32>,
+    /// Pose gradients of the last Track/Map pass (left perturbation, `[rho; phi]`).
+    pub pose_grad: Vec<[f64; 6]>,
+    /// Per ray of the last pass: rendered colour (3), depth, variance.
+    pub renders: Vec<[f32; 5]>,
+}
+
+impl Engine {
+    /// An engine with `workers` chunks (0: the rayon pool's thread count).
+    pub fn new(workers: usize) -> Self {
+        let n = if workers == 0 { rayon::current_num_threads() } else { workers };
+        Self {
+            workers: (0..n).map(|_| Worker::new()).collect(),
+            grad: Vec::new(),
+            pose_grad: Vec::new(),
+            renders: Vec::new(),
+        }
+    }
+
+    /// Number of worker chunks.
+    pub fn workers(&self) -> usize {
+        self.workers.len()
+    }
+
+    /// Runs one pass over `batch`. Map mode fills [`Engine::grad`]; Track and Map fill
+    /// [`Engine::pose_grad`]; every mode fills [`Engine::renders`].
+    pub fn run(
+        &mut self,
+        field: &Field,
+        batch: &RayBatch,
+        render: &RenderConfig,
+        loss: &LossConfig,
+        mode: Mode,
+    ) -> Result<PassStats, FieldError> {
+        batch.validate()?;
+        render.validate()?;
+        if render.samples_per_ray() > MAX_SAMPLES {
+            return Err(FieldError::Config { field: "samples per ray", message: format!("at most {MAX_SAMPLES}") });
+        }
+        let b = &field.bound;
+        let mut levels = [(0.0f32, 0u32, false, 0u32, 0usize); LEVELS];
+        for (l, lv) in field.grid.levels.iter().enumerate() {
+            levels[l] = (lv.scale as f32, lv.size as u32, lv.dense, lv.resolution, lv.offset);
+        }
+        let ctx = Ctx {
+            field,
+            params: &field.params,
+            batch,
+            render,
+            loss,
+            norms: loss_norms(batch, render, loss, field.config.truncation_m),
+            mode,
+            min: [b.min[0] as f32, b.min[1] as f32, b.min[2] as f32],
+            inv_ext: [0, 1, 2].map(|k| (1.0 / (b.max[k] - b.min[k])) as f32),
+            levels,
+        };
+        let n_rays = batch.rays.len();
+        let n_workers = self.workers.len();
+        let chunk = n_rays.div_ceil(n_workers);
+        let n_params = field.params.len();
+        let n_poses = batch.world_from_cam.len();
+        let use_avx2 = simd_level() == "avx2+fma";
+        self.workers.par_iter_mut().enumerate().for_each(|(w, worker)| {
+            let range = (w * chunk).min(n_rays)..((w + 1) * chunk).min(n_rays);
+            worker.stats = PassStats::default();
+            worker.pose_grad.clear();
+            worker.pose_grad.resize(n_poses, [0.0; 6]);
+            worker.renders.clear();
+            if mode == Mode::Map {
+                worker.grad.clear();
+                worker.grad.resize(n_params, 0.0);
+            }
+            run_chunk(&ctx, worker, range, use_avx2);
+        });
+        // Merge (fixed order: deterministic for a given worker count).
+        let mut stats = PassStats::default();
+        self.pose_grad.clear();
+        self.pose_grad.resize(n_poses, [0.0; 6]);
+        self.renders.clear();
+        for wk in &self.workers {
+            stats += wk.stats;
+            for (a, b) in self.pose_grad.iter_mut().zip(&wk.pose_grad) {
+                for k in 0..6 {
+                    a[k] += b[k];
+                }
+            }
+            self.renders.extend_from_slice(&wk.renders);
+        }
+        if mode == Mode::Map {
+            self.grad.resize(n_params, 0.0);
+            let workers = &self.workers;
+            self.grad.par_chunks_mut(1 << 14).enumerate().for_each(|(c, out)| {
+                let start = c << 14;
+                let end = start + out.len();
+                out.copy_from_slice(&workers[0].grad[start..end]);
+                for wk in &workers[1..] {
+                    for (o, g) in out.iter_mut().zip(&wk.grad[start..end]) {
+                        *o += g;
+                    }
+                }
+            });
+        }
+        stats.loss.total =
+            stats.loss.rgb + stats.loss.depth + stats.loss.free_space + stats.loss.sdf_middle + stats.loss.sdf_tail;
+        Ok(stats)
+    }
+}
+
+fn run_chunk(ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>, use_avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if use_avx2 {
+            // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
+            unsafe { run_chunk_avx2(ctx, worker, range) };
+            return;
+        }
+    }
+    let _ = use_avx2;
+    #[cfg(target_arch = "aarch64")]
+    {
+        run_chunk_generic::<true>(ctx, worker, range);
+        return;
+    }
+    #[allow(unreachable_code)]
+    run_chunk_generic::<false>(ctx, worker, range);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_chunk_avx2(ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>) {
+    run_chunk_generic::<true>(ctx, worker, range);
+}
+
+#[inline(always)]
+fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// `y += a * x` over N lanes.
+#[inline(always)]
+fn axpy<const FMA: bool, const N: usize>(y: &mut [f32; N], a: f32, x: &[f32]) {
+    let x: &[f32; N] = x[..N].try_into().unwrap_or(&[0.0; N]);
+    for i in 0..N {
+        y[i] = madd::<FMA>(a, x[i], y[i]);
+    }
+}
+
+/// `sum x * y` over N lanes (lane-parallel partial sums, then reduced).
+#[inline(always)]
+fn dot<const FMA: bool, const N: usize>(x: &[f32], y: &[f32; N]) -> f32 {
+    let x: &[f32; N] = x[..N].try_into().unwrap_or(&[0.0; N]);
+    let mut acc = [0.0f32; 8];
+    for i in 0..N {
+        acc[i % 8] = madd::<FMA>(x[i], y[i], acc[i % 8]);
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
+#[inline(always)]
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// Table entry of corner `c` of level `(scale, size, dense, res, offset)`.
+#[inline(always)]
+fn corner_index(lv: &(f32, u32, bool, u32, usize), c: [u32; 3]) -> usize {
+    let (_, size, dense, res, offset) = *lv;
+    let i = if dense {
+        let i = c[0].wrapping_add(res.wrapping_mul(c[1].wrapping_add(res.wrapping_mul(c[2]))));
+        if i < size {
+            i
+        } else {
+            i % size
+        }
+    } else {
+        (c[0] ^ c[1].wrapping_mul(crate::PRIMES[1]) ^ c[2].wrapping_mul(crate::PRIMES[2])) & (size - 1)
+    };
+    offset + i as usize
+}
+
+/// Forward of one sample up to the SDF (encodings, grid with derivatives, geometry decoder).
+#[inline(always)]
+fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
+    let lay = &ctx.field.layout;
+    let prm = ctx.params;
+    s.p = p;
+    let mut x = [0.0f32; 3];
+    for k in 0..3 {
+        let v = (p[k] - ctx.min[k]) * ctx.inv_ext[k];
+        s.inside[k] = (0.0..=1.0).contains(&v);
+        x[k] = v.clamp(0.0, 1.0);
+    }
+    // OneBlob window: bins floor(16 x) - 1 ..= + 1.
+    let n = BINS as f32;
+    for a in 0..3 {
+        let b = ((x[a] * n) as i32).min(BINS as i32 - 1);
+        for t in 0..3 {
+            let k = b - 1 + t as i32;
+            let slot = a * 3 + t;
+            if (0..BINS as i32).contains(&k) {
+                let ul = (k as f32 - x[a] * n).clamp(-1.0, 1.0);
+                let ur = ((k + 1) as f32 - x[a] * n).clamp(-1.0, 1.0);
+                s.rows[slot] = a * BINS + k as usize;
+                s.val[slot] = quartic_cdf_f32(ur) - quartic_cdf_f32(ul);
+                s.dval[slot] = n * (quartic_pdf_f32(ul) - quartic_pdf_f32(ur));
+            } else {
+                s.rows[slot] = a * BINS;
+                s.val[slot] = 0.0;
+                s.dval[slot] = 0.0;
+            }
+        }
+    }
+    // Hash grid with spatial derivatives.
+    let grid = &prm[lay.grid.clone()];
+    for (l, lv) in ctx.levels.iter().enumerate() {
+        let scale = lv.0;
+        let mut p0 = [0u32; 3];
+        let mut fr = [0.0f32; 3];
+        for k in 0..3 {
+            let pos = madd::<FMA>(x[k], scale, 0.5);
+            let f = pos.floor();
+            p0[k] = f as u32;
+            fr[k] = pos - f;
+        }
+        let (mut v0, mut v1) = (0.0f32, 0.0f32);
+        let mut d0 = [0.0f32; 3];
+        let mut d1 = [0.0f32; 3];
+        for corner in 0..8u32 {
+            let bit = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+            let e = corner_index(lv, [p0[0] + bit[0], p0[1] + bit[1], p0[2] + bit[2]]);
+            let wk = [0, 1, 2].map(|k| if bit[k] == 1 { fr[k] } else { 1.0 - fr[k] });
+            let sg = [0, 1, 2].map(|k| if bit[k] == 1 { scale } else { -scale });
+            let (g0, g1) = (grid[2 * e], grid[2 * e + 1]);
+            let w = wk[0] * wk[1] * wk[2];
+            let dw = [sg[0] * wk[1] * wk[2], wk[0] * sg[1] * wk[2], wk[0] * wk[1] * sg[2]];
+            v0 = madd::<FMA>(w, g0, v0);
+            v1 = madd::<FMA>(w, g1, v1);
+            for k in 0..3 {
+                d0[k] = madd::<FMA>(dw[k], g0, d0[k]);
+                d1[k] = madd::<FMA>(dw[k], g1, d1[k]);
+            }
+        }
+        s.grid[2 * l] = v0;
+        s.grid[2 * l + 1] = v1;
+        s.dgrid[2 * l] = d0;
+        s.dgrid[2 * l + 1] = d1;
+    }
+    // Geometry decoder: sparse OneBlob rows + dense grid rows.
+    let w1 = &prm[lay.w1.clone()];
+    let mut h = [0.0f32; HIDDEN];
+    for t in 0..9 {
+        let r = s.rows[t];
+        axpy::<FMA, HIDDEN>(&mut h, s.val[t], &w1[r * HIDDEN..]);
+    }
+    for i in 0..GRID_DIM {
+        axpy::<FMA, HIDDEN>(&mut h, s.grid[i], &w1[(ENC_DIM + i) * HIDDEN..]);
+    }
+    for j in 0..HIDDEN {
+        s.a1[j] = h[j].max(0.0);
+    }
+    let w2 = &prm[lay.w2.clone()];
+    let mut out = [0.0f32; GEO_OUT];
+    for j in 0..HIDDEN {
+        if s.a1[j] > 0.0 {
+            axpy::<FMA, GEO_OUT>(&mut out, s.a1[j], &w2[j * GEO_OUT..]);
+        }
+    }
+    s.out = out;
+}
+
+/// Colour decoder of one sample.
+#[inline(always)]
+fn forward_colour<const FMA: bool>(ctx: &Ctx, s: &mut Sample) {
+    let lay = &ctx.field.layout;
+    let c1 = &ctx.params[lay.c1.clone()];
+    let mut h = [0.0f32; HIDDEN];
+    for t in 0..9 {
+        axpy::<FMA, HIDDEN>(&mut h, s.val[t], &c1[s.rows[t] * HIDDEN..]);
+    }
+    for i in 0..GEO_OUT - 1 {
+        axpy::<FMA, HIDDEN>(&mut h, s.out[1 + i], &c1[(ENC_DIM + i) * HIDDEN..]);
+    }
+    let c2 = &ctx.params[lay.c2.clone()];
+    let mut o = [0.0f32; 3];
+    for j in 0..HIDDEN {
+        s.a2[j] = h[j].max(0.0);
+        if s.a2[j] > 0.0 {
+            axpy::<FMA, 3>(&mut o, s.a2[j], &c2[j * 3..]);
+        }
+    }
+    s.c = o.map(sigmoid);
+}
+
+/// Backward of one sample; returns dL/dp (world). Adds weight and table gradients to `grad`
+/// in Map mode.
+#[inline(always)]
+fn backward_sample<const FMA: bool>(
+    ctx: &Ctx,
+    s: &Sample,
+    ds: f32,
+    dc: Option<[f32; 3]>,
+    grad: &mut [f32],
+) -> [f32; 3] {
+    let lay = &ctx.field.layout;
+    let prm = ctx.params;
+    let map = ctx.mode == Mode::Map;
+    let mut d_blob = [0.0f32; 9];
+    let mut dout = [0.0f32; GEO_OUT];
+    dout[0] = ds;
+    if let Some(dc) = dc {
+        let dz2 = [0, 1, 2].map(|o| dc[o] * s.c[o] * (1.0 - s.c[o]));
+        let c2 = &prm[lay.c2.clone()];
+        let mut da2 = [0.0f32; HIDDEN];
+        for j in 0..HIDDEN {
+            if s.a2[j] > 0.0 {
+                da2[j] = madd::<FMA>(c2[j * 3], dz2[0], madd::<FMA>(c2[j * 3 + 1], dz2[1], c2[j * 3 + 2] * dz2[2]));
+            }
+        }
+        let c1 = &prm[lay.c1.clone()];
+        for t in 0..9 {
+            d_blob[t] = dot::<FMA, HIDDEN>(&c1[s.rows[t] * HIDDEN..], &da2);
+        }
+        for i in 0..GEO_OUT - 1 {
+            dout[1 + i] = dot::<FMA, HIDDEN>(&c1[(ENC_DIM + i) * HIDDEN..], &da2);
+        }
+        if map {
+            let base = lay.c2.start;
+            for j in 0..HIDDEN {
+                if s.a2[j] > 0.0 {
+                    for o in 0..3 {
+                        grad[base + j * 3 + o] = madd::<FMA>(s.a2[j], dz2[o], grad[base + j * 3 + o]);
+                    }
+                }
+            }
+            let base = lay.c1.start;
+            for t in 0..9 {
+                let r = base + s.rows[t] * HIDDEN;
+                let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
+                axpy::<FMA, HIDDEN>(g, s.val[t], &da2);
+            }
+            for i in 0..GEO_OUT - 1 {
+                let r = base + (ENC_DIM + i) * HIDDEN;
+                let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
+                axpy::<FMA, HIDDEN>(g, s.out[1 + i], &da2);
+            }
+        }
+    }
+    let w2 = &prm[lay.w2.clone()];
+    let mut da1 = [0.0f32; HIDDEN];
+    for j in 0..HIDDEN {
+        if s.a1[j] > 0.0 {
+            da1[j] = dot::<FMA, GEO_OUT>(&w2[j * GEO_OUT..], &dout);
+        }
+    }
+    let w1 = &prm[lay.w1.clone()];
+    let mut dx = [0.0f32; 3];
+    for t in 0..9 {
+        let d = d_blob[t] + dot::<FMA, HIDDEN>(&w1[s.rows[t] * HIDDEN..], &da1);
+        dx[t / 3] = madd::<FMA>(d, s.dval[t], dx[t / 3]);
+    }
+    let mut dgrid = [0.0f32; GRID_DIM];
+    for i in 0..GRID_DIM {
+        dgrid[i] = dot::<FMA, HIDDEN>(&w1[(ENC_DIM + i) * HIDDEN..], &da1);
+        for k in 0..3 {
+            dx[k] = madd::<FMA>(dgrid[i], s.dgrid[i][k], dx[k]);
+        }
+    }
+    if map {
+        let base = lay.w2.start;
+        for j in 0..HIDDEN {
+            if s.a1[j] > 0.0 {
+                let r = base + j * GEO_OUT;
+                let g: &mut [f32; GEO_OUT] = (&mut grad[r..r + GEO_OUT]).try_into().unwrap_or_else(|_| unreachable!());
+                axpy::<FMA, GEO_OUT>(g, s.a1[j], &dout);
+            }
+        }
+        let base = lay.w1.start;
+        for t in 0..9 {
+            let r = base + s.rows[t] * HIDDEN;
+            let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
+            axpy::<FMA, HIDDEN>(g, s.val[t], &da1);
+        }
+        for i in 0..GRID_DIM {
+            let r = base + (ENC_DIM + i) * HIDDEN;
+            let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
+            axpy::<FMA, HIDDEN>(g, s.grid[i], &da1);
+        }
+        // Table scatter (corners recomputed).
+        let mut x = [0.0f32; 3];
+        for k in 0..3 {
+            x[k] = ((s.p[k] - ctx.min[k]) * ctx.inv_ext[k]).clamp(0.0, 1.0);
+        }
+        let gbase = lay.grid.start;
+        for (l, lv) in ctx.levels.iter().enumerate() {
+            let (g0, g1) = (dgrid[2 * l], dgrid[2 * l + 1]);
+            let mut p0 = [0u32; 3];
+            let mut fr = [0.0f32; 3];
+            for k in 0..3 {
+                let pos = madd::<FMA>(x[k], lv.0, 0.5);
+                let f = pos.floor();
+                p0[k] = f as u32;
+                fr[k] = pos - f;
+            }
+            for corner in 0..8u32 {
+                let bit = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+                let e = corner_index(lv, [p0[0] + bit[0], p0[1] + bit[1], p0[2] + bit[2]]);
+                let wk = [0, 1, 2].map(|k| if bit[k] == 1 { fr[k] } else { 1.0 - fr[k] });
+                let w = wk[0] * wk[1] * wk[2];
+                let i = gbase + 2 * e;
+                grad[i] = madd::<FMA>(w, g0, grad[i]);
+                grad[i + 1] = madd::<FMA>(w, g1, grad[i + 1]);
+            }
+        }
+    }
+    [0, 1, 2].map(|k| if s.inside[k] { dx[k] * ctx.inv_ext[k] } else { 0.0 })
+}
+
+#[inline(always)]
+fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>) {
+    let ns = ctx.render.samples_per_ray();
+    let tr = ctx.field.config.truncation_m;
+    let trf = tr as f32;
+    let norms = &ctx.norms;
+    let Worker { samples, z, grad, pose_grad, renders, stats } = worker;
+    let samples = &mut samples[..ns];
+    let z = &mut z[..ns];
+    let mut bell = [0.0f32; MAX_SAMPLES];
+    let mut keep = [false; MAX_SAMPLES];
+    for ri in range {
+        let ray = &ctx.batch.rays[ri];
+        sample_depths(ray, ri, ctx.render, z);
+        let pose = &ctx.batch.world_from_cam[ray.pose as usize];
+        let d = pose.transform_vector(&rodyn_geom::Vec3::new(
+            ray.dir_cam[0] as f64,
+            ray.dir_cam[1] as f64,
+            ray.dir_cam[2] as f64,
+        ));
+        let o = pose.translation;
+        for i in 0..ns {
+            let p = o + d * z[i];
+            forward_geometry::<FMA>(ctx, [p.x as f32, p.y as f32, p.z as f32], &mut samples[i]);
+        }
+        stats.samples += ns;
+        // Weights with truncation after the first sign change.
+        let cross = (0..ns - 1).find(|&i| samples[i].out[0] * samples[i + 1].out[0] < 0.0).map(|i| z[i]);
+        let mut total = 1e-8f32;
+        for i in 0..ns {
+            keep[i] = cross.is_none_or(|zc| z[i] < zc + tr);
+            let sg = sigmoid(samples[i].out[0]);
+            bell[i] = if keep[i] { sg * (1.0 - sg) } else { 0.0 };
+            total += bell[i];
+        }
+        let inv_total = 1.0 / total;
+        let (mut col, mut depth) = ([0.0f32; 3], 0.0f32);
+        for i in 0..ns {
+            if bell[i] > 0.0 {
+                forward_colour::<FMA>(ctx, &mut samples[i]);
+                stats.colour_samples += 1;
+                let w = bell[i] * inv_total;
+                for k in 0..3 {
+                    col[k] = madd::<FMA>(w, samples[i].c[k], col[k]);
+                }
+                depth = madd::<FMA>(w, z[i] as f32, depth);
+            }
+        }
+        let mut var = 0.0f32;
+        let mut a_sum = 0.0f32;
+        for i in 0..ns {
+            let w = bell[i] * inv_total;
+            let dz = z[i] as f32 - depth;
+            var = madd::<FMA>(w, dz * dz, var);
+            a_sum = madd::<FMA>(w, dz, a_sum);
+        }
+        renders.push([col[0], col[1], col[2], depth, var]);
+        // Loss and its derivatives w.r.t. colour, depth and variance.
+        let m = ray.weight as f64;
+        let d_obs = ray.depth_m as f64;
+        let mut d_col = [0.0f32; 3];
+        for k in 0..3 {
+            let r = col[k] as f64 - ray.rgb[k] as f64;
+            stats.loss.rgb += m * norms.rgb * r * r;
+            d_col[k] = (m * norms.rgb * 2.0 * r) as f32;
+        }
+        let (mut d_depth, mut d_var) = (0.0f32, 0.0f32);
+        if d_obs > 0.0 {
+            let r = depth as f64 - d_obs;
+            match ctx.loss.depth_form {
+                DepthLoss::Plain => {
+                    stats.loss.depth += m * norms.depth * r * r;
+                    d_depth = (m * norms.depth * 2.0 * r) as f32;
+                }
+                DepthLoss::VarianceNormalised => {
+                    let v = var as f64 + ctx.loss.variance_eps;
+                    stats.loss.depth += m * norms.depth * r * r / v;
+                    d_depth = (m * norms.depth * 2.0 * r / v) as f32;
+                    d_var = (-m * norms.depth * r * r / (v * v)) as f32;
+                }
+            }
+        }
+        // dL/dw_i, then through the normalisation.
+        let mut dw_dot_w = 0.0f32;
+        let mut dw = [0.0f32; MAX_SAMPLES];
+        for i in 0..ns {
+            if bell[i] > 0.0 {
+                let c = &samples[i].c;
+                let zi = z[i] as f32;
+                let dz = zi - depth;
+                let v = d_col[0] * c[0]
+                    + d_col[1] * c[1]
+                    + d_col[2] * c[2]
+                    + d_depth * zi
+                    + d_var * (dz * dz - 2.0 * a_sum * zi);
+                dw[i] = v;
+                dw_dot_w = madd::<FMA>(v, bell[i] * inv_total, dw_dot_w);
+            }
+        }
+        let pg = &mut pose_grad[ray.pose as usize];
+        for i in 0..ns {
+            let s = &samples[i];
+            let si = s.out[0];
+            let mut ds = 0.0f32;
+            if keep[i] {
+                let sg = sigmoid(si);
+                ds = (dw[i] - dw_dot_w) * inv_total * sg * (1.0 - sg) * (1.0 - 2.0 * sg);
+            }
+            match band(z[i], d_obs, tr, ctx.loss.middle_band) {
+                Band::FreeSpace => {
+                    let r = si as f64 - 1.0;
+                    stats.loss.free_space += m * norms.free_space * r * r;
+                    ds += (m * norms.free_space * 2.0 * r) as f32;
+                }
+                Band::Middle => {
+                    let r = z[i] + si as f64 * tr - d_obs;
+                    stats.loss.sdf_middle += m * norms.middle * r * r;
+                    ds += (m * norms.middle * 2.0 * r) as f32 * trf;
+                }
+                Band::Tail => {
+                    let r = z[i] + si as f64 * tr - d_obs;
+                    stats.loss.sdf_tail += m * norms.tail * r * r;
+                    ds += (m * norms.tail * 2.0 * r) as f32 * trf;
+                }
+                Band::None => {}
+            }
+            if ctx.mode == Mode::Render {
+                continue;
+            }
+            let w = bell[i] * inv_total;
+            let dc = (bell[i] > 0.0).then(|| [d_col[0] * w, d_col[1] * w, d_col[2] * w]);
+            if ds == 0.0 && dc.is_none_or(|c| c == [0.0; 3]) {
+                continue;
+            }
+            stats.backward_samples += 1;
+            let dp = backward_sample::<FMA>(ctx, s, ds, dc, grad);
+            let (p, g) = (s.p.map(|v| v as f64), dp.map(|v| v as f64));
+            pg[0] += g[0];
+            pg[1] += g[1];
+            pg[2] += g[2];
+            pg[3] += p[1] * g[2] - p[2] * g[1];
+            pg[4] += p[2] * g[0] - p[0] * g[2];
+            pg[5] += p[0] * g[1] - p[1] * g[0];
+        }
+    }
+}

@@ -1,0 +1,113 @@
+//! The fast engine against the reference twin on the same inputs.
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
+
+mod common;
+use common::*;
+use rodyn_field::reference::reference_pass;
+use rodyn_field::*;
+
+/// f32 kernels with FMA and a different summation order against f64: agreement to 1e-4
+/// relative (the bound) on every loss term and on each gradient group's L2 norm.
+const TWIN_REL_TOL: f64 = 1e-4;
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1e-12)
+}
+
+fn group_rel(fast: &[f32], reference: &[f64]) -> f64 {
+    let diff: f64 = fast.iter().zip(reference).map(|(&a, &b)| (a as f64 - b).powi(2)).sum::<f64>().sqrt();
+    let norm: f64 = reference.iter().map(|b| b * b).sum::<f64>().sqrt();
+    diff / norm.max(1e-30)
+}
+
+fn compare(render: &RenderConfig, loss: &LossConfig, workers: usize) {
+    let field = test_field(4);
+    let batch = test_batch(64, 3, 21);
+    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    let r = reference_pass(&field, &params, &batch, render, loss, Mode::Map).unwrap();
+    let mut engine = Engine::new(workers);
+    let stats = engine.run(&field, &batch, render, loss, Mode::Map).unwrap();
+    let (a, b) = (stats.loss, r.loss);
+    for (name, x, y) in [
+        ("total", a.total, b.total),
+        ("rgb", a.rgb, b.rgb),
+        ("depth", a.depth, b.depth),
+        ("fs", a.free_space, b.free_space),
+        ("mid", a.sdf_middle, b.sdf_middle),
+        ("tail", a.sdf_tail, b.sdf_tail),
+    ] {
+        if y != 0.0 {
+            assert!(rel(x, y) < TWIN_REL_TOL, "loss {name}: fast {x} vs reference {y}");
+        }
+    }
+    for (fr, rr) in engine.renders.iter().zip(&r.renders) {
+        for k in 0..3 {
+            assert!((fr[k] as f64 - rr.0[k]).abs() < 1e-5);
+        }
+        assert!((fr[3] as f64 - rr.1).abs() < 1e-5 * rr.1.max(1.0));
+    }
+    let lay = &field.layout;
+    for (name, range) in [("grid", &lay.grid), ("w1", &lay.w1), ("w2", &lay.w2), ("c1", &lay.c1), ("c2", &lay.c2)] {
+        let e = group_rel(&engine.grad[range.clone()], &r.param_grad[range.clone()]);
+        assert!(e < TWIN_REL_TOL, "{name} gradient: relative error {e:e}");
+    }
+    for (p, (f, rf)) in engine.pose_grad.iter().zip(&r.pose_grad).enumerate() {
+        let diff: f64 = (0..6).map(|k| (f[k] - rf[k]).powi(2)).sum::<f64>().sqrt();
+        let norm: f64 = (0..6).map(|k| rf[k] * rf[k]).sum::<f64>().sqrt();
+        assert!(diff / norm < TWIN_REL_TOL, "pose {p}: {f:?} vs {rf:?}");
+    }
+    // Tracking mode: same pose gradients, no table work.
+    let mut track = Engine::new(workers);
+    track.run(&field, &batch, render, loss, Mode::Track).unwrap();
+    assert!(track.grad.is_empty());
+    for (f, t) in engine.pose_grad.iter().zip(&track.pose_grad) {
+        for k in 0..6 {
+            assert!((f[k] - t[k]).abs() <= 1e-6 * f[k].abs().max(1e-9));
+        }
+    }
+}
+
+#[test]
+fn fast_equals_reference_default_losses() {
+    compare(&RenderConfig { near_m: 0.1, far_m: 1.9, ..Default::default() }, &LossConfig::default(), 2);
+}
+
+#[test]
+fn fast_equals_reference_variance_depth_and_jitter() {
+    let render = RenderConfig { near_m: 0.1, far_m: 1.9, jitter: true, seed: 5, ..Default::default() };
+    let loss = LossConfig { depth_form: DepthLoss::VarianceNormalised, depth: 1.0, ..Default::default() };
+    compare(&render, &loss, 3);
+}
+
+#[test]
+fn same_worker_count_is_bitwise_deterministic() {
+    let field = test_field(5);
+    let batch = test_batch(40, 2, 3);
+    let render = RenderConfig { near_m: 0.1, far_m: 1.9, jitter: true, ..Default::default() };
+    let mut a = Engine::new(2);
+    let mut b = Engine::new(2);
+    let sa = a.run(&field, &batch, &render, &LossConfig::default(), Mode::Map).unwrap();
+    let sb = b.run(&field, &batch, &render, &LossConfig::default(), Mode::Map).unwrap();
+    assert_eq!(sa, sb);
+    assert_eq!(a.grad, b.grad);
+    assert_eq!(a.pose_grad, b.pose_grad);
+}
+
+#[test]
+fn bad_batches_are_errors() {
+    let field = test_field(6);
+    let mut batch = test_batch(4, 1, 1);
+    batch.rays[2].pose = 5;
+    let mut e = Engine::new(1);
+    let err = e.run(&field, &batch, &RenderConfig::default(), &LossConfig::default(), Mode::Map).unwrap_err();
+    assert!(err.to_string().contains("ray 2 uses pose 5"), "{err}");
+    let mut batch = test_batch(4, 1, 1);
+    batch.rays[1].depth_m = f32::NAN;
+    assert!(e.run(&field, &batch, &RenderConfig::default(), &LossConfig::default(), Mode::Map).is_err());
+    let bad = RenderConfig { far_m: -1.0, ..Default::default() };
+    assert!(e
+        .run(&field, &test_batch(4, 1, 1), &bad, &LossConfig::default(), Mode::Map)
+        .unwrap_err()
+        .to_string()
+        .contains("far"));
+}
