@@ -115,11 +115,26 @@ pub struct RenderConfig {
     pub jitter: bool,
     /// Seed of the jitter (each ray draws from its own stream: thread-count independent).
     pub seed: u64,
+    /// Sharpness `k` of the weight bell `sigmoid(k s) sigmoid(-k s)`, with `s` the decoder's
+    /// SDF in units of `tr`. Co-SLAM/RoDyn code divides by `tr` once more: `k = 1 / tr = 20`
+    /// (default). `k = 1` is SPEC section 2 read literally; it leaves free-space samples
+    /// (target `s = 1`) 79% of the peak weight, and in the sphere fitting test it biased
+    /// rendered depth ~0.5 m towards the camera, so it is only an option.
+    pub bell_sharpness: f64,
 }
 
 impl Default for RenderConfig {
     fn default() -> Self {
-        Self { n_uniform: 64, n_surface: 21, near_m: 0.0, far_m: 5.0, surface_range_m: 0.25, jitter: false, seed: 0 }
+        Self {
+            n_uniform: 64,
+            n_surface: 21,
+            near_m: 0.0,
+            far_m: 5.0,
+            surface_range_m: 0.25,
+            jitter: false,
+            seed: 0,
+            bell_sharpness: 20.0,
+        }
     }
 }
 
@@ -141,6 +156,12 @@ impl RenderConfig {
             return Err(FieldError::Config {
                 field: "near_m/far_m",
                 message: format!("need 0 <= near ({}) < far ({})", self.near_m, self.far_m),
+            });
+        }
+        if !(self.bell_sharpness.is_finite() && self.bell_sharpness > 0.0) {
+            return Err(FieldError::Config {
+                field: "bell_sharpness",
+                message: format!("{} must be positive", self.bell_sharpness),
             });
         }
         if !(self.surface_range_m.is_finite() && self.surface_range_m >= 0.0) {

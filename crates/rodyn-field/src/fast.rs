@@ -566,6 +566,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
     let ns = ctx.render.samples_per_ray();
     let tr = ctx.field.config.truncation_m;
     let trf = tr as f32;
+    let k_bell = ctx.render.bell_sharpness as f32;
     let norms = &ctx.norms;
     let Worker { samples, z, grad, pose_grad, renders, stats } = worker;
     let samples = &mut samples[..ns];
@@ -592,7 +593,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
         let mut total = 1e-8f32;
         for i in 0..ns {
             keep[i] = cross.is_none_or(|zc| z[i] < zc + tr);
-            let sg = sigmoid(samples[i].out[0]);
+            let sg = sigmoid(k_bell * samples[i].out[0]);
             bell[i] = if keep[i] { sg * (1.0 - sg) } else { 0.0 };
             total += bell[i];
         }
@@ -666,8 +667,8 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
             let si = s.out[0];
             let mut ds = 0.0f32;
             if keep[i] {
-                let sg = sigmoid(si);
-                ds = (dw[i] - dw_dot_w) * inv_total * sg * (1.0 - sg) * (1.0 - 2.0 * sg);
+                let sg = sigmoid(k_bell * si);
+                ds = (dw[i] - dw_dot_w) * inv_total * k_bell * sg * (1.0 - sg) * (1.0 - 2.0 * sg);
             }
             match band(z[i], d_obs, tr, ctx.loss.middle_band) {
                 Band::FreeSpace => {

@@ -247,7 +247,8 @@ pub fn reference_pass(
         let z_cross = (0..ns - 1).find(|&i| s[i] * s[i + 1] < 0.0).map(|i| z[i]);
         let keep: Vec<f64> =
             z.iter().map(|&zi| if z_cross.is_none_or(|zc| zi < zc + tr) { 1.0 } else { 0.0 }).collect();
-        let bell: Vec<f64> = (0..ns).map(|i| sigmoid(s[i]) * sigmoid(-s[i]) * keep[i]).collect();
+        let k_bell = render.bell_sharpness;
+        let bell: Vec<f64> = (0..ns).map(|i| sigmoid(k_bell * s[i]) * sigmoid(-k_bell * s[i]) * keep[i]).collect();
         let total: f64 = bell.iter().sum::<f64>() + 1e-8;
         let w: Vec<f64> = bell.iter().map(|b| b / total).collect();
         let mut col = [0.0; 3];
@@ -298,8 +299,8 @@ pub fn reference_pass(
         let dw_dot_w: f64 = (0..ns).map(|i| dw[i] * w[i]).sum();
         for i in 0..ns {
             let si = s[i];
-            let sg = sigmoid(si);
-            let mut ds = (dw[i] - dw_dot_w) / total * keep[i] * sg * (1.0 - sg) * (1.0 - 2.0 * sg);
+            let sg = sigmoid(k_bell * si);
+            let mut ds = (dw[i] - dw_dot_w) / total * keep[i] * k_bell * sg * (1.0 - sg) * (1.0 - 2.0 * sg);
             match band(z[i], d_obs, tr, loss_cfg.middle_band) {
                 Band::FreeSpace => {
                     loss.free_space += m * norms.free_space * (si - 1.0).powi(2);
