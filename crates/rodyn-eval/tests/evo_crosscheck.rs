@@ -15,19 +15,6 @@ fn golden(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name)
 }
 
-fn gt_path() -> Option<PathBuf> {
-    let base = std::env::var_os("RODYN_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    let p = base.join("tum_fr1_rpy_250/groundtruth.txt");
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("SKIPPED: {} not found (set RODYN_DATA)", p.display());
-        None
-    }
-}
-
 /// Reads a number after `"key": ` in evo's flat stats.json.
 fn json_number(text: &str, key: &str) -> f64 {
     let pat = format!("\"{key}\": ");
@@ -38,7 +25,8 @@ fn json_number(text: &str, key: &str) -> f64 {
 
 #[test]
 fn ate_matches_evo_ape() {
-    let Some(gt_path) = gt_path() else { return };
+    let Some(dir) = rodyn_io::dev_data::tum_slice() else { return };
+    let gt_path = dir.join("groundtruth.txt");
     let gt = Trajectory::read_tum(gt_path).unwrap();
     let est = Trajectory::read_tum(golden("est_perturbed.txt")).unwrap();
     let r = ate(&gt, &est, &AteOptions::default()).unwrap();

@@ -23,6 +23,7 @@
 //! ```
 
 mod camera_config;
+pub mod dev_data;
 mod error;
 mod fsutil;
 pub mod image_io;

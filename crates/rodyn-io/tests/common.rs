@@ -5,21 +5,6 @@ use rodyn_geom::Image;
 use rodyn_io::image_io::{write_gray16_png, write_rgb_png};
 use std::path::{Path, PathBuf};
 
-/// The real TUM slice: `$RODYN_DATA/tum_fr1_rpy_250`, default `../shared/data` beside the
-/// project root. `None` (with a message on stderr) when absent.
-pub fn tum_slice() -> Option<PathBuf> {
-    let base = std::env::var_os("RODYN_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    let dir = base.join("tum_fr1_rpy_250");
-    if dir.join("rgb.txt").exists() {
-        Some(dir)
-    } else {
-        eprintln!("SKIPPED: real TUM slice not found at {} (set RODYN_DATA)", dir.display());
-        None
-    }
-}
-
 /// A fresh empty temporary folder.
 pub fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("rodyn-test-{}-{name}", std::process::id()));
