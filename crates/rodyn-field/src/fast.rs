@@ -324,6 +324,29 @@ fn corner_index(lv: &(f32, u32, bool, u32, usize), c: [u32; 3]) -> usize {
     offset + i as usize
 }
 
+/// Grid cell of normalised position `x` at a level of `scale`: integer corner and fractions.
+#[inline(always)]
+fn cell<const FMA: bool>(x: &[f32; 3], scale: f32) -> ([u32; 3], [f32; 3]) {
+    let mut p0 = [0u32; 3];
+    let mut fr = [0.0f32; 3];
+    for k in 0..3 {
+        let pos = madd::<FMA>(x[k], scale, 0.5);
+        let f = pos.floor();
+        p0[k] = f as u32;
+        fr[k] = pos - f;
+    }
+    (p0, fr)
+}
+
+/// Corner `c` (bit k = +1 along axis k) of a cell: table entry, bits, per-axis trilinear factors.
+#[inline(always)]
+fn corner(lv: &(f32, u32, bool, u32, usize), p0: [u32; 3], fr: [f32; 3], c: u32) -> (usize, [u32; 3], [f32; 3]) {
+    let bit = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+    let e = corner_index(lv, [p0[0] + bit[0], p0[1] + bit[1], p0[2] + bit[2]]);
+    let wk = [0, 1, 2].map(|k| if bit[k] == 1 { fr[k] } else { 1.0 - fr[k] });
+    (e, bit, wk)
+}
+
 /// Forward of one sample up to the SDF (encodings, grid with derivatives, geometry decoder).
 #[inline(always)]
 fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
@@ -360,21 +383,12 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
     let grid = &prm[lay.grid.clone()];
     for (l, lv) in ctx.levels.iter().enumerate() {
         let scale = lv.0;
-        let mut p0 = [0u32; 3];
-        let mut fr = [0.0f32; 3];
-        for k in 0..3 {
-            let pos = madd::<FMA>(x[k], scale, 0.5);
-            let f = pos.floor();
-            p0[k] = f as u32;
-            fr[k] = pos - f;
-        }
+        let (p0, fr) = cell::<FMA>(&x, scale);
         let (mut v0, mut v1) = (0.0f32, 0.0f32);
         let mut d0 = [0.0f32; 3];
         let mut d1 = [0.0f32; 3];
-        for corner in 0..8u32 {
-            let bit = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
-            let e = corner_index(lv, [p0[0] + bit[0], p0[1] + bit[1], p0[2] + bit[2]]);
-            let wk = [0, 1, 2].map(|k| if bit[k] == 1 { fr[k] } else { 1.0 - fr[k] });
+        for c in 0..8u32 {
+            let (e, bit, wk) = corner(lv, p0, fr, c);
             let sg = [0, 1, 2].map(|k| if bit[k] == 1 { scale } else { -scale });
             let (g0, g1) = (grid[2 * e], grid[2 * e + 1]);
             let w = wk[0] * wk[1] * wk[2];
@@ -539,18 +553,9 @@ fn backward_sample<const FMA: bool>(
         let gbase = lay.grid.start;
         for (l, lv) in ctx.levels.iter().enumerate() {
             let (g0, g1) = (dgrid[2 * l], dgrid[2 * l + 1]);
-            let mut p0 = [0u32; 3];
-            let mut fr = [0.0f32; 3];
-            for k in 0..3 {
-                let pos = madd::<FMA>(x[k], lv.0, 0.5);
-                let f = pos.floor();
-                p0[k] = f as u32;
-                fr[k] = pos - f;
-            }
-            for corner in 0..8u32 {
-                let bit = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
-                let e = corner_index(lv, [p0[0] + bit[0], p0[1] + bit[1], p0[2] + bit[2]]);
-                let wk = [0, 1, 2].map(|k| if bit[k] == 1 { fr[k] } else { 1.0 - fr[k] });
+            let (p0, fr) = cell::<FMA>(&x, lv.0);
+            for c in 0..8u32 {
+                let (e, _, wk) = corner(lv, p0, fr, c);
                 let w = wk[0] * wk[1] * wk[2];
                 let i = gbase + 2 * e;
                 grad[i] = madd::<FMA>(w, g0, grad[i]);
