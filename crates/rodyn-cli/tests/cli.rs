@@ -27,19 +27,6 @@ fn assert_clean_failure(o: &Output, expect: &[&str]) {
     }
 }
 
-fn data_dir() -> Option<PathBuf> {
-    let base = std::env::var_os("RODYN_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    let d = base.join("tum_fr1_rpy_250");
-    if d.exists() {
-        Some(d)
-    } else {
-        eprintln!("SKIPPED: {} not found (set RODYN_DATA)", d.display());
-        None
-    }
-}
-
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("rodyn-cli-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -59,7 +46,7 @@ fn json_number(text: &str, key: &str) -> f64 {
 
 #[test]
 fn info_on_the_real_slice() {
-    let Some(d) = data_dir() else { return };
+    let Some(d) = rodyn_io::dev_data::tum_slice() else { return };
     let o = rodyn(&["info", d.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j = stdout(&o);
@@ -74,7 +61,7 @@ fn info_on_the_real_slice() {
 
 #[test]
 fn eval_ate_json_matches_evo_and_plot_is_a_png() {
-    let Some(d) = data_dir() else { return };
+    let Some(d) = rodyn_io::dev_data::tum_slice() else { return };
     let dir = temp_dir("ate");
     let plot = dir.join("ate.png");
     let gt = d.join("groundtruth.txt");
@@ -105,7 +92,7 @@ fn eval_ate_json_matches_evo_and_plot_is_a_png() {
 
 #[test]
 fn eval_rpe_runs() {
-    let Some(d) = data_dir() else { return };
+    let Some(d) = rodyn_io::dev_data::tum_slice() else { return };
     let gt = d.join("groundtruth.txt");
     let o = rodyn(&["eval", "rpe", "--gt", gt.to_str().unwrap(), "--est", golden_est().to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -139,7 +126,7 @@ fn help_is_complete_for_every_subcommand() {
 fn bad_inputs_fail_cleanly() {
     let dir = temp_dir("bad");
     assert_clean_failure(&rodyn(&["info", "/nonexistent/seq"]), &["/nonexistent/seq"]);
-    let Some(d) = data_dir() else { return };
+    let Some(d) = rodyn_io::dev_data::tum_slice() else { return };
     assert_clean_failure(
         &rodyn(&["info", d.to_str().unwrap(), "--camera", "kinect9"]),
         &["kinect9", "fr1, fr2, fr3, bonn"],
@@ -171,6 +158,16 @@ fn bad_inputs_fail_cleanly() {
     ]);
     assert_clean_failure(&o, &["/nonexistent/dir/ate.png"]);
     assert_clean_failure(&rodyn(&["eval", "ate", "--gt", "missing_gt.txt", "--est", "x"]), &["missing_gt.txt"]);
+    // Bad option values name the option.
+    let est = golden_est();
+    let (g, e) = (gt.to_str().unwrap(), est.to_str().unwrap());
+    assert_clean_failure(
+        &rodyn(&["eval", "ate", "--gt", g, "--est", e, "--max-time-diff", "NaN"]),
+        &["max_time_diff_s"],
+    );
+    assert_clean_failure(&rodyn(&["eval", "rpe", "--gt", g, "--est", e, "--delta", "0"]), &["delta"]);
+    assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--depth-scale", "0"]), &["depth_scale"]);
+    assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--max-time-diff=-1"]), &["max_time_diff_s"]);
 }
 
 #[test]
