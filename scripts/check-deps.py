@@ -14,6 +14,7 @@ ALLOWED = {
     "rodyn-vision": {"rodyn-geom"},
     "rodyn-io": {"rodyn-geom"},
     "rodyn-eval": {"rodyn-geom", "rodyn-io"},
+    "rodyn-synth": {"rodyn-geom", "rodyn-io"},
     "rodyn-slam": {"rodyn-geom", "rodyn-field", "rodyn-vision"},
     "rodyn-cli": None,  # the binary may use everything
 }

@@ -1,17 +1,17 @@
 //! `rodyn demo`: runs what rodyn can do today on data it makes itself.
 //!
-//! Until the synthetic-scene generator and the SLAM pipeline land, the demo ray-casts a small
-//! textured box room along a known camera path, writes it as a TUM-layout sequence, describes it
-//! with `rodyn info`, and evaluates a drifting estimate (the ground truth with a deterministic
-//! random walk added) with `rodyn eval ate`, plot included.
+//! Until the SLAM pipeline lands, the demo makes a synthetic dynamic sequence (the walking_xyz
+//! preset of `rodyn synth`, at 320x240: a furnished room, two people walking, a hand-held camera),
+//! with its contact sheet, describes it with `rodyn info`, and evaluates a drifting estimate
+//! (the ground truth with a deterministic random walk added) with `rodyn eval ate`, plot included.
 
 use crate::eval_cmd::{run_ate, AlignArg, AteArgs, PairArgs};
 use crate::info::{InfoArgs, SequenceArgs};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use rodyn_geom::{Image, Mat3, Se3, So3, Vec3};
-use rodyn_io::image_io::{write_gray16_png, write_rgb_png};
-use rodyn_io::{write_atomic, StampedPose, Trajectory};
+use rodyn_geom::Se3;
+use rodyn_io::{StampedPose, Trajectory};
+use rodyn_synth::{generate, Preset, SynthConfig};
 use std::path::{Path, PathBuf};
 
 /// Marks a folder as written by `rodyn demo`, so a rerun may overwrite it.
@@ -25,95 +25,6 @@ pub struct DemoArgs {
     /// Number of frames (30 Hz).
     #[arg(long, default_value_t = 90)]
     pub frames: usize,
-}
-
-/// Axis-aligned box.
-struct Aabb {
-    min: Vec3,
-    max: Vec3,
-}
-
-/// The room (seen from inside) and the furniture (seen from outside).
-struct Scene {
-    room: Aabb,
-    boxes: Vec<Aabb>,
-}
-
-impl Scene {
-    fn new() -> Self {
-        let b = |a: [f64; 3], c: [f64; 3]| Aabb { min: Vec3::from(a), max: Vec3::from(c) };
-        Self {
-            room: b([-2.0, -1.2, -2.5], [2.0, 1.5, 2.5]),
-            boxes: vec![
-                b([-1.2, -1.2, 1.0], [0.2, -0.45, 1.8]),
-                b([0.8, -1.2, -0.6], [1.4, 0.3, 0.1]),
-                b([-1.9, -1.2, -2.0], [-1.5, 0.9, -0.8]),
-            ],
-        }
-    }
-
-    /// Distance along the ray to the first surface and the colour there.
-    fn cast(&self, o: &Vec3, d: &Vec3) -> (f64, [u8; 3]) {
-        // Room interior: exit distance of the box.
-        let (mut t_hit, mut axis, mut id) = (f64::INFINITY, 0, 0usize);
-        for k in 0..3 {
-            let t = if d[k] > 0.0 { (self.room.max[k] - o[k]) / d[k] } else { (self.room.min[k] - o[k]) / d[k] };
-            if t < t_hit {
-                (t_hit, axis, id) = (t, k, k * 2 + usize::from(d[k] > 0.0));
-            }
-        }
-        for (n, bx) in self.boxes.iter().enumerate() {
-            let (mut t0, mut t1, mut ax) = (0.0f64, f64::INFINITY, 0);
-            for k in 0..3 {
-                let inv = 1.0 / d[k];
-                let (mut a, mut c) = ((bx.min[k] - o[k]) * inv, (bx.max[k] - o[k]) * inv);
-                if a > c {
-                    std::mem::swap(&mut a, &mut c);
-                }
-                if a > t0 {
-                    (t0, ax) = (a, k);
-                }
-                t1 = t1.min(c);
-            }
-            if t0 <= t1 && t0 > 0.0 && t0 < t_hit {
-                (t_hit, axis, id) = (t0, ax, 6 + n);
-            }
-        }
-        let p = o + d * t_hit;
-        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
-        (t_hit, texture(p[u], p[v], id))
-    }
-}
-
-/// A procedural texture: 0.25 m checkers tinted per surface, with finer stripes and a gradient.
-fn texture(a: f64, b: f64, id: usize) -> [u8; 3] {
-    const TINTS: [[f64; 3]; 9] = [
-        [0.9, 0.6, 0.5],
-        [0.5, 0.8, 0.6],
-        [0.6, 0.6, 0.9],
-        [0.9, 0.9, 0.6],
-        [0.7, 0.5, 0.8],
-        [0.5, 0.8, 0.9],
-        [0.9, 0.4, 0.3],
-        [0.3, 0.7, 0.4],
-        [0.4, 0.4, 0.8],
-    ];
-    let checker = ((a * 4.0).floor() + (b * 4.0).floor()).rem_euclid(2.0);
-    let stripes = 0.5 + 0.5 * (a * 23.0).sin() * (b * 17.0).cos();
-    let shade = 0.35 + 0.4 * checker + 0.15 * stripes + 0.1 * (0.5 + 0.5 * (a * 1.3 + b * 0.7).sin());
-    let tint = TINTS[id % TINTS.len()];
-    tint.map(|t| (255.0 * (t * shade).clamp(0.0, 1.0)) as u8)
-}
-
-/// Camera-to-world pose at time `t_s`: a slow loop with sway, looking at the room centre.
-fn camera_path(t_s: f64) -> Se3 {
-    let pos = Vec3::new(0.6 * (0.4 * t_s).sin(), -0.1 + 0.1 * (1.3 * t_s).sin(), -0.8 + 0.4 * (0.4 * t_s).cos());
-    let target = Vec3::new(0.4 * (0.3 * t_s).sin(), -0.3, 1.5);
-    let f = (target - pos).normalize();
-    let up = Vec3::new(0.0, 1.0, 0.0);
-    let x = f.cross(&up).normalize();
-    let y = f.cross(&x);
-    Se3::new(So3::from_matrix(&Mat3::from_columns(&[x, y, f])), pos)
 }
 
 /// Tiny deterministic generator (SplitMix64) for the demo's drift.
@@ -136,9 +47,7 @@ fn prepare_out(out: &Path) -> Result<()> {
             bail!("{} exists and is not empty (and not a previous demo output); choose another --out", out.display());
         }
     }
-    for sub in ["rgb", "depth"] {
-        std::fs::create_dir_all(out.join(sub)).with_context(|| format!("creating {}", out.join(sub).display()))?;
-    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::write(out.join(MARKER), "written by rodyn demo\n")
         .with_context(|| format!("writing in {}", out.display()))?;
     Ok(())
@@ -150,50 +59,21 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     }
     let out = &args.out;
     prepare_out(out)?;
-    let (w, h) = (320usize, 240usize);
-    let (fx, fy, cx, cy) = (260.0, 260.0, 159.5, 119.5);
-    let scene = Scene::new();
-    let started = std::time::Instant::now();
-    let mut rgb_txt = String::from("# color images\n# timestamp filename\n");
-    let mut depth_txt = String::from("# depth maps\n# timestamp filename\n");
-    let mut gt = Vec::new();
-    eprintln!("demo: rendering {} frames of {w}x{h} into {}", args.frames, out.display());
-    for i in 0..args.frames {
-        let t = 1000.0 + i as f64 / 30.0;
-        let world_from_cam = camera_path(i as f64 / 30.0);
-        let o = world_from_cam.translation;
-        let mut depth = Image::filled(w, h, 0u16);
-        let rgb = Image::from_fn(w, h, |u, v| {
-            let dir_cam = Vec3::new((u as f64 - cx) / fx, (v as f64 - cy) / fy, 1.0);
-            let d = world_from_cam.transform_vector(&dir_cam);
-            let (t_hit, c) = scene.cast(&o, &d);
-            // dir_cam has z = 1, so the ray parameter is the depth along z.
-            depth[(u, v)] = (t_hit * 5000.0).round().clamp(0.0, 65535.0) as u16;
-            c
-        });
-        let name = format!("{t:.6}.png");
-        write_rgb_png(&out.join("rgb").join(&name), &rgb)?;
-        write_gray16_png(&out.join("depth").join(&name), &depth)?;
-        rgb_txt += &format!("{t:.6} rgb/{name}\n");
-        depth_txt += &format!("{t:.6} depth/{name}\n");
-        gt.push(StampedPose { timestamp_s: t, world_from_cam });
-        if (i + 1) % 30 == 0 || i + 1 == args.frames {
-            eprintln!("demo: {}/{} frames", i + 1, args.frames);
+    let seq = out.join("walking_xyz");
+    let cfg = SynthConfig { frames: args.frames, width: 320, height: 240, ..SynthConfig::new(Preset::WalkingXyz) };
+    eprintln!("demo: rendering {} frames of walking_xyz at 320x240 into {}", args.frames, seq.display());
+    let summary = generate(&cfg, &seq, true, &mut |done, total| {
+        if done.is_multiple_of(30) || done == total {
+            eprintln!("demo: {done}/{total} frames");
         }
-    }
-    let text_file = |name: &str, text: &str| -> Result<()> {
-        write_atomic(&out.join(name), |f| f.write_all(text.as_bytes()))?;
-        Ok(())
-    };
-    text_file("rgb.txt", &rgb_txt)?;
-    text_file("depth.txt", &depth_txt)?;
-    text_file(
-        "camera.toml",
-        &format!("# demo camera\nwidth = {w}\nheight = {h}\nfx = {fx:?}\nfy = {fy:?}\ncx = {cx}\ncy = {cy}\ndepth_scale = 5000.0\n"),
-    )?;
-    let gt = Trajectory::new(gt);
-    gt.write_tum(out.join("groundtruth.txt"))?;
-    eprintln!("demo: rendered in {:.2} s", started.elapsed().as_secs_f64());
+    })?;
+    eprintln!(
+        "demo: rendered in {:.2} s ({:.1} ms per frame), moving people cover {:.1}% of the pixels on average",
+        summary.wall_s,
+        summary.render_ms_median + summary.write_ms_median,
+        100.0 * summary.masked_fraction_mean
+    );
+    let gt = Trajectory::read_tum(seq.join("groundtruth.txt"))?;
 
     // A drifting estimate: random-walk error in the tangent space, plus a rigid offset of the
     // whole world (removed by the alignment).
@@ -214,19 +94,23 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let est_path = out.join("estimate_drifting.txt");
     est.write_tum(&est_path)?;
 
-    println!("== rodyn info {}", out.display());
+    println!("== rodyn info {}", seq.display());
     crate::info::run(&InfoArgs {
-        seq: SequenceArgs { seq: out.clone(), camera: None, max_time_diff: 0.02, depth_scale: None },
+        seq: SequenceArgs { seq: seq.clone(), camera: None, max_time_diff: 0.02, depth_scale: None },
         sample_frames: 10,
         json: false,
     })?;
     let plot = out.join("ate.png");
     println!("\n== rodyn eval ate --gt groundtruth.txt --est estimate_drifting.txt --plot ate.png");
     run_ate(&AteArgs {
-        pair: PairArgs { gt: out.join("groundtruth.txt"), est: est_path, max_time_diff: 0.02, json: false },
+        pair: PairArgs { gt: seq.join("groundtruth.txt"), est: est_path, max_time_diff: 0.02, json: false },
         align: AlignArg::Se3,
         plot: Some(plot),
     })?;
-    println!("\nsequence, trajectories and plot are in {}", out.display());
+    println!(
+        "\nsequence (with gt/ masks and static mesh, and preview.png) in {}; estimate and plot in {}",
+        seq.display(),
+        out.display()
+    );
     Ok(())
 }

@@ -4,6 +4,7 @@ mod demo;
 mod eval_cmd;
 mod info;
 mod plot;
+mod synth;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -25,9 +26,13 @@ enum Command {
     /// Evaluate a trajectory against ground truth.
     #[command(subcommand)]
     Eval(eval_cmd::EvalCommand),
-    /// Run the demo on data rodyn makes itself: writes a small synthetic RGB-D sequence,
-    /// describes it and evaluates a drifting trajectory estimate against its ground truth.
+    /// Run the demo on data rodyn makes itself: writes a small synthetic dynamic RGB-D sequence
+    /// (walking_xyz), describes it and evaluates a drifting trajectory estimate against its
+    /// ground truth.
     Demo(demo::DemoArgs),
+    /// Make a synthetic dynamic RGB-D sequence with complete ground truth (TUM layout, label
+    /// masks, static mesh), or insert moving people into a real sequence (--composite).
+    Synth(synth::SynthArgs),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -35,6 +40,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Info(a) => info::run(&a),
         Command::Eval(c) => eval_cmd::run(&c),
         Command::Demo(a) => demo::run(&a),
+        Command::Synth(a) => synth::run(&a),
     }
 }
 

@@ -113,7 +113,7 @@ fn help_is_complete_for_every_subcommand() {
         assert!(stdout(&o).contains("Usage"), "{args:?}");
     }
     let top = stdout(&rodyn(&["--help"]));
-    for sub in ["info", "eval", "demo"] {
+    for sub in ["info", "eval", "demo", "synth"] {
         assert!(top.contains(sub));
     }
     let ate = stdout(&rodyn(&["eval", "ate", "--help"]));
@@ -177,7 +177,8 @@ fn demo_runs_and_refuses_to_overwrite_foreign_folders() {
     let o = rodyn(&["demo", "--out", out.to_str().unwrap(), "--frames", "12"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("rmse"));
-    assert!(out.join("ate.png").exists() && out.join("groundtruth.txt").exists());
+    assert!(out.join("ate.png").exists() && out.join("walking_xyz/groundtruth.txt").exists());
+    assert!(out.join("walking_xyz/preview.png").exists() && out.join("walking_xyz/gt/static_mesh.ply").exists());
     // Rerun into its own output is fine.
     assert!(rodyn(&["demo", "--out", out.to_str().unwrap(), "--frames", "5"]).status.success());
     let foreign = dir.join("foreign");
@@ -185,4 +186,55 @@ fn demo_runs_and_refuses_to_overwrite_foreign_folders() {
     std::fs::write(foreign.join("keep.txt"), "precious").unwrap();
     assert_clean_failure(&rodyn(&["demo", "--out", foreign.to_str().unwrap()]), &["not empty"]);
     assert_eq!(std::fs::read_to_string(foreign.join("keep.txt")).unwrap(), "precious");
+}
+
+#[test]
+fn synth_writes_a_sequence_info_reads_and_refuses_bad_arguments() {
+    let dir = temp_dir("synth");
+    let out = dir.join("seq");
+    let o = rodyn(&[
+        "synth",
+        "--preset",
+        "moving_box",
+        "--out",
+        out.to_str().unwrap(),
+        "--frames",
+        "4",
+        "--size",
+        "80x60",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j = stdout(&o);
+    assert_eq!(json_number(&j, "frames"), 4.0);
+    assert!(json_number(&j, "masked_fraction_max") > 0.0, "{j}");
+    let info = rodyn(&["info", out.to_str().unwrap(), "--json"]);
+    assert!(info.status.success(), "{}", stderr(&info));
+    assert_eq!(json_number(&stdout(&info), "frames_with_gt"), 4.0);
+    let o = rodyn(&["synth", "--preset", "dancing", "--out", dir.join("x").to_str().unwrap()]);
+    assert_clean_failure(&o, &["dancing", "walking_xyz"]);
+    let o = rodyn(&["synth", "--preset", "static", "--out", dir.join("x").to_str().unwrap(), "--size", "80"]);
+    assert_clean_failure(&o, &["--size", "WIDTHxHEIGHT"]);
+    let o = rodyn(&["synth", "--preset", "static", "--out", dir.join("x").to_str().unwrap(), "--size", "4x4"]);
+    assert_clean_failure(&o, &["size", "16x16"]);
+    let o = rodyn(&["synth", "--preset", "static", "--out", dir.join("x").to_str().unwrap(), "--frames", "0"]);
+    assert_clean_failure(&o, &["frames"]);
+    let o = rodyn(&[
+        "synth",
+        "--preset",
+        "static",
+        "--out",
+        dir.join("x").to_str().unwrap(),
+        "--composite",
+        dir.join("nothing").to_str().unwrap(),
+    ]);
+    assert_clean_failure(&o, &["nothing"]);
+    // Someone else's folder is left alone.
+    let foreign = dir.join("foreign");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("keep.txt"), "mine").unwrap();
+    let o =
+        rodyn(&["synth", "--preset", "static", "--out", foreign.to_str().unwrap(), "--frames", "2", "--size", "64x48"]);
+    assert_clean_failure(&o, &["not empty"]);
+    assert_eq!(std::fs::read_to_string(foreign.join("keep.txt")).unwrap(), "mine");
 }

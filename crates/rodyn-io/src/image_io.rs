@@ -91,6 +91,19 @@ pub fn read_depth_raw(path: &Path) -> Result<Image<u16>> {
     Image::from_vec(raw.width, raw.height, px).map_err(|e| image_err(path, e))
 }
 
+/// Reads an 8-bit single-channel PNG, e.g. a label mask (one id per pixel).
+pub fn read_gray8(path: &Path) -> Result<Image<u8>> {
+    let bytes = read_bytes(path)?;
+    if !bytes.starts_with(b"\x89PNG") {
+        return Err(image_err(path, "not a PNG file"));
+    }
+    let raw = decode_png(path, &bytes, false)?;
+    if raw.color != png::ColorType::Grayscale || raw.bits != png::BitDepth::Eight {
+        return Err(image_err(path, format!("a {}-bit {:?} PNG; expected 8-bit grayscale", raw.bits as u8, raw.color)));
+    }
+    Image::from_vec(raw.width, raw.height, raw.data).map_err(|e| image_err(path, e))
+}
+
 /// Reads a depth PNG as metres: `raw / depth_scale`; 0 and `invalid` become 0 (no depth).
 pub fn read_depth_m(path: &Path, depth_scale: f64, invalid: Option<u16>) -> Result<Image<f32>> {
     let raw = read_depth_raw(path)?;
@@ -157,6 +170,11 @@ mod tests {
         let p = tmp("depth.png");
         write_gray16_png(&p, &depth).unwrap();
         assert_eq!(read_depth_raw(&p).unwrap(), depth);
+        let mask = Image::from_fn(7, 5, |x, y| (x + 7 * y) as u8);
+        let pm = tmp("mask.png");
+        write_gray8_png(&pm, &mask).unwrap();
+        assert_eq!(read_gray8(&pm).unwrap(), mask);
+        assert!(read_gray8(&p).unwrap_err().to_string().contains("expected 8-bit"));
         let m = read_depth_m(&p, 1000.0, Some(3)).unwrap();
         assert_eq!(m[(1, 0)], 1.0);
         assert_eq!(m[(0, 3)], 0.0);

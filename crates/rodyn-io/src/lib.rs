@@ -8,7 +8,8 @@
 //!   ([`CameraPreset`]: fr1, fr2, fr3, bonn) or a TOML file.
 //! - [`Trajectory`]: TUM trajectory files (`timestamp tx ty tz qx qy qz qw`, camera-to-world),
 //!   read and written at full precision (what evo and the TUM tools read).
-//! - [`image_io`]: PNG/JPEG colour, 16-bit PNG depth, PNG writers.
+//! - [`image_io`]: PNG/JPEG colour, 16-bit PNG depth, 8-bit label masks, PNG writers.
+//! - [`PlyMesh`]: PLY meshes and point clouds (binary writer; ASCII/binary reader).
 //!
 //! Every error names the file (and line) and what was expected: see [`IoError`].
 //!
@@ -28,6 +29,7 @@ mod error;
 mod fsutil;
 pub mod image_io;
 mod lists;
+pub mod ply;
 mod trajectory;
 mod tum;
 
@@ -35,6 +37,7 @@ pub use camera_config::{CameraConfig, CameraPreset, CameraSource};
 pub use error::IoError;
 pub use fsutil::write_atomic;
 pub use lists::associate;
+pub use ply::PlyMesh;
 pub use trajectory::{StampedPose, Trajectory};
 pub use tum::{FrameEntry, FrameStream, RgbdFrame, SequenceInfo, TumOptions, TumSequence};
 
