@@ -72,7 +72,8 @@ struct Sample {
     val: [f32; 9],
     dval: [f32; 9],
     grid: [f32; GRID_DIM],
-    dgrid: [[f32; 3]; GRID_DIM],
+    /// Spatial derivatives of the grid features, axis-major.
+    dgrid: [[f32; GRID_DIM]; 3],
     a1: [f32; HIDDEN],
     out: [f32; GEO_OUT],
     a2: [f32; HIDDEN],
@@ -88,7 +89,7 @@ impl Default for Sample {
             val: [0.0; 9],
             dval: [0.0; 9],
             grid: [0.0; GRID_DIM],
-            dgrid: [[0.0; 3]; GRID_DIM],
+            dgrid: [[0.0; GRID_DIM]; 3],
             a1: [0.0; HIDDEN],
             out: [0.0; GEO_OUT],
             a2: [0.0; HIDDEN],
@@ -133,6 +134,47 @@ struct Ctx<'a> {
     inv_ext: [f32; 3],
     /// Per level: scale, size, dense, resolution, offset.
     levels: [(f32, u32, bool, u32, usize); LEVELS],
+    /// Hidden-major copies of the weights the backward multiplies by from the output side, so
+    /// every backward product is a vertical `axpy` (no horizontal reductions):
+    /// `t_w2[o][j] = w2[j][o]`, `t_c2[o][j] = c2[j][o]`, `t_w1g[j][i] = w1[ENC_DIM + i][j]`,
+    /// `t_c1o[j][i] = c1[ENC_DIM + i][j]` (i < GEO_OUT - 1; the last lane is 0).
+    t: Transposed,
+}
+
+/// See [`Ctx::t`].
+struct Transposed {
+    w2: [[f32; HIDDEN]; GEO_OUT],
+    c2: [[f32; HIDDEN]; 3],
+    w1g: [[f32; GRID_DIM]; HIDDEN],
+    c1o: [[f32; GEO_OUT]; HIDDEN],
+}
+
+impl Transposed {
+    fn new(field: &Field) -> Self {
+        let (lay, p) = (&field.layout, &field.params);
+        let (w1, w2, c1, c2) = (&p[lay.w1.clone()], &p[lay.w2.clone()], &p[lay.c1.clone()], &p[lay.c2.clone()]);
+        let mut t = Self {
+            w2: [[0.0; HIDDEN]; GEO_OUT],
+            c2: [[0.0; HIDDEN]; 3],
+            w1g: [[0.0; GRID_DIM]; HIDDEN],
+            c1o: [[0.0; GEO_OUT]; HIDDEN],
+        };
+        for j in 0..HIDDEN {
+            for o in 0..GEO_OUT {
+                t.w2[o][j] = w2[j * GEO_OUT + o];
+            }
+            for o in 0..3 {
+                t.c2[o][j] = c2[j * 3 + o];
+            }
+            for i in 0..GRID_DIM {
+                t.w1g[j][i] = w1[(ENC_DIM + i) * HIDDEN + j];
+            }
+            for i in 0..GEO_OUT - 1 {
+                t.c1o[j][i] = c1[(ENC_DIM + i) * HIDDEN + j];
+            }
+        }
+        t
+    }
 }
 
 /// The fast engine. Keeps per-worker buffers between passes: no allocation per iteration once
@@ -195,6 +237,7 @@ impl Engine {
             min: [b.min[0] as f32, b.min[1] as f32, b.min[2] as f32],
             inv_ext: [0, 1, 2].map(|k| (1.0 / (b.max[k] - b.min[k])) as f32),
             levels,
+            t: Transposed::new(field),
         };
         let n_rays = batch.rays.len();
         let n_workers = self.workers.len();
@@ -302,6 +345,14 @@ fn dot<const FMA: bool, const N: usize>(x: &[f32], y: &[f32; N]) -> f32 {
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
 }
 
+/// Zeroes the gradient of inactive ReLU units (`a = 0`), without branches.
+#[inline(always)]
+fn relu_mask<const N: usize>(d: &mut [f32; N], a: &[f32; N]) {
+    for j in 0..N {
+        d[j] = if a[j] > 0.0 { d[j] } else { 0.0 };
+    }
+}
+
 #[inline(always)]
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
@@ -402,8 +453,10 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
         }
         s.grid[2 * l] = v0;
         s.grid[2 * l + 1] = v1;
-        s.dgrid[2 * l] = d0;
-        s.dgrid[2 * l + 1] = d1;
+        for k in 0..3 {
+            s.dgrid[k][2 * l] = d0[k];
+            s.dgrid[k][2 * l + 1] = d1[k];
+        }
     }
     // Geometry decoder: sparse OneBlob rows + dense grid rows.
     let w1 = &prm[lay.w1.clone()];
@@ -420,10 +473,9 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
     }
     let w2 = &prm[lay.w2.clone()];
     let mut out = [0.0f32; GEO_OUT];
+    // Inactive units have a1 = 0: no branch (their pattern is unpredictable).
     for j in 0..HIDDEN {
-        if s.a1[j] > 0.0 {
-            axpy::<FMA, GEO_OUT>(&mut out, s.a1[j], &w2[j * GEO_OUT..]);
-        }
+        axpy::<FMA, GEO_OUT>(&mut out, s.a1[j], &w2[j * GEO_OUT..]);
     }
     s.out = out;
 }
@@ -444,9 +496,9 @@ fn forward_colour<const FMA: bool>(ctx: &Ctx, s: &mut Sample) {
     let mut o = [0.0f32; 3];
     for j in 0..HIDDEN {
         s.a2[j] = h[j].max(0.0);
-        if s.a2[j] > 0.0 {
-            axpy::<FMA, 3>(&mut o, s.a2[j], &c2[j * 3..]);
-        }
+    }
+    for j in 0..HIDDEN {
+        axpy::<FMA, 3>(&mut o, s.a2[j], &c2[j * 3..]);
     }
     s.c = o.map(sigmoid);
 }
@@ -469,27 +521,25 @@ fn backward_sample<const FMA: bool>(
     dout[0] = ds;
     if let Some(dc) = dc {
         let dz2 = [0, 1, 2].map(|o| dc[o] * s.c[o] * (1.0 - s.c[o]));
-        let c2 = &prm[lay.c2.clone()];
         let mut da2 = [0.0f32; HIDDEN];
-        for j in 0..HIDDEN {
-            if s.a2[j] > 0.0 {
-                da2[j] = madd::<FMA>(c2[j * 3], dz2[0], madd::<FMA>(c2[j * 3 + 1], dz2[1], c2[j * 3 + 2] * dz2[2]));
-            }
+        for o in 0..3 {
+            axpy::<FMA, HIDDEN>(&mut da2, dz2[o], &ctx.t.c2[o]);
         }
+        relu_mask(&mut da2, &s.a2);
         let c1 = &prm[lay.c1.clone()];
         for t in 0..9 {
             d_blob[t] = dot::<FMA, HIDDEN>(&c1[s.rows[t] * HIDDEN..], &da2);
         }
-        for i in 0..GEO_OUT - 1 {
-            dout[1 + i] = dot::<FMA, HIDDEN>(&c1[(ENC_DIM + i) * HIDDEN..], &da2);
+        let mut d_feat = [0.0f32; GEO_OUT];
+        for j in 0..HIDDEN {
+            axpy::<FMA, GEO_OUT>(&mut d_feat, da2[j], &ctx.t.c1o[j]);
         }
+        dout[1..GEO_OUT].copy_from_slice(&d_feat[..GEO_OUT - 1]);
         if map {
             let base = lay.c2.start;
             for j in 0..HIDDEN {
-                if s.a2[j] > 0.0 {
-                    for o in 0..3 {
-                        grad[base + j * 3 + o] = madd::<FMA>(s.a2[j], dz2[o], grad[base + j * 3 + o]);
-                    }
+                for o in 0..3 {
+                    grad[base + j * 3 + o] = madd::<FMA>(s.a2[j], dz2[o], grad[base + j * 3 + o]);
                 }
             }
             let base = lay.c1.start;
@@ -505,13 +555,11 @@ fn backward_sample<const FMA: bool>(
             }
         }
     }
-    let w2 = &prm[lay.w2.clone()];
     let mut da1 = [0.0f32; HIDDEN];
-    for j in 0..HIDDEN {
-        if s.a1[j] > 0.0 {
-            da1[j] = dot::<FMA, GEO_OUT>(&w2[j * GEO_OUT..], &dout);
-        }
+    for o in 0..GEO_OUT {
+        axpy::<FMA, HIDDEN>(&mut da1, dout[o], &ctx.t.w2[o]);
     }
+    relu_mask(&mut da1, &s.a1);
     let w1 = &prm[lay.w1.clone()];
     let mut dx = [0.0f32; 3];
     for t in 0..9 {
@@ -519,20 +567,18 @@ fn backward_sample<const FMA: bool>(
         dx[t / 3] = madd::<FMA>(d, s.dval[t], dx[t / 3]);
     }
     let mut dgrid = [0.0f32; GRID_DIM];
-    for i in 0..GRID_DIM {
-        dgrid[i] = dot::<FMA, HIDDEN>(&w1[(ENC_DIM + i) * HIDDEN..], &da1);
-        for k in 0..3 {
-            dx[k] = madd::<FMA>(dgrid[i], s.dgrid[i][k], dx[k]);
-        }
+    for j in 0..HIDDEN {
+        axpy::<FMA, GRID_DIM>(&mut dgrid, da1[j], &ctx.t.w1g[j]);
+    }
+    for k in 0..3 {
+        dx[k] += dot::<FMA, GRID_DIM>(&s.dgrid[k], &dgrid);
     }
     if map {
         let base = lay.w2.start;
         for j in 0..HIDDEN {
-            if s.a1[j] > 0.0 {
-                let r = base + j * GEO_OUT;
-                let g: &mut [f32; GEO_OUT] = (&mut grad[r..r + GEO_OUT]).try_into().unwrap_or_else(|_| unreachable!());
-                axpy::<FMA, GEO_OUT>(g, s.a1[j], &dout);
-            }
+            let r = base + j * GEO_OUT;
+            let g: &mut [f32; GEO_OUT] = (&mut grad[r..r + GEO_OUT]).try_into().unwrap_or_else(|_| unreachable!());
+            axpy::<FMA, GEO_OUT>(g, s.a1[j], &dout);
         }
         let base = lay.w1.start;
         for t in 0..9 {
