@@ -57,7 +57,8 @@ fn main() {
         .unwrap_or(15usize)
         .max(10);
     let bound = SceneBox { min: [-6.0; 3], max: [6.0; 3] };
-    let Ok(mut field) = Field::new(FieldConfig::default(), bound) else {
+    let log2: u32 = std::env::var("RODYN_BENCH_LOG2T").ok().and_then(|v| v.parse().ok()).unwrap_or(16);
+    let Ok(mut field) = Field::new(FieldConfig { log2_table_size: log2, ..FieldConfig::default() }, bound) else {
         eprintln!("field construction failed");
         std::process::exit(1);
     };

@@ -134,11 +134,95 @@ struct Ctx<'a> {
     inv_ext: [f32; 3],
     /// Per level: scale, size, dense, resolution, offset.
     levels: [(f32, u32, bool, u32, usize); LEVELS],
+    /// The same per level, as lane arrays: the grid code runs over all 16 levels at once.
+    lv: LevelLanes,
     /// Hidden-major copies of the weights the backward multiplies by from the output side, so
     /// every backward product is a vertical `axpy` (no horizontal reductions):
     /// `t_w2[o][j] = w2[j][o]`, `t_c2[o][j] = c2[j][o]`, `t_w1g[j][i] = w1[ENC_DIM + i][j]`,
     /// `t_c1o[j][i] = c1[ENC_DIM + i][j]` (i < GEO_OUT - 1; the last lane is 0).
     t: Transposed,
+}
+
+/// Level parameters as arrays over levels (struct of arrays), so the encoding's arithmetic
+/// vectorises across levels (two AVX registers of 8 lanes) instead of running per corner.
+struct LevelLanes {
+    scale: [f32; LEVELS],
+    size: [u32; LEVELS],
+    /// `u32::MAX` where the level is dense, 0 where hashed.
+    dense: [u32; LEVELS],
+    res: [u32; LEVELS],
+    offset: [u32; LEVELS],
+}
+
+/// Integer cell corners and fractions of a position at every level.
+struct Cells {
+    p0: [[u32; LEVELS]; 3],
+    fr: [[f32; LEVELS]; 3],
+}
+
+impl LevelLanes {
+    fn new(levels: &[(f32, u32, bool, u32, usize); LEVELS]) -> Self {
+        Self {
+            scale: levels.map(|l| l.0),
+            size: levels.map(|l| l.1),
+            dense: levels.map(|l| if l.2 { u32::MAX } else { 0 }),
+            res: levels.map(|l| l.3),
+            offset: levels.map(|l| l.4 as u32),
+        }
+    }
+
+    #[inline(always)]
+    fn cells<const FMA: bool>(&self, x: &[f32; 3]) -> Cells {
+        let mut c = Cells { p0: [[0; LEVELS]; 3], fr: [[0.0; LEVELS]; 3] };
+        for k in 0..3 {
+            for l in 0..LEVELS {
+                let pos = madd::<FMA>(x[k], self.scale[l], 0.5);
+                let f = pos.floor();
+                c.p0[k][l] = f as u32;
+                c.fr[k][l] = pos - f;
+            }
+        }
+        c
+    }
+
+    /// Table entries (pairs of features) of corner `corner` (bit k = +1 along axis k) at
+    /// every level; the same index maths as [`corner_index`], branch-free.
+    #[inline(always)]
+    fn entries(&self, cells: &Cells, corner: u32) -> [u32; LEVELS] {
+        let b = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+        let mut out = [0u32; LEVELS];
+        for l in 0..LEVELS {
+            let (x, y, z) = (cells.p0[0][l] + b[0], cells.p0[1][l] + b[1], cells.p0[2][l] + b[2]);
+            let size = self.size[l];
+            let d = x.wrapping_add(self.res[l].wrapping_mul(y.wrapping_add(self.res[l].wrapping_mul(z))));
+            // d < 2 * size (corners reach at most `res`), so one subtraction is `d % size`.
+            let d = if d >= size { d.wrapping_sub(size) } else { d };
+            let h = (x ^ y.wrapping_mul(crate::PRIMES[1]) ^ z.wrapping_mul(crate::PRIMES[2])) & size.wrapping_sub(1);
+            out[l] = self.offset[l] + ((d & self.dense[l]) | (h & !self.dense[l]));
+        }
+        out
+    }
+
+    /// Trilinear weight of `corner` at every level and (with `grad`) its spatial derivatives.
+    #[inline(always)]
+    fn weights(&self, cells: &Cells, corner: u32) -> ([f32; LEVELS], [[f32; LEVELS]; 3]) {
+        let mut w = [0.0f32; LEVELS];
+        let mut dw = [[0.0f32; LEVELS]; 3];
+        for l in 0..LEVELS {
+            let mut f = [0.0f32; 3];
+            let mut sg = [0.0f32; 3];
+            for k in 0..3 {
+                let up = (corner >> k) & 1 == 1;
+                f[k] = if up { cells.fr[k][l] } else { 1.0 - cells.fr[k][l] };
+                sg[k] = if up { self.scale[l] } else { -self.scale[l] };
+            }
+            w[l] = f[0] * f[1] * f[2];
+            dw[0][l] = sg[0] * f[1] * f[2];
+            dw[1][l] = f[0] * sg[1] * f[2];
+            dw[2][l] = f[0] * f[1] * sg[2];
+        }
+        (w, dw)
+    }
 }
 
 /// See [`Ctx::t`].
@@ -237,6 +321,7 @@ impl Engine {
             min: [b.min[0] as f32, b.min[1] as f32, b.min[2] as f32],
             inv_ext: [0, 1, 2].map(|k| (1.0 / (b.max[k] - b.min[k])) as f32),
             levels,
+            lv: LevelLanes::new(&levels),
             t: Transposed::new(field),
         };
         let n_rays = batch.rays.len();
@@ -398,6 +483,43 @@ fn corner(lv: &(f32, u32, bool, u32, usize), p0: [u32; 3], fr: [f32; 3], c: u32)
     (e, bit, wk)
 }
 
+/// How many samples ahead the kernel prefetches hash-table lines (the table is larger than the
+/// L2 cache; its gather loads were ~30% of cycles before prefetching).
+const PREFETCH_AHEAD: usize = 4;
+
+/// Hints the cache to fetch `ptr`'s line (no-op where no prefetch instruction is available).
+#[inline(always)]
+fn prefetch(ptr: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: a prefetch is a hint; it never faults, whatever the address.
+        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(ptr as *const i8) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = ptr;
+}
+
+/// Normalised, clamped position of world point `p` in the map box.
+#[inline(always)]
+fn normalised(ctx: &Ctx, p: &[f32; 3]) -> [f32; 3] {
+    [0, 1, 2].map(|k| ((p[k] - ctx.min[k]) * ctx.inv_ext[k]).clamp(0.0, 1.0))
+}
+
+/// Prefetches the table lines of every level's 8 corners around normalised position `x`, in
+/// `table` (the parameters, or the gradient buffer for the scatter).
+#[inline(always)]
+fn prefetch_corners<const FMA: bool>(ctx: &Ctx, x: &[f32; 3], table: &[f32]) {
+    let base = table.as_ptr();
+    for lv in ctx.levels.iter() {
+        let (p0, fr) = cell::<FMA>(x, lv.0);
+        for c in 0..8u32 {
+            let (e, _, _) = corner(lv, p0, fr, c);
+            // `wrapping_add`: only a hint, the address is never dereferenced here.
+            prefetch(base.wrapping_add(2 * e));
+        }
+    }
+}
+
 /// Forward of one sample up to the SDF (encodings, grid with derivatives, geometry decoder).
 #[inline(always)]
 fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
@@ -430,32 +552,37 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
             }
         }
     }
-    // Hash grid with spatial derivatives.
+    // Hash grid with spatial derivatives, all levels at once.
     let grid = &prm[lay.grid.clone()];
-    for (l, lv) in ctx.levels.iter().enumerate() {
-        let scale = lv.0;
-        let (p0, fr) = cell::<FMA>(&x, scale);
-        let (mut v0, mut v1) = (0.0f32, 0.0f32);
-        let mut d0 = [0.0f32; 3];
-        let mut d1 = [0.0f32; 3];
-        for c in 0..8u32 {
-            let (e, bit, wk) = corner(lv, p0, fr, c);
-            let sg = [0, 1, 2].map(|k| if bit[k] == 1 { scale } else { -scale });
-            let (g0, g1) = (grid[2 * e], grid[2 * e + 1]);
-            let w = wk[0] * wk[1] * wk[2];
-            let dw = [sg[0] * wk[1] * wk[2], wk[0] * sg[1] * wk[2], wk[0] * wk[1] * sg[2]];
-            v0 = madd::<FMA>(w, g0, v0);
-            v1 = madd::<FMA>(w, g1, v1);
-            for k in 0..3 {
-                d0[k] = madd::<FMA>(dw[k], g0, d0[k]);
-                d1[k] = madd::<FMA>(dw[k], g1, d1[k]);
+    let cells = ctx.lv.cells::<FMA>(&x);
+    let (mut v0, mut v1) = ([0.0f32; LEVELS], [0.0f32; LEVELS]);
+    let (mut d0, mut d1) = ([[0.0f32; LEVELS]; 3], [[0.0f32; LEVELS]; 3]);
+    for c in 0..8u32 {
+        let e = ctx.lv.entries(&cells, c);
+        let (mut g0, mut g1) = ([0.0f32; LEVELS], [0.0f32; LEVELS]);
+        for l in 0..LEVELS {
+            let i = 2 * e[l] as usize;
+            g0[l] = grid[i];
+            g1[l] = grid[i + 1];
+        }
+        let (w, dw) = ctx.lv.weights(&cells, c);
+        for l in 0..LEVELS {
+            v0[l] = madd::<FMA>(w[l], g0[l], v0[l]);
+            v1[l] = madd::<FMA>(w[l], g1[l], v1[l]);
+        }
+        for k in 0..3 {
+            for l in 0..LEVELS {
+                d0[k][l] = madd::<FMA>(dw[k][l], g0[l], d0[k][l]);
+                d1[k][l] = madd::<FMA>(dw[k][l], g1[l], d1[k][l]);
             }
         }
-        s.grid[2 * l] = v0;
-        s.grid[2 * l + 1] = v1;
+    }
+    for l in 0..LEVELS {
+        s.grid[2 * l] = v0[l];
+        s.grid[2 * l + 1] = v1[l];
         for k in 0..3 {
-            s.dgrid[k][2 * l] = d0[k];
-            s.dgrid[k][2 * l + 1] = d1[k];
+            s.dgrid[k][2 * l] = d0[k][l];
+            s.dgrid[k][2 * l + 1] = d1[k][l];
         }
     }
     // Geometry decoder: sparse OneBlob rows + dense grid rows.
@@ -597,15 +724,16 @@ fn backward_sample<const FMA: bool>(
             x[k] = ((s.p[k] - ctx.min[k]) * ctx.inv_ext[k]).clamp(0.0, 1.0);
         }
         let gbase = lay.grid.start;
-        for (l, lv) in ctx.levels.iter().enumerate() {
-            let (g0, g1) = (dgrid[2 * l], dgrid[2 * l + 1]);
-            let (p0, fr) = cell::<FMA>(&x, lv.0);
-            for c in 0..8u32 {
-                let (e, _, wk) = corner(lv, p0, fr, c);
-                let w = wk[0] * wk[1] * wk[2];
-                let i = gbase + 2 * e;
-                grad[i] = madd::<FMA>(w, g0, grad[i]);
-                grad[i + 1] = madd::<FMA>(w, g1, grad[i + 1]);
+        let cells = ctx.lv.cells::<FMA>(&x);
+        let g0: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l]);
+        let g1: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l + 1]);
+        for c in 0..8u32 {
+            let e = ctx.lv.entries(&cells, c);
+            let (w, _) = ctx.lv.weights(&cells, c);
+            for l in 0..LEVELS {
+                let i = gbase + 2 * e[l] as usize;
+                grad[i] = madd::<FMA>(w[l], g0[l], grad[i]);
+                grad[i + 1] = madd::<FMA>(w[l], g1[l], grad[i + 1]);
             }
         }
     }
@@ -624,6 +752,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
     let z = &mut z[..ns];
     let mut bell = [0.0f32; MAX_SAMPLES];
     let mut keep = [false; MAX_SAMPLES];
+    let mut points = [[0.0f32; 3]; MAX_SAMPLES];
     for ri in range {
         let ray = &ctx.batch.rays[ri];
         sample_depths(ray, ri, ctx.render, z);
@@ -636,7 +765,14 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
         let o = pose.translation;
         for i in 0..ns {
             let p = o + d * z[i];
-            forward_geometry::<FMA>(ctx, [p.x as f32, p.y as f32, p.z as f32], &mut samples[i]);
+            points[i] = [p.x as f32, p.y as f32, p.z as f32];
+        }
+        let grid_params = &ctx.params[ctx.field.layout.grid.clone()];
+        for i in 0..ns {
+            if i + PREFETCH_AHEAD < ns {
+                prefetch_corners::<FMA>(ctx, &normalised(ctx, &points[i + PREFETCH_AHEAD]), grid_params);
+            }
+            forward_geometry::<FMA>(ctx, points[i], &mut samples[i]);
         }
         stats.samples += ns;
         // Weights with truncation after the first sign change.
