@@ -132,9 +132,7 @@ struct Ctx<'a> {
     mode: Mode,
     min: [f32; 3],
     inv_ext: [f32; 3],
-    /// Per level: scale, size, dense, resolution, offset.
-    levels: [(f32, u32, bool, u32, usize); LEVELS],
-    /// The same per level, as lane arrays: the grid code runs over all 16 levels at once.
+    /// Per level parameters as lane arrays: the grid code runs over all 16 levels at once.
     lv: LevelLanes,
     /// Hidden-major copies of the weights the backward multiplies by from the output side, so
     /// every backward product is a vertical `axpy` (no horizontal reductions):
@@ -178,7 +176,8 @@ impl LevelLanes {
             for l in 0..LEVELS {
                 let pos = madd::<FMA>(x[k], self.scale[l], 0.5);
                 let f = pos.floor();
-                c.p0[k][l] = f as u32;
+                // Through i32: AVX2 converts f32 to i32 in one instruction, not to u32 (f >= 0).
+                c.p0[k][l] = f as i32 as u32;
                 c.fr[k][l] = pos - f;
             }
         }
@@ -186,7 +185,7 @@ impl LevelLanes {
     }
 
     /// Table entries (pairs of features) of corner `corner` (bit k = +1 along axis k) at
-    /// every level; the same index maths as [`corner_index`], branch-free.
+    /// every level; the index maths of `GridLayout` (dense or xor-prime hash), branch-free.
     #[inline(always)]
     fn entries(&self, cells: &Cells, corner: u32) -> [u32; LEVELS] {
         let b = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
@@ -320,7 +319,6 @@ impl Engine {
             mode,
             min: [b.min[0] as f32, b.min[1] as f32, b.min[2] as f32],
             inv_ext: [0, 1, 2].map(|k| (1.0 / (b.max[k] - b.min[k])) as f32),
-            levels,
             lv: LevelLanes::new(&levels),
             t: Transposed::new(field),
         };
@@ -330,6 +328,7 @@ impl Engine {
         let n_params = field.params.len();
         let n_poses = batch.world_from_cam.len();
         let use_avx2 = simd_level() == "avx2+fma";
+        let t_dbg = std::time::Instant::now();
         self.workers.par_iter_mut().enumerate().for_each(|(w, worker)| {
             let range = (w * chunk).min(n_rays)..((w + 1) * chunk).min(n_rays);
             worker.stats = PassStats::default();
@@ -342,6 +341,7 @@ impl Engine {
             }
             run_chunk(&ctx, worker, range, use_avx2);
         });
+        let k_ms = t_dbg.elapsed().as_secs_f64() * 1e3;
         // Merge (fixed order: deterministic for a given worker count).
         let mut stats = PassStats::default();
         self.pose_grad.clear();
@@ -370,6 +370,7 @@ impl Engine {
                 }
             });
         }
+        if std::env::var("RODYN_DBG").is_ok() { eprintln!("kernel {k_ms:.1} ms, all {:.1} ms", t_dbg.elapsed().as_secs_f64() * 1e3); }
         stats.loss.total =
             stats.loss.rgb + stats.loss.depth + stats.loss.free_space + stats.loss.sdf_middle + stats.loss.sdf_tail;
         Ok(stats)
@@ -419,6 +420,41 @@ fn axpy<const FMA: bool, const N: usize>(y: &mut [f32; N], a: f32, x: &[f32]) {
     }
 }
 
+/// `y += sum_r coeff[r] * mat[r]` (rows of N, contiguous), with four independent partial sums
+/// so consecutive FMAs do not wait on each other (FMA latency is ~4-5 cycles; one chain per
+/// accumulator made the decoders latency-bound).
+#[inline(always)]
+fn mat_vec<const FMA: bool, const N: usize>(y: &mut [f32; N], coeff: &[f32], mat: &[f32]) {
+    let rows = coeff.len();
+    let mut acc = [[0.0f32; N]; 4];
+    let mut r = 0;
+    while r + 4 <= rows {
+        for q in 0..4 {
+            axpy::<FMA, N>(&mut acc[q], coeff[r + q], &mat[(r + q) * N..]);
+        }
+        r += 4;
+    }
+    while r < rows {
+        axpy::<FMA, N>(&mut acc[0], coeff[r], &mat[r * N..]);
+        r += 1;
+    }
+    for i in 0..N {
+        y[i] += (acc[0][i] + acc[1][i]) + (acc[2][i] + acc[3][i]);
+    }
+}
+
+/// `y += sum_t val[t] * mat[rows[t]]` over the 9 OneBlob rows, three partial sums.
+#[inline(always)]
+fn blob_vec<const FMA: bool>(y: &mut [f32; HIDDEN], rows: &[usize; 9], val: &[f32; 9], mat: &[f32]) {
+    let mut acc = [[0.0f32; HIDDEN]; 3];
+    for t in 0..9 {
+        axpy::<FMA, HIDDEN>(&mut acc[t % 3], val[t], &mat[rows[t] * HIDDEN..]);
+    }
+    for i in 0..HIDDEN {
+        y[i] += acc[0][i] + acc[1][i] + acc[2][i];
+    }
+}
+
 /// `sum x * y` over N lanes (lane-parallel partial sums, then reduced).
 #[inline(always)]
 fn dot<const FMA: bool, const N: usize>(x: &[f32], y: &[f32; N]) -> f32 {
@@ -441,83 +477,6 @@ fn relu_mask<const N: usize>(d: &mut [f32; N], a: &[f32; N]) {
 #[inline(always)]
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
-}
-
-/// Table entry of corner `c` of level `(scale, size, dense, res, offset)`.
-#[inline(always)]
-fn corner_index(lv: &(f32, u32, bool, u32, usize), c: [u32; 3]) -> usize {
-    let (_, size, dense, res, offset) = *lv;
-    let i = if dense {
-        let i = c[0].wrapping_add(res.wrapping_mul(c[1].wrapping_add(res.wrapping_mul(c[2]))));
-        if i < size {
-            i
-        } else {
-            i % size
-        }
-    } else {
-        (c[0] ^ c[1].wrapping_mul(crate::PRIMES[1]) ^ c[2].wrapping_mul(crate::PRIMES[2])) & (size - 1)
-    };
-    offset + i as usize
-}
-
-/// Grid cell of normalised position `x` at a level of `scale`: integer corner and fractions.
-#[inline(always)]
-fn cell<const FMA: bool>(x: &[f32; 3], scale: f32) -> ([u32; 3], [f32; 3]) {
-    let mut p0 = [0u32; 3];
-    let mut fr = [0.0f32; 3];
-    for k in 0..3 {
-        let pos = madd::<FMA>(x[k], scale, 0.5);
-        let f = pos.floor();
-        p0[k] = f as u32;
-        fr[k] = pos - f;
-    }
-    (p0, fr)
-}
-
-/// Corner `c` (bit k = +1 along axis k) of a cell: table entry, bits, per-axis trilinear factors.
-#[inline(always)]
-fn corner(lv: &(f32, u32, bool, u32, usize), p0: [u32; 3], fr: [f32; 3], c: u32) -> (usize, [u32; 3], [f32; 3]) {
-    let bit = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
-    let e = corner_index(lv, [p0[0] + bit[0], p0[1] + bit[1], p0[2] + bit[2]]);
-    let wk = [0, 1, 2].map(|k| if bit[k] == 1 { fr[k] } else { 1.0 - fr[k] });
-    (e, bit, wk)
-}
-
-/// How many samples ahead the kernel prefetches hash-table lines (the table is larger than the
-/// L2 cache; its gather loads were ~30% of cycles before prefetching).
-const PREFETCH_AHEAD: usize = 4;
-
-/// Hints the cache to fetch `ptr`'s line (no-op where no prefetch instruction is available).
-#[inline(always)]
-fn prefetch(ptr: *const f32) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        // SAFETY: a prefetch is a hint; it never faults, whatever the address.
-        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(ptr as *const i8) };
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = ptr;
-}
-
-/// Normalised, clamped position of world point `p` in the map box.
-#[inline(always)]
-fn normalised(ctx: &Ctx, p: &[f32; 3]) -> [f32; 3] {
-    [0, 1, 2].map(|k| ((p[k] - ctx.min[k]) * ctx.inv_ext[k]).clamp(0.0, 1.0))
-}
-
-/// Prefetches the table lines of every level's 8 corners around normalised position `x`, in
-/// `table` (the parameters, or the gradient buffer for the scatter).
-#[inline(always)]
-fn prefetch_corners<const FMA: bool>(ctx: &Ctx, x: &[f32; 3], table: &[f32]) {
-    let base = table.as_ptr();
-    for lv in ctx.levels.iter() {
-        let (p0, fr) = cell::<FMA>(x, lv.0);
-        for c in 0..8u32 {
-            let (e, _, _) = corner(lv, p0, fr, c);
-            // `wrapping_add`: only a hint, the address is never dereferenced here.
-            prefetch(base.wrapping_add(2 * e));
-        }
-    }
 }
 
 /// Forward of one sample up to the SDF (encodings, grid with derivatives, geometry decoder).
@@ -588,22 +547,15 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
     // Geometry decoder: sparse OneBlob rows + dense grid rows.
     let w1 = &prm[lay.w1.clone()];
     let mut h = [0.0f32; HIDDEN];
-    for t in 0..9 {
-        let r = s.rows[t];
-        axpy::<FMA, HIDDEN>(&mut h, s.val[t], &w1[r * HIDDEN..]);
-    }
-    for i in 0..GRID_DIM {
-        axpy::<FMA, HIDDEN>(&mut h, s.grid[i], &w1[(ENC_DIM + i) * HIDDEN..]);
-    }
+    blob_vec::<FMA>(&mut h, &s.rows, &s.val, w1);
+    mat_vec::<FMA, HIDDEN>(&mut h, &s.grid, &w1[ENC_DIM * HIDDEN..]);
     for j in 0..HIDDEN {
         s.a1[j] = h[j].max(0.0);
     }
     let w2 = &prm[lay.w2.clone()];
     let mut out = [0.0f32; GEO_OUT];
     // Inactive units have a1 = 0: no branch (their pattern is unpredictable).
-    for j in 0..HIDDEN {
-        axpy::<FMA, GEO_OUT>(&mut out, s.a1[j], &w2[j * GEO_OUT..]);
-    }
+    mat_vec::<FMA, GEO_OUT>(&mut out, &s.a1, w2);
     s.out = out;
 }
 
@@ -613,12 +565,8 @@ fn forward_colour<const FMA: bool>(ctx: &Ctx, s: &mut Sample) {
     let lay = &ctx.field.layout;
     let c1 = &ctx.params[lay.c1.clone()];
     let mut h = [0.0f32; HIDDEN];
-    for t in 0..9 {
-        axpy::<FMA, HIDDEN>(&mut h, s.val[t], &c1[s.rows[t] * HIDDEN..]);
-    }
-    for i in 0..GEO_OUT - 1 {
-        axpy::<FMA, HIDDEN>(&mut h, s.out[1 + i], &c1[(ENC_DIM + i) * HIDDEN..]);
-    }
+    blob_vec::<FMA>(&mut h, &s.rows, &s.val, c1);
+    mat_vec::<FMA, HIDDEN>(&mut h, &s.out[1..], &c1[ENC_DIM * HIDDEN..]);
     let c2 = &ctx.params[lay.c2.clone()];
     let mut o = [0.0f32; 3];
     for j in 0..HIDDEN {
@@ -658,9 +606,7 @@ fn backward_sample<const FMA: bool>(
             d_blob[t] = dot::<FMA, HIDDEN>(&c1[s.rows[t] * HIDDEN..], &da2);
         }
         let mut d_feat = [0.0f32; GEO_OUT];
-        for j in 0..HIDDEN {
-            axpy::<FMA, GEO_OUT>(&mut d_feat, da2[j], &ctx.t.c1o[j]);
-        }
+        mat_vec::<FMA, GEO_OUT>(&mut d_feat, &da2, ctx.t.c1o.as_flattened());
         dout[1..GEO_OUT].copy_from_slice(&d_feat[..GEO_OUT - 1]);
         if map {
             let base = lay.c2.start;
@@ -683,9 +629,7 @@ fn backward_sample<const FMA: bool>(
         }
     }
     let mut da1 = [0.0f32; HIDDEN];
-    for o in 0..GEO_OUT {
-        axpy::<FMA, HIDDEN>(&mut da1, dout[o], &ctx.t.w2[o]);
-    }
+    mat_vec::<FMA, HIDDEN>(&mut da1, &dout, ctx.t.w2.as_flattened());
     relu_mask(&mut da1, &s.a1);
     let w1 = &prm[lay.w1.clone()];
     let mut dx = [0.0f32; 3];
@@ -694,9 +638,7 @@ fn backward_sample<const FMA: bool>(
         dx[t / 3] = madd::<FMA>(d, s.dval[t], dx[t / 3]);
     }
     let mut dgrid = [0.0f32; GRID_DIM];
-    for j in 0..HIDDEN {
-        axpy::<FMA, GRID_DIM>(&mut dgrid, da1[j], &ctx.t.w1g[j]);
-    }
+    mat_vec::<FMA, GRID_DIM>(&mut dgrid, &da1, ctx.t.w1g.as_flattened());
     for k in 0..3 {
         dx[k] += dot::<FMA, GRID_DIM>(&s.dgrid[k], &dgrid);
     }
@@ -767,11 +709,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
             let p = o + d * z[i];
             points[i] = [p.x as f32, p.y as f32, p.z as f32];
         }
-        let grid_params = &ctx.params[ctx.field.layout.grid.clone()];
         for i in 0..ns {
-            if i + PREFETCH_AHEAD < ns {
-                prefetch_corners::<FMA>(ctx, &normalised(ctx, &points[i + PREFETCH_AHEAD]), grid_params);
-            }
             forward_geometry::<FMA>(ctx, points[i], &mut samples[i]);
         }
         stats.samples += ns;
