@@ -159,6 +159,12 @@ struct Cells {
 }
 
 impl LevelLanes {
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    fn as_lanes(&self) -> crate::grid_avx2::Lanes<'_> {
+        crate::grid_avx2::Lanes { scale: &self.scale, size: &self.size, dense: &self.dense, res: &self.res, offset: &self.offset }
+    }
+
     fn new(levels: &[(f32, u32, bool, u32, usize); LEVELS]) -> Self {
         Self {
             scale: levels.map(|l| l.0),
@@ -260,10 +266,21 @@ impl Transposed {
     }
 }
 
+/// Which kernel variant an [`Engine`] runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Kernel {
+    /// The fastest this CPU supports ([`simd_level`]).
+    #[default]
+    Auto,
+    /// The portable one (what machines without AVX2+FMA run; tests use it to check that path).
+    Portable,
+}
+
 /// The fast engine. Keeps per-worker buffers between passes: no allocation per iteration once
 /// warm.
 pub struct Engine {
     workers: Vec<Worker>,
+    kernel: Kernel,
     /// Merged parameter gradient of the last Map pass (layout of [`Field::params`]).
     pub grad: Vec<f32>,
     /// Pose gradients of the last Track/Map pass (left perturbation, `[rho; phi]`).
@@ -278,10 +295,16 @@ impl Engine {
         let n = if workers == 0 { rayon::current_num_threads() } else { workers };
         Self {
             workers: (0..n).map(|_| Worker::new()).collect(),
+            kernel: Kernel::Auto,
             grad: Vec::new(),
             pose_grad: Vec::new(),
             renders: Vec::new(),
         }
+    }
+
+    /// Chooses the kernel variant (default [`Kernel::Auto`]).
+    pub fn set_kernel(&mut self, kernel: Kernel) {
+        self.kernel = kernel;
     }
 
     /// Number of worker chunks.
@@ -306,7 +329,13 @@ impl Engine {
         }
         let b = &field.bound;
         let mut levels = [(0.0f32, 0u32, false, 0u32, 0usize); LEVELS];
+        let table_entries = field.layout.grid.len() / 2;
         for (l, lv) in field.grid.levels.iter().enumerate() {
+            // The SIMD grid code reads and writes without bounds checks: every level must lie
+            // inside the table (true of every `GridLayout`; checked, not assumed).
+            if lv.offset + lv.size > table_entries || lv.size == 0 || lv.offset + lv.size > i32::MAX as usize / 2 {
+                return Err(FieldError::Config { field: "grid layout", message: format!("level {l} lies outside the table") });
+            }
             levels[l] = (lv.scale as f32, lv.size as u32, lv.dense, lv.resolution, lv.offset);
         }
         let ctx = Ctx {
@@ -327,7 +356,7 @@ impl Engine {
         let chunk = n_rays.div_ceil(n_workers);
         let n_params = field.params.len();
         let n_poses = batch.world_from_cam.len();
-        let use_avx2 = simd_level() == "avx2+fma";
+        let use_avx2 = self.kernel == Kernel::Auto && simd_level() == "avx2+fma";
         let t_dbg = std::time::Instant::now();
         self.workers.par_iter_mut().enumerate().for_each(|(w, worker)| {
             let range = (w * chunk).min(n_rays)..((w + 1) * chunk).min(n_rays);
@@ -513,6 +542,13 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
     }
     // Hash grid with spatial derivatives, all levels at once.
     let grid = &prm[lay.grid.clone()];
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: FMA = true on x86-64 only in the AVX2+FMA kernel; x is clamped to [0, 1];
+        // `Engine::run` checked that the levels index within `grid`.
+        unsafe { crate::grid_avx2::encode(&ctx.lv.as_lanes(), grid, &x, &mut s.grid, &mut s.dgrid) };
+        return decode_geometry::<FMA>(ctx, s);
+    }
     let cells = ctx.lv.cells::<FMA>(&x);
     let (mut v0, mut v1) = ([0.0f32; LEVELS], [0.0f32; LEVELS]);
     let (mut d0, mut d1) = ([[0.0f32; LEVELS]; 3], [[0.0f32; LEVELS]; 3]);
@@ -544,7 +580,14 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
             s.dgrid[k][2 * l + 1] = d1[k][l];
         }
     }
-    // Geometry decoder: sparse OneBlob rows + dense grid rows.
+    decode_geometry::<FMA>(ctx, s)
+}
+
+/// Geometry decoder of one encoded sample: sparse OneBlob rows + dense grid rows.
+#[inline(always)]
+fn decode_geometry<const FMA: bool>(ctx: &Ctx, s: &mut Sample) {
+    let lay = &ctx.field.layout;
+    let prm = ctx.params;
     let w1 = &prm[lay.w1.clone()];
     let mut h = [0.0f32; HIDDEN];
     blob_vec::<FMA>(&mut h, &s.rows, &s.val, w1);
@@ -666,6 +709,12 @@ fn backward_sample<const FMA: bool>(
             x[k] = ((s.p[k] - ctx.min[k]) * ctx.inv_ext[k]).clamp(0.0, 1.0);
         }
         let gbase = lay.grid.start;
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: as in `forward_geometry`; the table gradient has the table's layout.
+            unsafe { crate::grid_avx2::scatter(&ctx.lv.as_lanes(), &mut grad[lay.grid.clone()], &x, &dgrid) };
+            return [0, 1, 2].map(|k| if s.inside[k] { dx[k] * ctx.inv_ext[k] } else { 0.0 });
+        }
         let cells = ctx.lv.cells::<FMA>(&x);
         let g0: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l]);
         let g1: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l + 1]);

@@ -21,11 +21,16 @@ fn group_rel(fast: &[f32], reference: &[f64]) -> f64 {
 }
 
 fn compare(render: &RenderConfig, loss: &LossConfig, workers: usize) {
+    compare_kernel(render, loss, workers, Kernel::Auto);
+}
+
+fn compare_kernel(render: &RenderConfig, loss: &LossConfig, workers: usize, kernel: Kernel) {
     let field = test_field(4);
     let batch = test_batch(64, 3, 21);
     let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
     let r = reference_pass(&field, &params, &batch, render, loss, Mode::Map).unwrap();
     let mut engine = Engine::new(workers);
+    engine.set_kernel(kernel);
     let stats = engine.run(&field, &batch, render, loss, Mode::Map).unwrap();
     let (a, b) = (stats.loss, r.loss);
     for (name, x, y) in [
@@ -58,6 +63,7 @@ fn compare(render: &RenderConfig, loss: &LossConfig, workers: usize) {
     }
     // Tracking mode: same pose gradients, no table work.
     let mut track = Engine::new(workers);
+    track.set_kernel(kernel);
     track.run(&field, &batch, render, loss, Mode::Track).unwrap();
     assert!(track.grad.is_empty());
     for (f, t) in engine.pose_grad.iter().zip(&track.pose_grad) {
@@ -77,6 +83,13 @@ fn fast_equals_reference_variance_depth_and_jitter() {
     let render = RenderConfig { near_m: 0.1, far_m: 1.9, jitter: true, seed: 5, ..Default::default() };
     let loss = LossConfig { depth_form: DepthLoss::VarianceNormalised, depth: 1.0, ..Default::default() };
     compare(&render, &loss, 3);
+}
+
+#[test]
+fn portable_kernel_equals_reference() {
+    // On an AVX2 machine Auto runs the SIMD kernel; this checks the path other CPUs take.
+    let render = RenderConfig { near_m: 0.1, far_m: 1.9, jitter: true, seed: 2, ..Default::default() };
+    compare_kernel(&render, &LossConfig::default(), 2, Kernel::Portable);
 }
 
 #[test]

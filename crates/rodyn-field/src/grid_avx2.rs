@@ -1,0 +1,162 @@
+//! AVX2+FMA hash-grid encoding and table scatter: 8 levels per register, the 8 corners' table
+//! entries fetched with hardware gathers. The portable twin is the lane-array code in
+//! `fast.rs` (`LevelLanes`); both are checked against the f64 reference in tests/fast_twin.rs.
+//!
+//! Safety contract of every function here: the CPU supports AVX2 and FMA, `x` lies in [0, 1]^3,
+//! and the level arrays describe the table `grid` (every entry index < grid.len() / 2), which
+//! `Engine::run` checks once per pass.
+
+#![cfg(target_arch = "x86_64")]
+
+use crate::config::{GRID_DIM, LEVELS};
+use std::arch::x86_64::*;
+
+/// Per-level parameters, 16 lanes each (two registers).
+pub(crate) struct Lanes<'a> {
+    pub scale: &'a [f32; LEVELS],
+    pub size: &'a [u32; LEVELS],
+    pub dense: &'a [u32; LEVELS],
+    pub res: &'a [u32; LEVELS],
+    pub offset: &'a [u32; LEVELS],
+}
+
+/// Cell corners and fractions of 8 levels.
+struct Cell {
+    p0: [__m256i; 3],
+    fr: [__m256; 3],
+}
+
+#[inline(always)]
+unsafe fn cell(lanes: &Lanes, b: usize, x: &[f32; 3]) -> (Cell, __m256) {
+    // SAFETY (all intrinsics below): AVX2/FMA available per the module contract; loads read 8
+    // lanes from 16-lane arrays at offset 0 or 8.
+    unsafe {
+        let scale = _mm256_loadu_ps(lanes.scale.as_ptr().add(8 * b));
+        let half = _mm256_set1_ps(0.5);
+        let mut p0 = [_mm256_setzero_si256(); 3];
+        let mut fr = [_mm256_setzero_ps(); 3];
+        for k in 0..3 {
+            let pos = _mm256_fmadd_ps(_mm256_set1_ps(x[k]), scale, half);
+            let f = _mm256_floor_ps(pos);
+            p0[k] = _mm256_cvttps_epi32(f);
+            fr[k] = _mm256_sub_ps(pos, f);
+        }
+        (Cell { p0, fr }, scale)
+    }
+}
+
+/// Entry indices (times 2: float offsets of feature 0) of corner `c` at the 8 levels of block `b`.
+#[inline(always)]
+unsafe fn entries(lanes: &Lanes, b: usize, cell: &Cell, c: u32) -> __m256i {
+    unsafe {
+        let load = |a: &[u32; LEVELS]| _mm256_loadu_si256(a.as_ptr().add(8 * b) as *const __m256i);
+        let (size, dense, res, offset) = (load(lanes.size), load(lanes.dense), load(lanes.res), load(lanes.offset));
+        let bit = |k: u32| _mm256_set1_epi32(((c >> k) & 1) as i32);
+        let x = _mm256_add_epi32(cell.p0[0], bit(0));
+        let y = _mm256_add_epi32(cell.p0[1], bit(1));
+        let z = _mm256_add_epi32(cell.p0[2], bit(2));
+        // Dense: x + res (y + res z), then d % size as one conditional subtraction (d < 2 size).
+        let d = _mm256_add_epi32(x, _mm256_mullo_epi32(res, _mm256_add_epi32(y, _mm256_mullo_epi32(res, z))));
+        let ge = _mm256_cmpgt_epi32(d, _mm256_sub_epi32(size, _mm256_set1_epi32(1)));
+        let d = _mm256_sub_epi32(d, _mm256_and_si256(ge, size));
+        // Hashed: (x ^ y P1 ^ z P2) & (size - 1).
+        let p1 = _mm256_set1_epi32(crate::PRIMES[1] as i32);
+        let p2 = _mm256_set1_epi32(crate::PRIMES[2] as i32);
+        let h = _mm256_xor_si256(x, _mm256_xor_si256(_mm256_mullo_epi32(y, p1), _mm256_mullo_epi32(z, p2)));
+        let h = _mm256_and_si256(h, _mm256_sub_epi32(size, _mm256_set1_epi32(1)));
+        let i = _mm256_or_si256(_mm256_and_si256(d, dense), _mm256_andnot_si256(dense, h));
+        _mm256_slli_epi32::<1>(_mm256_add_epi32(i, offset))
+    }
+}
+
+/// Interleaves the per-level features of block `b` into the decoder's input order
+/// (`[level0 f0, level0 f1, level1 f0, ...]`).
+#[inline(always)]
+unsafe fn store_interleaved(out: &mut [f32; GRID_DIM], b: usize, f0: __m256, f1: __m256) {
+    unsafe {
+        let lo = _mm256_unpacklo_ps(f0, f1); // l0 l0' l1 l1' | l4 l4' l5 l5'
+        let hi = _mm256_unpackhi_ps(f0, f1); // l2 l2' l3 l3' | l6 l6' l7 l7'
+        let first = _mm256_permute2f128_ps::<0x20>(lo, hi); // l0..l3
+        let second = _mm256_permute2f128_ps::<0x31>(lo, hi); // l4..l7
+        _mm256_storeu_ps(out.as_mut_ptr().add(16 * b), first);
+        _mm256_storeu_ps(out.as_mut_ptr().add(16 * b + 8), second);
+    }
+}
+
+/// Features of every level at `x` and their derivatives w.r.t. `x`.
+///
+/// # Safety
+/// See the module contract.
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn encode(lanes: &Lanes, grid: &[f32], x: &[f32; 3], out: &mut [f32; GRID_DIM], dout: &mut [[f32; GRID_DIM]; 3]) {
+    unsafe {
+        let one = _mm256_set1_ps(1.0);
+        let base = grid.as_ptr();
+        for b in 0..LEVELS / 8 {
+            let (cell, scale) = cell(lanes, b, x);
+            let nscale = _mm256_sub_ps(_mm256_setzero_ps(), scale);
+            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, cell.fr[k]));
+            let (mut v0, mut v1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+            let (mut d0, mut d1) = ([_mm256_setzero_ps(); 3], [_mm256_setzero_ps(); 3]);
+            for c in 0..8u32 {
+                let idx = entries(lanes, b, &cell, c);
+                let g0 = _mm256_i32gather_ps::<4>(base, idx);
+                let g1 = _mm256_i32gather_ps::<4>(base.add(1), idx);
+                let up = |k: usize| (c >> k) & 1 == 1;
+                let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
+                let sg = [0, 1, 2].map(|k| if up(k) { scale } else { nscale });
+                let f12 = _mm256_mul_ps(f[1], f[2]);
+                let w = _mm256_mul_ps(f[0], f12);
+                let dw = [
+                    _mm256_mul_ps(sg[0], f12),
+                    _mm256_mul_ps(f[0], _mm256_mul_ps(sg[1], f[2])),
+                    _mm256_mul_ps(_mm256_mul_ps(f[0], f[1]), sg[2]),
+                ];
+                v0 = _mm256_fmadd_ps(w, g0, v0);
+                v1 = _mm256_fmadd_ps(w, g1, v1);
+                for k in 0..3 {
+                    d0[k] = _mm256_fmadd_ps(dw[k], g0, d0[k]);
+                    d1[k] = _mm256_fmadd_ps(dw[k], g1, d1[k]);
+                }
+            }
+            store_interleaved(out, b, v0, v1);
+            for k in 0..3 {
+                store_interleaved(&mut dout[k], b, d0[k], d1[k]);
+            }
+        }
+    }
+}
+
+/// Adds `w * dgrid` to the table gradient at every level's 8 corners around `x` (`grad` is
+/// the table's part of the gradient buffer).
+///
+/// # Safety
+/// See the module contract (with `grad` in place of `grid`).
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn scatter(lanes: &Lanes, grad: &mut [f32], x: &[f32; 3], dgrid: &[f32; GRID_DIM]) {
+    unsafe {
+        let one = _mm256_set1_ps(1.0);
+        for b in 0..LEVELS / 8 {
+            let (cell, _) = cell(lanes, b, x);
+            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, cell.fr[k]));
+            let g0: [f32; 8] = std::array::from_fn(|l| dgrid[2 * (8 * b + l)]);
+            let g1: [f32; 8] = std::array::from_fn(|l| dgrid[2 * (8 * b + l) + 1]);
+            let (g0, g1) = (_mm256_loadu_ps(g0.as_ptr()), _mm256_loadu_ps(g1.as_ptr()));
+            for c in 0..8u32 {
+                let idx = entries(lanes, b, &cell, c);
+                let up = |k: usize| (c >> k) & 1 == 1;
+                let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
+                let w = _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2]));
+                let (mut i, mut a0, mut a1) = ([0i32; 8], [0f32; 8], [0f32; 8]);
+                _mm256_storeu_si256(i.as_mut_ptr() as *mut __m256i, idx);
+                _mm256_storeu_ps(a0.as_mut_ptr(), _mm256_mul_ps(w, g0));
+                _mm256_storeu_ps(a1.as_mut_ptr(), _mm256_mul_ps(w, g1));
+                for l in 0..8 {
+                    let e = i[l] as usize;
+                    grad[e] += a0[l];
+                    grad[e + 1] += a1[l];
+                }
+            }
+        }
+    }
+}
