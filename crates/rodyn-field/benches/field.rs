@@ -75,6 +75,7 @@ fn main() {
         0.99,
     );
 
+    let mut adam_times = Vec::new();
     let mut run = |mode: Mode, n_rays: usize, jitter: bool, field: &mut Field| {
         let b = batch(n_rays, 0);
         let render = RenderConfig { jitter, ..Default::default() };
@@ -87,7 +88,11 @@ fn main() {
                 std::process::exit(1);
             };
             if mode == Mode::Map {
+                let ta = Instant::now();
                 adam.step(&mut field.params, &engine.grad);
+                if it >= 2 {
+                    adam_times.push(ta.elapsed().as_secs_f64() * 1e3);
+                }
             }
             let dt = t.elapsed().as_secs_f64() * 1e3;
             if it >= 2 {
@@ -100,6 +105,7 @@ fn main() {
     let (track_ms, track_stats) = run(Mode::Track, 1024, false, &mut field);
     let (map_ms, map_stats) = run(Mode::Map, 2048, true, &mut field);
     let (render_ms, render_stats) = run(Mode::Render, 1024, false, &mut field);
+    let adam_ms = median(adam_times);
     // Dense-equivalent model FLOPs: forward; tracking adds input gradients (~1x forward);
     // mapping adds input and weight gradients (~2x forward).
     let gflops = |samples: usize, factor: f64, ms: f64| samples as f64 * MLP_FLOPS_FWD * factor / (ms * 1e-3) / 1e9;
@@ -109,7 +115,7 @@ fn main() {
     let peak = fma_peak_gflops(threads);
     if json {
         println!(
-            "{{\"tracking_ms\":{track_ms:.3},\"mapping_ms\":{map_ms:.3},\"render_ms\":{render_ms:.3},\"threads\":{threads},\
+            "{{\"tracking_ms\":{track_ms:.3},\"mapping_ms\":{map_ms:.3},\"render_ms\":{render_ms:.3},\"adam_ms\":{adam_ms:.3},\"threads\":{threads},\
              \"simd\":\"{}\",\"tracking_gflops\":{track_gf:.2},\"mapping_gflops\":{map_gf:.2},\"render_gflops\":{render_gf:.2},\
              \"fma_peak_gflops\":{:.1},\"iters\":{iters}}}",
             simd_level(),
@@ -130,6 +136,7 @@ fn main() {
     line("tracking", track_ms, &track_stats, track_gf);
     line("mapping", map_ms, &map_stats, map_gf);
     line("render", render_ms, &render_stats, render_gf);
+    println!("  (mapping includes the Adam step over all {n_params} parameters: {adam_ms:.2} ms)");
     if let Some((ghz, p)) = peak {
         println!("  machine FMA peak ~{p:.0} GFLOP/s ({threads} cores x 2 FMA x lanes x 2 at {ghz:.2} GHz)");
     }

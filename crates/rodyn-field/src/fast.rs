@@ -162,7 +162,13 @@ impl LevelLanes {
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     fn as_lanes(&self) -> crate::grid_avx2::Lanes<'_> {
-        crate::grid_avx2::Lanes { scale: &self.scale, size: &self.size, dense: &self.dense, res: &self.res, offset: &self.offset }
+        crate::grid_avx2::Lanes {
+            scale: &self.scale,
+            size: &self.size,
+            dense: &self.dense,
+            res: &self.res,
+            offset: &self.offset,
+        }
     }
 
     fn new(levels: &[(f32, u32, bool, u32, usize); LEVELS]) -> Self {
@@ -334,7 +340,10 @@ impl Engine {
             // The SIMD grid code reads and writes without bounds checks: every level must lie
             // inside the table (true of every `GridLayout`; checked, not assumed).
             if lv.offset + lv.size > table_entries || lv.size == 0 || lv.offset + lv.size > i32::MAX as usize / 2 {
-                return Err(FieldError::Config { field: "grid layout", message: format!("level {l} lies outside the table") });
+                return Err(FieldError::Config {
+                    field: "grid layout",
+                    message: format!("level {l} lies outside the table"),
+                });
             }
             levels[l] = (lv.scale as f32, lv.size as u32, lv.dense, lv.resolution, lv.offset);
         }
@@ -399,7 +408,9 @@ impl Engine {
                 }
             });
         }
-        if std::env::var("RODYN_DBG").is_ok() { eprintln!("kernel {k_ms:.1} ms, all {:.1} ms", t_dbg.elapsed().as_secs_f64() * 1e3); }
+        if std::env::var("RODYN_DBG").is_ok() {
+            eprintln!("kernel {k_ms:.1} ms, all {:.1} ms", t_dbg.elapsed().as_secs_f64() * 1e3);
+        }
         stats.loss.total =
             stats.loss.rgb + stats.loss.depth + stats.loss.free_space + stats.loss.sdf_middle + stats.loss.sdf_tail;
         Ok(stats)

@@ -69,6 +69,24 @@ unsafe fn entries(lanes: &Lanes, b: usize, cell: &Cell, c: u32) -> __m256i {
     }
 }
 
+/// Features 0 and 1 of the 8 levels of a block: one 64-bit gather per 4 levels fetches both
+/// features of an entry at once (half the loads of two 32-bit gathers), then a deinterleave.
+/// `idx2` holds float offsets (2 x entry index).
+#[inline(always)]
+unsafe fn gather_pairs(base: *const f32, idx2: __m256i) -> (__m256, __m256) {
+    unsafe {
+        let entry = _mm256_srli_epi32::<1>(idx2);
+        let lo = _mm256_i32gather_epi64::<8>(base as *const i64, _mm256_castsi256_si128(entry));
+        let hi = _mm256_i32gather_epi64::<8>(base as *const i64, _mm256_extracti128_si256::<1>(entry));
+        // lo = [a0 a1 b0 b1 | c0 c1 d0 d1] (levels 0-3), hi = levels 4-7 alike.
+        let (lo, hi) = (_mm256_castsi256_ps(lo), _mm256_castsi256_ps(hi));
+        let f0 = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi); // [0 1 4 5 | 2 3 6 7]
+        let f1 = _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi);
+        let order = |v: __m256| _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)));
+        (order(f0), order(f1))
+    }
+}
+
 /// Interleaves the per-level features of block `b` into the decoder's input order
 /// (`[level0 f0, level0 f1, level1 f0, ...]`).
 #[inline(always)]
@@ -88,7 +106,13 @@ unsafe fn store_interleaved(out: &mut [f32; GRID_DIM], b: usize, f0: __m256, f1:
 /// # Safety
 /// See the module contract.
 #[target_feature(enable = "avx2,fma")]
-pub(crate) unsafe fn encode(lanes: &Lanes, grid: &[f32], x: &[f32; 3], out: &mut [f32; GRID_DIM], dout: &mut [[f32; GRID_DIM]; 3]) {
+pub(crate) unsafe fn encode(
+    lanes: &Lanes,
+    grid: &[f32],
+    x: &[f32; 3],
+    out: &mut [f32; GRID_DIM],
+    dout: &mut [[f32; GRID_DIM]; 3],
+) {
     unsafe {
         let one = _mm256_set1_ps(1.0);
         let base = grid.as_ptr();
@@ -100,8 +124,7 @@ pub(crate) unsafe fn encode(lanes: &Lanes, grid: &[f32], x: &[f32; 3], out: &mut
             let (mut d0, mut d1) = ([_mm256_setzero_ps(); 3], [_mm256_setzero_ps(); 3]);
             for c in 0..8u32 {
                 let idx = entries(lanes, b, &cell, c);
-                let g0 = _mm256_i32gather_ps::<4>(base, idx);
-                let g1 = _mm256_i32gather_ps::<4>(base.add(1), idx);
+                let (g0, g1) = gather_pairs(base, idx);
                 let up = |k: usize| (c >> k) & 1 == 1;
                 let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
                 let sg = [0, 1, 2].map(|k| if up(k) { scale } else { nscale });
