@@ -106,6 +106,25 @@ fn main() {
     let (map_ms, map_stats) = run(Mode::Map, 2048, true, &mut field);
     let (render_ms, render_stats) = run(Mode::Render, 1024, false, &mut field);
     let adam_ms = median(adam_times);
+    // Smoothness term on the default 63^3 lattice (mapping only; Co-SLAM adds it every mapping
+    // iteration).
+    let smooth_cfg = SmoothnessConfig::default();
+    let mut smooth_times = Vec::new();
+    for it in 0..iters + 2 {
+        let Ok(lattice) = Lattice::random(&field, &smooth_cfg, it as u64) else {
+            eprintln!("bad smoothness lattice");
+            std::process::exit(1);
+        };
+        let t = Instant::now();
+        if engine.smoothness(&field, &lattice, smooth_cfg.weight).is_err() {
+            eprintln!("smoothness pass failed");
+            std::process::exit(1);
+        }
+        if it >= 2 {
+            smooth_times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let smooth_ms = median(smooth_times);
     // Dense-equivalent model FLOPs: forward; tracking adds input gradients (~1x forward);
     // mapping adds input and weight gradients (~2x forward).
     let gflops = |samples: usize, factor: f64, ms: f64| samples as f64 * MLP_FLOPS_FWD * factor / (ms * 1e-3) / 1e9;
@@ -115,7 +134,7 @@ fn main() {
     let peak = fma_peak_gflops(threads);
     if json {
         println!(
-            "{{\"tracking_ms\":{track_ms:.3},\"mapping_ms\":{map_ms:.3},\"render_ms\":{render_ms:.3},\"adam_ms\":{adam_ms:.3},\"threads\":{threads},\
+            "{{\"tracking_ms\":{track_ms:.3},\"mapping_ms\":{map_ms:.3},\"render_ms\":{render_ms:.3},\"adam_ms\":{adam_ms:.3},\"smoothness_ms\":{smooth_ms:.3},\"threads\":{threads},\
              \"simd\":\"{}\",\"tracking_gflops\":{track_gf:.2},\"mapping_gflops\":{map_gf:.2},\"render_gflops\":{render_gf:.2},\
              \"fma_peak_gflops\":{:.1},\"iters\":{iters}}}",
             simd_level(),
@@ -137,6 +156,7 @@ fn main() {
     line("mapping", map_ms, &map_stats, map_gf);
     line("render", render_ms, &render_stats, render_gf);
     println!("  (mapping includes the Adam step over all {n_params} parameters: {adam_ms:.2} ms)");
+    println!("  smoothness {smooth_ms:8.2} ms per 63^3 lattice (features, total variation, table scatter)");
     if let Some((ghz, p)) = peak {
         println!("  machine FMA peak ~{p:.0} GFLOP/s ({threads} cores x 2 FMA x lanes x 2 at {ghz:.2} GHz)");
     }

@@ -12,6 +12,7 @@ use crate::config::*;
 use crate::encoding::{quartic_cdf_f32, quartic_pdf_f32};
 use crate::field::Field;
 use crate::rays::{band, loss_norms, sample_depths, Band, LossNorms, RayBatch};
+use crate::smoothness::Lattice;
 use crate::{FieldError, LossBreakdown};
 use rayon::prelude::*;
 
@@ -334,19 +335,7 @@ impl Engine {
             return Err(FieldError::Config { field: "samples per ray", message: format!("at most {MAX_SAMPLES}") });
         }
         let b = &field.bound;
-        let mut levels = [(0.0f32, 0u32, false, 0u32, 0usize); LEVELS];
-        let table_entries = field.layout.grid.len() / 2;
-        for (l, lv) in field.grid.levels.iter().enumerate() {
-            // The SIMD grid code reads and writes without bounds checks: every level must lie
-            // inside the table (true of every `GridLayout`; checked, not assumed).
-            if lv.offset + lv.size > table_entries || lv.size == 0 || lv.offset + lv.size > i32::MAX as usize / 2 {
-                return Err(FieldError::Config {
-                    field: "grid layout",
-                    message: format!("level {l} lies outside the table"),
-                });
-            }
-            levels[l] = (lv.scale as f32, lv.size as u32, lv.dense, lv.resolution, lv.offset);
-        }
+        let lanes = level_lanes(field)?;
         let ctx = Ctx {
             field,
             params: &field.params,
@@ -357,7 +346,7 @@ impl Engine {
             mode,
             min: [b.min[0] as f32, b.min[1] as f32, b.min[2] as f32],
             inv_ext: [0, 1, 2].map(|k| (1.0 / (b.max[k] - b.min[k])) as f32),
-            lv: LevelLanes::new(&levels),
+            lv: lanes,
             t: Transposed::new(field),
         };
         let n_rays = batch.rays.len();
@@ -415,6 +404,194 @@ impl Engine {
             stats.loss.rgb + stats.loss.depth + stats.loss.free_space + stats.loss.sdf_middle + stats.loss.sdf_tail;
         Ok(stats)
     }
+}
+
+/// The levels of `field` as lane arrays, after checking that every level lies inside the table
+/// (the SIMD grid code reads and writes without bounds checks; true of every `GridLayout`, but
+/// checked, not assumed).
+fn level_lanes(field: &Field) -> Result<LevelLanes, FieldError> {
+    let mut levels = [(0.0f32, 0u32, false, 0u32, 0usize); LEVELS];
+    let table_entries = field.layout.grid.len() / 2;
+    for (l, lv) in field.grid.levels.iter().enumerate() {
+        if lv.offset + lv.size > table_entries || lv.size == 0 || lv.offset + lv.size > i32::MAX as usize / 2 {
+            return Err(FieldError::Config {
+                field: "grid layout",
+                message: format!("level {l} lies outside the table"),
+            });
+        }
+        levels[l] = (lv.scale as f32, lv.size as u32, lv.dense, lv.resolution, lv.offset);
+    }
+    Ok(LevelLanes::new(&levels))
+}
+
+impl Engine {
+    /// The smoothness term (see [`crate::smoothness`]) on `lattice` with `weight`: returns the
+    /// loss and adds its gradient to [`Engine::grad`] (call it after a Map pass, before the
+    /// optimiser step; a gradient of another length is first reset to zeros). Lattice planes
+    /// are split among the workers, each with its own buffer, merged in a fixed order.
+    pub fn smoothness(&mut self, field: &Field, lattice: &Lattice, weight: f64) -> Result<f64, FieldError> {
+        if !(weight.is_finite() && weight >= 0.0) {
+            return Err(FieldError::Config { field: "smoothness.weight", message: format!("{weight} must be >= 0") });
+        }
+        if lattice.n < 2 || !(lattice.spacing_m.is_finite() && lattice.spacing_m > 0.0) {
+            return Err(FieldError::Config {
+                field: "smoothness lattice",
+                message: format!(
+                    "{} points spaced {} m: need >= 2 points and a positive spacing",
+                    lattice.n, lattice.spacing_m
+                ),
+            });
+        }
+        let lanes = level_lanes(field)?;
+        let b = &field.bound;
+        let min = [b.min[0], b.min[1], b.min[2]];
+        let inv_ext = [0, 1, 2].map(|k| 1.0 / (b.max[k] - b.min[k]));
+        let n_params = field.params.len();
+        let n = lattice.n;
+        let n_workers = self.workers.len();
+        let per = n.div_ceil(n_workers);
+        let use_avx2 = self.kernel == Kernel::Auto && simd_level() == "avx2+fma";
+        let table = &field.params[field.layout.grid.clone()];
+        let grid_range = field.layout.grid.clone();
+        let norm = (weight / (n * n * n) as f64) as f32;
+        let job = SmoothJob { lanes: &lanes, table, lattice, min, inv_ext, norm };
+        let losses: Vec<f64> = self
+            .workers
+            .par_iter_mut()
+            .enumerate()
+            .map(|(w, worker)| {
+                worker.grad.clear();
+                worker.grad.resize(n_params, 0.0);
+                let planes = (w * per).min(n)..((w + 1) * per).min(n);
+                let grad = &mut worker.grad[grid_range.clone()];
+                smooth_planes(&job, planes, grad, use_avx2)
+            })
+            .collect();
+        if self.grad.len() != n_params {
+            self.grad.clear();
+            self.grad.resize(n_params, 0.0);
+        }
+        let workers = &self.workers;
+        self.grad.par_chunks_mut(1 << 14).enumerate().for_each(|(c, out)| {
+            let (start, len) = (c << 14, out.len());
+            for wk in workers {
+                for (o, g) in out.iter_mut().zip(&wk.grad[start..start + len]) {
+                    *o += g;
+                }
+            }
+        });
+        Ok(losses.iter().sum())
+    }
+}
+
+/// Read-only inputs of the smoothness pass.
+struct SmoothJob<'a> {
+    lanes: &'a LevelLanes,
+    table: &'a [f32],
+    lattice: &'a Lattice,
+    min: [f64; 3],
+    inv_ext: [f64; 3],
+    /// `weight / n^3`.
+    norm: f32,
+}
+
+fn smooth_planes(job: &SmoothJob, planes: std::ops::Range<usize>, grad: &mut [f32], use_avx2: bool) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if use_avx2 {
+            // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
+            return unsafe { smooth_planes_avx2(job, planes, grad) };
+        }
+    }
+    let _ = use_avx2;
+    smooth_planes_generic::<false>(job, planes, grad)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn smooth_planes_avx2(job: &SmoothJob, planes: std::ops::Range<usize>, grad: &mut [f32]) -> f64 {
+    smooth_planes_generic::<true>(job, planes, grad)
+}
+
+/// Total variation over the pairs whose lower point lies in `planes` (z-planes of the lattice),
+/// rolling two planes of features: in-plane x and y pairs, and z pairs with the next plane.
+#[inline(always)]
+fn smooth_planes_generic<const FMA: bool>(job: &SmoothJob, planes: std::ops::Range<usize>, grad: &mut [f32]) -> f64 {
+    let n = job.lattice.n;
+    if planes.is_empty() {
+        return 0.0;
+    }
+    let x_of = |i: usize, j: usize, k: usize| {
+        let p = job.lattice.point(i, j, k);
+        [0, 1, 2].map(|a| ((p[a] - job.min[a]) * job.inv_ext[a]).clamp(0.0, 1.0) as f32)
+    };
+    let encode_plane = |k: usize, out: &mut Vec<[f32; GRID_DIM]>| {
+        out.clear();
+        let mut d = [[0.0f32; GRID_DIM]; 3];
+        for j in 0..n {
+            for i in 0..n {
+                let mut f = [0.0f32; GRID_DIM];
+                encode_grid::<FMA>(job.lanes, job.table, &x_of(i, j, k), &mut f, &mut d);
+                out.push(f);
+            }
+        }
+    };
+    let c2 = 2.0 * job.norm;
+    let mut loss = 0.0f64;
+    // One pair: loss and both points' feature gradients.
+    let mut pair = |a: &[f32; GRID_DIM], b: &[f32; GRID_DIM], da: &mut [f32; GRID_DIM], db: &mut [f32; GRID_DIM]| {
+        let mut sum = 0.0f32;
+        for f in 0..GRID_DIM {
+            let d = b[f] - a[f];
+            sum = madd::<FMA>(d, d, sum);
+            db[f] = madd::<FMA>(c2, d, db[f]);
+            da[f] = madd::<FMA>(-c2, d, da[f]);
+        }
+        loss += (job.norm * sum) as f64;
+    };
+    let (mut f_cur, mut f_next) = (Vec::with_capacity(n * n), Vec::with_capacity(n * n));
+    let zero = vec![[0.0f32; GRID_DIM]; n * n];
+    let (mut d_cur, mut d_next) = (zero.clone(), zero.clone());
+    encode_plane(planes.start, &mut f_cur);
+    for k in planes.clone() {
+        let has_next = k + 1 < n;
+        if has_next {
+            encode_plane(k + 1, &mut f_next);
+            d_next.copy_from_slice(&zero);
+        }
+        for j in 0..n {
+            for i in 0..n {
+                let a = j * n + i;
+                if i + 1 < n {
+                    let (lo, hi) = d_cur.split_at_mut(a + 1);
+                    pair(&f_cur[a], &f_cur[a + 1], &mut lo[a], &mut hi[0]);
+                }
+                if j + 1 < n {
+                    let (lo, hi) = d_cur.split_at_mut(a + n);
+                    pair(&f_cur[a], &f_cur[a + n], &mut lo[a], &mut hi[0]);
+                }
+                if has_next {
+                    pair(&f_cur[a], &f_next[a], &mut d_cur[a], &mut d_next[a]);
+                }
+            }
+        }
+        for j in 0..n {
+            for i in 0..n {
+                scatter_grid::<FMA>(job.lanes, grad, &x_of(i, j, k), &d_cur[j * n + i]);
+            }
+        }
+        std::mem::swap(&mut f_cur, &mut f_next);
+        std::mem::swap(&mut d_cur, &mut d_next);
+    }
+    // The next worker's first plane got z-pair gradients from this worker's last plane.
+    if planes.end < n {
+        for j in 0..n {
+            for i in 0..n {
+                scatter_grid::<FMA>(job.lanes, grad, &x_of(i, j, planes.end), &d_cur[j * n + i]);
+            }
+        }
+    }
+    loss
 }
 
 fn run_chunk(ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>, use_avx2: bool) {
@@ -552,26 +729,39 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
         }
     }
     // Hash grid with spatial derivatives, all levels at once.
-    let grid = &prm[lay.grid.clone()];
+    encode_grid::<FMA>(&ctx.lv, &prm[lay.grid.clone()], &x, &mut s.grid, &mut s.dgrid);
+    decode_geometry::<FMA>(ctx, s)
+}
+
+/// Grid features of every level at normalised position `x` (in [0, 1]^3) and their
+/// derivatives w.r.t. `x`; `grid` is the table (entry pairs), described by `lv`.
+#[inline(always)]
+fn encode_grid<const FMA: bool>(
+    lv: &LevelLanes,
+    grid: &[f32],
+    x: &[f32; 3],
+    out: &mut [f32; GRID_DIM],
+    dout: &mut [[f32; GRID_DIM]; 3],
+) {
     #[cfg(target_arch = "x86_64")]
     if FMA {
-        // SAFETY: FMA = true on x86-64 only in the AVX2+FMA kernel; x is clamped to [0, 1];
-        // `Engine::run` checked that the levels index within `grid`.
-        unsafe { crate::grid_avx2::encode(&ctx.lv.as_lanes(), grid, &x, &mut s.grid, &mut s.dgrid) };
-        return decode_geometry::<FMA>(ctx, s);
+        // SAFETY: FMA = true on x86-64 only in the AVX2+FMA kernels; x is in [0, 1]; the
+        // callers checked (`check_levels`) that the levels index within `grid`.
+        unsafe { crate::grid_avx2::encode(&lv.as_lanes(), grid, x, out, dout) };
+        return;
     }
-    let cells = ctx.lv.cells::<FMA>(&x);
+    let cells = lv.cells::<FMA>(x);
     let (mut v0, mut v1) = ([0.0f32; LEVELS], [0.0f32; LEVELS]);
     let (mut d0, mut d1) = ([[0.0f32; LEVELS]; 3], [[0.0f32; LEVELS]; 3]);
     for c in 0..8u32 {
-        let e = ctx.lv.entries(&cells, c);
+        let e = lv.entries(&cells, c);
         let (mut g0, mut g1) = ([0.0f32; LEVELS], [0.0f32; LEVELS]);
         for l in 0..LEVELS {
             let i = 2 * e[l] as usize;
             g0[l] = grid[i];
             g1[l] = grid[i + 1];
         }
-        let (w, dw) = ctx.lv.weights(&cells, c);
+        let (w, dw) = lv.weights(&cells, c);
         for l in 0..LEVELS {
             v0[l] = madd::<FMA>(w[l], g0[l], v0[l]);
             v1[l] = madd::<FMA>(w[l], g1[l], v1[l]);
@@ -584,14 +774,37 @@ fn forward_geometry<const FMA: bool>(ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
         }
     }
     for l in 0..LEVELS {
-        s.grid[2 * l] = v0[l];
-        s.grid[2 * l + 1] = v1[l];
+        out[2 * l] = v0[l];
+        out[2 * l + 1] = v1[l];
         for k in 0..3 {
-            s.dgrid[k][2 * l] = d0[k][l];
-            s.dgrid[k][2 * l + 1] = d1[k][l];
+            dout[k][2 * l] = d0[k][l];
+            dout[k][2 * l + 1] = d1[k][l];
         }
     }
-    decode_geometry::<FMA>(ctx, s)
+}
+
+/// Adds the trilinear share of `dgrid` (dL/d features at normalised `x`) to the table gradient
+/// `grad` (the table's part of the gradient buffer).
+#[inline(always)]
+fn scatter_grid<const FMA: bool>(lv: &LevelLanes, grad: &mut [f32], x: &[f32; 3], dgrid: &[f32; GRID_DIM]) {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: as in `encode_grid`; the table gradient has the table's layout.
+        unsafe { crate::grid_avx2::scatter(&lv.as_lanes(), grad, x, dgrid) };
+        return;
+    }
+    let cells = lv.cells::<FMA>(x);
+    let g0: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l]);
+    let g1: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l + 1]);
+    for c in 0..8u32 {
+        let e = lv.entries(&cells, c);
+        let (w, _) = lv.weights(&cells, c);
+        for l in 0..LEVELS {
+            let i = 2 * e[l] as usize;
+            grad[i] = madd::<FMA>(w[l], g0[l], grad[i]);
+            grad[i + 1] = madd::<FMA>(w[l], g1[l], grad[i + 1]);
+        }
+    }
 }
 
 /// Geometry decoder of one encoded sample: sparse OneBlob rows + dense grid rows.
@@ -719,25 +932,7 @@ fn backward_sample<const FMA: bool>(
         for k in 0..3 {
             x[k] = ((s.p[k] - ctx.min[k]) * ctx.inv_ext[k]).clamp(0.0, 1.0);
         }
-        let gbase = lay.grid.start;
-        #[cfg(target_arch = "x86_64")]
-        if FMA {
-            // SAFETY: as in `forward_geometry`; the table gradient has the table's layout.
-            unsafe { crate::grid_avx2::scatter(&ctx.lv.as_lanes(), &mut grad[lay.grid.clone()], &x, &dgrid) };
-            return [0, 1, 2].map(|k| if s.inside[k] { dx[k] * ctx.inv_ext[k] } else { 0.0 });
-        }
-        let cells = ctx.lv.cells::<FMA>(&x);
-        let g0: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l]);
-        let g1: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l + 1]);
-        for c in 0..8u32 {
-            let e = ctx.lv.entries(&cells, c);
-            let (w, _) = ctx.lv.weights(&cells, c);
-            for l in 0..LEVELS {
-                let i = gbase + 2 * e[l] as usize;
-                grad[i] = madd::<FMA>(w[l], g0[l], grad[i]);
-                grad[i + 1] = madd::<FMA>(w[l], g1[l], grad[i + 1]);
-            }
-        }
+        scatter_grid::<FMA>(&ctx.lv, &mut grad[lay.grid.clone()], &x, &dgrid);
     }
     [0, 1, 2].map(|k| if s.inside[k] { dx[k] * ctx.inv_ext[k] } else { 0.0 })
 }

@@ -39,6 +39,7 @@ mod layout;
 mod rays;
 pub mod reference;
 mod rng;
+pub mod smoothness;
 
 pub use adam::{Adam, AdamGroup};
 pub use config::*;
@@ -48,6 +49,7 @@ pub use field::{Field, ParamLayout};
 pub use layout::{GridLayout, Level, PRIMES};
 pub use rays::{band, loss_norms, sample_depths, Band, LossNorms, Ray, RayBatch};
 pub use rng::SplitMix64;
+pub use smoothness::{Lattice, SmoothnessConfig};
 
 /// The loss terms of a pass (already weighted and normalised).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]

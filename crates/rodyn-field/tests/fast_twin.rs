@@ -124,3 +124,35 @@ fn bad_batches_are_errors() {
         .to_string()
         .contains("far"));
 }
+
+#[test]
+fn smoothness_fast_equals_reference() {
+    use rodyn_field::smoothness::smoothness_reference;
+    let field = test_field(8);
+    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    let lattice =
+        Lattice::random(&field, &SmoothnessConfig { points_per_axis: 9, spacing_m: 0.05, ..Default::default() }, 4)
+            .unwrap();
+    let weight = 0.5;
+    let (loss, grad) = smoothness_reference(&field, &params, &lattice, weight);
+    for (workers, kernel) in [(1, Kernel::Auto), (2, Kernel::Auto), (3, Kernel::Portable)] {
+        let mut e = Engine::new(workers);
+        e.set_kernel(kernel);
+        let l = e.smoothness(&field, &lattice, weight).unwrap();
+        assert!(rel(l, loss) < TWIN_REL_TOL, "{workers} workers {kernel:?}: loss {l} vs {loss}");
+        let g = group_rel(&e.grad[field.layout.grid.clone()], &grad[field.layout.grid.clone()]);
+        assert!(g < TWIN_REL_TOL, "{workers} workers {kernel:?}: grid gradient relative error {g:e}");
+        // It adds to the gradient of the pass before it.
+        let before = e.grad.clone();
+        e.smoothness(&field, &lattice, weight).unwrap();
+        let doubled = e.grad.iter().zip(&before).map(|(a, b)| (a - 2.0 * b).abs()).fold(0.0f32, f32::max);
+        assert!(doubled < 1e-6, "second call adds: {doubled}");
+    }
+    let bad = Engine::new(1).smoothness(&field, &Lattice { n: 1, ..lattice.clone() }, 1.0);
+    assert!(bad.unwrap_err().to_string().contains("lattice"));
+    assert!(SmoothnessConfig { spacing_m: 0.0, ..Default::default() }
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("spacing_m"));
+}

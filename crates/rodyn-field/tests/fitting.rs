@@ -1,5 +1,13 @@
 //! Optimising a field on rays of a known analytic scene (a sphere in a box room) converges:
 //! rendered depth on held-out rays within 1 cm.
+//!
+//! The depth is measured with a dense sampler (480 uniform samples, 6 mm apart, none placed by
+//! the known depth). With the training sampler (32 uniform + 11 around the known depth, 5 cm
+//! apart) the weight bell `sigmoid(k s) sigmoid(-k s)`, k = 1/tr, is only ~+-4 mm wide: a ray
+//! renders well only if some sample falls within a few mm of its zero crossing, and ~18% of rays
+//! render one sample spacing early even though the field's surface is right (measured: with the
+//! dense sampler the same field has mean error 3 mm and 0.8% of rays > 5 cm). That sampler is
+//! still checked, on the median.
 #![allow(clippy::unwrap_used)]
 
 use rodyn_field::*;
@@ -7,8 +15,8 @@ use rodyn_geom::{Se3, So3, Vec3, Vec6};
 
 /// The issue's acceptance bound on the rendered-depth error (held for the median).
 const DEPTH_ERR_TARGET_M: f64 = 0.01;
-/// Regression bound on the mean error (see the test).
-const MEAN_REGRESSION_BOUND_M: f64 = 0.06;
+/// Share of held-out rays allowed more than 5 cm off (silhouettes of the sphere).
+const OUTLIER_SHARE_MAX: f64 = 0.03;
 
 const ROOM: f64 = 1.0;
 const SPHERE_C: [f64; 3] = [0.1, 0.05, 0.45];
@@ -96,21 +104,32 @@ fn field_fits_a_sphere_in_a_box() {
         adam.step(&mut field.params, &engine.grad);
     }
     let test = rays(600, 7, &poses);
+    let depth_errors = |engine: &mut Engine, eval: &RenderConfig| {
+        engine.run(&field, &test, eval, &loss, Mode::Render).unwrap();
+        let errs: Vec<f64> =
+            engine.renders.iter().zip(&test.rays).map(|(r, ray)| (r[3] as f64 - ray.depth_m as f64).abs()).collect();
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        let mut sorted = errs.clone();
+        sorted.sort_by(f64::total_cmp);
+        let outliers = errs.iter().filter(|&&e| e > 0.05).count() as f64 / errs.len() as f64;
+        (sorted[sorted.len() / 2], mean, outliers)
+    };
+    let dense = RenderConfig { jitter: false, n_uniform: 480, n_surface: 0, ..render.clone() };
+    let (median, mean, outliers) = depth_errors(&mut engine, &dense);
     let eval = RenderConfig { jitter: false, ..render };
-    engine.run(&field, &test, &eval, &loss, Mode::Render).unwrap();
-    let errs: Vec<f64> =
-        engine.renders.iter().zip(&test.rays).map(|(r, ray)| (r[3] as f64 - ray.depth_m as f64).abs()).collect();
-    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
-    let mut sorted = errs.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let outliers = errs.iter().filter(|&&e| e > 0.05).count() as f64 / errs.len() as f64;
-    eprintln!("fitting: first loss {first:?}, depth error median {median:.5} m, mean {mean:.4} m, {:.1}% of rays off by > 5 cm", 100.0 * outliers);
-    assert!(median < DEPTH_ERR_TARGET_M, "median rendered-depth error {median} m (mean {mean} m)");
-    // Known open problem: a minority of rays render an early zero crossing or no weight at all
-    // (mean 3.5 cm, ~18% of rays > 5 cm when this was written). These bounds hold the current
-    // state against regressions; they are not the target.
-    assert!(mean < MEAN_REGRESSION_BOUND_M && outliers < 0.25, "mean {mean} m, outliers {outliers}");
+    let (median_t, mean_t, outliers_t) = depth_errors(&mut engine, &eval);
+    eprintln!(
+        "fitting: first loss {first:?}; depth error, dense sampler: median {median:.5} m, mean {mean:.4} m, {:.1}% > 5 cm; \
+         training sampler: median {median_t:.5} m, mean {mean_t:.4} m, {:.1}% > 5 cm",
+        100.0 * outliers,
+        100.0 * outliers_t
+    );
+    assert!(
+        mean < DEPTH_ERR_TARGET_M && median < DEPTH_ERR_TARGET_M,
+        "dense sampler: median {median} m, mean {mean} m"
+    );
+    assert!(outliers < OUTLIER_SHARE_MAX, "{outliers} of rays > 5 cm off");
+    assert!(median_t < DEPTH_ERR_TARGET_M, "training sampler: median {median_t} m (mean {mean_t} m)");
     // The pose gradient at the true poses is small compared with a perturbed pose's.
     let mut moved = test.clone();
     moved.world_from_cam[0] = Se3::exp(&Vec6::new(0.02, 0.0, 0.0, 0.0, 0.0, 0.0)) * moved.world_from_cam[0];

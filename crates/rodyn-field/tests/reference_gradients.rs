@@ -100,3 +100,29 @@ fn render_mode_has_no_gradients_and_same_loss() {
     assert_eq!(a.loss, b.loss);
     assert_eq!(a.renders, b.renders);
 }
+
+#[test]
+fn smoothness_gradient_matches_finite_differences() {
+    use rodyn_field::smoothness::smoothness_reference;
+    let field = test_field(3);
+    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    // 5^3 points 3 cm apart: several cells of the fine levels, one of the coarse ones.
+    let lattice = Lattice { origin_m: [-0.31, 0.12, 0.27], spacing_m: 0.03, n: 5 };
+    let weight = 1.0;
+    let (loss, grad) = smoothness_reference(&field, &params, &lattice, weight);
+    assert!(loss > 0.0);
+    let lay = &field.layout;
+    assert!(grad[lay.decoders()].iter().all(|&g| g == 0.0), "no decoder gradient");
+    let mut idx: Vec<usize> = lay.grid.clone().collect();
+    idx.sort_by(|&a, &b| grad[b].abs().total_cmp(&grad[a].abs()));
+    let mut chosen = idx[..16].to_vec();
+    chosen.extend(idx.iter().step_by(idx.len() / 8).take(8));
+    for &i in &chosen {
+        let mut p = params.clone();
+        p[i] += H;
+        let lp = smoothness_reference(&field, &p, &lattice, weight).0;
+        p[i] -= 2.0 * H;
+        let lm = smoothness_reference(&field, &p, &lattice, weight).0;
+        check(&format!("smoothness param {i}"), grad[i], (lp - lm) / (2.0 * H));
+    }
+}
