@@ -1,4 +1,4 @@
-//! `cargo bench -p rodyn-field [-- --json] [-- --iters N]`: ms per iteration of the map's
+//! `cargo bench -p rodyn-field --bench field [-- --json] [-- --iters N] [-- --only render]`: ms per iteration of the map's
 //! tracking (1024 rays x 85 samples, pose gradient), mapping (2048 x 85, every gradient + Adam
 //! step) and render-only passes, on the workload of ../shared/bench/torch_ref.py (12 m box,
 //! finest resolution 600, rays from the origin, depths uniform in [0.5, 3.5] m).
@@ -102,6 +102,22 @@ fn main() {
         }
         (median(times), last)
     };
+    // `--only render` (or tracking / mapping): that pass alone, for profiling.
+    let only = args.iter().position(|a| a == "--only").and_then(|i| args.get(i + 1)).cloned();
+    if let Some(which) = &only {
+        let (mode, n, jitter) = match which.as_str() {
+            "tracking" => (Mode::Track, 1024, false),
+            "mapping" => (Mode::Map, 2048, true),
+            "render" => (Mode::Render, 1024, false),
+            other => {
+                eprintln!("--only {other}: expected tracking, mapping or render");
+                std::process::exit(2);
+            }
+        };
+        let (ms, _) = run(mode, n, jitter, &mut field);
+        println!("{which}: {ms:.2} ms/iter (median of {iters})");
+        return;
+    }
     let (track_ms, track_stats) = run(Mode::Track, 1024, false, &mut field);
     let (map_ms, map_stats) = run(Mode::Map, 2048, true, &mut field);
     let (render_ms, render_stats) = run(Mode::Render, 1024, false, &mut field);

@@ -20,10 +20,19 @@ pub(crate) struct Lanes<'a> {
     pub offset: &'a [u32; LEVELS],
 }
 
-/// Cell corners and fractions of 8 levels.
+/// One block of 8 levels at one position: fractions, and the per-axis parts of every corner's
+/// table index, so a corner's index is a few adds and xors (the multiplications by the hash
+/// primes and the dense strides are done once per block, not once per corner).
 struct Cell {
-    p0: [__m256i; 3],
     fr: [__m256; 3],
+    /// Hash terms per axis and corner bit: `x + b`, `(y + b) P1`, `(z + b) P2`.
+    hash: [[__m256i; 2]; 3],
+    /// Dense terms per axis and corner bit: `x + b`, `(y + b) res`, `(z + b) res^2`.
+    dense: [[__m256i; 2]; 3],
+    size: __m256i,
+    size_m1: __m256i,
+    dense_mask: __m256i,
+    offset: __m256i,
 }
 
 #[inline(always)]
@@ -32,6 +41,8 @@ unsafe fn cell(lanes: &Lanes, b: usize, x: &[f32; 3]) -> (Cell, __m256) {
     // lanes from 16-lane arrays at offset 0 or 8.
     unsafe {
         let scale = _mm256_loadu_ps(lanes.scale.as_ptr().add(8 * b));
+        let load = |a: &[u32; LEVELS]| _mm256_loadu_si256(a.as_ptr().add(8 * b) as *const __m256i);
+        let (size, dense_mask, res, offset) = (load(lanes.size), load(lanes.dense), load(lanes.res), load(lanes.offset));
         let half = _mm256_set1_ps(0.5);
         let mut p0 = [_mm256_setzero_si256(); 3];
         let mut fr = [_mm256_setzero_ps(); 3];
@@ -41,45 +52,55 @@ unsafe fn cell(lanes: &Lanes, b: usize, x: &[f32; 3]) -> (Cell, __m256) {
             p0[k] = _mm256_cvttps_epi32(f);
             fr[k] = _mm256_sub_ps(pos, f);
         }
-        (Cell { p0, fr }, scale)
+        let one = _mm256_set1_epi32(1);
+        let res2 = _mm256_mullo_epi32(res, res);
+        let mul = [one, _mm256_set1_epi32(crate::PRIMES[1] as i32), _mm256_set1_epi32(crate::PRIMES[2] as i32)];
+        let stride = [one, res, res2];
+        let mut hash = [[_mm256_setzero_si256(); 2]; 3];
+        let mut dense = [[_mm256_setzero_si256(); 2]; 3];
+        for k in 0..3 {
+            hash[k][0] = _mm256_mullo_epi32(p0[k], mul[k]);
+            hash[k][1] = _mm256_add_epi32(hash[k][0], mul[k]);
+            dense[k][0] = _mm256_mullo_epi32(p0[k], stride[k]);
+            dense[k][1] = _mm256_add_epi32(dense[k][0], stride[k]);
+        }
+        let size_m1 = _mm256_sub_epi32(size, one);
+        (Cell { fr, hash, dense, size, size_m1, dense_mask, offset }, scale)
     }
 }
 
-/// Entry indices (times 2: float offsets of feature 0) of corner `c` at the 8 levels of block `b`.
+/// Entry indices (times 2: float offsets of feature 0) of corner `c` at the 8 levels of a block:
+/// dense `x + res (y + res z)` (wrapping, then `% size` as one conditional subtraction since it
+/// is < 2 size) or hashed `(x ^ y P1 ^ z P2) & (size - 1)`, chosen per level without branches.
 #[inline(always)]
-unsafe fn entries(lanes: &Lanes, b: usize, cell: &Cell, c: u32) -> __m256i {
+unsafe fn entries(cell: &Cell, c: u32) -> __m256i {
     unsafe {
-        let load = |a: &[u32; LEVELS]| _mm256_loadu_si256(a.as_ptr().add(8 * b) as *const __m256i);
-        let (size, dense, res, offset) = (load(lanes.size), load(lanes.dense), load(lanes.res), load(lanes.offset));
-        let bit = |k: u32| _mm256_set1_epi32(((c >> k) & 1) as i32);
-        let x = _mm256_add_epi32(cell.p0[0], bit(0));
-        let y = _mm256_add_epi32(cell.p0[1], bit(1));
-        let z = _mm256_add_epi32(cell.p0[2], bit(2));
-        // Dense: x + res (y + res z), then d % size as one conditional subtraction (d < 2 size).
-        let d = _mm256_add_epi32(x, _mm256_mullo_epi32(res, _mm256_add_epi32(y, _mm256_mullo_epi32(res, z))));
-        let ge = _mm256_cmpgt_epi32(d, _mm256_sub_epi32(size, _mm256_set1_epi32(1)));
-        let d = _mm256_sub_epi32(d, _mm256_and_si256(ge, size));
-        // Hashed: (x ^ y P1 ^ z P2) & (size - 1).
-        let p1 = _mm256_set1_epi32(crate::PRIMES[1] as i32);
-        let p2 = _mm256_set1_epi32(crate::PRIMES[2] as i32);
-        let h = _mm256_xor_si256(x, _mm256_xor_si256(_mm256_mullo_epi32(y, p1), _mm256_mullo_epi32(z, p2)));
-        let h = _mm256_and_si256(h, _mm256_sub_epi32(size, _mm256_set1_epi32(1)));
-        let i = _mm256_or_si256(_mm256_and_si256(d, dense), _mm256_andnot_si256(dense, h));
-        _mm256_slli_epi32::<1>(_mm256_add_epi32(i, offset))
+        let bit = |k: u32| ((c >> k) & 1) as usize;
+        let (bx, by, bz) = (bit(0), bit(1), bit(2));
+        let d = _mm256_add_epi32(cell.dense[0][bx], _mm256_add_epi32(cell.dense[1][by], cell.dense[2][bz]));
+        let ge = _mm256_cmpgt_epi32(d, cell.size_m1);
+        let d = _mm256_sub_epi32(d, _mm256_and_si256(ge, cell.size));
+        let h = _mm256_xor_si256(cell.hash[0][bx], _mm256_xor_si256(cell.hash[1][by], cell.hash[2][bz]));
+        let h = _mm256_and_si256(h, cell.size_m1);
+        let i = _mm256_or_si256(_mm256_and_si256(d, cell.dense_mask), _mm256_andnot_si256(cell.dense_mask, h));
+        _mm256_slli_epi32::<1>(_mm256_add_epi32(i, cell.offset))
     }
 }
 
-/// Features 0 and 1 of the 8 levels of a block: one 64-bit gather per 4 levels fetches both
-/// features of an entry at once (half the loads of two 32-bit gathers), then a deinterleave.
-/// `idx2` holds float offsets (2 x entry index).
+/// Features 0 and 1 of the 8 levels of a block. Each entry's two features are one 64-bit load;
+/// the eight loads are plain scalar loads assembled into registers, then deinterleaved.
+/// (Hardware gathers measured ~23 cycles each on this machine's AMD EPYC and took ~40% of the
+/// forward pass; scalar loads issue two per cycle.) `idx2` holds float offsets (2 x entry).
 #[inline(always)]
 unsafe fn gather_pairs(base: *const f32, idx2: __m256i) -> (__m256, __m256) {
     unsafe {
-        let entry = _mm256_srli_epi32::<1>(idx2);
-        let lo = _mm256_i32gather_epi64::<8>(base as *const i64, _mm256_castsi256_si128(entry));
-        let hi = _mm256_i32gather_epi64::<8>(base as *const i64, _mm256_extracti128_si256::<1>(entry));
+        let mut i = [0i32; 8];
+        _mm256_storeu_si256(i.as_mut_ptr() as *mut __m256i, idx2);
+        let pair = |k: usize| _mm_castpd_ps(_mm_load_sd(base.add(i[k] as usize) as *const f64));
+        let two = |a: usize, b: usize| _mm_movelh_ps(pair(a), pair(b));
         // lo = [a0 a1 b0 b1 | c0 c1 d0 d1] (levels 0-3), hi = levels 4-7 alike.
-        let (lo, hi) = (_mm256_castsi256_ps(lo), _mm256_castsi256_ps(hi));
+        let lo = _mm256_set_m128(two(2, 3), two(0, 1));
+        let hi = _mm256_set_m128(two(6, 7), two(4, 5));
         let f0 = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi); // [0 1 4 5 | 2 3 6 7]
         let f1 = _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi);
         let order = |v: __m256| _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)));
@@ -123,7 +144,7 @@ pub(crate) unsafe fn encode(
             let (mut v0, mut v1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
             let (mut d0, mut d1) = ([_mm256_setzero_ps(); 3], [_mm256_setzero_ps(); 3]);
             for c in 0..8u32 {
-                let idx = entries(lanes, b, &cell, c);
+                let idx = entries(&cell, c);
                 let (g0, g1) = gather_pairs(base, idx);
                 let up = |k: usize| (c >> k) & 1 == 1;
                 let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
@@ -166,7 +187,7 @@ pub(crate) unsafe fn scatter(lanes: &Lanes, grad: &mut [f32], x: &[f32; 3], dgri
             let g1: [f32; 8] = std::array::from_fn(|l| dgrid[2 * (8 * b + l) + 1]);
             let (g0, g1) = (_mm256_loadu_ps(g0.as_ptr()), _mm256_loadu_ps(g1.as_ptr()));
             for c in 0..8u32 {
-                let idx = entries(lanes, b, &cell, c);
+                let idx = entries(&cell, c);
                 let up = |k: usize| (c >> k) & 1 == 1;
                 let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
                 let w = _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2]));

@@ -12,7 +12,8 @@
 //! A ray's samples `z_i` (64 uniform + 21 around the measured depth) get weights
 //! `w_i = sigmoid(s_i) sigmoid(-s_i)`, zeroed beyond the first sign change of `s` plus `tr`, and
 //! normalised: colour `C = sum w_i c_i`, depth `D = sum w_i z_i`, variance
-//! `V = sum w_i (z_i - D)^2`. Losses: see [`LossConfig`].
+//! `V = sum w_i (z_i - D)^2`. Losses: see [`LossConfig`]; the smoothness regulariser (total
+//! variation of the grid features on a random lattice): see [`smoothness`].
 //!
 //! # Gradients
 //! The backward pass gives the gradient of the loss w.r.t. every table entry and decoder weight
