@@ -964,12 +964,30 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
             let p = o + d * z[i];
             points[i] = [p.x as f32, p.y as f32, p.z as f32];
         }
+        // Forward in depth order, stopping once a sample is past both the truncation (first
+        // sign change + tr) and every loss band (behind D + tr, or no depth): it and all later
+        // samples (sorted) have zero weight, zero loss and zero gradient, so the results are
+        // those of evaluating all of them.
+        let d_obs = ray.depth_m as f64;
+        let mut cross: Option<f64> = None;
+        let mut n_eval = ns;
         for i in 0..ns {
+            // (`z > D` too: at `z = D - tr` rounding can put a sample outside both the free-space
+            // and the tail test, and later samples are back in the band.)
+            let behind_bands =
+                d_obs <= 0.0 || (z[i] > d_obs && band(z[i], d_obs, tr, ctx.loss.middle_band) == Band::None);
+            if behind_bands && cross.is_some_and(|zc| z[i] >= zc + tr) {
+                n_eval = i;
+                break;
+            }
             forward_geometry::<FMA>(ctx, points[i], &mut samples[i]);
+            if cross.is_none() && i > 0 && samples[i - 1].out[0] * samples[i].out[0] < 0.0 {
+                cross = Some(z[i - 1]);
+            }
         }
+        let ns = n_eval;
         stats.samples += ns;
         // Weights with truncation after the first sign change.
-        let cross = (0..ns - 1).find(|&i| samples[i].out[0] * samples[i + 1].out[0] < 0.0).map(|i| z[i]);
         let mut total = 1e-8f32;
         for i in 0..ns {
             keep[i] = cross.is_none_or(|zc| z[i] < zc + tr);

@@ -42,7 +42,8 @@ unsafe fn cell(lanes: &Lanes, b: usize, x: &[f32; 3]) -> (Cell, __m256) {
     unsafe {
         let scale = _mm256_loadu_ps(lanes.scale.as_ptr().add(8 * b));
         let load = |a: &[u32; LEVELS]| _mm256_loadu_si256(a.as_ptr().add(8 * b) as *const __m256i);
-        let (size, dense_mask, res, offset) = (load(lanes.size), load(lanes.dense), load(lanes.res), load(lanes.offset));
+        let (size, dense_mask, res, offset) =
+            (load(lanes.size), load(lanes.dense), load(lanes.res), load(lanes.offset));
         let half = _mm256_set1_ps(0.5);
         let mut p0 = [_mm256_setzero_si256(); 3];
         let mut fr = [_mm256_setzero_ps(); 3];
