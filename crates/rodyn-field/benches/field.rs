@@ -147,10 +147,60 @@ fn main() {
     let track_gf = gflops(track_stats.samples, 2.0, track_ms);
     let map_gf = gflops(map_stats.samples, 3.0, map_ms);
     let render_gf = gflops(render_stats.samples, 1.0, render_ms);
+    // A trained field: the sphere-in-a-box scene fitted for 300 mapping iterations of 512 rays
+    // (as the fitting test), then the same tracking and mapping passes on its rays. A converged
+    // map has its surface where the depth is, so a ray's samples behind the surface are skipped.
+    let (trained_track_ms, trained_map_ms, trained_track_samples, trained_map_samples) = {
+        let scene = rodyn_field::scenes::SphereInBox::default();
+        let poses = scene.cameras(8);
+        let cfg = FieldConfig { log2_table_size: 16, finest_voxel_m: 0.02, seed: 1, ..FieldConfig::default() };
+        let Ok(mut field) = Field::new(cfg, SceneBox { min: [-1.1; 3], max: [1.1; 3] }) else {
+            eprintln!("field construction failed");
+            std::process::exit(1);
+        };
+        let mut adam = Adam::new(
+            field.params.len(),
+            vec![
+                AdamGroup { range: field.layout.grid.clone(), lr: 0.01, eps: 1e-15 },
+                AdamGroup { range: field.layout.decoders(), lr: 0.01, eps: 1e-8 },
+            ],
+            0.9,
+            0.99,
+        );
+        let train = RenderConfig { jitter: true, ..RenderConfig::default() };
+        for it in 0..300u64 {
+            let b = scene.rays(512, 1000 + it, &poses);
+            if engine.run(&field, &b, &RenderConfig { seed: it, ..train.clone() }, &loss, Mode::Map).is_err() {
+                std::process::exit(1);
+            }
+            adam.step(&mut field.params, &engine.grad);
+        }
+        let mut time = |mode: Mode, n: usize, jitter: bool| {
+            let b = scene.rays(n, 5, &poses);
+            let r = RenderConfig { jitter, ..RenderConfig::default() };
+            let mut times = Vec::new();
+            let mut samples = 0;
+            for it in 0..iters + 2 {
+                let t = Instant::now();
+                let Ok(s) = engine.run(&field, &b, &r, &loss, mode) else { std::process::exit(1) };
+                if mode == Mode::Map {
+                    adam.step(&mut field.params, &engine.grad);
+                }
+                if it >= 2 {
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+                samples = s.samples;
+            }
+            (median(times), samples)
+        };
+        let (t, ts) = time(Mode::Track, 1024, false);
+        let (m, ms) = time(Mode::Map, 2048, true);
+        (t, m, ts, ms)
+    };
     let peak = fma_peak_gflops(threads);
     if json {
         println!(
-            "{{\"tracking_ms\":{track_ms:.3},\"mapping_ms\":{map_ms:.3},\"render_ms\":{render_ms:.3},\"adam_ms\":{adam_ms:.3},\"smoothness_ms\":{smooth_ms:.3},\"threads\":{threads},\
+            "{{\"tracking_ms\":{track_ms:.3},\"mapping_ms\":{map_ms:.3},\"render_ms\":{render_ms:.3},\"adam_ms\":{adam_ms:.3},\"smoothness_ms\":{smooth_ms:.3},\"tracking_trained_ms\":{trained_track_ms:.3},\"mapping_trained_ms\":{trained_map_ms:.3},\"threads\":{threads},\
              \"simd\":\"{}\",\"tracking_gflops\":{track_gf:.2},\"mapping_gflops\":{map_gf:.2},\"render_gflops\":{render_gf:.2},\
              \"fma_peak_gflops\":{:.1},\"iters\":{iters}}}",
             simd_level(),
@@ -173,6 +223,12 @@ fn main() {
     line("render", render_ms, &render_stats, render_gf);
     println!("  (mapping includes the Adam step over all {n_params} parameters: {adam_ms:.2} ms)");
     println!("  smoothness {smooth_ms:8.2} ms per 63^3 lattice (features, total variation, table scatter)");
+    println!(
+        "  trained field (sphere in a box, 300 mapping iterations first): tracking {trained_track_ms:.2} ms ({:.0}% of samples evaluated), \
+         mapping {trained_map_ms:.2} ms ({:.0}%)",
+        100.0 * trained_track_samples as f64 / (1024.0 * 85.0),
+        100.0 * trained_map_samples as f64 / (2048.0 * 85.0)
+    );
     if let Some((ghz, p)) = peak {
         println!("  machine FMA peak ~{p:.0} GFLOP/s ({threads} cores x 2 FMA x lanes x 2 at {ghz:.2} GHz)");
     }

@@ -40,6 +40,7 @@ mod layout;
 mod rays;
 pub mod reference;
 mod rng;
+pub mod scenes;
 pub mod smoothness;
 
 pub use adam::{Adam, AdamGroup};

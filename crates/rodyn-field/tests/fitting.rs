@@ -10,77 +10,21 @@
 //! still checked, on the median.
 #![allow(clippy::unwrap_used)]
 
+use rodyn_field::scenes::SphereInBox;
 use rodyn_field::*;
-use rodyn_geom::{Se3, So3, Vec3, Vec6};
+use rodyn_geom::{Se3, Vec6};
 
 /// The acceptance bound on the rendered-depth error (held for the median).
 const DEPTH_ERR_TARGET_M: f64 = 0.01;
 /// Share of held-out rays allowed more than 5 cm off (silhouettes of the sphere).
 const OUTLIER_SHARE_MAX: f64 = 0.03;
 
-const ROOM: f64 = 1.0;
-const SPHERE_C: [f64; 3] = [0.1, 0.05, 0.45];
-const SPHERE_R: f64 = 0.3;
-
-/// Distance along the (unit-z-scaled) ray to the first surface, and the colour there.
-fn cast(o: &Vec3, d: &Vec3) -> (f64, [f32; 3]) {
-    let mut t = f64::INFINITY;
-    for k in 0..3 {
-        if d[k].abs() > 1e-12 {
-            let tk = if d[k] > 0.0 { (ROOM - o[k]) / d[k] } else { (-ROOM - o[k]) / d[k] };
-            t = t.min(tk);
-        }
-    }
-    let c = Vec3::from(SPHERE_C);
-    let oc = o - c;
-    let (a, b, cc) = (d.dot(d), 2.0 * oc.dot(d), oc.dot(&oc) - SPHERE_R * SPHERE_R);
-    let disc = b * b - 4.0 * a * cc;
-    let mut on_sphere = false;
-    if disc > 0.0 {
-        let ts = (-b - disc.sqrt()) / (2.0 * a);
-        if ts > 0.0 && ts < t {
-            t = ts;
-            on_sphere = true;
-        }
-    }
-    let p = o + d * t;
-    let tint = if on_sphere { [0.9, 0.3, 0.2] } else { [0.3, 0.6, 0.8] };
-    let shade = 0.6 + 0.3 * (p.x * 9.0).sin() * (p.y * 7.0 + p.z * 5.0).cos();
-    (t, tint.map(|v| (v * shade) as f32))
-}
-
-fn cameras() -> Vec<Se3> {
-    (0..8)
-        .map(|k| {
-            let a = k as f64 * std::f64::consts::TAU / 8.0;
-            let pos = Vec3::new(0.5 * a.cos(), 0.2 * (2.0 * a).sin(), -0.5 + 0.2 * a.sin());
-            let f = (Vec3::from(SPHERE_C) - pos).normalize();
-            let x = f.cross(&Vec3::new(0.0, 1.0, 0.0)).normalize();
-            let y = f.cross(&x);
-            Se3::new(So3::from_matrix(&rodyn_geom::Mat3::from_columns(&[x, y, f])), pos)
-        })
-        .collect()
-}
-
-fn rays(n: usize, seed: u64, poses: &[Se3]) -> RayBatch {
-    let mut rng = SplitMix64::new(seed, 3);
-    let rays = (0..n)
-        .map(|i| {
-            let pose = i % poses.len();
-            let dir_cam = [(rng.uniform() - 0.5) * 1.2, (rng.uniform() - 0.5) * 0.9, 1.0];
-            let d = poses[pose].transform_vector(&Vec3::from(dir_cam));
-            let (t, rgb) = cast(&poses[pose].translation, &d);
-            Ray { dir_cam: dir_cam.map(|v| v as f32), pose: pose as u32, rgb, depth_m: t as f32, weight: 1.0 }
-        })
-        .collect();
-    RayBatch { rays, world_from_cam: poses.to_vec() }
-}
-
 #[test]
 fn field_fits_a_sphere_in_a_box() {
     let cfg = FieldConfig { log2_table_size: 16, finest_voxel_m: 0.02, seed: 1, ..Default::default() };
     let mut field = Field::new(cfg, SceneBox { min: [-1.1; 3], max: [1.1; 3] }).unwrap();
-    let poses = cameras();
+    let scene = SphereInBox::default();
+    let poses = scene.cameras(8);
     let render =
         RenderConfig { n_uniform: 32, n_surface: 11, near_m: 0.05, far_m: 3.0, jitter: true, ..Default::default() };
     let loss = LossConfig::default();
@@ -97,13 +41,13 @@ fn field_fits_a_sphere_in_a_box() {
     );
     let mut first = None;
     for it in 0..400u64 {
-        let batch = rays(512, 1000 + it, &poses);
+        let batch = scene.rays(512, 1000 + it, &poses);
         let r = RenderConfig { seed: it, ..render.clone() };
         let s = engine.run(&field, &batch, &r, &loss, Mode::Map).unwrap();
         first.get_or_insert(s.loss.total);
         adam.step(&mut field.params, &engine.grad);
     }
-    let test = rays(600, 7, &poses);
+    let test = scene.rays(600, 7, &poses);
     let depth_errors = |engine: &mut Engine, eval: &RenderConfig| {
         engine.run(&field, &test, eval, &loss, Mode::Render).unwrap();
         let errs: Vec<f64> =
