@@ -103,7 +103,11 @@ impl Default for Sample {
 struct Worker {
     samples: Vec<Sample>,
     z: Vec<f64>,
+    /// Decoder gradients (the table's part is filled level by level after the pass: see
+    /// [`ScatterLog`]); full parameter length so decoder indices are the layout's.
     grad: Vec<f32>,
+    /// Table gradient contributions of this worker's samples, applied after the pass.
+    log: ScatterLog,
     pose_grad: Vec<[f64; 6]>,
     renders: Vec<[f32; 5]>,
     stats: PassStats,
@@ -115,11 +119,24 @@ impl Worker {
             samples: vec![Sample::default(); MAX_SAMPLES],
             z: vec![0.0; MAX_SAMPLES],
             grad: Vec::new(),
+            log: ScatterLog::default(),
             pose_grad: Vec::new(),
             renders: Vec::new(),
             stats: PassStats::default(),
         }
     }
+}
+
+/// The table-gradient work of a Map pass, deferred: per sample its normalised position and
+/// dL/d(features) by level. After the rays, each level's contributions are added to that
+/// level's slice of the gradient, one level at a time (workers take whole levels): the
+/// read-modify-writes then stay inside one level's table (512 KB, cache-resident) instead of
+/// roaming a per-worker copy of the whole 7 MB table, and no per-worker table buffers are
+/// zeroed and merged.
+#[derive(Default)]
+struct ScatterLog {
+    x: Vec<[f32; 3]>,
+    g: Vec<[[f32; 2]; LEVELS]>,
 }
 
 /// Read-only view of everything the kernel needs.
@@ -355,7 +372,7 @@ impl Engine {
         let n_params = field.params.len();
         let n_poses = batch.world_from_cam.len();
         let use_avx2 = self.kernel == Kernel::Auto && simd_level() == "avx2+fma";
-        let t_dbg = std::time::Instant::now();
+        let dec = field.layout.decoders();
         self.workers.par_iter_mut().enumerate().for_each(|(w, worker)| {
             let range = (w * chunk).min(n_rays)..((w + 1) * chunk).min(n_rays);
             worker.stats = PassStats::default();
@@ -363,12 +380,17 @@ impl Engine {
             worker.pose_grad.resize(n_poses, [0.0; 6]);
             worker.renders.clear();
             if mode == Mode::Map {
-                worker.grad.clear();
-                worker.grad.resize(n_params, 0.0);
+                if worker.grad.len() == n_params {
+                    worker.grad[dec.clone()].fill(0.0);
+                } else {
+                    worker.grad.clear();
+                    worker.grad.resize(n_params, 0.0);
+                }
+                worker.log.x.clear();
+                worker.log.g.clear();
             }
             run_chunk(&ctx, worker, range, use_avx2);
         });
-        let k_ms = t_dbg.elapsed().as_secs_f64() * 1e3;
         // Merge (fixed order: deterministic for a given worker count).
         let mut stats = PassStats::default();
         self.pose_grad.clear();
@@ -386,19 +408,32 @@ impl Engine {
         if mode == Mode::Map {
             self.grad.resize(n_params, 0.0);
             let workers = &self.workers;
-            self.grad.par_chunks_mut(1 << 14).enumerate().for_each(|(c, out)| {
-                let start = c << 14;
-                let end = start + out.len();
-                out.copy_from_slice(&workers[0].grad[start..end]);
-                for wk in &workers[1..] {
-                    for (o, g) in out.iter_mut().zip(&wk.grad[start..end]) {
-                        *o += g;
-                    }
+            let (table, decoders) = self.grad.split_at_mut(dec.start);
+            decoders.copy_from_slice(&workers[0].grad[dec.clone()]);
+            for wk in &workers[1..] {
+                for (o, g) in decoders.iter_mut().zip(&wk.grad[dec.clone()]) {
+                    *o += g;
+                }
+            }
+            let table = &mut table[field.layout.grid.clone()];
+            table.par_chunks_mut(1 << 16).for_each(|c| c.fill(0.0));
+            // Level slices of the table gradient (levels are laid out one after another).
+            let mut slices = Vec::with_capacity(LEVELS);
+            let mut rest = table;
+            let mut at = 0;
+            for lv in field.grid.levels.iter() {
+                let (_, tail) = rest.split_at_mut(2 * lv.offset - at);
+                let (mine, tail) = tail.split_at_mut(2 * lv.size);
+                slices.push(mine);
+                rest = tail;
+                at = 2 * (lv.offset + lv.size);
+            }
+            let lanes = &ctx.lv;
+            slices.into_par_iter().enumerate().for_each(|(l, slice)| {
+                for wk in workers {
+                    scatter_level(lanes, l, &wk.log, slice, use_avx2);
                 }
             });
-        }
-        if std::env::var("RODYN_DBG").is_ok() {
-            eprintln!("kernel {k_ms:.1} ms, all {:.1} ms", t_dbg.elapsed().as_secs_f64() * 1e3);
         }
         stats.loss.total =
             stats.loss.rgb + stats.loss.depth + stats.loss.free_space + stats.loss.sdf_middle + stats.loss.sdf_tail;
@@ -592,6 +627,62 @@ fn smooth_planes_generic<const FMA: bool>(job: &SmoothJob, planes: std::ops::Ran
         }
     }
     loss
+}
+
+/// Adds level `l`'s logged contributions to `grad` (that level's slice of the table gradient).
+fn scatter_level(lanes: &LevelLanes, l: usize, log: &ScatterLog, grad: &mut [f32], use_avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if use_avx2 {
+            // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
+            unsafe { scatter_level_avx2(lanes, l, log, grad) };
+            return;
+        }
+    }
+    let _ = use_avx2;
+    scatter_level_generic::<false>(lanes, l, log, grad);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn scatter_level_avx2(lanes: &LevelLanes, l: usize, log: &ScatterLog, grad: &mut [f32]) {
+    scatter_level_generic::<true>(lanes, l, log, grad);
+}
+
+/// The corners of each logged position at level `l` (the forward's cell maths, same FMA
+/// choice, so the same corners) and their trilinear shares of the logged gradient.
+#[inline(always)]
+fn scatter_level_generic<const FMA: bool>(lanes: &LevelLanes, l: usize, log: &ScatterLog, grad: &mut [f32]) {
+    let (scale, size, dense, res) = (lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l]);
+    for (x, g) in log.x.iter().zip(&log.g) {
+        let [g0, g1] = g[l];
+        let mut p0 = [0u32; 3];
+        let mut fr = [0.0f32; 3];
+        for k in 0..3 {
+            let pos = madd::<FMA>(x[k], scale, 0.5);
+            let f = pos.floor();
+            p0[k] = f as i32 as u32;
+            fr[k] = pos - f;
+        }
+        for c in 0..8u32 {
+            let b = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+            let (cx, cy, cz) = (p0[0] + b[0], p0[1] + b[1], p0[2] + b[2]);
+            let e = if dense {
+                let d = cx.wrapping_add(res.wrapping_mul(cy.wrapping_add(res.wrapping_mul(cz))));
+                if d >= size {
+                    d.wrapping_sub(size)
+                } else {
+                    d
+                }
+            } else {
+                (cx ^ cy.wrapping_mul(crate::PRIMES[1]) ^ cz.wrapping_mul(crate::PRIMES[2])) & size.wrapping_sub(1)
+            } as usize;
+            let f = |k: usize| if b[k] == 1 { fr[k] } else { 1.0 - fr[k] };
+            let w = f(0) * (f(1) * f(2));
+            grad[2 * e] = madd::<FMA>(w, g0, grad[2 * e]);
+            grad[2 * e + 1] = madd::<FMA>(w, g1, grad[2 * e + 1]);
+        }
+    }
 }
 
 fn run_chunk(ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>, use_avx2: bool) {
@@ -854,6 +945,7 @@ fn backward_sample<const FMA: bool>(
     ds: f32,
     dc: Option<[f32; 3]>,
     grad: &mut [f32],
+    log: &mut ScatterLog,
 ) -> [f32; 3] {
     let lay = &ctx.field.layout;
     let prm = ctx.params;
@@ -927,12 +1019,13 @@ fn backward_sample<const FMA: bool>(
             let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
             axpy::<FMA, HIDDEN>(g, s.grid[i], &da1);
         }
-        // Table scatter (corners recomputed).
+        // Table gradient: logged, applied level by level after the pass.
         let mut x = [0.0f32; 3];
         for k in 0..3 {
             x[k] = ((s.p[k] - ctx.min[k]) * ctx.inv_ext[k]).clamp(0.0, 1.0);
         }
-        scatter_grid::<FMA>(&ctx.lv, &mut grad[lay.grid.clone()], &x, &dgrid);
+        log.x.push(x);
+        log.g.push(std::array::from_fn(|l| [dgrid[2 * l], dgrid[2 * l + 1]]));
     }
     [0, 1, 2].map(|k| if s.inside[k] { dx[k] * ctx.inv_ext[k] } else { 0.0 })
 }
@@ -944,7 +1037,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
     let trf = tr as f32;
     let k_bell = ctx.render.bell_sharpness as f32;
     let norms = &ctx.norms;
-    let Worker { samples, z, grad, pose_grad, renders, stats } = worker;
+    let Worker { samples, z, grad, log, pose_grad, renders, stats } = worker;
     let samples = &mut samples[..ns];
     let z = &mut z[..ns];
     let mut bell = [0.0f32; MAX_SAMPLES];
@@ -1095,7 +1188,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
                 continue;
             }
             stats.backward_samples += 1;
-            let dp = backward_sample::<FMA>(ctx, s, ds, dc, grad);
+            let dp = backward_sample::<FMA>(ctx, s, ds, dc, grad, log);
             let (p, g) = (s.p.map(|v| v as f64), dp.map(|v| v as f64));
             pg[0] += g[0];
             pg[1] += g[1];
