@@ -136,7 +136,23 @@ impl Worker {
 #[derive(Default)]
 struct ScatterLog {
     x: Vec<[f32; 3]>,
-    g: Vec<[[f32; 2]; LEVELS]>,
+    /// Per level (so a level's pass reads only its own 8 bytes per sample).
+    g: [Vec<[f32; 2]>; LEVELS],
+}
+
+impl ScatterLog {
+    #[inline(always)]
+    fn push(&mut self, x: [f32; 3], dgrid: &[f32; GRID_DIM]) {
+        self.x.push(x);
+        for (l, g) in self.g.iter_mut().enumerate() {
+            g.push([dgrid[2 * l], dgrid[2 * l + 1]]);
+        }
+    }
+
+    fn clear(&mut self) {
+        self.x.clear();
+        self.g.iter_mut().for_each(Vec::clear);
+    }
 }
 
 /// Read-only view of everything the kernel needs.
@@ -386,8 +402,7 @@ impl Engine {
                     worker.grad.clear();
                     worker.grad.resize(n_params, 0.0);
                 }
-                worker.log.x.clear();
-                worker.log.g.clear();
+                worker.log.clear();
             }
             run_chunk(&ctx, worker, range, use_avx2);
         });
@@ -417,23 +432,7 @@ impl Engine {
             }
             let table = &mut table[field.layout.grid.clone()];
             table.par_chunks_mut(1 << 16).for_each(|c| c.fill(0.0));
-            // Level slices of the table gradient (levels are laid out one after another).
-            let mut slices = Vec::with_capacity(LEVELS);
-            let mut rest = table;
-            let mut at = 0;
-            for lv in field.grid.levels.iter() {
-                let (_, tail) = rest.split_at_mut(2 * lv.offset - at);
-                let (mine, tail) = tail.split_at_mut(2 * lv.size);
-                slices.push(mine);
-                rest = tail;
-                at = 2 * (lv.offset + lv.size);
-            }
-            let lanes = &ctx.lv;
-            slices.into_par_iter().enumerate().for_each(|(l, slice)| {
-                for wk in workers {
-                    scatter_level(lanes, l, &wk.log, slice, use_avx2);
-                }
-            });
+            apply_logs(field, &ctx.lv, workers, table, use_avx2);
         }
         stats.loss.total =
             stats.loss.rgb + stats.loss.depth + stats.loss.free_space + stats.loss.sdf_middle + stats.loss.sdf_tail;
@@ -487,7 +486,6 @@ impl Engine {
         let per = n.div_ceil(n_workers);
         let use_avx2 = self.kernel == Kernel::Auto && simd_level() == "avx2+fma";
         let table = &field.params[field.layout.grid.clone()];
-        let grid_range = field.layout.grid.clone();
         let norm = (weight / (n * n * n) as f64) as f32;
         let job = SmoothJob { lanes: &lanes, table, lattice, min, inv_ext, norm };
         let losses: Vec<f64> = self
@@ -495,26 +493,16 @@ impl Engine {
             .par_iter_mut()
             .enumerate()
             .map(|(w, worker)| {
-                worker.grad.clear();
-                worker.grad.resize(n_params, 0.0);
+                worker.log.clear();
                 let planes = (w * per).min(n)..((w + 1) * per).min(n);
-                let grad = &mut worker.grad[grid_range.clone()];
-                smooth_planes(&job, planes, grad, use_avx2)
+                smooth_planes(&job, planes, &mut worker.log, use_avx2)
             })
             .collect();
         if self.grad.len() != n_params {
             self.grad.clear();
             self.grad.resize(n_params, 0.0);
         }
-        let workers = &self.workers;
-        self.grad.par_chunks_mut(1 << 14).enumerate().for_each(|(c, out)| {
-            let (start, len) = (c << 14, out.len());
-            for wk in workers {
-                for (o, g) in out.iter_mut().zip(&wk.grad[start..start + len]) {
-                    *o += g;
-                }
-            }
-        });
+        apply_logs(field, &lanes, &self.workers, &mut self.grad[field.layout.grid.clone()], use_avx2);
         Ok(losses.iter().sum())
     }
 }
@@ -530,28 +518,28 @@ struct SmoothJob<'a> {
     norm: f32,
 }
 
-fn smooth_planes(job: &SmoothJob, planes: std::ops::Range<usize>, grad: &mut [f32], use_avx2: bool) -> f64 {
+fn smooth_planes(job: &SmoothJob, planes: std::ops::Range<usize>, log: &mut ScatterLog, use_avx2: bool) -> f64 {
     #[cfg(target_arch = "x86_64")]
     {
         if use_avx2 {
             // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
-            return unsafe { smooth_planes_avx2(job, planes, grad) };
+            return unsafe { smooth_planes_avx2(job, planes, log) };
         }
     }
     let _ = use_avx2;
-    smooth_planes_generic::<false>(job, planes, grad)
+    smooth_planes_generic::<false>(job, planes, log)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn smooth_planes_avx2(job: &SmoothJob, planes: std::ops::Range<usize>, grad: &mut [f32]) -> f64 {
-    smooth_planes_generic::<true>(job, planes, grad)
+unsafe fn smooth_planes_avx2(job: &SmoothJob, planes: std::ops::Range<usize>, log: &mut ScatterLog) -> f64 {
+    smooth_planes_generic::<true>(job, planes, log)
 }
 
 /// Total variation over the pairs whose lower point lies in `planes` (z-planes of the lattice),
 /// rolling two planes of features: in-plane x and y pairs, and z pairs with the next plane.
 #[inline(always)]
-fn smooth_planes_generic<const FMA: bool>(job: &SmoothJob, planes: std::ops::Range<usize>, grad: &mut [f32]) -> f64 {
+fn smooth_planes_generic<const FMA: bool>(job: &SmoothJob, planes: std::ops::Range<usize>, log: &mut ScatterLog) -> f64 {
     let n = job.lattice.n;
     if planes.is_empty() {
         return 0.0;
@@ -612,7 +600,7 @@ fn smooth_planes_generic<const FMA: bool>(job: &SmoothJob, planes: std::ops::Ran
         }
         for j in 0..n {
             for i in 0..n {
-                scatter_grid::<FMA>(job.lanes, grad, &x_of(i, j, k), &d_cur[j * n + i]);
+                log.push(x_of(i, j, k), &d_cur[j * n + i]);
             }
         }
         std::mem::swap(&mut f_cur, &mut f_next);
@@ -622,11 +610,32 @@ fn smooth_planes_generic<const FMA: bool>(job: &SmoothJob, planes: std::ops::Ran
     if planes.end < n {
         for j in 0..n {
             for i in 0..n {
-                scatter_grid::<FMA>(job.lanes, grad, &x_of(i, j, planes.end), &d_cur[j * n + i]);
+                log.push(x_of(i, j, planes.end), &d_cur[j * n + i]);
             }
         }
     }
     loss
+}
+
+/// Adds every worker's logged table gradient to `table` (the table part of a gradient), one
+/// level per task, workers in a fixed order (deterministic).
+fn apply_logs(field: &Field, lanes: &LevelLanes, workers: &[Worker], table: &mut [f32], use_avx2: bool) {
+    // Level slices (levels are laid out one after another).
+    let mut slices = Vec::with_capacity(LEVELS);
+    let mut rest = table;
+    let mut at = 0;
+    for lv in field.grid.levels.iter() {
+        let (_, tail) = rest.split_at_mut(2 * lv.offset - at);
+        let (mine, tail) = tail.split_at_mut(2 * lv.size);
+        slices.push(mine);
+        rest = tail;
+        at = 2 * (lv.offset + lv.size);
+    }
+    slices.into_par_iter().enumerate().for_each(|(l, slice)| {
+        for wk in workers {
+            scatter_level(lanes, l, &wk.log, slice, use_avx2);
+        }
+    });
 }
 
 /// Adds level `l`'s logged contributions to `grad` (that level's slice of the table gradient).
@@ -654,8 +663,7 @@ unsafe fn scatter_level_avx2(lanes: &LevelLanes, l: usize, log: &ScatterLog, gra
 #[inline(always)]
 fn scatter_level_generic<const FMA: bool>(lanes: &LevelLanes, l: usize, log: &ScatterLog, grad: &mut [f32]) {
     let (scale, size, dense, res) = (lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l]);
-    for (x, g) in log.x.iter().zip(&log.g) {
-        let [g0, g1] = g[l];
+    for (x, &[g0, g1]) in log.x.iter().zip(&log.g[l]) {
         let mut p0 = [0u32; 3];
         let mut fr = [0.0f32; 3];
         for k in 0..3 {
@@ -874,30 +882,6 @@ fn encode_grid<const FMA: bool>(
     }
 }
 
-/// Adds the trilinear share of `dgrid` (dL/d features at normalised `x`) to the table gradient
-/// `grad` (the table's part of the gradient buffer).
-#[inline(always)]
-fn scatter_grid<const FMA: bool>(lv: &LevelLanes, grad: &mut [f32], x: &[f32; 3], dgrid: &[f32; GRID_DIM]) {
-    #[cfg(target_arch = "x86_64")]
-    if FMA {
-        // SAFETY: as in `encode_grid`; the table gradient has the table's layout.
-        unsafe { crate::grid_avx2::scatter(&lv.as_lanes(), grad, x, dgrid) };
-        return;
-    }
-    let cells = lv.cells::<FMA>(x);
-    let g0: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l]);
-    let g1: [f32; LEVELS] = std::array::from_fn(|l| dgrid[2 * l + 1]);
-    for c in 0..8u32 {
-        let e = lv.entries(&cells, c);
-        let (w, _) = lv.weights(&cells, c);
-        for l in 0..LEVELS {
-            let i = 2 * e[l] as usize;
-            grad[i] = madd::<FMA>(w[l], g0[l], grad[i]);
-            grad[i + 1] = madd::<FMA>(w[l], g1[l], grad[i + 1]);
-        }
-    }
-}
-
 /// Geometry decoder of one encoded sample: sparse OneBlob rows + dense grid rows.
 #[inline(always)]
 fn decode_geometry<const FMA: bool>(ctx: &Ctx, s: &mut Sample) {
@@ -1024,8 +1008,7 @@ fn backward_sample<const FMA: bool>(
         for k in 0..3 {
             x[k] = ((s.p[k] - ctx.min[k]) * ctx.inv_ext[k]).clamp(0.0, 1.0);
         }
-        log.x.push(x);
-        log.g.push(std::array::from_fn(|l| [dgrid[2 * l], dgrid[2 * l + 1]]));
+        log.push(x, &dgrid);
     }
     [0, 1, 2].map(|k| if s.inside[k] { dx[k] * ctx.inv_ext[k] } else { 0.0 })
 }

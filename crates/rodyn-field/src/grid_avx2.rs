@@ -1,5 +1,5 @@
-//! AVX2+FMA hash-grid encoding and table scatter: 8 levels per register, the 8 corners' table
-//! entries fetched with hardware gathers. The portable twin is the lane-array code in
+//! AVX2+FMA hash-grid encoding: 8 levels per register, each corner's index from per-axis terms
+//! computed once per block, the entries' feature pairs loaded as 64-bit scalars. The portable twin is the lane-array code in
 //! `fast.rs` (`LevelLanes`); both are checked against the f64 reference in tests/fast_twin.rs.
 //!
 //! Safety contract of every function here: the CPU supports AVX2 and FMA, `x` lies in [0, 1]^3,
@@ -167,40 +167,6 @@ pub(crate) unsafe fn encode(
             store_interleaved(out, b, v0, v1);
             for k in 0..3 {
                 store_interleaved(&mut dout[k], b, d0[k], d1[k]);
-            }
-        }
-    }
-}
-
-/// Adds `w * dgrid` to the table gradient at every level's 8 corners around `x` (`grad` is
-/// the table's part of the gradient buffer).
-///
-/// # Safety
-/// See the module contract (with `grad` in place of `grid`).
-#[target_feature(enable = "avx2,fma")]
-pub(crate) unsafe fn scatter(lanes: &Lanes, grad: &mut [f32], x: &[f32; 3], dgrid: &[f32; GRID_DIM]) {
-    unsafe {
-        let one = _mm256_set1_ps(1.0);
-        for b in 0..LEVELS / 8 {
-            let (cell, _) = cell(lanes, b, x);
-            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, cell.fr[k]));
-            let g0: [f32; 8] = std::array::from_fn(|l| dgrid[2 * (8 * b + l)]);
-            let g1: [f32; 8] = std::array::from_fn(|l| dgrid[2 * (8 * b + l) + 1]);
-            let (g0, g1) = (_mm256_loadu_ps(g0.as_ptr()), _mm256_loadu_ps(g1.as_ptr()));
-            for c in 0..8u32 {
-                let idx = entries(&cell, c);
-                let up = |k: usize| (c >> k) & 1 == 1;
-                let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
-                let w = _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2]));
-                let (mut i, mut a0, mut a1) = ([0i32; 8], [0f32; 8], [0f32; 8]);
-                _mm256_storeu_si256(i.as_mut_ptr() as *mut __m256i, idx);
-                _mm256_storeu_ps(a0.as_mut_ptr(), _mm256_mul_ps(w, g0));
-                _mm256_storeu_ps(a1.as_mut_ptr(), _mm256_mul_ps(w, g1));
-                for l in 0..8 {
-                    let e = i[l] as usize;
-                    grad[e] += a0[l];
-                    grad[e + 1] += a1[l];
-                }
             }
         }
     }
