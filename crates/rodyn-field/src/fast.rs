@@ -539,7 +539,11 @@ unsafe fn smooth_planes_avx2(job: &SmoothJob, planes: std::ops::Range<usize>, lo
 /// Total variation over the pairs whose lower point lies in `planes` (z-planes of the lattice),
 /// rolling two planes of features: in-plane x and y pairs, and z pairs with the next plane.
 #[inline(always)]
-fn smooth_planes_generic<const FMA: bool>(job: &SmoothJob, planes: std::ops::Range<usize>, log: &mut ScatterLog) -> f64 {
+fn smooth_planes_generic<const FMA: bool>(
+    job: &SmoothJob,
+    planes: std::ops::Range<usize>,
+    log: &mut ScatterLog,
+) -> f64 {
     let n = job.lattice.n;
     if planes.is_empty() {
         return 0.0;
@@ -554,7 +558,16 @@ fn smooth_planes_generic<const FMA: bool>(job: &SmoothJob, planes: std::ops::Ran
         for j in 0..n {
             for i in 0..n {
                 let mut f = [0.0f32; GRID_DIM];
-                encode_grid::<FMA>(job.lanes, job.table, &x_of(i, j, k), &mut f, &mut d);
+                let x = x_of(i, j, k);
+                #[cfg(target_arch = "x86_64")]
+                if FMA {
+                    // SAFETY: the AVX2+FMA variant (FMA = true on x86-64); x in [0, 1]; levels
+                    // checked by `level_lanes`.
+                    unsafe { crate::grid_avx2::encode_values(&job.lanes.as_lanes(), job.table, &x, &mut f) };
+                    out.push(f);
+                    continue;
+                }
+                encode_grid::<FMA>(job.lanes, job.table, &x, &mut f, &mut d);
                 out.push(f);
             }
         }

@@ -171,3 +171,29 @@ pub(crate) unsafe fn encode(
         }
     }
 }
+
+/// Features of every level at `x`, without derivatives (the smoothness term's lattice).
+///
+/// # Safety
+/// See the module contract.
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn encode_values(lanes: &Lanes, grid: &[f32], x: &[f32; 3], out: &mut [f32; GRID_DIM]) {
+    unsafe {
+        let one = _mm256_set1_ps(1.0);
+        let base = grid.as_ptr();
+        for b in 0..LEVELS / 8 {
+            let (cell, _) = cell(lanes, b, x);
+            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, cell.fr[k]));
+            let (mut v0, mut v1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+            for c in 0..8u32 {
+                let (g0, g1) = gather_pairs(base, entries(&cell, c));
+                let up = |k: usize| (c >> k) & 1 == 1;
+                let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
+                let w = _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2]));
+                v0 = _mm256_fmadd_ps(w, g0, v0);
+                v1 = _mm256_fmadd_ps(w, g1, v1);
+            }
+            store_interleaved(out, b, v0, v1);
+        }
+    }
+}
