@@ -179,7 +179,7 @@ fn main() {
             let b = scene.rays(n, 5, &poses);
             let r = RenderConfig { jitter, ..RenderConfig::default() };
             let mut times = Vec::new();
-            let mut samples = 0;
+            let mut samples = (0, 0, 0);
             for it in 0..iters + 2 {
                 let t = Instant::now();
                 let Ok(s) = engine.run(&field, &b, &r, &loss, mode) else { std::process::exit(1) };
@@ -189,7 +189,7 @@ fn main() {
                 if it >= 2 {
                     times.push(t.elapsed().as_secs_f64() * 1e3);
                 }
-                samples = s.samples;
+                samples = (s.samples, s.colour_samples, s.backward_samples);
             }
             (median(times), samples)
         };
@@ -224,10 +224,12 @@ fn main() {
     println!("  (mapping includes the Adam step over all {n_params} parameters: {adam_ms:.2} ms)");
     println!("  smoothness {smooth_ms:8.2} ms per 63^3 lattice (features, total variation, table scatter)");
     println!(
-        "  trained field (sphere in a box, 300 mapping iterations first): tracking {trained_track_ms:.2} ms ({:.0}% of samples evaluated), \
-         mapping {trained_map_ms:.2} ms ({:.0}%)",
-        100.0 * trained_track_samples as f64 / (1024.0 * 85.0),
-        100.0 * trained_map_samples as f64 / (2048.0 * 85.0)
+        "  trained field (sphere in a box, 300 mapping iterations first): tracking {trained_track_ms:.2} ms ({:.0}% of samples evaluated, \
+         colour on {:.0}% of those), mapping {trained_map_ms:.2} ms ({:.0}%, colour on {:.0}%)",
+        100.0 * trained_track_samples.0 as f64 / (1024.0 * 85.0),
+        100.0 * trained_track_samples.1 as f64 / trained_track_samples.0.max(1) as f64,
+        100.0 * trained_map_samples.0 as f64 / (2048.0 * 85.0),
+        100.0 * trained_map_samples.1 as f64 / trained_map_samples.0.max(1) as f64
     );
     if let Some((ghz, p)) = peak {
         println!("  machine FMA peak ~{p:.0} GFLOP/s ({threads} cores x 2 FMA x lanes x 2 at {ghz:.2} GHz)");

@@ -45,23 +45,54 @@ impl Adam {
         let (b1, b2) = (self.beta1, self.beta2);
         let c1 = 1.0 - b1.powi(self.step);
         let c2 = 1.0 - b2.powi(self.step);
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
         for g in &self.groups {
             let r = g.range.clone();
-            let (lr, eps) = (g.lr, g.eps);
+            // m_hat / (sqrt(v_hat) + eps) with m_hat = m / c1, v_hat = v / c2: one division
+            // per element instead of three.
+            let k = Coeffs { b1, b2, lr_c1: g.lr / c1, inv_c2: 1.0 / c2, eps: g.eps };
             const CHUNK: usize = 1 << 14;
             params[r.clone()]
                 .par_chunks_mut(CHUNK)
                 .zip(grad[r.clone()].par_chunks(CHUNK))
                 .zip(self.m[r.clone()].par_chunks_mut(CHUNK).zip(self.v[r.clone()].par_chunks_mut(CHUNK)))
                 .for_each(|((p, gr), (m, v))| {
-                    for i in 0..p.len() {
-                        m[i] = b1 * m[i] + (1.0 - b1) * gr[i];
-                        v[i] = b2 * v[i] + (1.0 - b2) * gr[i] * gr[i];
-                        p[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+                    #[cfg(target_arch = "x86_64")]
+                    if avx2 {
+                        // SAFETY: AVX2 and FMA were detected above.
+                        unsafe { update_avx2(&k, p, gr, m, v) };
+                        return;
                     }
+                    update(&k, p, gr, m, v);
                 });
         }
     }
+}
+
+/// Per-group constants of one step.
+struct Coeffs {
+    b1: f32,
+    b2: f32,
+    lr_c1: f32,
+    inv_c2: f32,
+    eps: f32,
+}
+
+/// The element-wise update (autovectorised; compiled again with AVX2+FMA below).
+#[inline(always)]
+fn update(k: &Coeffs, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    for i in 0..p.len() {
+        m[i] = k.b1 * m[i] + (1.0 - k.b1) * g[i];
+        v[i] = k.b2 * v[i] + (1.0 - k.b2) * g[i] * g[i];
+        p[i] -= k.lr_c1 * m[i] / ((v[i] * k.inv_c2).sqrt() + k.eps);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn update_avx2(k: &Coeffs, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    update(k, p, g, m, v);
 }
 
 #[cfg(test)]
