@@ -180,3 +180,23 @@ fn bad_settings_and_foreign_folders_are_refused() {
     generate(&small(Preset::Static, 2, 64, 48), &prev, false, &mut |_, _| {}).unwrap();
     assert_eq!(std::fs::read_dir(prev.join("rgb")).unwrap().count(), 2);
 }
+
+#[test]
+fn motion_blur_and_exposure_change_colour_not_geometry() {
+    let base = SynthConfig { fps: 2.0, ..small(Preset::WalkingXyz, 3, 96, 72) };
+    let plain = Generator::new(&base).unwrap().render_frame(2);
+    let blurred_cfg =
+        SynthConfig { motion_blur_samples: 5, shutter_fraction: 1.0, exposure_changes: true, ..base.clone() };
+    let g = Generator::new(&blurred_cfg).unwrap();
+    let blurred = g.render_frame(2);
+    assert_eq!(plain.depth, blurred.depth, "depth is the frame-time depth");
+    assert_eq!(plain.exact.label, blurred.exact.label, "masks are the frame-time masks");
+    let changed = plain.rgb.data().iter().zip(blurred.rgb.data()).filter(|(a, b)| a != b).count();
+    assert!(changed > plain.rgb.data().len() / 2, "only {changed} colour pixels changed");
+    assert_eq!(blurred.rgb, g.render_frame(2).rgb, "deterministic");
+    assert!(SynthConfig { motion_blur_samples: 0, ..base }
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("motion_blur_samples"));
+}
