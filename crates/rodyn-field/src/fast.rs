@@ -662,21 +662,35 @@ fn scatter_level(lanes: &LevelLanes, l: usize, log: &ScatterLog, grad: &mut [f32
         }
     }
     let _ = use_avx2;
-    scatter_level_generic::<false>(lanes, l, log, grad);
+    scatter_level_generic::<false>(lanes, l, &log.x, &log.g[l], grad);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn scatter_level_avx2(lanes: &LevelLanes, l: usize, log: &ScatterLog, grad: &mut [f32]) {
-    scatter_level_generic::<true>(lanes, l, log, grad);
+    let (xs, gs) = (&log.x[..], &log.g[l][..]);
+    // SAFETY: AVX2+FMA available (this function's contract); the level parameters describe
+    // `grad` (checked by `level_lanes`) and the logged positions are clamped to [0, 1].
+    let done = unsafe {
+        crate::grid_avx2::scatter_level(lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l], xs, gs, grad)
+    };
+    scatter_level_generic::<true>(lanes, l, &xs[done..], &gs[done..], grad);
 }
 
 /// The corners of each logged position at level `l` (the forward's cell maths, same FMA
-/// choice, so the same corners) and their trilinear shares of the logged gradient.
+/// choice, so the same corners) and their trilinear shares of the logged gradient. The
+/// portable path, and the AVX2 path's last few samples (`grid_avx2::scatter_level` takes 8 at a
+/// time).
 #[inline(always)]
-fn scatter_level_generic<const FMA: bool>(lanes: &LevelLanes, l: usize, log: &ScatterLog, grad: &mut [f32]) {
+fn scatter_level_generic<const FMA: bool>(
+    lanes: &LevelLanes,
+    l: usize,
+    xs: &[[f32; 3]],
+    gs: &[[f32; 2]],
+    grad: &mut [f32],
+) {
     let (scale, size, dense, res) = (lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l]);
-    for (x, &[g0, g1]) in log.x.iter().zip(&log.g[l]) {
+    for (x, &[g0, g1]) in xs.iter().zip(gs) {
         let mut p0 = [0u32; 3];
         let mut fr = [0.0f32; 3];
         for k in 0..3 {

@@ -197,3 +197,83 @@ pub(crate) unsafe fn encode_values(lanes: &Lanes, grid: &[f32], x: &[f32; 3], ou
         }
     }
 }
+
+/// One level's share of logged table gradients, 8 samples per register: `xs` positions, `gs`
+/// dL/d(feature pair) at this level; `grad` is this level's slice of the table gradient. Cell
+/// maths as in `encode` (the same FMA rounding, so the same corners as the forward). Returns the
+/// number of samples done (a multiple of 8); the caller finishes the rest.
+///
+/// # Safety
+/// AVX2 and FMA available; every corner index of every sample lies inside `grad`, which holds
+/// when the level parameters describe `grad` (checked by `level_lanes`) and `xs` lie in [0, 1].
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn scatter_level(
+    scale: f32,
+    size: u32,
+    dense: bool,
+    res: u32,
+    xs: &[[f32; 3]],
+    gs: &[[f32; 2]],
+    grad: &mut [f32],
+) -> usize {
+    unsafe {
+        let n = xs.len().min(gs.len()) / 8 * 8;
+        let (scale_v, half, one) = (_mm256_set1_ps(scale), _mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
+        let one_i = _mm256_set1_epi32(1);
+        let size_v = _mm256_set1_epi32(size as i32);
+        let size_m1 = _mm256_set1_epi32(size.wrapping_sub(1) as i32);
+        let res_v = _mm256_set1_epi32(res as i32);
+        let mul = if dense {
+            [one_i, res_v, _mm256_mullo_epi32(res_v, res_v)]
+        } else {
+            [one_i, _mm256_set1_epi32(crate::PRIMES[1] as i32), _mm256_set1_epi32(crate::PRIMES[2] as i32)]
+        };
+        let out = grad.as_mut_ptr();
+        let mut j = 0;
+        while j < n {
+            let mut p0 = [_mm256_setzero_si256(); 3];
+            let mut fr = [_mm256_setzero_ps(); 3];
+            for k in 0..3 {
+                let xk: [f32; 8] = std::array::from_fn(|l| xs[j + l][k]);
+                let pos = _mm256_fmadd_ps(_mm256_loadu_ps(xk.as_ptr()), scale_v, half);
+                let f = _mm256_floor_ps(pos);
+                p0[k] = _mm256_cvttps_epi32(f);
+                fr[k] = _mm256_sub_ps(pos, f);
+            }
+            let mut term = [[_mm256_setzero_si256(); 2]; 3];
+            for k in 0..3 {
+                term[k][0] = _mm256_mullo_epi32(p0[k], mul[k]);
+                term[k][1] = _mm256_add_epi32(term[k][0], mul[k]);
+            }
+            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, fr[k]));
+            let g0: [f32; 8] = std::array::from_fn(|l| gs[j + l][0]);
+            let g1: [f32; 8] = std::array::from_fn(|l| gs[j + l][1]);
+            let (g0, g1) = (_mm256_loadu_ps(g0.as_ptr()), _mm256_loadu_ps(g1.as_ptr()));
+            for c in 0..8u32 {
+                let bit = |k: u32| ((c >> k) & 1) as usize;
+                let (bx, by, bz) = (bit(0), bit(1), bit(2));
+                let e = if dense {
+                    let d = _mm256_add_epi32(term[0][bx], _mm256_add_epi32(term[1][by], term[2][bz]));
+                    let ge = _mm256_cmpgt_epi32(d, size_m1);
+                    _mm256_sub_epi32(d, _mm256_and_si256(ge, size_v))
+                } else {
+                    let h = _mm256_xor_si256(term[0][bx], _mm256_xor_si256(term[1][by], term[2][bz]));
+                    _mm256_and_si256(h, size_m1)
+                };
+                let f = [0, 1, 2].map(|k| if (c >> k) & 1 == 1 { fr[k] } else { omf[k] });
+                let w = _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2]));
+                let (mut ei, mut a0, mut a1) = ([0i32; 8], [0f32; 8], [0f32; 8]);
+                _mm256_storeu_si256(ei.as_mut_ptr() as *mut __m256i, e);
+                _mm256_storeu_ps(a0.as_mut_ptr(), _mm256_mul_ps(w, g0));
+                _mm256_storeu_ps(a1.as_mut_ptr(), _mm256_mul_ps(w, g1));
+                for l in 0..8 {
+                    let p = out.add(2 * ei[l] as usize);
+                    *p += a0[l];
+                    *p.add(1) += a1[l];
+                }
+            }
+            j += 8;
+        }
+        n
+    }
+}
