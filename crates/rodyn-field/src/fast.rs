@@ -108,6 +108,8 @@ struct Worker {
     grad: Vec<f32>,
     /// Table gradient contributions of this worker's samples, applied after the pass.
     log: ScatterLog,
+    /// The current ray's output-side gradients (Map mode).
+    rg: RayGrads,
     pose_grad: Vec<[f64; 6]>,
     renders: Vec<[f32; 5]>,
     stats: PassStats,
@@ -120,10 +122,71 @@ impl Worker {
             z: vec![0.0; MAX_SAMPLES],
             grad: Vec::new(),
             log: ScatterLog::default(),
+            rg: RayGrads::new(),
             pose_grad: Vec::new(),
             renders: Vec::new(),
             stats: PassStats::default(),
         }
+    }
+}
+
+/// Per-sample output-side gradients of one ray's backward (Map mode), so the dense decoder
+/// weight gradients are summed over the ray's samples as small outer-product sums (each weight
+/// row written once per ray, not once per sample).
+struct RayGrads {
+    /// Samples whose geometry backward ran, and those whose colour backward ran.
+    geo: Vec<u16>,
+    colour: Vec<u16>,
+    da1: Vec<[f32; HIDDEN]>,
+    dout: Vec<[f32; GEO_OUT]>,
+    da2: Vec<[f32; HIDDEN]>,
+    dz2: Vec<[f32; 3]>,
+}
+
+impl RayGrads {
+    fn new() -> Self {
+        Self {
+            geo: Vec::with_capacity(MAX_SAMPLES),
+            colour: Vec::with_capacity(MAX_SAMPLES),
+            da1: vec![[0.0; HIDDEN]; MAX_SAMPLES],
+            dout: vec![[0.0; GEO_OUT]; MAX_SAMPLES],
+            da2: vec![[0.0; HIDDEN]; MAX_SAMPLES],
+            dz2: vec![[0.0; 3]; MAX_SAMPLES],
+        }
+    }
+}
+
+/// `grad[base + r N ..][..N] += sum_{s in list} x(s)[r] * d(s)` for rows `r < rows`, two rows
+/// per sweep over the samples.
+#[inline(always)]
+fn outer_rows<'a, const FMA: bool, const N: usize>(
+    grad: &mut [f32],
+    base: usize,
+    rows: usize,
+    list: &[u16],
+    x: impl Fn(usize) -> &'a [f32],
+    d: impl Fn(usize) -> &'a [f32; N],
+) {
+    let mut r = 0;
+    while r < rows {
+        let two = r + 1 < rows;
+        let (mut a0, mut a1) = ([0.0f32; N], [0.0f32; N]);
+        for &s in list {
+            let (xs, ds) = (x(s as usize), d(s as usize));
+            axpy::<FMA, N>(&mut a0, xs[r], ds);
+            if two {
+                axpy::<FMA, N>(&mut a1, xs[r + 1], ds);
+            }
+        }
+        for (g, a) in grad[base + r * N..base + (r + 1) * N].iter_mut().zip(&a0) {
+            *g += a;
+        }
+        if two {
+            for (g, a) in grad[base + (r + 1) * N..base + (r + 2) * N].iter_mut().zip(&a1) {
+                *g += a;
+            }
+        }
+        r += 2;
     }
 }
 
@@ -957,6 +1020,8 @@ fn backward_sample<const FMA: bool>(
     dc: Option<[f32; 3]>,
     grad: &mut [f32],
     log: &mut ScatterLog,
+    index: usize,
+    rg: &mut RayGrads,
 ) -> [f32; 3] {
     let lay = &ctx.field.layout;
     let prm = ctx.params;
@@ -979,23 +1044,16 @@ fn backward_sample<const FMA: bool>(
         mat_vec::<FMA, GEO_OUT>(&mut d_feat, &da2, ctx.t.c1o.as_flattened());
         dout[1..GEO_OUT].copy_from_slice(&d_feat[..GEO_OUT - 1]);
         if map {
-            let base = lay.c2.start;
-            for j in 0..HIDDEN {
-                for o in 0..3 {
-                    grad[base + j * 3 + o] = madd::<FMA>(s.a2[j], dz2[o], grad[base + j * 3 + o]);
-                }
-            }
+            // Sparse OneBlob rows here; the dense rows (c1 features, c2) per ray, see `RayGrads`.
             let base = lay.c1.start;
             for t in 0..9 {
                 let r = base + s.rows[t] * HIDDEN;
                 let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
                 axpy::<FMA, HIDDEN>(g, s.val[t], &da2);
             }
-            for i in 0..GEO_OUT - 1 {
-                let r = base + (ENC_DIM + i) * HIDDEN;
-                let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
-                axpy::<FMA, HIDDEN>(g, s.out[1 + i], &da2);
-            }
+            rg.colour.push(index as u16);
+            rg.da2[index] = da2;
+            rg.dz2[index] = dz2;
         }
     }
     let mut da1 = [0.0f32; HIDDEN];
@@ -1013,23 +1071,16 @@ fn backward_sample<const FMA: bool>(
         dx[k] += dot::<FMA, GRID_DIM>(&s.dgrid[k], &dgrid);
     }
     if map {
-        let base = lay.w2.start;
-        for j in 0..HIDDEN {
-            let r = base + j * GEO_OUT;
-            let g: &mut [f32; GEO_OUT] = (&mut grad[r..r + GEO_OUT]).try_into().unwrap_or_else(|_| unreachable!());
-            axpy::<FMA, GEO_OUT>(g, s.a1[j], &dout);
-        }
+        // Sparse OneBlob rows here; the dense rows (w1 grid rows, w2) per ray, see `RayGrads`.
         let base = lay.w1.start;
         for t in 0..9 {
             let r = base + s.rows[t] * HIDDEN;
             let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
             axpy::<FMA, HIDDEN>(g, s.val[t], &da1);
         }
-        for i in 0..GRID_DIM {
-            let r = base + (ENC_DIM + i) * HIDDEN;
-            let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
-            axpy::<FMA, HIDDEN>(g, s.grid[i], &da1);
-        }
+        rg.geo.push(index as u16);
+        rg.da1[index] = da1;
+        rg.dout[index] = dout;
         // Table gradient: logged, applied level by level after the pass.
         let mut x = [0.0f32; 3];
         for k in 0..3 {
@@ -1047,7 +1098,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
     let trf = tr as f32;
     let k_bell = ctx.render.bell_sharpness as f32;
     let norms = &ctx.norms;
-    let Worker { samples, z, grad, log, pose_grad, renders, stats } = worker;
+    let Worker { samples, z, grad, log, rg, pose_grad, renders, stats } = worker;
     let samples = &mut samples[..ns];
     let z = &mut z[..ns];
     let mut bell = [0.0f32; MAX_SAMPLES];
@@ -1198,7 +1249,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
                 continue;
             }
             stats.backward_samples += 1;
-            let dp = backward_sample::<FMA>(ctx, s, ds, dc, grad, log);
+            let dp = backward_sample::<FMA>(ctx, s, ds, dc, grad, log, i, rg);
             let (p, g) = (s.p.map(|v| v as f64), dp.map(|v| v as f64));
             pg[0] += g[0];
             pg[1] += g[1];
@@ -1206,6 +1257,30 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
             pg[3] += p[1] * g[2] - p[2] * g[1];
             pg[4] += p[2] * g[0] - p[0] * g[2];
             pg[5] += p[0] * g[1] - p[1] * g[0];
+        }
+        if ctx.mode == Mode::Map {
+            let lay = &ctx.field.layout;
+            let smp = &*samples;
+            outer_rows::<FMA, HIDDEN>(
+                grad,
+                lay.w1.start + ENC_DIM * HIDDEN,
+                GRID_DIM,
+                &rg.geo,
+                |s| &smp[s].grid,
+                |s| &rg.da1[s],
+            );
+            outer_rows::<FMA, GEO_OUT>(grad, lay.w2.start, HIDDEN, &rg.geo, |s| &smp[s].a1, |s| &rg.dout[s]);
+            outer_rows::<FMA, HIDDEN>(
+                grad,
+                lay.c1.start + ENC_DIM * HIDDEN,
+                GEO_OUT - 1,
+                &rg.colour,
+                |s| &smp[s].out[1..],
+                |s| &rg.da2[s],
+            );
+            outer_rows::<FMA, 3>(grad, lay.c2.start, HIDDEN, &rg.colour, |s| &smp[s].a2, |s| &rg.dz2[s]);
+            rg.geo.clear();
+            rg.colour.clear();
         }
     }
 }
