@@ -156,6 +156,13 @@ impl RayGrads {
     }
 }
 
+/// Where a Map-mode sample's backward puts its weight and table gradients.
+struct Sinks<'a> {
+    grad: &'a mut [f32],
+    log: &'a mut ScatterLog,
+    rg: &'a mut RayGrads,
+}
+
 /// `grad[base + r N ..][..N] += sum_{s in list} x(s)[r] * d(s)` for rows `r < rows`, two rows
 /// per sweep over the samples.
 #[inline(always)]
@@ -1018,11 +1025,10 @@ fn backward_sample<const FMA: bool>(
     s: &Sample,
     ds: f32,
     dc: Option<[f32; 3]>,
-    grad: &mut [f32],
-    log: &mut ScatterLog,
     index: usize,
-    rg: &mut RayGrads,
+    sinks: &mut Sinks,
 ) -> [f32; 3] {
+    let Sinks { grad, log, rg } = sinks;
     let lay = &ctx.field.layout;
     let prm = ctx.params;
     let map = ctx.mode == Mode::Map;
@@ -1249,7 +1255,7 @@ fn run_chunk_generic<const FMA: bool>(ctx: &Ctx, worker: &mut Worker, range: std
                 continue;
             }
             stats.backward_samples += 1;
-            let dp = backward_sample::<FMA>(ctx, s, ds, dc, grad, log, i, rg);
+            let dp = backward_sample::<FMA>(ctx, s, ds, dc, i, &mut Sinks { grad, log, rg });
             let (p, g) = (s.p.map(|v| v as f64), dp.map(|v| v as f64));
             pg[0] += g[0];
             pg[1] += g[1];
