@@ -703,20 +703,22 @@ fn smooth_planes_generic<const FMA: bool>(
 /// Adds every worker's logged table gradient to `table` (the table part of a gradient), one
 /// level per task, workers in a fixed order (deterministic).
 fn apply_logs(field: &Field, lanes: &LevelLanes, workers: &[Worker], table: &mut [f32], use_avx2: bool) {
-    // Level slices (levels are laid out one after another).
-    let mut slices = Vec::with_capacity(LEVELS);
+    // Level slices (levels are laid out one after another); a fixed array, no allocation.
+    let mut slices: [Option<&mut [f32]>; LEVELS] = Default::default();
     let mut rest = table;
     let mut at = 0;
-    for lv in field.grid.levels.iter() {
+    for (slot, lv) in slices.iter_mut().zip(field.grid.levels.iter()) {
         let (_, tail) = rest.split_at_mut(2 * lv.offset - at);
         let (mine, tail) = tail.split_at_mut(2 * lv.size);
-        slices.push(mine);
+        *slot = Some(mine);
         rest = tail;
         at = 2 * (lv.offset + lv.size);
     }
     slices.into_par_iter().enumerate().for_each(|(l, slice)| {
-        for wk in workers {
-            scatter_level(lanes, l, &wk.log, slice, use_avx2);
+        if let Some(slice) = slice {
+            for wk in workers {
+                scatter_level(lanes, l, &wk.log, slice, use_avx2);
+            }
         }
     });
 }
