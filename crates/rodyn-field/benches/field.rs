@@ -1,4 +1,4 @@
-//! `cargo bench -p rodyn-field --bench field [-- --json] [-- --iters N] [-- --only render]`: ms per iteration of the map's
+//! `cargo bench -p rodyn-field [-- --json] [-- --iters N] [-- --only tracking|mapping|render]`: ms per iteration of the map's
 //! tracking (1024 rays x 85 samples, pose gradient), mapping (2048 x 85, every gradient + Adam
 //! step) and render-only passes, on the workload of ../shared/bench/torch_ref.py (12 m box,
 //! finest resolution 600, rays from the origin, depths uniform in [0.5, 3.5] m).
