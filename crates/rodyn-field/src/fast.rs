@@ -557,7 +557,11 @@ impl Engine {
         let use_avx2 = self.kernel == Kernel::Auto && simd_level() == "avx2+fma";
         let table = &field.params[field.layout.grid.clone()];
         let norm = (weight / (n * n * n) as f64) as f32;
-        let job = SmoothJob { lanes: &lanes, table, lattice, min, inv_ext, norm };
+        let mut levels = [(0usize, 0usize); LEVELS];
+        for (slot, lv) in levels.iter_mut().zip(field.grid.levels.iter()) {
+            *slot = (lv.offset, lv.size);
+        }
+        let job = SmoothJob { lanes: &lanes, levels, table, lattice, min, inv_ext, norm };
         let losses: Vec<f64> = self
             .workers
             .par_iter_mut()
@@ -580,6 +584,8 @@ impl Engine {
 /// Read-only inputs of the smoothness pass.
 struct SmoothJob<'a> {
     lanes: &'a LevelLanes,
+    /// Per level: (offset, size) in table entries.
+    levels: [(usize, usize); LEVELS],
     table: &'a [f32],
     lattice: &'a Lattice,
     min: [f64; 3],
@@ -622,24 +628,19 @@ fn smooth_planes_generic<const FMA: bool>(
         let p = job.lattice.point(i, j, k);
         [0, 1, 2].map(|a| ((p[a] - job.min[a]) * job.inv_ext[a]).clamp(0.0, 1.0) as f32)
     };
-    let encode_plane = |k: usize, out: &mut Vec<[f32; GRID_DIM]>| {
-        out.clear();
-        let mut d = [[0.0f32; GRID_DIM]; 3];
+    // Features of a plane, level by level (each level's table reads stay in its slice).
+    let mut xs = Vec::with_capacity(n * n);
+    let mut encode_plane = |k: usize, out: &mut Vec<[f32; GRID_DIM]>| {
+        xs.clear();
         for j in 0..n {
             for i in 0..n {
-                let mut f = [0.0f32; GRID_DIM];
-                let x = x_of(i, j, k);
-                #[cfg(target_arch = "x86_64")]
-                if FMA {
-                    // SAFETY: the AVX2+FMA variant (FMA = true on x86-64); x in [0, 1]; levels
-                    // checked by `level_lanes`.
-                    unsafe { crate::grid_avx2::encode_values(&job.lanes.as_lanes(), job.table, &x, &mut f) };
-                    out.push(f);
-                    continue;
-                }
-                encode_grid::<FMA>(job.lanes, job.table, &x, &mut f, &mut d);
-                out.push(f);
+                xs.push(x_of(i, j, k));
             }
+        }
+        out.clear();
+        out.resize(n * n, [0.0; GRID_DIM]);
+        for l in 0..LEVELS {
+            encode_level::<FMA>(job.lanes, job.levels[l], job.table, &xs, l, out);
         }
     };
     let c2 = 2.0 * job.norm;
@@ -698,6 +699,65 @@ fn smooth_planes_generic<const FMA: bool>(
         }
     }
     loss
+}
+
+/// Features of level `l` at every position `xs` into `out[p][2l..2l + 2]`; `level` is the
+/// level's (offset, size) in the table `table` (entry pairs).
+#[inline(always)]
+fn encode_level<const FMA: bool>(
+    lanes: &LevelLanes,
+    level: (usize, usize),
+    table: &[f32],
+    xs: &[[f32; 3]],
+    l: usize,
+    out: &mut [[f32; GRID_DIM]],
+) {
+    let grid = &table[2 * level.0..2 * (level.0 + level.1)];
+    let (scale, size, dense, res) = (lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l]);
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: FMA = true on x86-64 only in AVX2+FMA code; the level parameters describe
+        // `grid` (checked by `level_lanes`); positions are clamped to [0, 1].
+        done = unsafe { crate::grid_avx2::encode_level(scale, size, dense, res, grid, xs, l, out) };
+    }
+    for (x, o) in xs[done..].iter().zip(&mut out[done..]) {
+        let mut p0 = [0u32; 3];
+        let mut fr = [0.0f32; 3];
+        for k in 0..3 {
+            let pos = madd::<FMA>(x[k], scale, 0.5);
+            let f = pos.floor();
+            p0[k] = f as i32 as u32;
+            fr[k] = pos - f;
+        }
+        let (mut v0, mut v1) = (0.0f32, 0.0f32);
+        for c in 0..8u32 {
+            let b = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+            let e = corner_entry(p0, b, size, dense, res);
+            let f = |k: usize| if b[k] == 1 { fr[k] } else { 1.0 - fr[k] };
+            let w = f(0) * (f(1) * f(2));
+            v0 = madd::<FMA>(w, grid[2 * e], v0);
+            v1 = madd::<FMA>(w, grid[2 * e + 1], v1);
+        }
+        o[2 * l] = v0;
+        o[2 * l + 1] = v1;
+    }
+}
+
+/// Entry index within a level of the corner `p0 + b` (dense or xor-prime hash).
+#[inline(always)]
+fn corner_entry(p0: [u32; 3], b: [u32; 3], size: u32, dense: bool, res: u32) -> usize {
+    let (cx, cy, cz) = (p0[0] + b[0], p0[1] + b[1], p0[2] + b[2]);
+    (if dense {
+        let d = cx.wrapping_add(res.wrapping_mul(cy.wrapping_add(res.wrapping_mul(cz))));
+        if d >= size {
+            d.wrapping_sub(size)
+        } else {
+            d
+        }
+    } else {
+        (cx ^ cy.wrapping_mul(crate::PRIMES[1]) ^ cz.wrapping_mul(crate::PRIMES[2])) & size.wrapping_sub(1)
+    }) as usize
 }
 
 /// Adds every worker's logged table gradient to `table` (the table part of a gradient), one
@@ -773,17 +833,7 @@ fn scatter_level_generic<const FMA: bool>(
         }
         for c in 0..8u32 {
             let b = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
-            let (cx, cy, cz) = (p0[0] + b[0], p0[1] + b[1], p0[2] + b[2]);
-            let e = if dense {
-                let d = cx.wrapping_add(res.wrapping_mul(cy.wrapping_add(res.wrapping_mul(cz))));
-                if d >= size {
-                    d.wrapping_sub(size)
-                } else {
-                    d
-                }
-            } else {
-                (cx ^ cy.wrapping_mul(crate::PRIMES[1]) ^ cz.wrapping_mul(crate::PRIMES[2])) & size.wrapping_sub(1)
-            } as usize;
+            let e = corner_entry(p0, b, size, dense, res);
             let f = |k: usize| if b[k] == 1 { fr[k] } else { 1.0 - fr[k] };
             let w = f(0) * (f(1) * f(2));
             grad[2 * e] = madd::<FMA>(w, g0, grad[2 * e]);

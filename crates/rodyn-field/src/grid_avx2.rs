@@ -172,29 +172,84 @@ pub(crate) unsafe fn encode(
     }
 }
 
-/// Features of every level at `x`, without derivatives (the smoothness term's lattice).
+/// Features of one level (table slice `grid` of that level, entry pairs) at many positions, 8
+/// per register; level-major so the table reads stay within one level's slice. Writes
+/// `out[p][2 level..2 level + 2]`. Returns the number of positions done (a multiple of 8); the
+/// caller finishes the rest.
 ///
 /// # Safety
-/// See the module contract.
+/// AVX2 and FMA available; the level parameters describe `grid` (checked by `level_lanes`) and
+/// `xs` lie in [0, 1].
 #[target_feature(enable = "avx2,fma")]
-pub(crate) unsafe fn encode_values(lanes: &Lanes, grid: &[f32], x: &[f32; 3], out: &mut [f32; GRID_DIM]) {
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn encode_level(
+    scale: f32,
+    size: u32,
+    dense: bool,
+    res: u32,
+    grid: &[f32],
+    xs: &[[f32; 3]],
+    level: usize,
+    out: &mut [[f32; GRID_DIM]],
+) -> usize {
     unsafe {
-        let one = _mm256_set1_ps(1.0);
+        let n = xs.len().min(out.len()) / 8 * 8;
+        let (scale_v, half, one) = (_mm256_set1_ps(scale), _mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
+        let one_i = _mm256_set1_epi32(1);
+        let size_v = _mm256_set1_epi32(size as i32);
+        let size_m1 = _mm256_set1_epi32(size.wrapping_sub(1) as i32);
+        let res_v = _mm256_set1_epi32(res as i32);
+        let mul = if dense {
+            [one_i, res_v, _mm256_mullo_epi32(res_v, res_v)]
+        } else {
+            [one_i, _mm256_set1_epi32(crate::PRIMES[1] as i32), _mm256_set1_epi32(crate::PRIMES[2] as i32)]
+        };
         let base = grid.as_ptr();
-        for b in 0..LEVELS / 8 {
-            let (cell, _) = cell(lanes, b, x);
-            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, cell.fr[k]));
+        let mut j = 0;
+        while j < n {
+            let mut p0 = [_mm256_setzero_si256(); 3];
+            let mut fr = [_mm256_setzero_ps(); 3];
+            for k in 0..3 {
+                let xk: [f32; 8] = std::array::from_fn(|l| xs[j + l][k]);
+                let pos = _mm256_fmadd_ps(_mm256_loadu_ps(xk.as_ptr()), scale_v, half);
+                let f = _mm256_floor_ps(pos);
+                p0[k] = _mm256_cvttps_epi32(f);
+                fr[k] = _mm256_sub_ps(pos, f);
+            }
+            let mut term = [[_mm256_setzero_si256(); 2]; 3];
+            for k in 0..3 {
+                term[k][0] = _mm256_mullo_epi32(p0[k], mul[k]);
+                term[k][1] = _mm256_add_epi32(term[k][0], mul[k]);
+            }
+            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, fr[k]));
             let (mut v0, mut v1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
             for c in 0..8u32 {
-                let (g0, g1) = gather_pairs(base, entries(&cell, c));
-                let up = |k: usize| (c >> k) & 1 == 1;
-                let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
+                let bit = |k: u32| ((c >> k) & 1) as usize;
+                let (bx, by, bz) = (bit(0), bit(1), bit(2));
+                let e = if dense {
+                    let d = _mm256_add_epi32(term[0][bx], _mm256_add_epi32(term[1][by], term[2][bz]));
+                    let ge = _mm256_cmpgt_epi32(d, size_m1);
+                    _mm256_sub_epi32(d, _mm256_and_si256(ge, size_v))
+                } else {
+                    let h = _mm256_xor_si256(term[0][bx], _mm256_xor_si256(term[1][by], term[2][bz]));
+                    _mm256_and_si256(h, size_m1)
+                };
+                let (g0, g1) = gather_pairs(base, _mm256_slli_epi32::<1>(e));
+                let f = [0, 1, 2].map(|k| if (c >> k) & 1 == 1 { fr[k] } else { omf[k] });
                 let w = _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2]));
                 v0 = _mm256_fmadd_ps(w, g0, v0);
                 v1 = _mm256_fmadd_ps(w, g1, v1);
             }
-            store_interleaved(out, b, v0, v1);
+            let (mut a0, mut a1) = ([0f32; 8], [0f32; 8]);
+            _mm256_storeu_ps(a0.as_mut_ptr(), v0);
+            _mm256_storeu_ps(a1.as_mut_ptr(), v1);
+            for l in 0..8 {
+                out[j + l][2 * level] = a0[l];
+                out[j + l][2 * level + 1] = a1[l];
+            }
+            j += 8;
         }
+        n
     }
 }
 
