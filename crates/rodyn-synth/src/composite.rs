@@ -213,7 +213,7 @@ pub fn composite(
         &gt.join("composite.toml"),
         &format!(
             "# rodyn synth --composite: the preset's actors inserted into a real sequence\nsource = {:?}\npreset = {:?}\nseed = {}\nframes = {}\n\
-             # room frame (z up, camera standing at (0, -1.8, 1.35)) to the sequence's world frame: tx ty tz qx qy qz qw\n\
+             # the presets' room frame (z up, floor at z = 0) to the sequence's world frame: tx ty tz qx qy qz qw\n\
              world_from_room = [{tx}, {ty}, {tz}, {qx}, {qy}, {qz}, {qw}]\n",
             real.display().to_string(),
             cfg.preset.name(),
