@@ -198,7 +198,8 @@ pub struct Walker {
     pub start_m: f64,
     /// Look.
     pub outfit: Outfit,
-    /// Pushes a box (the box gets label `label + 1`).
+    /// Pushes a box ahead and pulls it back (the box gets label `label + 1`); the pusher faces
+    /// along the path's first leg throughout.
     pub pushing: bool,
 }
 
@@ -206,17 +207,26 @@ impl Walker {
     fn objects(&self, t_s: f64, label: u8) -> Vec<Object> {
         let h = self.outfit.height_m / 1.75;
         let s = self.start_m + self.speed_mps * t_s;
-        let ([x, y], yaw) = self.path.at(s);
+        let ([x, y], mut yaw) = self.path.at(s);
         // One gait cycle (two steps) per 1.4 m scaled by height.
-        let phase = TAU * s / (1.4 * h);
+        let mut phase = TAU * s / (1.4 * h);
+        if self.pushing {
+            // A box pusher keeps facing along the first leg of the path: pushing out, pulling
+            // back (walking backwards, the gait runs in reverse), never turning with the box.
+            let (a, b) = (self.path.points[0], self.path.points.get(1).copied().unwrap_or(self.path.points[0]));
+            yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
+            let along = (x - a[0]) * yaw.cos() + (y - a[1]) * yaw.sin();
+            phase = TAU * along / (1.4 * h);
+        }
         let amp = if self.pushing { 0.3 } else { 0.42 };
         let mut pose = BodyPose::default();
         for (i, ph) in [phase, phase + PI].into_iter().enumerate() {
             pose.thigh[i] = amp * ph.sin();
             pose.knee[i] = 0.1 + 0.65 * ph.cos().max(0.0).powi(2);
             if self.pushing {
-                pose.arm[i] = 1.25;
-                pose.elbow[i] = 0.25;
+                // Leaning onto the box: hands down on its near top edge.
+                pose.arm[i] = -0.1;
+                pose.elbow[i] = 0.35;
                 pose.abduct[i] = 0.05;
             } else {
                 pose.arm[i] = -0.35 * ph.sin();
@@ -227,7 +237,7 @@ impl Walker {
         // First guess of the hip height from the longer leg's vertical extent (refined below).
         let reach = |i: usize| 0.45 * h * pose.thigh[i].cos() + 0.43 * h * (pose.thigh[i] - pose.knee[i]).cos();
         pose.hip_z = reach(0).max(reach(1)) + 0.05 * h;
-        pose.lean = if self.pushing { 0.25 } else { 0.04 };
+        pose.lean = if self.pushing { 0.45 } else { 0.04 };
         pose.head_yaw = 0.25 * (0.3 * t_s + self.start_m).sin();
         let pos = Vec3::new(x, y, 0.0);
         // Lift (or lower) the body so the lowest point, the stance foot, is on the floor.
