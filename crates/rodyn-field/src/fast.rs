@@ -719,7 +719,10 @@ fn encode_level<const FMA: bool>(
     if FMA {
         // SAFETY: FMA = true on x86-64 only in AVX2+FMA code; the level parameters describe
         // `grid` (checked by `level_lanes`); positions are clamped to [0, 1].
-        done = unsafe { crate::grid_avx2::encode_level(scale, size, dense, res, grid, xs, l, out) };
+        done = unsafe {
+            let k = crate::grid_avx2::LevelConsts::new(scale, size, dense, res);
+            crate::grid_avx2::encode_level(&k, grid, xs, l, out)
+        };
     }
     for (x, o) in xs[done..].iter().zip(&mut out[done..]) {
         let mut p0 = [0u32; 3];
@@ -804,7 +807,8 @@ unsafe fn scatter_level_avx2(lanes: &LevelLanes, l: usize, log: &ScatterLog, gra
     // SAFETY: AVX2+FMA available (this function's contract); the level parameters describe
     // `grad` (checked by `level_lanes`) and the logged positions are clamped to [0, 1].
     let done = unsafe {
-        crate::grid_avx2::scatter_level(lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l], xs, gs, grad)
+        let k = crate::grid_avx2::LevelConsts::new(lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l]);
+        crate::grid_avx2::scatter_level(&k, xs, gs, grad)
     };
     scatter_level_generic::<true>(lanes, l, &xs[done..], &gs[done..], grad);
 }

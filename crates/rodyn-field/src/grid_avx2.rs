@@ -172,21 +172,99 @@ pub(crate) unsafe fn encode(
     }
 }
 
+/// One level's parameters, broadcast, for the code that runs many positions at one level
+/// (8 per register): the smoothness lattice's encode and the table-gradient scatter.
+pub(crate) struct LevelConsts {
+    scale: __m256,
+    size: __m256i,
+    size_m1: __m256i,
+    /// Per-axis index multipliers: dense `1, res, res^2`, hashed `1, P1, P2`.
+    mul: [__m256i; 3],
+    dense: bool,
+}
+
+/// 8 positions at one level: fractions, their complements and the per-axis index terms.
+struct Cells8 {
+    fr: [__m256; 3],
+    omf: [__m256; 3],
+    term: [[__m256i; 2]; 3],
+}
+
+impl LevelConsts {
+    /// # Safety
+    /// AVX2 available.
+    #[inline(always)]
+    pub(crate) unsafe fn new(scale: f32, size: u32, dense: bool, res: u32) -> Self {
+        unsafe {
+            let one_i = _mm256_set1_epi32(1);
+            let res_v = _mm256_set1_epi32(res as i32);
+            let mul = if dense {
+                [one_i, res_v, _mm256_mullo_epi32(res_v, res_v)]
+            } else {
+                [one_i, _mm256_set1_epi32(crate::PRIMES[1] as i32), _mm256_set1_epi32(crate::PRIMES[2] as i32)]
+            };
+            Self {
+                scale: _mm256_set1_ps(scale),
+                size: _mm256_set1_epi32(size as i32),
+                size_m1: _mm256_set1_epi32(size.wrapping_sub(1) as i32),
+                mul,
+                dense,
+            }
+        }
+    }
+
+    /// Cells of `xs[0..8]` (the forward's cell maths and FMA rounding, so the same corners).
+    #[inline(always)]
+    unsafe fn cells8(&self, xs: &[[f32; 3]]) -> Cells8 {
+        unsafe {
+            let (half, one) = (_mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
+            let mut fr = [_mm256_setzero_ps(); 3];
+            let mut term = [[_mm256_setzero_si256(); 2]; 3];
+            for k in 0..3 {
+                let xk: [f32; 8] = std::array::from_fn(|l| xs[l][k]);
+                let pos = _mm256_fmadd_ps(_mm256_loadu_ps(xk.as_ptr()), self.scale, half);
+                let f = _mm256_floor_ps(pos);
+                fr[k] = _mm256_sub_ps(pos, f);
+                term[k][0] = _mm256_mullo_epi32(_mm256_cvttps_epi32(f), self.mul[k]);
+                term[k][1] = _mm256_add_epi32(term[k][0], self.mul[k]);
+            }
+            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, fr[k]));
+            Cells8 { fr, omf, term }
+        }
+    }
+
+    /// Entry index within the level and trilinear weight of corner `c` of 8 cells.
+    #[inline(always)]
+    unsafe fn corner8(&self, cells: &Cells8, c: u32) -> (__m256i, __m256) {
+        unsafe {
+            let bit = |k: u32| ((c >> k) & 1) as usize;
+            let (bx, by, bz) = (bit(0), bit(1), bit(2));
+            let t = &cells.term;
+            let e = if self.dense {
+                let d = _mm256_add_epi32(t[0][bx], _mm256_add_epi32(t[1][by], t[2][bz]));
+                let ge = _mm256_cmpgt_epi32(d, self.size_m1);
+                _mm256_sub_epi32(d, _mm256_and_si256(ge, self.size))
+            } else {
+                let h = _mm256_xor_si256(t[0][bx], _mm256_xor_si256(t[1][by], t[2][bz]));
+                _mm256_and_si256(h, self.size_m1)
+            };
+            let f = [0, 1, 2].map(|k| if (c >> k) & 1 == 1 { cells.fr[k] } else { cells.omf[k] });
+            (e, _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2])))
+        }
+    }
+}
+
 /// Features of one level (table slice `grid` of that level, entry pairs) at many positions, 8
 /// per register; level-major so the table reads stay within one level's slice. Writes
 /// `out[p][2 level..2 level + 2]`. Returns the number of positions done (a multiple of 8); the
 /// caller finishes the rest.
 ///
 /// # Safety
-/// AVX2 and FMA available; the level parameters describe `grid` (checked by `level_lanes`) and
-/// `xs` lie in [0, 1].
+/// AVX2 and FMA available; `k` describes `grid` (checked by `level_lanes`) and `xs` lie in
+/// [0, 1].
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn encode_level(
-    scale: f32,
-    size: u32,
-    dense: bool,
-    res: u32,
+    k: &LevelConsts,
     grid: &[f32],
     xs: &[[f32; 3]],
     level: usize,
@@ -194,49 +272,14 @@ pub(crate) unsafe fn encode_level(
 ) -> usize {
     unsafe {
         let n = xs.len().min(out.len()) / 8 * 8;
-        let (scale_v, half, one) = (_mm256_set1_ps(scale), _mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
-        let one_i = _mm256_set1_epi32(1);
-        let size_v = _mm256_set1_epi32(size as i32);
-        let size_m1 = _mm256_set1_epi32(size.wrapping_sub(1) as i32);
-        let res_v = _mm256_set1_epi32(res as i32);
-        let mul = if dense {
-            [one_i, res_v, _mm256_mullo_epi32(res_v, res_v)]
-        } else {
-            [one_i, _mm256_set1_epi32(crate::PRIMES[1] as i32), _mm256_set1_epi32(crate::PRIMES[2] as i32)]
-        };
         let base = grid.as_ptr();
         let mut j = 0;
         while j < n {
-            let mut p0 = [_mm256_setzero_si256(); 3];
-            let mut fr = [_mm256_setzero_ps(); 3];
-            for k in 0..3 {
-                let xk: [f32; 8] = std::array::from_fn(|l| xs[j + l][k]);
-                let pos = _mm256_fmadd_ps(_mm256_loadu_ps(xk.as_ptr()), scale_v, half);
-                let f = _mm256_floor_ps(pos);
-                p0[k] = _mm256_cvttps_epi32(f);
-                fr[k] = _mm256_sub_ps(pos, f);
-            }
-            let mut term = [[_mm256_setzero_si256(); 2]; 3];
-            for k in 0..3 {
-                term[k][0] = _mm256_mullo_epi32(p0[k], mul[k]);
-                term[k][1] = _mm256_add_epi32(term[k][0], mul[k]);
-            }
-            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, fr[k]));
+            let cells = k.cells8(&xs[j..j + 8]);
             let (mut v0, mut v1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
             for c in 0..8u32 {
-                let bit = |k: u32| ((c >> k) & 1) as usize;
-                let (bx, by, bz) = (bit(0), bit(1), bit(2));
-                let e = if dense {
-                    let d = _mm256_add_epi32(term[0][bx], _mm256_add_epi32(term[1][by], term[2][bz]));
-                    let ge = _mm256_cmpgt_epi32(d, size_m1);
-                    _mm256_sub_epi32(d, _mm256_and_si256(ge, size_v))
-                } else {
-                    let h = _mm256_xor_si256(term[0][bx], _mm256_xor_si256(term[1][by], term[2][bz]));
-                    _mm256_and_si256(h, size_m1)
-                };
+                let (e, w) = k.corner8(&cells, c);
                 let (g0, g1) = gather_pairs(base, _mm256_slli_epi32::<1>(e));
-                let f = [0, 1, 2].map(|k| if (c >> k) & 1 == 1 { fr[k] } else { omf[k] });
-                let w = _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2]));
                 v0 = _mm256_fmadd_ps(w, g0, v0);
                 v1 = _mm256_fmadd_ps(w, g1, v1);
             }
@@ -254,69 +297,25 @@ pub(crate) unsafe fn encode_level(
 }
 
 /// One level's share of logged table gradients, 8 samples per register: `xs` positions, `gs`
-/// dL/d(feature pair) at this level; `grad` is this level's slice of the table gradient. Cell
-/// maths as in `encode` (the same FMA rounding, so the same corners as the forward). Returns the
-/// number of samples done (a multiple of 8); the caller finishes the rest.
+/// dL/d(feature pair) at this level; `grad` is this level's slice of the table gradient.
+/// Returns the number of samples done (a multiple of 8); the caller finishes the rest.
 ///
 /// # Safety
-/// AVX2 and FMA available; every corner index of every sample lies inside `grad`, which holds
-/// when the level parameters describe `grad` (checked by `level_lanes`) and `xs` lie in [0, 1].
+/// AVX2 and FMA available; `k` describes `grad` (checked by `level_lanes`) and `xs` lie in
+/// [0, 1], so every corner index lies inside `grad`.
 #[target_feature(enable = "avx2,fma")]
-pub(crate) unsafe fn scatter_level(
-    scale: f32,
-    size: u32,
-    dense: bool,
-    res: u32,
-    xs: &[[f32; 3]],
-    gs: &[[f32; 2]],
-    grad: &mut [f32],
-) -> usize {
+pub(crate) unsafe fn scatter_level(k: &LevelConsts, xs: &[[f32; 3]], gs: &[[f32; 2]], grad: &mut [f32]) -> usize {
     unsafe {
         let n = xs.len().min(gs.len()) / 8 * 8;
-        let (scale_v, half, one) = (_mm256_set1_ps(scale), _mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
-        let one_i = _mm256_set1_epi32(1);
-        let size_v = _mm256_set1_epi32(size as i32);
-        let size_m1 = _mm256_set1_epi32(size.wrapping_sub(1) as i32);
-        let res_v = _mm256_set1_epi32(res as i32);
-        let mul = if dense {
-            [one_i, res_v, _mm256_mullo_epi32(res_v, res_v)]
-        } else {
-            [one_i, _mm256_set1_epi32(crate::PRIMES[1] as i32), _mm256_set1_epi32(crate::PRIMES[2] as i32)]
-        };
         let out = grad.as_mut_ptr();
         let mut j = 0;
         while j < n {
-            let mut p0 = [_mm256_setzero_si256(); 3];
-            let mut fr = [_mm256_setzero_ps(); 3];
-            for k in 0..3 {
-                let xk: [f32; 8] = std::array::from_fn(|l| xs[j + l][k]);
-                let pos = _mm256_fmadd_ps(_mm256_loadu_ps(xk.as_ptr()), scale_v, half);
-                let f = _mm256_floor_ps(pos);
-                p0[k] = _mm256_cvttps_epi32(f);
-                fr[k] = _mm256_sub_ps(pos, f);
-            }
-            let mut term = [[_mm256_setzero_si256(); 2]; 3];
-            for k in 0..3 {
-                term[k][0] = _mm256_mullo_epi32(p0[k], mul[k]);
-                term[k][1] = _mm256_add_epi32(term[k][0], mul[k]);
-            }
-            let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, fr[k]));
+            let cells = k.cells8(&xs[j..j + 8]);
             let g0: [f32; 8] = std::array::from_fn(|l| gs[j + l][0]);
             let g1: [f32; 8] = std::array::from_fn(|l| gs[j + l][1]);
             let (g0, g1) = (_mm256_loadu_ps(g0.as_ptr()), _mm256_loadu_ps(g1.as_ptr()));
             for c in 0..8u32 {
-                let bit = |k: u32| ((c >> k) & 1) as usize;
-                let (bx, by, bz) = (bit(0), bit(1), bit(2));
-                let e = if dense {
-                    let d = _mm256_add_epi32(term[0][bx], _mm256_add_epi32(term[1][by], term[2][bz]));
-                    let ge = _mm256_cmpgt_epi32(d, size_m1);
-                    _mm256_sub_epi32(d, _mm256_and_si256(ge, size_v))
-                } else {
-                    let h = _mm256_xor_si256(term[0][bx], _mm256_xor_si256(term[1][by], term[2][bz]));
-                    _mm256_and_si256(h, size_m1)
-                };
-                let f = [0, 1, 2].map(|k| if (c >> k) & 1 == 1 { fr[k] } else { omf[k] });
-                let w = _mm256_mul_ps(f[0], _mm256_mul_ps(f[1], f[2]));
+                let (e, w) = k.corner8(&cells, c);
                 let (mut ei, mut a0, mut a1) = ([0i32; 8], [0f32; 8], [0f32; 8]);
                 _mm256_storeu_si256(ei.as_mut_ptr() as *mut __m256i, e);
                 _mm256_storeu_ps(a0.as_mut_ptr(), _mm256_mul_ps(w, g0));
