@@ -307,13 +307,8 @@ impl LevelLanes {
         let b = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
         let mut out = [0u32; LEVELS];
         for l in 0..LEVELS {
-            let (x, y, z) = (cells.p0[0][l] + b[0], cells.p0[1][l] + b[1], cells.p0[2][l] + b[2]);
-            let size = self.size[l];
-            let d = x.wrapping_add(self.res[l].wrapping_mul(y.wrapping_add(self.res[l].wrapping_mul(z))));
-            // d < 2 * size (corners reach at most `res`), so one subtraction is `d % size`.
-            let d = if d >= size { d.wrapping_sub(size) } else { d };
-            let h = (x ^ y.wrapping_mul(crate::PRIMES[1]) ^ z.wrapping_mul(crate::PRIMES[2])) & size.wrapping_sub(1);
-            out[l] = self.offset[l] + ((d & self.dense[l]) | (h & !self.dense[l]));
+            let c = [cells.p0[0][l] + b[0], cells.p0[1][l] + b[1], cells.p0[2][l] + b[2]];
+            out[l] = self.offset[l] + entry_index(c, self.size[l], self.res[l], self.dense[l]);
         }
         out
     }
@@ -557,11 +552,7 @@ impl Engine {
         let use_avx2 = self.kernel == Kernel::Auto && simd_level() == "avx2+fma";
         let table = &field.params[field.layout.grid.clone()];
         let norm = (weight / (n * n * n) as f64) as f32;
-        let mut levels = [(0usize, 0usize); LEVELS];
-        for (slot, lv) in levels.iter_mut().zip(field.grid.levels.iter()) {
-            *slot = (lv.offset, lv.size);
-        }
-        let job = SmoothJob { lanes: &lanes, levels, table, lattice, min, inv_ext, norm };
+        let job = SmoothJob { lanes: &lanes, table, lattice, min, inv_ext, norm };
         let losses: Vec<f64> = self
             .workers
             .par_iter_mut()
@@ -584,8 +575,6 @@ impl Engine {
 /// Read-only inputs of the smoothness pass.
 struct SmoothJob<'a> {
     lanes: &'a LevelLanes,
-    /// Per level: (offset, size) in table entries.
-    levels: [(usize, usize); LEVELS],
     table: &'a [f32],
     lattice: &'a Lattice,
     min: [f64; 3],
@@ -640,7 +629,7 @@ fn smooth_planes_generic<const FMA: bool>(
         out.clear();
         out.resize(n * n, [0.0; GRID_DIM]);
         for l in 0..LEVELS {
-            encode_level::<FMA>(job.lanes, job.levels[l], job.table, &xs, l, out);
+            encode_level::<FMA>(job.lanes, job.table, &xs, l, out);
         }
     };
     let c2 = 2.0 * job.norm;
@@ -701,44 +690,32 @@ fn smooth_planes_generic<const FMA: bool>(
     loss
 }
 
-/// Features of level `l` at every position `xs` into `out[p][2l..2l + 2]`; `level` is the
-/// level's (offset, size) in the table `table` (entry pairs).
+/// Features of level `l` at every position `xs` into `out[p][2l..2l + 2]`; `table` holds the
+/// entry pairs of every level.
 #[inline(always)]
 fn encode_level<const FMA: bool>(
     lanes: &LevelLanes,
-    level: (usize, usize),
     table: &[f32],
     xs: &[[f32; 3]],
     l: usize,
     out: &mut [[f32; GRID_DIM]],
 ) {
-    let grid = &table[2 * level.0..2 * (level.0 + level.1)];
-    let (scale, size, dense, res) = (lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l]);
+    let (offset, size) = (lanes.offset[l] as usize, lanes.size[l] as usize);
+    let grid = &table[2 * offset..2 * (offset + size)];
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
     if FMA {
         // SAFETY: FMA = true on x86-64 only in AVX2+FMA code; the level parameters describe
         // `grid` (checked by `level_lanes`); positions are clamped to [0, 1].
         done = unsafe {
-            let k = crate::grid_avx2::LevelConsts::new(scale, size, dense, res);
+            let k =
+                crate::grid_avx2::LevelConsts::new(lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l]);
             crate::grid_avx2::encode_level(&k, grid, xs, l, out)
         };
     }
     for (x, o) in xs[done..].iter().zip(&mut out[done..]) {
-        let mut p0 = [0u32; 3];
-        let mut fr = [0.0f32; 3];
-        for k in 0..3 {
-            let pos = madd::<FMA>(x[k], scale, 0.5);
-            let f = pos.floor();
-            p0[k] = f as i32 as u32;
-            fr[k] = pos - f;
-        }
         let (mut v0, mut v1) = (0.0f32, 0.0f32);
-        for c in 0..8u32 {
-            let b = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
-            let e = corner_entry(p0, b, size, dense, res);
-            let f = |k: usize| if b[k] == 1 { fr[k] } else { 1.0 - fr[k] };
-            let w = f(0) * (f(1) * f(2));
+        for (e, w) in level_corners::<FMA>(lanes, l, x) {
             v0 = madd::<FMA>(w, grid[2 * e], v0);
             v1 = madd::<FMA>(w, grid[2 * e + 1], v1);
         }
@@ -747,20 +724,38 @@ fn encode_level<const FMA: bool>(
     }
 }
 
-/// Entry index within a level of the corner `p0 + b` (dense or xor-prime hash).
+/// Entry index within a level of grid corner `c`: dense `x + res (y + res z)` (wrapping; it is
+/// < 2 size, as corners reach at most `res`, so one subtraction is `% size`) where `dense_mask`
+/// is all ones, else the xor-prime hash `(x ^ y P1 ^ z P2) & (size - 1)`; branch-free, so the
+/// 16-level loop vectorises. The index maths of `GridLayout`.
 #[inline(always)]
-fn corner_entry(p0: [u32; 3], b: [u32; 3], size: u32, dense: bool, res: u32) -> usize {
-    let (cx, cy, cz) = (p0[0] + b[0], p0[1] + b[1], p0[2] + b[2]);
-    (if dense {
-        let d = cx.wrapping_add(res.wrapping_mul(cy.wrapping_add(res.wrapping_mul(cz))));
-        if d >= size {
-            d.wrapping_sub(size)
-        } else {
-            d
-        }
-    } else {
-        (cx ^ cy.wrapping_mul(crate::PRIMES[1]) ^ cz.wrapping_mul(crate::PRIMES[2])) & size.wrapping_sub(1)
-    }) as usize
+fn entry_index(c: [u32; 3], size: u32, res: u32, dense_mask: u32) -> u32 {
+    let [x, y, z] = c;
+    let d = x.wrapping_add(res.wrapping_mul(y.wrapping_add(res.wrapping_mul(z))));
+    let d = if d >= size { d.wrapping_sub(size) } else { d };
+    let h = (x ^ y.wrapping_mul(crate::PRIMES[1]) ^ z.wrapping_mul(crate::PRIMES[2])) & size.wrapping_sub(1);
+    (d & dense_mask) | (h & !dense_mask)
+}
+
+/// The 8 corners of normalised position `x` at level `l`: entry index within the level and
+/// trilinear weight (the forward's cell maths and FMA choice, so the same corners). The scalar
+/// per-level code: the portable path, and the AVX2 paths' last few positions.
+#[inline(always)]
+fn level_corners<const FMA: bool>(lanes: &LevelLanes, l: usize, x: &[f32; 3]) -> [(usize, f32); 8] {
+    let mut p0 = [0u32; 3];
+    let mut fr = [0.0f32; 3];
+    for k in 0..3 {
+        let pos = madd::<FMA>(x[k], lanes.scale[l], 0.5);
+        let f = pos.floor();
+        p0[k] = f as i32 as u32;
+        fr[k] = pos - f;
+    }
+    std::array::from_fn(|c| {
+        let b = [c as u32 & 1, (c as u32 >> 1) & 1, (c as u32 >> 2) & 1];
+        let e = entry_index([p0[0] + b[0], p0[1] + b[1], p0[2] + b[2]], lanes.size[l], lanes.res[l], lanes.dense[l]);
+        let f = |k: usize| if b[k] == 1 { fr[k] } else { 1.0 - fr[k] };
+        (e as usize, f(0) * (f(1) * f(2)))
+    })
 }
 
 /// Adds every worker's logged table gradient to `table` (the table part of a gradient), one
@@ -825,21 +820,8 @@ fn scatter_level_generic<const FMA: bool>(
     gs: &[[f32; 2]],
     grad: &mut [f32],
 ) {
-    let (scale, size, dense, res) = (lanes.scale[l], lanes.size[l], lanes.dense[l] != 0, lanes.res[l]);
     for (x, &[g0, g1]) in xs.iter().zip(gs) {
-        let mut p0 = [0u32; 3];
-        let mut fr = [0.0f32; 3];
-        for k in 0..3 {
-            let pos = madd::<FMA>(x[k], scale, 0.5);
-            let f = pos.floor();
-            p0[k] = f as i32 as u32;
-            fr[k] = pos - f;
-        }
-        for c in 0..8u32 {
-            let b = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
-            let e = corner_entry(p0, b, size, dense, res);
-            let f = |k: usize| if b[k] == 1 { fr[k] } else { 1.0 - fr[k] };
-            let w = f(0) * (f(1) * f(2));
+        for (e, w) in level_corners::<FMA>(lanes, l, x) {
             grad[2 * e] = madd::<FMA>(w, g0, grad[2 * e]);
             grad[2 * e + 1] = madd::<FMA>(w, g1, grad[2 * e + 1]);
         }
@@ -1073,6 +1055,17 @@ fn forward_colour<const FMA: bool>(ctx: &Ctx, s: &mut Sample) {
     s.c = o.map(sigmoid);
 }
 
+/// Adds `val[t] * d` to the 9 OneBlob rows of sample `s` in the weight gradient whose rows
+/// start at `base` (the sparse part of a first-layer weight gradient).
+#[inline(always)]
+fn blob_rows_grad<const FMA: bool>(grad: &mut [f32], base: usize, s: &Sample, d: &[f32; HIDDEN]) {
+    for t in 0..9 {
+        let r = base + s.rows[t] * HIDDEN;
+        let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
+        axpy::<FMA, HIDDEN>(g, s.val[t], d);
+    }
+}
+
 /// Backward of one sample; returns dL/dp (world). Adds weight and table gradients to `grad`
 /// in Map mode.
 #[inline(always)]
@@ -1107,12 +1100,7 @@ fn backward_sample<const FMA: bool>(
         dout[1..GEO_OUT].copy_from_slice(&d_feat[..GEO_OUT - 1]);
         if map {
             // Sparse OneBlob rows here; the dense rows (c1 features, c2) per ray, see `RayGrads`.
-            let base = lay.c1.start;
-            for t in 0..9 {
-                let r = base + s.rows[t] * HIDDEN;
-                let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
-                axpy::<FMA, HIDDEN>(g, s.val[t], &da2);
-            }
+            blob_rows_grad::<FMA>(grad, lay.c1.start, s, &da2);
             rg.colour.push(index as u16);
             rg.da2[index] = da2;
             rg.dz2[index] = dz2;
@@ -1134,12 +1122,7 @@ fn backward_sample<const FMA: bool>(
     }
     if map {
         // Sparse OneBlob rows here; the dense rows (w1 grid rows, w2) per ray, see `RayGrads`.
-        let base = lay.w1.start;
-        for t in 0..9 {
-            let r = base + s.rows[t] * HIDDEN;
-            let g: &mut [f32; HIDDEN] = (&mut grad[r..r + HIDDEN]).try_into().unwrap_or_else(|_| unreachable!());
-            axpy::<FMA, HIDDEN>(g, s.val[t], &da1);
-        }
+        blob_rows_grad::<FMA>(grad, lay.w1.start, s, &da1);
         rg.geo.push(index as u16);
         rg.da1[index] = da1;
         rg.dout[index] = dout;
