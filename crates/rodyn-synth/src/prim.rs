@@ -184,75 +184,16 @@ impl Prim {
         let material = self.material;
         match &self.shape {
             Shape::AxisBox { min, max } => {
-                let (mut t0, mut t1, mut axis0, mut axis1) = (f64::NEG_INFINITY, f64::INFINITY, 0, 0);
-                for k in 0..3 {
-                    if inv_dir[k].is_infinite() {
-                        // Parallel to this axis's faces: inside the slab or no hit.
-                        if ray.origin[k] < min[k] || ray.origin[k] > max[k] {
-                            return None;
-                        }
-                        continue;
-                    }
-                    let a = (min[k] - ray.origin[k]) * inv_dir[k];
-                    let b = (max[k] - ray.origin[k]) * inv_dir[k];
-                    let (a, b) = if a < b { (a, b) } else { (b, a) };
-                    if a > t0 {
-                        (t0, axis0) = (a, k);
-                    }
-                    if b < t1 {
-                        (t1, axis1) = (b, k);
-                    }
-                }
-                if t0 > t1 {
-                    return None;
-                }
-                let (t, axis, inside) = if t0 > T_MIN { (t0, axis0, false) } else { (t1, axis1, true) };
-                if !(t > T_MIN && t < t_max) {
-                    return None;
-                }
-                let p = ray.origin + ray.dir * t;
-                let centre = (min + max) / 2.0;
-                let local = p - centre;
-                let mut normal = Vec3::zeros();
-                normal[axis] = if inside { -local[axis].signum() } else { local[axis].signum() };
-                Some(Hit { t, normal, local, material })
+                let (t, axis, inside) = slab(&ray.origin, &ray.dir, inv_dir, min, max, t_max)?;
+                let local = ray.origin + ray.dir * t - (min + max) / 2.0;
+                Some(Hit { t, normal: face_normal(&local, axis, inside), local, material })
             }
             Shape::Cuboid { centre, rotation, half } => {
                 let o = rotation.tr_mul(&(ray.origin - centre));
                 let d = rotation.tr_mul(&ray.dir);
-                let (mut t0, mut t1, mut axis0, mut axis1) = (f64::NEG_INFINITY, f64::INFINITY, 0, 0);
-                for k in 0..3 {
-                    if d[k].abs() < 1e-300 {
-                        if o[k].abs() > half[k] {
-                            return None;
-                        }
-                        continue;
-                    }
-                    let inv = 1.0 / d[k];
-                    let (a, b) = ((-half[k] - o[k]) * inv, (half[k] - o[k]) * inv);
-                    let (a, b) = if a < b { (a, b) } else { (b, a) };
-                    if a > t0 {
-                        (t0, axis0) = (a, k);
-                    }
-                    if b < t1 {
-                        (t1, axis1) = (b, k);
-                    }
-                }
-                if t0 > t1 {
-                    return None;
-                }
-                // From outside the entry face; from inside (rooms) the exit face, normal inward.
-                let (t, axis, inside) = if t0 > T_MIN { (t0, axis0, false) } else { (t1, axis1, true) };
-                if !(t > T_MIN && t < t_max) {
-                    return None;
-                }
+                let (t, axis, inside) = slab(&o, &d, &d.map(|v| 1.0 / v), &-half, half, t_max)?;
                 let local = o + d * t;
-                let mut n_local = Vec3::zeros();
-                n_local[axis] = local[axis].signum();
-                if inside {
-                    n_local = -n_local;
-                }
-                Some(Hit { t, normal: rotation * n_local, local, material })
+                Some(Hit { t, normal: rotation * face_normal(&local, axis, inside), local, material })
             }
             Shape::Ellipsoid { centre, rotation, radii } => {
                 let o = rotation.tr_mul(&(ray.origin - centre)).component_div(radii);
@@ -276,6 +217,43 @@ impl Prim {
             }
         }
     }
+}
+
+/// Slab test of the ray `o + t d` (`inv = 1 / d` per component) against the box `[lo, hi]`:
+/// the nearest hit with `T_MIN < t < t_max`, the axis of the face hit, and whether the ray
+/// starts inside the box (then the hit is the exit face: rooms seen from within).
+fn slab(o: &Vec3, d: &Vec3, inv: &Vec3, lo: &Vec3, hi: &Vec3, t_max: f64) -> Option<(f64, usize, bool)> {
+    let (mut t0, mut t1, mut axis0, mut axis1) = (f64::NEG_INFINITY, f64::INFINITY, 0, 0);
+    for k in 0..3 {
+        if d[k].abs() < 1e-300 {
+            // Parallel to this axis's faces: inside the slab or no hit.
+            if o[k] < lo[k] || o[k] > hi[k] {
+                return None;
+            }
+            continue;
+        }
+        let (a, b) = ((lo[k] - o[k]) * inv[k], (hi[k] - o[k]) * inv[k]);
+        let (a, b) = if a < b { (a, b) } else { (b, a) };
+        if a > t0 {
+            (t0, axis0) = (a, k);
+        }
+        if b < t1 {
+            (t1, axis1) = (b, k);
+        }
+    }
+    if t0 > t1 {
+        return None;
+    }
+    let (t, axis, inside) = if t0 > T_MIN { (t0, axis0, false) } else { (t1, axis1, true) };
+    (t > T_MIN && t < t_max).then_some((t, axis, inside))
+}
+
+/// Unit normal (box frame) of the face along `axis` at box-centred point `local`: outward, or
+/// inward when seen from inside.
+fn face_normal(local: &Vec3, axis: usize, inside: bool) -> Vec3 {
+    let mut n = Vec3::zeros();
+    n[axis] = if inside { -local[axis].signum() } else { local[axis].signum() };
+    n
 }
 
 /// Rotation by `yaw` about the world z axis.
