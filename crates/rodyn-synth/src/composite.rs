@@ -10,16 +10,15 @@
 //! of a desk scene, not behind its far wall.
 
 use crate::error::fs_err;
-use crate::generate::{prepare_output, preview_indices, SynthSummary};
+use crate::generate::{prepare_output, text_file, write_frame, write_objects, SynthSummary, Tally};
 use crate::preset::Preset;
-use crate::preview::{contact_sheet, SheetRow};
 use crate::render::{cast_frame, sense, RayTable};
 use crate::scene::{Layer, Scene};
 use crate::sensor::{PixelRng, SensorConfig};
 use crate::SynthError;
 use rodyn_geom::{Image, Mat3, Se3, So3, Vec3};
-use rodyn_io::image_io::{read_depth_raw, read_rgb, write_gray16_png, write_gray8_png, write_rgb_png};
-use rodyn_io::{write_atomic, TumOptions, TumSequence};
+use rodyn_io::image_io::{read_depth_raw, read_rgb, write_gray8_png};
+use rodyn_io::{TumOptions, TumSequence};
 use std::path::Path;
 use std::time::Instant;
 
@@ -111,8 +110,7 @@ pub fn composite(
     let actors = cfg.preset.build(cfg.seed);
     let labels = actors.labels();
     let t_first = entries[0].timestamp_s;
-    let sheet_frames = if preview { preview_indices(entries.len(), 6) } else { vec![] };
-    let mut sheet_rows = Vec::new();
+    let mut tally = Tally::new(labels.clone(), entries.len(), preview);
     let (mut rgb_txt, mut depth_txt) = (
         String::from("# color images (composite)\n# timestamp filename\n"),
         String::from("# depth maps (composite)\n# timestamp filename\n"),
@@ -120,10 +118,6 @@ pub fn composite(
     let mut mask_txt = String::from(
         "# dynamic-object masks: label per pixel (0 = real static scene), see gt/objects.txt\n# timestamp filename\n",
     );
-    let (mut render_ms, mut write_ms) = (Vec::new(), Vec::new());
-    let (mut masked_sum, mut masked_max, mut valid_sum) = (0.0, 0.0f64, 0.0);
-    let mut per_label = vec![0.0; labels.len() + 1];
-    let px = (camera.width * camera.height) as f64;
     for (i, e) in entries.iter().enumerate() {
         let t0 = Instant::now();
         let world_from_cam = e.world_from_cam_gt.unwrap_or_else(Se3::identity);
@@ -161,7 +155,7 @@ pub fn composite(
                 covered += 1;
             }
         }
-        render_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        let render_ms = t0.elapsed().as_secs_f64() * 1e3;
         let t1 = Instant::now();
         let file = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let (rgb_name, depth_name) = (file(&e.rgb_path), file(&e.depth_path));
@@ -174,40 +168,17 @@ pub fn composite(
             std::fs::copy(&e.depth_path, &depth_out).map_err(|err| fs_err(&depth_out, err))?;
             write_gray8_png(&mask_out, &label)?;
         } else {
-            let (a, (b, c)) = rayon::join(
-                || write_rgb_png(&rgb_out, &rgb),
-                || rayon::join(|| write_gray16_png(&depth_out, &depth), || write_gray8_png(&mask_out, &label)),
-            );
-            a?;
-            b?;
-            c?;
+            write_frame((&rgb_out, &rgb), (&depth_out, &depth), (&mask_out, &label))?;
         }
-        write_ms.push(t1.elapsed().as_secs_f64() * 1e3);
+        let write_ms = t1.elapsed().as_secs_f64() * 1e3;
         rgb_txt += &format!("{:.6} rgb/{rgb_name}\n", e.timestamp_s);
         depth_txt += &format!("{:.6} depth/{depth_name}\n", e.depth_timestamp_s);
         mask_txt += &format!("{:.6} gt/masks/{mask_name}\n", e.timestamp_s);
-        let masked = covered as f64 / px;
-        masked_sum += masked;
-        masked_max = masked_max.max(masked);
-        valid_sum += depth.data().iter().filter(|&&d| d > 0).count() as f64 / px;
-        for &l in label.data() {
-            if l > 0 && (l as usize) < per_label.len() {
-                per_label[l as usize] += 1.0 / px;
-            }
-        }
-        if sheet_frames.contains(&i) {
-            sheet_rows.push((rgb, depth, label));
-        }
+        tally.add(i, rgb, depth, label, render_ms, write_ms);
         progress(i + 1, entries.len());
     }
-    let text_file =
-        |p: &Path, t: &str| -> Result<(), SynthError> { Ok(write_atomic(p, |f| f.write_all(t.as_bytes()))?) };
     let gt = out.join("gt");
-    let mut objects = String::from("# label name (mask value of each inserted object; 0 = real scene)\n");
-    for (l, n) in &labels {
-        objects += &format!("{l} {n}\n");
-    }
-    text_file(&gt.join("objects.txt"), &objects)?;
+    write_objects(out, "label name (mask value of each inserted object; 0 = real scene)", &labels)?;
     let [tx, ty, tz, qx, qy, qz, qw] = world_from_room.to_tum();
     text_file(
         &gt.join("composite.toml"),
@@ -227,31 +198,5 @@ pub fn composite(
     std::fs::copy(&gt_src, out.join("groundtruth.txt")).map_err(|err| fs_err(&out.join("groundtruth.txt"), err))?;
     text_file(&out.join("depth.txt"), &depth_txt)?;
     text_file(&out.join("rgb.txt"), &rgb_txt)?;
-    let preview_path = if preview {
-        let rows: Vec<SheetRow> = sheet_rows.iter().map(|(rgb, depth, label)| SheetRow { rgb, depth, label }).collect();
-        let p = out.join("preview.png");
-        write_rgb_png(&p, &contact_sheet(&rows, 320.min(camera.width), scale))?;
-        Some(p)
-    } else {
-        None
-    };
-    let n = entries.len() as f64;
-    let sorted = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied().unwrap_or(0.0)
-    };
-    Ok(SynthSummary {
-        preset: cfg.preset.name(),
-        frames: entries.len(),
-        width: camera.width,
-        height: camera.height,
-        render_ms_median: sorted(&mut render_ms),
-        write_ms_median: sorted(&mut write_ms),
-        wall_s: started.elapsed().as_secs_f64(),
-        masked_fraction_mean: masked_sum / n,
-        masked_fraction_max: masked_max,
-        valid_depth_fraction: valid_sum / n,
-        objects: labels.iter().map(|(l, name)| (*l, name.to_string(), per_label[*l as usize] / n)).collect(),
-        preview: preview_path,
-    })
+    tally.finish(out, (camera.width, camera.height), scale, cfg.preset, started)
 }

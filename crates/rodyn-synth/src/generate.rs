@@ -243,16 +243,147 @@ pub fn prepare_output(out: &Path) -> Result<(), SynthError> {
     std::fs::write(out.join(MARKER), "written by rodyn synth\n").map_err(|e| fs_err(out, e))
 }
 
-fn text_file(path: &Path, text: &str) -> Result<(), SynthError> {
+/// Writes a small text file atomically.
+pub(crate) fn text_file(path: &Path, text: &str) -> Result<(), SynthError> {
     Ok(write_atomic(path, |f| f.write_all(text.as_bytes()))?)
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return 0.0;
+/// Writes a frame's colour, depth and mask PNGs (the three encodes in parallel).
+pub(crate) fn write_frame(
+    rgb: (&Path, &Image<Rgb8>),
+    depth: (&Path, &Image<u16>),
+    mask: (&Path, &Image<u8>),
+) -> Result<(), SynthError> {
+    let (a, (b, c)) = rayon::join(
+        || write_rgb_png(rgb.0, rgb.1),
+        || rayon::join(|| write_gray16_png(depth.0, depth.1), || write_gray8_png(mask.0, mask.1)),
+    );
+    a?;
+    b?;
+    c?;
+    Ok(())
+}
+
+/// Writes `gt/objects.txt`: the label and name of each moving object, under `header`.
+pub(crate) fn write_objects(out: &Path, header: &str, labels: &[(u8, &'static str)]) -> Result<(), SynthError> {
+    let mut text = format!("# {header}\n");
+    for (l, n) in labels {
+        text += &format!("{l} {n}\n");
     }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    text_file(&out.join("gt/objects.txt"), &text)
+}
+
+/// A run's per-frame figures (times, masked and valid pixels) and the frames kept for the
+/// contact sheet, shared by the generator and the compositor.
+pub(crate) struct Tally {
+    labels: Vec<(u8, &'static str)>,
+    frames: usize,
+    sheet_frames: Vec<usize>,
+    sheet_rows: Vec<(Image<Rgb8>, Image<u16>, Image<u8>)>,
+    render_ms: Vec<f64>,
+    write_ms: Vec<f64>,
+    masked_sum: f64,
+    masked_max: f64,
+    valid_sum: f64,
+    /// Summed pixel fraction per label (index = label).
+    per_label: Vec<f64>,
+}
+
+impl Tally {
+    /// For `frames` frames with moving objects `labels`; keeps six frames for a contact sheet
+    /// if `preview`.
+    pub(crate) fn new(labels: Vec<(u8, &'static str)>, frames: usize, preview: bool) -> Self {
+        let n_slots = labels.iter().map(|(l, _)| *l as usize + 1).max().unwrap_or(1);
+        Self {
+            labels,
+            frames,
+            sheet_frames: if preview { preview_indices(frames, 6) } else { vec![] },
+            sheet_rows: Vec::new(),
+            render_ms: Vec::with_capacity(frames),
+            write_ms: Vec::with_capacity(frames),
+            masked_sum: 0.0,
+            masked_max: 0.0,
+            valid_sum: 0.0,
+            per_label: vec![0.0; n_slots],
+        }
+    }
+
+    /// Frame `i` as written, with its render and write times.
+    pub(crate) fn add(
+        &mut self,
+        i: usize,
+        rgb: Image<Rgb8>,
+        depth: Image<u16>,
+        label: Image<u8>,
+        render_ms: f64,
+        write_ms: f64,
+    ) {
+        let px = label.data().len().max(1) as f64;
+        let mut counts = vec![0usize; self.per_label.len()];
+        let mut masked = 0usize;
+        for &l in label.data() {
+            if l != 0 {
+                masked += 1;
+                if let Some(c) = counts.get_mut(l as usize) {
+                    *c += 1;
+                }
+            }
+        }
+        self.masked_sum += masked as f64 / px;
+        self.masked_max = self.masked_max.max(masked as f64 / px);
+        self.valid_sum += depth.data().iter().filter(|&&d| d > 0).count() as f64 / px;
+        for (s, c) in self.per_label.iter_mut().zip(&counts) {
+            *s += *c as f64 / px;
+        }
+        self.render_ms.push(render_ms);
+        self.write_ms.push(write_ms);
+        if self.sheet_frames.contains(&i) {
+            self.sheet_rows.push((rgb, depth, label));
+        }
+    }
+
+    /// Writes `preview.png` in `out` if frames were kept, and returns the summary.
+    pub(crate) fn finish(
+        self,
+        out: &Path,
+        (width, height): (usize, usize),
+        depth_scale: f64,
+        preset: Preset,
+        started: Instant,
+    ) -> Result<SynthSummary, SynthError> {
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v.get(v.len() / 2).copied().unwrap_or(0.0)
+        };
+        let preview = if self.sheet_rows.is_empty() {
+            None
+        } else {
+            let rows: Vec<SheetRow> =
+                self.sheet_rows.iter().map(|(rgb, depth, label)| SheetRow { rgb, depth, label }).collect();
+            let p = out.join("preview.png");
+            write_rgb_png(&p, &contact_sheet(&rows, 320.min(width), depth_scale))?;
+            Some(p)
+        };
+        let n = self.frames.max(1) as f64;
+        Ok(SynthSummary {
+            preset: preset.name(),
+            frames: self.frames,
+            width,
+            height,
+            render_ms_median: median(self.render_ms),
+            write_ms_median: median(self.write_ms),
+            wall_s: started.elapsed().as_secs_f64(),
+            masked_fraction_mean: self.masked_sum / n,
+            masked_fraction_max: self.masked_max,
+            valid_depth_fraction: self.valid_sum / n,
+            objects: self
+                .labels
+                .iter()
+                .map(|(l, name)| (*l, name.to_string(), self.per_label[*l as usize] / n))
+                .collect(),
+            preview,
+        })
+    }
 }
 
 /// Frames shown on a contact sheet of `n` rows for a sequence of `frames`.
@@ -276,71 +407,36 @@ pub fn generate(
     prepare_output(out)?;
     let camera = cfg.camera()?;
     let labels = generator.labels();
-    let sheet_frames = if preview { preview_indices(cfg.frames, 6) } else { vec![] };
-    let mut sheet_rows = Vec::new();
-    let (mut render_ms, mut write_ms) = (Vec::new(), Vec::new());
+    let mut tally = Tally::new(labels.clone(), cfg.frames, preview);
     let mut rgb_txt = String::from("# color images\n# timestamp filename\n");
     let mut depth_txt = String::from("# depth maps\n# timestamp filename\n");
     let mut mask_txt = String::from(
         "# dynamic-object masks: label per pixel (0 = static), see gt/objects.txt\n# timestamp filename\n",
     );
     let mut poses = Vec::with_capacity(cfg.frames);
-    let (mut masked_sum, mut masked_max, mut valid_sum) = (0.0, 0.0f64, 0.0);
-    let mut per_label = vec![0.0; labels.len() + 1];
-    let px = (cfg.width * cfg.height) as f64;
     for i in 0..cfg.frames {
         let t0 = Instant::now();
         let frame = generator.render_frame(i);
-        render_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        let render_ms = t0.elapsed().as_secs_f64() * 1e3;
         let t1 = Instant::now();
         let stamp = cfg.timestamp(i);
         let name = format!("{stamp:.6}.png");
         let (rgb_path, depth_path, mask_path) =
             (out.join("rgb").join(&name), out.join("depth").join(&name), out.join("gt/masks").join(&name));
-        let (a, (b, c)) = rayon::join(
-            || write_rgb_png(&rgb_path, &frame.rgb),
-            || {
-                rayon::join(
-                    || write_gray16_png(&depth_path, &frame.depth),
-                    || write_gray8_png(&mask_path, &frame.exact.label),
-                )
-            },
-        );
-        a?;
-        b?;
-        c?;
-        write_ms.push(t1.elapsed().as_secs_f64() * 1e3);
+        write_frame((&rgb_path, &frame.rgb), (&depth_path, &frame.depth), (&mask_path, &frame.exact.label))?;
+        let write_ms = t1.elapsed().as_secs_f64() * 1e3;
         rgb_txt += &format!("{stamp:.6} rgb/{name}\n");
         depth_txt += &format!("{stamp:.6} depth/{name}\n");
         mask_txt += &format!("{stamp:.6} gt/masks/{name}\n");
         poses.push(StampedPose { timestamp_s: stamp, world_from_cam: generator.world_from_cam(i as f64 / cfg.fps) });
-        let mut counts = vec![0usize; per_label.len()];
-        for &l in frame.exact.label.data() {
-            if (l as usize) < counts.len() {
-                counts[l as usize] += 1;
-            }
-        }
-        let masked = (px - counts[0] as f64) / px;
-        masked_sum += masked;
-        masked_max = masked_max.max(masked);
-        valid_sum += frame.depth.data().iter().filter(|&&d| d > 0).count() as f64 / px;
-        for (s, c) in per_label.iter_mut().zip(&counts) {
-            *s += *c as f64 / px;
-        }
-        if sheet_frames.contains(&i) {
-            sheet_rows.push((frame.rgb, frame.depth, frame.exact.label));
-        }
+        tally.add(i, frame.rgb, frame.depth, frame.exact.label, render_ms, write_ms);
         progress(i + 1, cfg.frames);
     }
     // Ground truth of the static scene.
     let gt = out.join("gt");
     static_mesh(generator.statics()).write(&gt.join("static_mesh.ply"))?;
     static_points(generator.statics(), 200_000, cfg.seed).write(&gt.join("static_points.ply"))?;
-    let mut objects = String::from("# label name (mask value of each moving object; 0 = static scene)\n");
-    for (l, n) in &labels {
-        objects += &format!("{l} {n}\n");
-    }
-    text_file(&gt.join("objects.txt"), &objects)?;
+    write_objects(out, "label name (mask value of each moving object; 0 = static scene)", &labels)?;
     let resolved = toml::to_string(cfg).map_err(|e| SynthError::Config { field: "config", message: e.to_string() })?;
     text_file(&gt.join("synth.toml"), &format!("# resolved settings of this sequence (rodyn synth)\n{resolved}"))?;
     text_file(&gt.join("masks.txt"), &mask_txt)?;
@@ -366,27 +462,5 @@ pub fn generate(
     Trajectory::new(poses).write_tum(out.join("groundtruth.txt"))?;
     text_file(&out.join("depth.txt"), &depth_txt)?;
     text_file(&out.join("rgb.txt"), &rgb_txt)?;
-    let preview_path = if preview {
-        let rows: Vec<SheetRow> = sheet_rows.iter().map(|(rgb, depth, label)| SheetRow { rgb, depth, label }).collect();
-        let p = out.join("preview.png");
-        write_rgb_png(&p, &contact_sheet(&rows, 320.min(cfg.width), cfg.sensor.depth_scale))?;
-        Some(p)
-    } else {
-        None
-    };
-    let n = cfg.frames as f64;
-    Ok(SynthSummary {
-        preset: cfg.preset.name(),
-        frames: cfg.frames,
-        width: cfg.width,
-        height: cfg.height,
-        render_ms_median: median(&mut render_ms),
-        write_ms_median: median(&mut write_ms),
-        wall_s: started.elapsed().as_secs_f64(),
-        masked_fraction_mean: masked_sum / n,
-        masked_fraction_max: masked_max,
-        valid_depth_fraction: valid_sum / n,
-        objects: labels.iter().map(|(l, name)| (*l, name.to_string(), per_label[*l as usize] / n)).collect(),
-        preview: preview_path,
-    })
+    tally.finish(out, (cfg.width, cfg.height), cfg.sensor.depth_scale, cfg.preset, started)
 }
