@@ -27,19 +27,6 @@ pub struct DemoArgs {
     pub frames: usize,
 }
 
-/// Tiny deterministic generator (SplitMix64) for the demo's drift.
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    }
-}
-
 fn prepare_out(out: &Path) -> Result<()> {
     if out.exists() {
         let mut entries = std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))?;
@@ -77,7 +64,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 
     // A drifting estimate: random-walk error in the tangent space, plus a rigid offset of the
     // whole world (removed by the alignment).
-    let mut rng = SplitMix(7);
+    let mut rng = rodyn_synth::sensor::SplitMix64::new(7);
     let mut drift = rodyn_geom::Vec6::zeros();
     let offset = Se3::exp(&rodyn_geom::Vec6::new(0.3, -0.1, 0.2, 0.05, 0.4, -0.1));
     let est = Trajectory::new(
@@ -85,7 +72,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             .iter()
             .map(|p| {
                 for k in 0..6 {
-                    drift[k] += if k < 3 { 0.002 } else { 0.0005 } * rng.next_f64();
+                    drift[k] += if k < 3 { 0.002 } else { 0.0005 } * (rng.next_f64() * 2.0 - 1.0);
                 }
                 StampedPose { timestamp_s: p.timestamp_s, world_from_cam: offset * p.world_from_cam * Se3::exp(&drift) }
             })

@@ -66,14 +66,7 @@ fn main() {
     let threads = rayon::current_num_threads();
     let mut engine = Engine::new(threads);
     let n_params = field.params.len();
-    let grid = field.layout.grid.clone();
-    let dec = field.layout.decoders();
-    let mut adam = Adam::new(
-        n_params,
-        vec![AdamGroup { range: grid, lr: 0.01, eps: 1e-15 }, AdamGroup { range: dec, lr: 0.01, eps: 1e-8 }],
-        0.9,
-        0.99,
-    );
+    let mut adam = Adam::for_map(&field, 0.01);
 
     let mut adam_times = Vec::new();
     let mut run = |mode: Mode, n_rays: usize, jitter: bool, field: &mut Field| {
@@ -158,15 +151,7 @@ fn main() {
             eprintln!("field construction failed");
             std::process::exit(1);
         };
-        let mut adam = Adam::new(
-            field.params.len(),
-            vec![
-                AdamGroup { range: field.layout.grid.clone(), lr: 0.01, eps: 1e-15 },
-                AdamGroup { range: field.layout.decoders(), lr: 0.01, eps: 1e-8 },
-            ],
-            0.9,
-            0.99,
-        );
+        let mut adam = Adam::for_map(&field, 0.01);
         let train = RenderConfig { jitter: true, ..RenderConfig::default() };
         for it in 0..300u64 {
             let b = scene.rays(512, 1000 + it, &poses);

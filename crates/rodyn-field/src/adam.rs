@@ -34,6 +34,17 @@ impl Adam {
         Self { beta1, beta2, groups, m: vec![0.0; n], v: vec![0.0; n], step: 0 }
     }
 
+    /// The map's optimiser (SPEC section 5): the hash table and the decoders of `field` at
+    /// learning rate `lr`, epsilon 1e-15 for the table (Co-SLAM) and 1e-8 for the decoders,
+    /// betas 0.9 / 0.99.
+    pub fn for_map(field: &crate::Field, lr: f32) -> Self {
+        let groups = vec![
+            AdamGroup { range: field.layout.grid.clone(), lr, eps: 1e-15 },
+            AdamGroup { range: field.layout.decoders(), lr, eps: 1e-8 },
+        ];
+        Self::new(field.params.len(), groups, 0.9, 0.99)
+    }
+
     /// Steps taken.
     pub fn steps(&self) -> i32 {
         self.step

@@ -29,16 +29,7 @@ fn field_fits_a_sphere_in_a_box() {
         RenderConfig { n_uniform: 32, n_surface: 11, near_m: 0.05, far_m: 3.0, jitter: true, ..Default::default() };
     let loss = LossConfig::default();
     let mut engine = Engine::new(0);
-    let n = field.params.len();
-    let mut adam = Adam::new(
-        n,
-        vec![
-            AdamGroup { range: field.layout.grid.clone(), lr: 0.01, eps: 1e-15 },
-            AdamGroup { range: field.layout.decoders(), lr: 0.01, eps: 1e-8 },
-        ],
-        0.9,
-        0.99,
-    );
+    let mut adam = Adam::for_map(&field, 0.01);
     let mut first = None;
     for it in 0..400u64 {
         let batch = scene.rays(512, 1000 + it, &poses);
