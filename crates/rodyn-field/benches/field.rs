@@ -28,6 +28,40 @@ fn batch(n: usize, seed: u64) -> RayBatch {
     RayBatch { rays, world_from_cam: vec![Se3::identity()] }
 }
 
+/// Runs `mode` on `b` for 2 warm-up and `iters` timed iterations (with the Adam step in Map
+/// mode): the median ms per iteration, the last pass's stats and the timed Adam steps' ms.
+fn time_pass(
+    engine: &mut Engine,
+    field: &mut Field,
+    adam: &mut Adam,
+    b: &RayBatch,
+    render: &RenderConfig,
+    mode: Mode,
+    iters: usize,
+) -> (f64, PassStats, Vec<f64>) {
+    let loss = LossConfig::default();
+    let (mut times, mut adam_times, mut last) = (Vec::new(), Vec::new(), PassStats::default());
+    for it in 0..iters + 2 {
+        let t = Instant::now();
+        let Ok(stats) = engine.run(field, b, render, &loss, mode) else {
+            eprintln!("pass failed");
+            std::process::exit(1);
+        };
+        if mode == Mode::Map {
+            let ta = Instant::now();
+            adam.step(&mut field.params, &engine.grad);
+            if it >= 2 {
+                adam_times.push(ta.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        if it >= 2 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        last = stats;
+    }
+    (median(times), last, adam_times)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -70,30 +104,10 @@ fn main() {
 
     let mut adam_times = Vec::new();
     let mut run = |mode: Mode, n_rays: usize, jitter: bool, field: &mut Field| {
-        let b = batch(n_rays, 0);
         let render = RenderConfig { jitter, ..Default::default() };
-        let mut times = Vec::new();
-        let mut last = PassStats::default();
-        for it in 0..iters + 2 {
-            let t = Instant::now();
-            let Ok(stats) = engine.run(field, &b, &render, &loss, mode) else {
-                eprintln!("pass failed");
-                std::process::exit(1);
-            };
-            if mode == Mode::Map {
-                let ta = Instant::now();
-                adam.step(&mut field.params, &engine.grad);
-                if it >= 2 {
-                    adam_times.push(ta.elapsed().as_secs_f64() * 1e3);
-                }
-            }
-            let dt = t.elapsed().as_secs_f64() * 1e3;
-            if it >= 2 {
-                times.push(dt);
-            }
-            last = stats;
-        }
-        (median(times), last)
+        let (ms, last, adam_ms) = time_pass(&mut engine, field, &mut adam, &batch(n_rays, 0), &render, mode, iters);
+        adam_times.extend(adam_ms);
+        (ms, last)
     };
     // `--only render` (or tracking / mapping): that pass alone, for profiling.
     let only = args.iter().position(|a| a == "--only").and_then(|i| args.get(i + 1)).cloned();
@@ -161,22 +175,9 @@ fn main() {
             adam.step(&mut field.params, &engine.grad);
         }
         let mut time = |mode: Mode, n: usize, jitter: bool| {
-            let b = scene.rays(n, 5, &poses);
             let r = RenderConfig { jitter, ..RenderConfig::default() };
-            let mut times = Vec::new();
-            let mut samples = (0, 0, 0);
-            for it in 0..iters + 2 {
-                let t = Instant::now();
-                let Ok(s) = engine.run(&field, &b, &r, &loss, mode) else { std::process::exit(1) };
-                if mode == Mode::Map {
-                    adam.step(&mut field.params, &engine.grad);
-                }
-                if it >= 2 {
-                    times.push(t.elapsed().as_secs_f64() * 1e3);
-                }
-                samples = (s.samples, s.colour_samples, s.backward_samples);
-            }
-            (median(times), samples)
+            let (ms, s, _) = time_pass(&mut engine, &mut field, &mut adam, &scene.rays(n, 5, &poses), &r, mode, iters);
+            (ms, (s.samples, s.colour_samples, s.backward_samples))
         };
         let (t, ts) = time(Mode::Track, 1024, false);
         let (m, ms) = time(Mode::Map, 2048, true);
