@@ -229,6 +229,17 @@ fn synth_writes_a_sequence_info_reads_and_refuses_bad_arguments() {
         dir.join("nothing").to_str().unwrap(),
     ]);
     assert_clean_failure(&o, &["nothing"]);
+    let o = rodyn(&[
+        "synth",
+        "--preset",
+        "static",
+        "--out",
+        dir.join("x").to_str().unwrap(),
+        "--composite",
+        dir.to_str().unwrap(),
+        "--motion-blur",
+    ]);
+    assert_clean_failure(&o, &["--motion-blur", "--composite"]);
     // Someone else's folder is left alone.
     let foreign = dir.join("foreign");
     std::fs::create_dir_all(&foreign).unwrap();
