@@ -52,6 +52,20 @@ impl Distortion {
         (xd, yd)
     }
 
+    /// Jacobian of [`Distortion::distort`] at `(x, y)`: `[[dxd/dx, dxd/dy], [dyd/dx, dyd/dy]]`
+    /// (the Newton step of [`Distortion::undistort`]).
+    pub(crate) fn jacobian(&self, x: f64, y: f64) -> [[f64; 2]; 2] {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        // d radial / d x = dradial * x (and likewise for y), as d r2 / d x = 2 x.
+        let dradial = 2.0 * (self.k1 + r2 * (2.0 * self.k2 + 3.0 * r2 * self.k3));
+        let j00 = radial + x * dradial * x + 2.0 * self.p1 * y + 6.0 * self.p2 * x;
+        let j01 = x * dradial * y + 2.0 * self.p1 * x + 2.0 * self.p2 * y;
+        let j10 = y * dradial * x + 2.0 * self.p1 * x + 2.0 * self.p2 * y;
+        let j11 = radial + y * dradial * y + 6.0 * self.p1 * y + 2.0 * self.p2 * x;
+        [[j00, j01], [j10, j11]]
+    }
+
     /// Inverts [`Distortion::distort`] by Newton's method; `None` if it does not converge
     /// (far outside the calibrated field of view).
     pub fn undistort(&self, xd: f64, yd: f64) -> Option<(f64, f64)> {
@@ -65,14 +79,7 @@ impl Distortion {
             if ex * ex + ey * ey < 1e-28 {
                 return Some((x, y));
             }
-            // Jacobian of distort at (x, y).
-            let r2 = x * x + y * y;
-            let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
-            let dradial = 2.0 * (self.k1 + r2 * (2.0 * self.k2 + 3.0 * r2 * self.k3));
-            let j00 = radial + x * dradial * x + 2.0 * self.p1 * y + 6.0 * self.p2 * x;
-            let j01 = x * dradial * y + 2.0 * self.p1 * x + 2.0 * self.p2 * y;
-            let j10 = y * dradial * x + 2.0 * self.p1 * x + 2.0 * self.p2 * y;
-            let j11 = radial + y * dradial * y + 6.0 * self.p1 * y + 2.0 * self.p2 * x;
+            let [[j00, j01], [j10, j11]] = self.jacobian(x, y);
             let det = j00 * j11 - j01 * j10;
             if !det.is_finite() || det.abs() < 1e-12 {
                 return None;
@@ -201,7 +208,8 @@ impl PinholeCamera {
 
     /// Intrinsics for the image cropped by `border` pixels on every side.
     pub fn cropped(&self, border: usize) -> Result<Self, CameraError> {
-        if 2 * border >= self.width || 2 * border >= self.height {
+        // Saturating: `2 * border` overflowed (a panic in debug builds) for a border >= 2^63.
+        if border.saturating_mul(2) >= self.width || border.saturating_mul(2) >= self.height {
             return Err(CameraError::InvalidParameter {
                 field: "crop border",
                 value: border as f64,
@@ -322,10 +330,43 @@ mod tests {
         assert!(cam.project(&Vec3::new(0.0, 0.0, -1.0)).is_none());
     }
 
+    /// Central-difference step for the distortion Jacobian: its truncation error (~h^2 times
+    /// the third derivative, O(10) here) and rounding error (~1e-16 / h) are both below 1e-9.
+    const FD_STEP: f64 = 1e-6;
+    /// Agreement of the analytic and numeric Jacobians (bounded by the errors above).
+    const FD_TOL: f64 = 1e-8;
+
     #[test]
-    fn distortion_jacobian_matches_numeric() {
-        // Newton converging in few steps relies on the analytic Jacobian; check it indirectly
-        // through the inverse at a point far from the centre.
+    fn distortion_jacobian_matches_central_differences() {
+        // Every coefficient non-zero and of both signs (fr1's, and one with the tangential
+        // terms swapped in sign and enlarged), so each term of the Jacobian is exercised.
+        let strong = Distortion { k1: -0.3, k2: 0.12, p1: 0.01, p2: -0.02, k3: -0.05 };
+        for d in [fr1().distortion, strong] {
+            for &(x, y) in &[(0.0, 0.0), (0.55, -0.4), (-0.3, 0.25), (0.1, 0.6), (-0.5, -0.45)] {
+                let j = d.jacobian(x, y);
+                let h = FD_STEP;
+                let (xp, yp) = d.distort(x + h, y);
+                let (xm, ym) = d.distort(x - h, y);
+                let (xq, yq) = d.distort(x, y + h);
+                let (xn, yn) = d.distort(x, y - h);
+                let numeric =
+                    [[(xp - xm) / (2.0 * h), (xq - xn) / (2.0 * h)], [(yp - ym) / (2.0 * h), (yq - yn) / (2.0 * h)]];
+                for r in 0..2 {
+                    for c in 0..2 {
+                        assert!(
+                            (j[r][c] - numeric[r][c]).abs() < FD_TOL,
+                            "{d:?} at ({x}, {y}): J[{r}][{c}] analytic {} vs numeric {}",
+                            j[r][c],
+                            numeric[r][c]
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn undistort_inverts_distort_far_from_the_centre() {
         let d = fr1().distortion;
         let (xd, yd) = d.distort(0.55, -0.4);
         let (x, y) = d.undistort(xd, yd).unwrap();
@@ -340,6 +381,9 @@ mod tests {
         let crop = cam.cropped(8).unwrap();
         assert_eq!((crop.width, crop.height, crop.cx, crop.cy), (624, 464, 311.5, 231.5));
         assert!(cam.cropped(240).is_err());
+        // Found by tests/fuzz_camera.rs: a border of 2^63 or more overflowed `2 * border`.
+        assert!(cam.cropped(usize::MAX).unwrap_err().to_string().contains("crop border"));
+        assert!(cam.cropped(1 << 63).is_err());
         // A point projects to the same place in the cropped camera, shifted by the border.
         let p = Vec3::new(0.3, -0.2, 2.0);
         let (u, v) = cam.project(&p).unwrap();
