@@ -49,7 +49,9 @@ fn time_pass(
         };
         if mode == Mode::Map {
             let ta = Instant::now();
-            adam.step(&mut field.params, &engine.grad);
+            if adam.step(field.params_mut(), &engine.grad).is_err() {
+                std::process::exit(1);
+            }
             if it >= 2 {
                 adam_times.push(ta.elapsed().as_secs_f64() * 1e3);
             }
@@ -99,7 +101,7 @@ fn main() {
     let loss = LossConfig::default();
     let threads = rayon::current_num_threads();
     let mut engine = Engine::new(threads);
-    let n_params = field.params.len();
+    let n_params = field.params().len();
     let mut adam = Adam::for_map(&field, 0.01);
 
     let mut adam_times = Vec::new();
@@ -172,7 +174,9 @@ fn main() {
             if engine.run(&field, &b, &RenderConfig { seed: it, ..train.clone() }, &loss, Mode::Map).is_err() {
                 std::process::exit(1);
             }
-            adam.step(&mut field.params, &engine.grad);
+            if adam.step(field.params_mut(), &engine.grad).is_err() {
+                std::process::exit(1);
+            }
         }
         let mut time = |mode: Mode, n: usize, jitter: bool| {
             let r = RenderConfig { jitter, ..RenderConfig::default() };

@@ -39,10 +39,10 @@ impl Adam {
     /// betas 0.9 / 0.99.
     pub fn for_map(field: &crate::Field, lr: f32) -> Self {
         let groups = vec![
-            AdamGroup { range: field.layout.grid.clone(), lr, eps: 1e-15 },
-            AdamGroup { range: field.layout.decoders(), lr, eps: 1e-8 },
+            AdamGroup { range: field.layout().grid.clone(), lr, eps: 1e-15 },
+            AdamGroup { range: field.layout().decoders(), lr, eps: 1e-8 },
         ];
-        Self::new(field.params.len(), groups, 0.9, 0.99)
+        Self::new(field.params().len(), groups, 0.9, 0.99)
     }
 
     /// Steps taken.
@@ -50,14 +50,26 @@ impl Adam {
         self.step
     }
 
-    /// One step: `params -= lr * m_hat / (sqrt(v_hat) + eps)` in every group.
-    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+    /// One step: `params -= lr * m_hat / (sqrt(v_hat) + eps)` in every group. `params` and
+    /// `grad` must have the optimiser's length (an error otherwise, nothing changed).
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) -> Result<(), crate::FieldError> {
+        let n = self.m.len();
+        if params.len() != n || grad.len() != n {
+            return Err(crate::FieldError::Batch(format!(
+                "Adam over {n} parameters got {} parameters and {} gradients",
+                params.len(),
+                grad.len()
+            )));
+        }
+        if let Some(g) = self.groups.iter().find(|g| g.range.start > g.range.end || g.range.end > n) {
+            return Err(crate::FieldError::Batch(format!("Adam group {:?} outside the {n} parameters", g.range)));
+        }
         self.step += 1;
         let (b1, b2) = (self.beta1, self.beta2);
         let c1 = 1.0 - b1.powi(self.step);
         let c2 = 1.0 - b2.powi(self.step);
         #[cfg(target_arch = "x86_64")]
-        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+        let avx2 = crate::simd::Avx2Fma::detect();
         for g in &self.groups {
             let r = g.range.clone();
             // m_hat / (sqrt(v_hat) + eps) with m_hat = m / c1, v_hat = v / c2: one division
@@ -70,14 +82,15 @@ impl Adam {
                 .zip(self.m[r.clone()].par_chunks_mut(CHUNK).zip(self.v[r.clone()].par_chunks_mut(CHUNK)))
                 .for_each(|((p, gr), (m, v))| {
                     #[cfg(target_arch = "x86_64")]
-                    if avx2 {
-                        // SAFETY: AVX2 and FMA were detected above.
-                        unsafe { update_avx2(&k, p, gr, m, v) };
+                    if let Some(token) = avx2 {
+                        // SAFETY: the token proves AVX2 and FMA were detected.
+                        unsafe { update_avx2(token, &k, p, gr, m, v) };
                         return;
                     }
                     update(&k, p, gr, m, v);
                 });
         }
+        Ok(())
     }
 }
 
@@ -102,7 +115,7 @@ fn update(k: &Coeffs, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn update_avx2(k: &Coeffs, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+unsafe fn update_avx2(_: crate::simd::Avx2Fma, k: &Coeffs, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
     update(k, p, g, m, v);
 }
 
@@ -122,14 +135,18 @@ mod tests {
         );
         for _ in 0..500 {
             let g: Vec<f32> = p.iter().map(|x| 2.0 * (x - 3.0)).collect();
-            adam.step(&mut p, &g);
+            adam.step(&mut p, &g).unwrap();
         }
         assert!((p[0] - 3.0).abs() < 1e-2 && (p[1] - 3.0).abs() < 1e-2, "{p:?}");
         assert_eq!(&p[2..], &[0.0, 0.0]);
         // First step moves by lr exactly (bias-corrected).
         let mut q = vec![1.0f32];
         let mut a = Adam::new(1, vec![AdamGroup { range: 0..1, lr: 0.01, eps: 1e-15 }], 0.9, 0.99);
-        a.step(&mut q, &[5.0]);
+        a.step(&mut q, &[5.0]).unwrap();
         assert!((q[0] - 0.99).abs() < 1e-6);
+        // A gradient of the wrong length is an error and changes nothing.
+        let e = a.step(&mut q, &[1.0, 2.0]).unwrap_err().to_string();
+        assert!(e.contains("2 gradients"), "{e}");
+        assert!((q[0] - 0.99).abs() < 1e-6 && a.steps() == 1);
     }
 }

@@ -91,7 +91,12 @@ impl FieldConfig {
                 Err(FieldError::Config { field, message: format!("{v} must be a positive number") })
             }
         };
-        pos("base_resolution", self.base_resolution)?;
+        if !(self.base_resolution.is_finite() && self.base_resolution >= 2.0) {
+            return Err(FieldError::Config {
+                field: "base_resolution",
+                message: format!("{} must be at least 2 (cells per side of the coarsest level)", self.base_resolution),
+            });
+        }
         pos("finest_voxel_m", self.finest_voxel_m)?;
         pos("truncation_m", self.truncation_m)
     }
@@ -146,6 +151,12 @@ impl RenderConfig {
 
     /// Checks every value.
     pub fn validate(&self) -> Result<(), FieldError> {
+        if self.samples_per_ray() > crate::MAX_SAMPLES {
+            return Err(FieldError::Config {
+                field: "n_uniform + n_surface",
+                message: format!("{} samples per ray, at most {}", self.samples_per_ray(), crate::MAX_SAMPLES),
+            });
+        }
         if self.n_uniform < 2 {
             return Err(FieldError::Config {
                 field: "n_uniform",
@@ -229,6 +240,37 @@ impl Default for LossConfig {
             sdf_tail: 500.0,
             middle_band: 0.4,
         }
+    }
+}
+
+impl LossConfig {
+    /// Checks every value: weights finite and >= 0, `variance_eps` > 0, `middle_band` in
+    /// (0, 1]; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        for (field, v) in [
+            ("loss.rgb", self.rgb),
+            ("loss.depth", self.depth),
+            ("loss.free_space", self.free_space),
+            ("loss.sdf_middle", self.sdf_middle),
+            ("loss.sdf_tail", self.sdf_tail),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(FieldError::Config { field, message: format!("{v} must be a weight >= 0") });
+            }
+        }
+        if !(self.variance_eps.is_finite() && self.variance_eps > 0.0) {
+            return Err(FieldError::Config {
+                field: "loss.variance_eps",
+                message: format!("{} must be > 0", self.variance_eps),
+            });
+        }
+        if !(self.middle_band.is_finite() && self.middle_band > 0.0 && self.middle_band <= 1.0) {
+            return Err(FieldError::Config {
+                field: "loss.middle_band",
+                message: format!("{} must be in (0, 1] (a fraction of the truncation)", self.middle_band),
+            });
+        }
+        Ok(())
     }
 }
 

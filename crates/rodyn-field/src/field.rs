@@ -52,18 +52,18 @@ impl ParamLayout {
 }
 
 /// The implicit map: hash grid + geometry and colour decoders over a scene box.
+///
+/// The fields are private: the fast kernels index the table without bounds checks, relying on
+/// the grid levels lying inside the table (`GridLayout::check`, run by every constructor), so
+/// the layout and the parameter count can only change by building a new field. The parameter
+/// values are free to change ([`Field::params_mut`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Field {
-    /// Configuration.
-    pub config: FieldConfig,
-    /// Scene box.
-    pub bound: SceneBox,
-    /// Grid levels.
-    pub grid: GridLayout,
-    /// Parameter groups.
-    pub layout: ParamLayout,
-    /// All parameters.
-    pub params: Vec<f32>,
+    config: FieldConfig,
+    bound: SceneBox,
+    grid: GridLayout,
+    layout: ParamLayout,
+    params: Vec<f32>,
 }
 
 const MAGIC: &[u8; 8] = b"RODYNFLD";
@@ -80,6 +80,7 @@ impl Field {
         config.validate()?;
         bound.validate()?;
         let grid = GridLayout::new(&config, &bound);
+        grid.check(1usize << config.log2_table_size)?;
         let layout = ParamLayout::new(grid.entries);
         let mut rng = SplitMix64::new(config.seed, 0);
         let mut params = vec![0.0f32; layout.len()];
@@ -94,6 +95,36 @@ impl Field {
             }
         }
         Ok(Self { config, bound, grid, layout, params })
+    }
+
+    /// Configuration.
+    pub fn config(&self) -> &FieldConfig {
+        &self.config
+    }
+
+    /// Scene box.
+    pub fn bound(&self) -> &SceneBox {
+        &self.bound
+    }
+
+    /// Grid levels.
+    pub fn grid(&self) -> &GridLayout {
+        &self.grid
+    }
+
+    /// Where each parameter group lives in [`Field::params`].
+    pub fn layout(&self) -> &ParamLayout {
+        &self.layout
+    }
+
+    /// All parameters (table, then decoder weights; see [`ParamLayout`]).
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    /// The parameters, to change their values (an optimiser step); their number is fixed.
+    pub fn params_mut(&mut self) -> &mut [f32] {
+        &mut self.params
     }
 
     /// Saves the field: a versioned header (magic, version, configuration, box, parameter
@@ -153,20 +184,23 @@ impl Field {
             *c = f64::from_bits(u64_of(take(8)?));
         }
         let n = u64_of(take(8)?) as usize;
-        let config = FieldConfig { log2_table_size, base_resolution, finest_voxel_m, truncation_m, seed };
-        let bound = SceneBox { min: [corners[0], corners[1], corners[2]], max: [corners[3], corners[4], corners[5]] };
-        let mut field = Field::new(config, bound).map_err(|e| err(e.to_string()))?;
-        if n != field.params.len() {
-            return Err(err(format!("{n} parameters stored, the configuration needs {}", field.params.len())));
-        }
-        let body_end = at + n * 4;
-        if buf.len() != body_end + 8 {
-            return Err(err(format!("file is {} bytes, expected {}", buf.len(), body_end + 8)));
-        }
+        // Size and checksum first: nothing from a corrupt header is acted upon (allocated).
+        let body_end = n.checked_mul(4).and_then(|b| b.checked_add(at)).filter(|&e| e + 8 == buf.len());
+        let Some(body_end) = body_end else {
+            return Err(err(format!("file is {} bytes, but its header announces {n} parameters", buf.len())));
+        };
         let stored = u64_of(&buf[body_end..]);
         if stored != fnv1a(&buf[..body_end]) {
             return Err(err("checksum mismatch (corrupt file)".into()));
         }
+        let config = FieldConfig { log2_table_size, base_resolution, finest_voxel_m, truncation_m, seed };
+        let bound = SceneBox { min: [corners[0], corners[1], corners[2]], max: [corners[3], corners[4], corners[5]] };
+        config.validate().and_then(|_| bound.validate()).map_err(|e| err(e.to_string()))?;
+        let needed = ParamLayout::new(GridLayout::new(&config, &bound).entries).len();
+        if n != needed {
+            return Err(err(format!("{n} parameters stored, the configuration needs {needed}")));
+        }
+        let mut field = Field::new(config, bound).map_err(|e| err(e.to_string()))?;
         for (p, c) in field.params.iter_mut().zip(buf[at..body_end].chunks_exact(4)) {
             *p = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
         }

@@ -1,6 +1,7 @@
 //! The multi-resolution hash grid's level layout (tiny-cuda-nn compatible).
 
 use crate::config::{FieldConfig, SceneBox, LEVELS};
+use crate::FieldError;
 
 /// One grid level.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -52,6 +53,43 @@ impl GridLayout {
             })
             .collect();
         Self { levels, entries: offset, finest_resolution: n_max }
+    }
+}
+
+impl GridLayout {
+    /// Checks what the fast kernels rely on (see `fast::grid`): 16 levels laid out one after
+    /// another inside `entries`, each non-empty and at most `table_size` entries; dense levels
+    /// hold `resolution^3 >= 8` entries, hashed ones a power of two; finite positive scales.
+    pub(crate) fn check(&self, table_size: usize) -> Result<(), FieldError> {
+        let bad = |l: usize, what: String| {
+            Err(FieldError::Config { field: "grid layout", message: format!("level {l}: {what}") })
+        };
+        if self.levels.len() != LEVELS {
+            return bad(self.levels.len(), format!("{} levels, expected {LEVELS}", self.levels.len()));
+        }
+        let mut at = 0;
+        for (l, lv) in self.levels.iter().enumerate() {
+            if lv.offset != at || lv.size == 0 || lv.size > table_size {
+                return bad(
+                    l,
+                    format!("offset {} size {} (expected offset {at}, size 1..={table_size})", lv.offset, lv.size),
+                );
+            }
+            if lv.dense && (lv.resolution < 2 || (lv.resolution as u64).pow(3) > lv.size as u64) {
+                return bad(l, format!("dense with resolution {} in {} entries", lv.resolution, lv.size));
+            }
+            if !lv.dense && !lv.size.is_power_of_two() {
+                return bad(l, format!("hashed with {} entries (not a power of two)", lv.size));
+            }
+            if !(lv.scale.is_finite() && lv.scale > 0.0) {
+                return bad(l, format!("scale {}", lv.scale));
+            }
+            at += lv.size;
+        }
+        if at != self.entries || 2 * self.entries > i32::MAX as usize {
+            return bad(LEVELS - 1, format!("levels end at {at}, table has {} entries", self.entries));
+        }
+        Ok(())
     }
 }
 

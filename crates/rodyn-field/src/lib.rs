@@ -35,21 +35,24 @@ mod encoding;
 mod error;
 mod fast;
 mod field;
-mod grid_avx2;
 mod layout;
 mod rays;
 pub mod reference;
 mod rng;
 pub mod scenes;
+mod simd;
 pub mod smoothness;
 
 pub use adam::{Adam, AdamGroup};
-pub use config::*;
+pub use config::{
+    DepthLoss, FieldConfig, LossConfig, Mode, RenderConfig, SceneBox, BINS, COL_IN, ENC_DIM, FEATURES, GEO_IN, GEO_OUT,
+    GRID_DIM, HIDDEN, LEVELS,
+};
 pub use error::FieldError;
-pub use fast::{simd_level, Engine, Kernel, PassStats};
+pub use fast::{simd_level, Engine, Kernel, PassStats, MAX_SAMPLES};
 pub use field::{Field, ParamLayout};
 pub use layout::{GridLayout, Level, PRIMES};
-pub use rays::{band, loss_norms, sample_depths, Band, LossNorms, Ray, RayBatch};
+pub use rays::{Ray, RayBatch};
 pub use rng::SplitMix64;
 pub use smoothness::{Lattice, SmoothnessConfig};
 

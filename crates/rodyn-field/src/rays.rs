@@ -30,10 +30,18 @@ pub struct RayBatch {
 }
 
 impl RayBatch {
-    /// Checks pose indices and values.
+    /// Checks pose indices and values: every pose and ray value finite, depths and weights
+    /// non-negative. (The kernels stay in bounds for any input; this makes a diverged pose an
+    /// error naming it instead of a wrong loss.)
     pub fn validate(&self) -> Result<(), FieldError> {
         if self.rays.is_empty() {
             return Err(FieldError::Batch("no rays".into()));
+        }
+        for (i, pose) in self.world_from_cam.iter().enumerate() {
+            let finite = pose.to_tum().iter().all(|v| v.is_finite());
+            if !finite {
+                return Err(FieldError::Batch(format!("pose {i} is not finite: {:?}", pose.to_tum())));
+            }
         }
         for (i, r) in self.rays.iter().enumerate() {
             if r.pose as usize >= self.world_from_cam.len() {
@@ -55,7 +63,7 @@ impl RayBatch {
 /// Writes the sorted sample depths of ray `index` into `z` (length `samples_per_ray`):
 /// uniform in `[near, far]` (stratified jitter if enabled) merged with evenly spaced samples in
 /// `[D - range, D + range]`; rays without depth get only uniform samples.
-pub fn sample_depths(ray: &Ray, index: usize, cfg: &RenderConfig, z: &mut [f64]) {
+pub(crate) fn sample_depths(ray: &Ray, index: usize, cfg: &RenderConfig, z: &mut [f64]) {
     let n = cfg.samples_per_ray();
     debug_assert_eq!(z.len(), n);
     let d = ray.depth_m as f64;
@@ -107,7 +115,7 @@ pub enum Band {
 
 /// The band of a sample at depth `z` on a ray with measured depth `d`.
 #[inline(always)]
-pub fn band(z: f64, d: f64, tr: f64, middle: f64) -> Band {
+pub(crate) fn band(z: f64, d: f64, tr: f64, middle: f64) -> Band {
     if d <= 0.0 {
         Band::None
     } else if z < d - tr {
@@ -138,7 +146,7 @@ pub struct LossNorms {
 }
 
 /// Counts the bands over the batch and returns the per-element factors.
-pub fn loss_norms(batch: &RayBatch, cfg: &RenderConfig, loss: &LossConfig, tr: f64) -> LossNorms {
+pub(crate) fn loss_norms(batch: &RayBatch, cfg: &RenderConfig, loss: &LossConfig, tr: f64) -> LossNorms {
     let s = cfg.samples_per_ray();
     let mut z = vec![0.0; s];
     let (mut n_fs, mut n_mid, mut n_tail, mut n_d) = (0usize, 0usize, 0usize, 0usize);

@@ -5,7 +5,8 @@
 use crate::config::*;
 use crate::encoding::{quartic_cdf, quartic_pdf};
 use crate::field::Field;
-use crate::rays::{band, loss_norms, sample_depths, Band, RayBatch};
+use crate::rays::{Ray, RayBatch};
+use crate::rng::SplitMix64;
 use crate::{FieldError, LossBreakdown};
 
 /// Everything the reference pass computes.
@@ -41,7 +42,7 @@ fn sigmoid(x: f64) -> f64 {
 
 /// The field at world point `p`: encodings, both decoders, with the input derivatives.
 fn eval_point(field: &Field, params: &[f64], p: [f64; 3]) -> Sample {
-    let b = &field.bound;
+    let b = field.bound();
     let mut x = [0.0; 3];
     let mut inside = [false; 3];
     for k in 0..3 {
@@ -62,10 +63,10 @@ fn eval_point(field: &Field, params: &[f64], p: [f64; 3]) -> Sample {
         }
     }
     // Hash grid, trilinear.
-    let g = &params[field.layout.grid.clone()];
+    let g = &params[field.layout().grid.clone()];
     let mut grid = [0.0; GRID_DIM];
     let mut dgrid = [[0.0; 3]; GRID_DIM];
-    for (l, level) in field.grid.levels.iter().enumerate() {
+    for (l, level) in field.grid().levels.iter().enumerate() {
         let pos: Vec<f64> = x.iter().map(|v| v * level.scale + 0.5).collect();
         let p0: Vec<f64> = pos.iter().map(|v| v.floor()).collect();
         let fr: Vec<f64> = (0..3).map(|k| pos[k] - p0[k]).collect();
@@ -87,7 +88,7 @@ fn eval_point(field: &Field, params: &[f64], p: [f64; 3]) -> Sample {
         }
     }
     // Geometry decoder.
-    let lay = &field.layout;
+    let lay = field.layout();
     let mut geo_in = [0.0; GEO_IN];
     geo_in[..ENC_DIM].copy_from_slice(&enc);
     geo_in[ENC_DIM..].copy_from_slice(&grid);
@@ -126,7 +127,7 @@ fn backward_point(
     dc: [f64; 3],
     grad: Option<&mut [f64]>,
 ) -> [f64; 3] {
-    let lay = &field.layout;
+    let lay = field.layout();
     let mut grad = grad;
     // Colour decoder.
     let dz2: Vec<f64> = (0..3).map(|o| dc[o] * s.c[o] * (1.0 - s.c[o])).collect();
@@ -185,9 +186,9 @@ fn backward_point(
     }
     if let Some(g) = grad {
         // Scatter into the table (recomputing the corners).
-        let b = &field.bound;
+        let b = field.bound();
         let x: Vec<f64> = (0..3).map(|k| ((s.p[k] - b.min[k]) / (b.max[k] - b.min[k])).clamp(0.0, 1.0)).collect();
-        for (l, level) in field.grid.levels.iter().enumerate() {
+        for (l, level) in field.grid().levels.iter().enumerate() {
             let pos: Vec<f64> = x.iter().map(|v| v * level.scale + 0.5).collect();
             for corner in 0..8 {
                 let bit = |k: usize| (corner >> k) & 1 == 1;
@@ -202,8 +203,99 @@ fn backward_point(
             }
         }
     }
-    let b = &field.bound;
+    let b = field.bound();
     [0, 1, 2].map(|k| if s.inside[k] { dx[k] / (b.max[k] - b.min[k]) } else { 0.0 })
+}
+
+/// The sample depths of ray `index`, plainly: the uniform samples (linspace over [near, far],
+/// or stratified with one uniform draw per sample from the ray's stream when jittering), the
+/// near-surface ones (linspace over [D - r, D + r], clamped at 0), all together sorted.
+/// Rays without depth get every sample uniform.
+fn depths(ray: &Ray, index: usize, cfg: &RenderConfig) -> Vec<f64> {
+    let total = cfg.n_uniform + cfg.n_surface;
+    let d = ray.depth_m as f64;
+    let n_uniform = if d > 0.0 { cfg.n_uniform } else { total };
+    let (near, far) = (cfg.near_m, cfg.far_m);
+    let mut rng = SplitMix64::new(cfg.seed, index as u64);
+    let mut z: Vec<f64> = (0..n_uniform)
+        .map(|k| {
+            if cfg.jitter {
+                near + (far - near) / n_uniform as f64 * (k as f64 + rng.uniform())
+            } else {
+                near + (far - near) * k as f64 / (n_uniform - 1) as f64
+            }
+        })
+        .collect();
+    if d > 0.0 {
+        let r = cfg.surface_range_m;
+        for k in 0..cfg.n_surface {
+            let t = if cfg.n_surface == 1 { 0.5 } else { k as f64 / (cfg.n_surface - 1) as f64 };
+            z.push((d - r + 2.0 * r * t).max(0.0));
+        }
+    }
+    z.sort_by(f64::total_cmp);
+    z
+}
+
+/// Loss band of a sample (SPEC 3): which of the free-space, middle and tail terms it feeds.
+#[derive(Clone, Copy, PartialEq)]
+enum Term {
+    Free,
+    Middle,
+    Tail,
+    Nothing,
+}
+
+/// The band of depth `z` on a ray with measured depth `d` (0 = none).
+fn term(z: f64, d: f64, tr: f64, middle: f64) -> Term {
+    let off = (z - d).abs();
+    match () {
+        _ if d <= 0.0 => Term::Nothing,
+        _ if z < d - tr => Term::Free,
+        _ if off < middle * tr => Term::Middle,
+        _ if off <= tr => Term::Tail,
+        _ => Term::Nothing,
+    }
+}
+
+/// The per-element factors of each term (the normalisation documented at
+/// [`LossConfig`]), counted plainly over the batch.
+struct Factors {
+    rgb: f64,
+    depth: f64,
+    free: f64,
+    middle: f64,
+    tail: f64,
+}
+
+fn factors(field: &Field, batch: &RayBatch, cfg: &RenderConfig, loss: &LossConfig) -> Factors {
+    let tr = field.config().truncation_m;
+    let mut counts = [0usize; 3];
+    let mut with_depth = 0usize;
+    for (i, ray) in batch.rays.iter().enumerate() {
+        if ray.depth_m > 0.0 && ray.weight > 0.0 {
+            with_depth += 1;
+            for z in depths(ray, i, cfg) {
+                match term(z, ray.depth_m as f64, tr, loss.middle_band) {
+                    Term::Free => counts[0] += 1,
+                    Term::Middle => counts[1] += 1,
+                    Term::Tail => counts[2] += 1,
+                    Term::Nothing => {}
+                }
+            }
+        }
+    }
+    let all = counts.iter().sum::<usize>().max(1) as f64;
+    let rays = batch.rays.len() as f64;
+    let per_sample = 1.0 / (rays * (cfg.n_uniform + cfg.n_surface) as f64);
+    let share = |k: usize| 1.0 - counts[k] as f64 / all;
+    Factors {
+        rgb: loss.rgb / (3.0 * rays),
+        depth: if with_depth > 0 { loss.depth / with_depth as f64 } else { 0.0 },
+        free: loss.free_space * share(0) * per_sample,
+        middle: loss.sdf_middle * share(1) * per_sample,
+        tail: loss.sdf_tail * share(2) * per_sample,
+    }
 }
 
 /// Runs the reference pass with parameters `params` (f64 copies of `field.params`, or
@@ -218,16 +310,16 @@ pub fn reference_pass(
 ) -> Result<ReferencePass, FieldError> {
     batch.validate()?;
     render.validate()?;
-    let tr = field.config.truncation_m;
-    let norms = loss_norms(batch, render, loss_cfg, tr);
+    loss_cfg.validate()?;
+    let tr = field.config().truncation_m;
+    let norms = factors(field, batch, render, loss_cfg);
     let ns = render.samples_per_ray();
     let mut loss = LossBreakdown::default();
     let mut renders = Vec::with_capacity(batch.rays.len());
     let mut param_grad = if mode == Mode::Map { vec![0.0; params.len()] } else { Vec::new() };
     let mut pose_grad = vec![[0.0; 6]; batch.world_from_cam.len()];
-    let mut z = vec![0.0; ns];
     for (ri, ray) in batch.rays.iter().enumerate() {
-        sample_depths(ray, ri, render, &mut z);
+        let z = depths(ray, ri, render);
         let pose = &batch.world_from_cam[ray.pose as usize];
         let dir = pose.transform_vector(&rodyn_geom::Vec3::new(
             ray.dir_cam[0] as f64,
@@ -301,22 +393,22 @@ pub fn reference_pass(
             let si = s[i];
             let sg = sigmoid(k_bell * si);
             let mut ds = (dw[i] - dw_dot_w) / total * keep[i] * k_bell * sg * (1.0 - sg) * (1.0 - 2.0 * sg);
-            match band(z[i], d_obs, tr, loss_cfg.middle_band) {
-                Band::FreeSpace => {
-                    loss.free_space += m * norms.free_space * (si - 1.0).powi(2);
-                    ds += m * norms.free_space * 2.0 * (si - 1.0);
+            match term(z[i], d_obs, tr, loss_cfg.middle_band) {
+                Term::Free => {
+                    loss.free_space += m * norms.free * (si - 1.0).powi(2);
+                    ds += m * norms.free * 2.0 * (si - 1.0);
                 }
-                Band::Middle => {
+                Term::Middle => {
                     let r = z[i] + si * tr - d_obs;
                     loss.sdf_middle += m * norms.middle * r * r;
                     ds += m * norms.middle * 2.0 * r * tr;
                 }
-                Band::Tail => {
+                Term::Tail => {
                     let r = z[i] + si * tr - d_obs;
                     loss.sdf_tail += m * norms.tail * r * r;
                     ds += m * norms.tail * 2.0 * r * tr;
                 }
-                Band::None => {}
+                Term::Nothing => {}
             }
             if mode == Mode::Render {
                 continue;

@@ -64,13 +64,34 @@ pub struct Lattice {
 }
 
 impl Lattice {
+    /// Checks that the lattice has at least 2 points per axis, a positive spacing and a finite
+    /// origin; the error names the lattice.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if self.n < 2 || self.n > 4096 || !(self.spacing_m.is_finite() && self.spacing_m > 0.0) {
+            return Err(FieldError::Config {
+                field: "smoothness lattice",
+                message: format!(
+                    "{} points spaced {} m: need 2..=4096 points and a positive spacing",
+                    self.n, self.spacing_m
+                ),
+            });
+        }
+        if !self.origin_m.iter().all(|v| v.is_finite()) {
+            return Err(FieldError::Config {
+                field: "smoothness lattice",
+                message: format!("origin {:?} is not finite", self.origin_m),
+            });
+        }
+        Ok(())
+    }
+
     /// A lattice at a random place in the field's box (kept `margin_m` from its faces where it
     /// fits; a lattice larger than the box starts at the margin and its outer points are
     /// clamped to the box, as every point is).
     pub fn random(field: &Field, cfg: &SmoothnessConfig, seed: u64) -> Result<Self, FieldError> {
         cfg.validate()?;
         let mut rng = SplitMix64::new(seed, 0x5300_7400);
-        let b = &field.bound;
+        let b = field.bound();
         let extent = (cfg.points_per_axis - 1) as f64 * cfg.spacing_m;
         let origin_m = [0, 1, 2].map(|k| {
             let room = (b.max[k] - b.min[k] - extent - 2.0 * cfg.margin_m).max(0.0);
@@ -91,11 +112,11 @@ impl Lattice {
 
 /// Grid features (f64) at world point `p` with parameters `params`.
 fn features(field: &Field, params: &[f64], p: [f64; 3]) -> [f64; GRID_DIM] {
-    let b = &field.bound;
+    let b = field.bound();
     let x = [0, 1, 2].map(|k| ((p[k] - b.min[k]) / (b.max[k] - b.min[k])).clamp(0.0, 1.0));
-    let g = &params[field.layout.grid.clone()];
+    let g = &params[field.layout().grid.clone()];
     let mut out = [0.0; GRID_DIM];
-    for (l, level) in field.grid.levels.iter().enumerate() {
+    for (l, level) in field.grid().levels.iter().enumerate() {
         for (e, w) in corners(level, &x) {
             for f in 0..FEATURES {
                 out[l * FEATURES + f] += w * g[e * FEATURES + f];
@@ -165,16 +186,16 @@ pub fn smoothness_reference(field: &Field, params: &[f64], lattice: &Lattice, we
         }
     }
     let mut grad = vec![0.0; params.len()];
-    let b = &field.bound;
+    let b = field.bound();
     for k in 0..n {
         for j in 0..n {
             for i in 0..n {
                 let p = lattice.point(i, j, k);
                 let x = [0, 1, 2].map(|a| ((p[a] - b.min[a]) / (b.max[a] - b.min[a])).clamp(0.0, 1.0));
-                for (l, level) in field.grid.levels.iter().enumerate() {
+                for (l, level) in field.grid().levels.iter().enumerate() {
                     for (e, w) in corners(level, &x) {
                         for f in 0..FEATURES {
-                            grad[field.layout.grid.start + e * FEATURES + f] +=
+                            grad[field.layout().grid.start + e * FEATURES + f] +=
                                 w * dfeat[idx(i, j, k)][l * FEATURES + f];
                         }
                     }

@@ -10,7 +10,8 @@ pub fn test_field(seed: u64) -> Field {
     let cfg = FieldConfig { log2_table_size: 10, finest_voxel_m: 0.04, seed, ..Default::default() };
     let mut f = Field::new(cfg, SceneBox { min: [-1.0, -1.0, -1.0], max: [1.0, 1.0, 1.0] }).unwrap();
     let mut rng = SplitMix64::new(seed, 99);
-    for p in &mut f.params[f.layout.grid.clone()] {
+    let grid = f.layout().grid.clone();
+    for p in &mut f.params_mut()[grid] {
         *p = (rng.uniform() as f32 - 0.5) * 1.0;
     }
     f

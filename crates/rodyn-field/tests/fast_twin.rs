@@ -27,7 +27,7 @@ fn compare(render: &RenderConfig, loss: &LossConfig, workers: usize) {
 fn compare_kernel(render: &RenderConfig, loss: &LossConfig, workers: usize, kernel: Kernel) {
     let field = test_field(4);
     let batch = test_batch(64, 3, 21);
-    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
     let r = reference_pass(&field, &params, &batch, render, loss, Mode::Map).unwrap();
     let mut engine = Engine::new(workers);
     engine.set_kernel(kernel);
@@ -51,7 +51,7 @@ fn compare_kernel(render: &RenderConfig, loss: &LossConfig, workers: usize, kern
         }
         assert!((fr[3] as f64 - rr.1).abs() < 1e-5 * rr.1.max(1.0));
     }
-    let lay = &field.layout;
+    let lay = field.layout();
     for (name, range) in [("grid", &lay.grid), ("w1", &lay.w1), ("w2", &lay.w2), ("c1", &lay.c1), ("c2", &lay.c2)] {
         let e = group_rel(&engine.grad[range.clone()], &r.param_grad[range.clone()]);
         assert!(e < TWIN_REL_TOL, "{name} gradient: relative error {e:e}");
@@ -129,7 +129,7 @@ fn bad_batches_are_errors() {
 fn smoothness_fast_equals_reference() {
     use rodyn_field::smoothness::smoothness_reference;
     let field = test_field(8);
-    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
     let lattice =
         Lattice::random(&field, &SmoothnessConfig { points_per_axis: 9, spacing_m: 0.05, ..Default::default() }, 4)
             .unwrap();
@@ -140,7 +140,7 @@ fn smoothness_fast_equals_reference() {
         e.set_kernel(kernel);
         let l = e.smoothness(&field, &lattice, weight).unwrap();
         assert!(rel(l, loss) < TWIN_REL_TOL, "{workers} workers {kernel:?}: loss {l} vs {loss}");
-        let g = group_rel(&e.grad[field.layout.grid.clone()], &grad[field.layout.grid.clone()]);
+        let g = group_rel(&e.grad[field.layout().grid.clone()], &grad[field.layout().grid.clone()]);
         assert!(g < TWIN_REL_TOL, "{workers} workers {kernel:?}: grid gradient relative error {g:e}");
         // It adds to the gradient of the pass before it.
         let before = e.grad.clone();

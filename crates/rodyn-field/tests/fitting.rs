@@ -36,7 +36,7 @@ fn field_fits_a_sphere_in_a_box() {
         let r = RenderConfig { seed: it, ..render.clone() };
         let s = engine.run(&field, &batch, &r, &loss, Mode::Map).unwrap();
         first.get_or_insert(s.loss.total);
-        adam.step(&mut field.params, &engine.grad);
+        adam.step(field.params_mut(), &engine.grad).unwrap();
     }
     let test = scene.rays(600, 7, &poses);
     let depth_errors = |engine: &mut Engine, eval: &RenderConfig| {

@@ -38,7 +38,7 @@ fn parameter_gradients_match_finite_differences() {
     let field = test_field(1);
     let batch = test_batch(6, 2, 11);
     let render = small_render();
-    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
     for (name, loss) in term_configs() {
         let base = reference_pass(&field, &params, &batch, &render, &loss, Mode::Map).unwrap();
         assert!(base.loss.total > 0.0, "{name}: zero loss");
@@ -47,7 +47,7 @@ fn parameter_gradients_match_finite_differences() {
         let mut idx: Vec<usize> = (0..g.len()).collect();
         idx.sort_by(|&a, &b| g[b].abs().total_cmp(&g[a].abs()));
         let mut chosen: Vec<usize> = idx[..12].to_vec();
-        let lay = &field.layout;
+        let lay = field.layout();
         for r in [&lay.w1, &lay.w2, &lay.c1, &lay.c2] {
             let mut best: Vec<usize> = r.clone().collect();
             best.sort_by(|&a, &b| g[b].abs().total_cmp(&g[a].abs()));
@@ -70,7 +70,7 @@ fn pose_gradients_match_finite_differences() {
     let field = test_field(2);
     let batch = test_batch(6, 2, 5);
     let render = small_render();
-    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
     for (name, loss) in term_configs() {
         let base = reference_pass(&field, &params, &batch, &render, &loss, Mode::Track).unwrap();
         for pose in 0..batch.world_from_cam.len() {
@@ -93,7 +93,7 @@ fn pose_gradients_match_finite_differences() {
 fn render_mode_has_no_gradients_and_same_loss() {
     let field = test_field(3);
     let batch = test_batch(4, 1, 2);
-    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
     let a = reference_pass(&field, &params, &batch, &small_render(), &LossConfig::default(), Mode::Render).unwrap();
     let b = reference_pass(&field, &params, &batch, &small_render(), &LossConfig::default(), Mode::Map).unwrap();
     assert!(a.param_grad.is_empty());
@@ -105,13 +105,13 @@ fn render_mode_has_no_gradients_and_same_loss() {
 fn smoothness_gradient_matches_finite_differences() {
     use rodyn_field::smoothness::smoothness_reference;
     let field = test_field(3);
-    let params: Vec<f64> = field.params.iter().map(|&p| p as f64).collect();
+    let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
     // 5^3 points 3 cm apart: several cells of the fine levels, one of the coarse ones.
     let lattice = Lattice { origin_m: [-0.31, 0.12, 0.27], spacing_m: 0.03, n: 5 };
     let weight = 1.0;
     let (loss, grad) = smoothness_reference(&field, &params, &lattice, weight);
     assert!(loss > 0.0);
-    let lay = &field.layout;
+    let lay = field.layout();
     assert!(grad[lay.decoders()].iter().all(|&g| g == 0.0), "no decoder gradient");
     let mut idx: Vec<usize> = lay.grid.clone().collect();
     idx.sort_by(|&a, &b| grad[b].abs().total_cmp(&grad[a].abs()));

@@ -2,22 +2,25 @@
 //! computed once per block, the entries' feature pairs loaded as 64-bit scalars. The portable twin is the lane-array code in
 //! `fast.rs` (`LevelLanes`); both are checked against the f64 reference in tests/fast_twin.rs.
 //!
-//! Safety contract of every function here: the CPU supports AVX2 and FMA, `x` lies in [0, 1]^3,
-//! and the level arrays describe the table `grid` (every entry index < grid.len() / 2), which
-//! `Engine::run` checks once per pass.
+//! Safety contract of every public function here: the CPU supports AVX2 and FMA (callers hold
+//! an `Avx2Fma` token). Nothing else: positions are clamped to [0, 1] (NaN-proof), every dense
+//! index is clamped to `size - 1` after its conditional subtraction and every hashed index is
+//! masked with `size - 1`, so an entry index is `< size` for any float input; the table is a
+//! `GridRef` (levels checked to lie inside it when it was built) or a level slice whose length
+//! is checked against the level's size on entry. Every raw load and store carries a
+//! `debug_assert!` of its bound.
 
 #![cfg(target_arch = "x86_64")]
 
+use super::grid::{GridRef, LevelParams};
 use crate::config::{GRID_DIM, LEVELS};
 use std::arch::x86_64::*;
 
-/// Per-level parameters, 16 lanes each (two registers).
-pub(crate) struct Lanes<'a> {
-    pub scale: &'a [f32; LEVELS],
-    pub size: &'a [u32; LEVELS],
-    pub dense: &'a [u32; LEVELS],
-    pub res: &'a [u32; LEVELS],
-    pub offset: &'a [u32; LEVELS],
+/// `v` clamped to [0, 1] in every lane; NaN lanes become 0 as in the scalar `clamp01`
+/// (`max` returns its second operand when either is NaN).
+#[inline(always)]
+unsafe fn clamp01(v: __m256) -> __m256 {
+    unsafe { _mm256_min_ps(_mm256_max_ps(v, _mm256_setzero_ps()), _mm256_set1_ps(1.0)) }
 }
 
 /// One block of 8 levels at one position: fractions, and the per-axis parts of every corner's
@@ -36,19 +39,20 @@ struct Cell {
 }
 
 #[inline(always)]
-unsafe fn cell(lanes: &Lanes, b: usize, x: &[f32; 3]) -> (Cell, __m256) {
+unsafe fn cell(grid: &GridRef, b: usize, x: &[f32; 3]) -> (Cell, __m256) {
+    debug_assert!(b < LEVELS / 8);
+    let super::grid::LaneArrays { scale, size, dense, res, offset } = grid.lanes().arrays();
     // SAFETY (all intrinsics below): AVX2/FMA available per the module contract; loads read 8
-    // lanes from 16-lane arrays at offset 0 or 8.
+    // lanes from 16-lane arrays at offset 0 or 8 (b < 2), unaligned loads.
     unsafe {
-        let scale = _mm256_loadu_ps(lanes.scale.as_ptr().add(8 * b));
+        let scale = _mm256_loadu_ps(scale.as_ptr().add(8 * b));
         let load = |a: &[u32; LEVELS]| _mm256_loadu_si256(a.as_ptr().add(8 * b) as *const __m256i);
-        let (size, dense_mask, res, offset) =
-            (load(lanes.size), load(lanes.dense), load(lanes.res), load(lanes.offset));
+        let (size, dense_mask, res, offset) = (load(size), load(dense), load(res), load(offset));
         let half = _mm256_set1_ps(0.5);
         let mut p0 = [_mm256_setzero_si256(); 3];
         let mut fr = [_mm256_setzero_ps(); 3];
         for k in 0..3 {
-            let pos = _mm256_fmadd_ps(_mm256_set1_ps(x[k]), scale, half);
+            let pos = _mm256_fmadd_ps(clamp01(_mm256_set1_ps(x[k])), scale, half);
             let f = _mm256_floor_ps(pos);
             p0[k] = _mm256_cvttps_epi32(f);
             fr[k] = _mm256_sub_ps(pos, f);
@@ -70,17 +74,28 @@ unsafe fn cell(lanes: &Lanes, b: usize, x: &[f32; 3]) -> (Cell, __m256) {
     }
 }
 
+/// `d mod size` for the dense index of a corner of a position in [0, 1]^3 (< 2 size: one
+/// conditional subtraction), then clamped to `size - 1` so any other input stays in bounds
+/// (unsigned compare and min: the wrapped sums are u32).
+#[inline(always)]
+unsafe fn dense_reduce(d: __m256i, size: __m256i, size_m1: __m256i) -> __m256i {
+    unsafe {
+        let ge = _mm256_cmpeq_epi32(_mm256_max_epu32(d, size), d);
+        let d = _mm256_sub_epi32(d, _mm256_and_si256(ge, size));
+        _mm256_min_epu32(d, size_m1)
+    }
+}
+
 /// Entry indices (times 2: float offsets of feature 0) of corner `c` at the 8 levels of a block:
-/// dense `x + res (y + res z)` (wrapping, then `% size` as one conditional subtraction since it
-/// is < 2 size) or hashed `(x ^ y P1 ^ z P2) & (size - 1)`, chosen per level without branches.
+/// dense `x + res (y + res z)` (wrapping, then reduced by [`dense_reduce`]) or hashed
+/// `(x ^ y P1 ^ z P2) & (size - 1)`, chosen per level without branches; `< size` always.
 #[inline(always)]
 unsafe fn entries(cell: &Cell, c: u32) -> __m256i {
     unsafe {
         let bit = |k: u32| ((c >> k) & 1) as usize;
         let (bx, by, bz) = (bit(0), bit(1), bit(2));
         let d = _mm256_add_epi32(cell.dense[0][bx], _mm256_add_epi32(cell.dense[1][by], cell.dense[2][bz]));
-        let ge = _mm256_cmpgt_epi32(d, cell.size_m1);
-        let d = _mm256_sub_epi32(d, _mm256_and_si256(ge, cell.size));
+        let d = dense_reduce(d, cell.size, cell.size_m1);
         let h = _mm256_xor_si256(cell.hash[0][bx], _mm256_xor_si256(cell.hash[1][by], cell.hash[2][bz]));
         let h = _mm256_and_si256(h, cell.size_m1);
         let i = _mm256_or_si256(_mm256_and_si256(d, cell.dense_mask), _mm256_andnot_si256(cell.dense_mask, h));
@@ -91,13 +106,20 @@ unsafe fn entries(cell: &Cell, c: u32) -> __m256i {
 /// Features 0 and 1 of the 8 levels of a block. Each entry's two features are one 64-bit load;
 /// the eight loads are plain scalar loads assembled into registers, then deinterleaved.
 /// (Hardware gathers measured ~23 cycles each on this machine's AMD EPYC and took ~40% of the
-/// forward pass; scalar loads issue two per cycle.) `idx2` holds float offsets (2 x entry).
+/// forward pass; scalar loads issue two per cycle.) `idx2` holds float offsets (2 x entry),
+/// each with `idx2 + 1 < table.len()` (callers' invariant, debug-asserted).
 #[inline(always)]
-unsafe fn gather_pairs(base: *const f32, idx2: __m256i) -> (__m256, __m256) {
+unsafe fn gather_pairs(table: &[f32], idx2: __m256i) -> (__m256, __m256) {
     unsafe {
-        let mut i = [0i32; 8];
+        let mut i = [0u32; 8];
         _mm256_storeu_si256(i.as_mut_ptr() as *mut __m256i, idx2);
-        let pair = |k: usize| _mm_castpd_ps(_mm_load_sd(base.add(i[k] as usize) as *const f64));
+        let base = table.as_ptr();
+        // 64-bit loads of two f32s: `_mm_loadl_epi64` needs no alignment (a `Vec<f32>` only
+        // promises 4 bytes).
+        let pair = |k: usize| {
+            debug_assert!((i[k] as usize) + 1 < table.len(), "entry {} outside the table", i[k]);
+            _mm_castsi128_ps(_mm_loadl_epi64(base.add(i[k] as usize) as *const __m128i))
+        };
         let two = |a: usize, b: usize| _mm_movelh_ps(pair(a), pair(b));
         // lo = [a0 a1 b0 b1 | c0 c1 d0 d1] (levels 0-3), hi = levels 4-7 alike.
         let lo = _mm256_set_m128(two(2, 3), two(0, 1));
@@ -126,27 +148,23 @@ unsafe fn store_interleaved(out: &mut [f32; GRID_DIM], b: usize, f0: __m256, f1:
 /// Features of every level at `x` and their derivatives w.r.t. `x`.
 ///
 /// # Safety
-/// See the module contract.
+/// AVX2 and FMA available (see the module contract).
 #[target_feature(enable = "avx2,fma")]
-pub(crate) unsafe fn encode(
-    lanes: &Lanes,
-    grid: &[f32],
-    x: &[f32; 3],
-    out: &mut [f32; GRID_DIM],
-    dout: &mut [[f32; GRID_DIM]; 3],
-) {
+pub(crate) unsafe fn encode(grid: &GridRef, x: &[f32; 3], out: &mut [f32; GRID_DIM], dout: &mut [[f32; GRID_DIM]; 3]) {
+    // SAFETY: AVX2/FMA per this function's contract; indices from `entries` are < size of
+    // their level and `GridRef` guarantees every level lies inside its table.
     unsafe {
         let one = _mm256_set1_ps(1.0);
-        let base = grid.as_ptr();
+        let table = grid.table();
         for b in 0..LEVELS / 8 {
-            let (cell, scale) = cell(lanes, b, x);
+            let (cell, scale) = cell(grid, b, x);
             let nscale = _mm256_sub_ps(_mm256_setzero_ps(), scale);
             let omf = [0, 1, 2].map(|k| _mm256_sub_ps(one, cell.fr[k]));
             let (mut v0, mut v1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
             let (mut d0, mut d1) = ([_mm256_setzero_ps(); 3], [_mm256_setzero_ps(); 3]);
             for c in 0..8u32 {
                 let idx = entries(&cell, c);
-                let (g0, g1) = gather_pairs(base, idx);
+                let (g0, g1) = gather_pairs(table, idx);
                 let up = |k: usize| (c >> k) & 1 == 1;
                 let f = [0, 1, 2].map(|k| if up(k) { cell.fr[k] } else { omf[k] });
                 let sg = [0, 1, 2].map(|k| if up(k) { scale } else { nscale });
@@ -174,7 +192,7 @@ pub(crate) unsafe fn encode(
 
 /// One level's parameters, broadcast, for the code that runs many positions at one level
 /// (8 per register): the smoothness lattice's encode and the table-gradient scatter.
-pub(crate) struct LevelConsts {
+struct LevelConsts {
     scale: __m256,
     size: __m256i,
     size_m1: __m256i,
@@ -194,7 +212,8 @@ impl LevelConsts {
     /// # Safety
     /// AVX2 available.
     #[inline(always)]
-    pub(crate) unsafe fn new(scale: f32, size: u32, dense: bool, res: u32) -> Self {
+    unsafe fn new(level: &LevelParams) -> Self {
+        let LevelParams { scale, size, dense, res } = *level;
         unsafe {
             let one_i = _mm256_set1_epi32(1);
             let res_v = _mm256_set1_epi32(res as i32);
@@ -222,7 +241,7 @@ impl LevelConsts {
             let mut term = [[_mm256_setzero_si256(); 2]; 3];
             for k in 0..3 {
                 let xk: [f32; 8] = std::array::from_fn(|l| xs[l][k]);
-                let pos = _mm256_fmadd_ps(_mm256_loadu_ps(xk.as_ptr()), self.scale, half);
+                let pos = _mm256_fmadd_ps(clamp01(_mm256_loadu_ps(xk.as_ptr())), self.scale, half);
                 let f = _mm256_floor_ps(pos);
                 fr[k] = _mm256_sub_ps(pos, f);
                 term[k][0] = _mm256_mullo_epi32(_mm256_cvttps_epi32(f), self.mul[k]);
@@ -242,8 +261,7 @@ impl LevelConsts {
             let t = &cells.term;
             let e = if self.dense {
                 let d = _mm256_add_epi32(t[0][bx], _mm256_add_epi32(t[1][by], t[2][bz]));
-                let ge = _mm256_cmpgt_epi32(d, self.size_m1);
-                _mm256_sub_epi32(d, _mm256_and_si256(ge, self.size))
+                dense_reduce(d, self.size, self.size_m1)
             } else {
                 let h = _mm256_xor_si256(t[0][bx], _mm256_xor_si256(t[1][by], t[2][bz]));
                 _mm256_and_si256(h, self.size_m1)
@@ -256,30 +274,34 @@ impl LevelConsts {
 
 /// Features of one level (table slice `grid` of that level, entry pairs) at many positions, 8
 /// per register; level-major so the table reads stay within one level's slice. Writes
-/// `out[p][2 level..2 level + 2]`. Returns the number of positions done (a multiple of 8); the
-/// caller finishes the rest.
+/// `out[p][2 level..2 level + 2]`. Returns the number of positions done (a multiple of 8, 0 if
+/// `grid` is shorter than the level); the caller finishes the rest.
 ///
 /// # Safety
-/// AVX2 and FMA available; `k` describes `grid` (checked by `level_lanes`) and `xs` lie in
-/// [0, 1].
+/// AVX2 and FMA available.
 #[target_feature(enable = "avx2,fma")]
 pub(crate) unsafe fn encode_level(
-    k: &LevelConsts,
+    level_params: &LevelParams,
     grid: &[f32],
     xs: &[[f32; 3]],
     level: usize,
     out: &mut [[f32; GRID_DIM]],
 ) -> usize {
+    if grid.len() < 2 * level_params.size as usize || level >= LEVELS {
+        return 0;
+    }
+    // SAFETY: AVX2/FMA per the contract; corner indices are < size (`corner8`), so 2 index + 1
+    // < grid.len() (checked above).
     unsafe {
+        let k = LevelConsts::new(level_params);
         let n = xs.len().min(out.len()) / 8 * 8;
-        let base = grid.as_ptr();
         let mut j = 0;
         while j < n {
             let cells = k.cells8(&xs[j..j + 8]);
             let (mut v0, mut v1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
             for c in 0..8u32 {
                 let (e, w) = k.corner8(&cells, c);
-                let (g0, g1) = gather_pairs(base, _mm256_slli_epi32::<1>(e));
+                let (g0, g1) = gather_pairs(grid, _mm256_slli_epi32::<1>(e));
                 v0 = _mm256_fmadd_ps(w, g0, v0);
                 v1 = _mm256_fmadd_ps(w, g1, v1);
             }
@@ -298,15 +320,27 @@ pub(crate) unsafe fn encode_level(
 
 /// One level's share of logged table gradients, 8 samples per register: `xs` positions, `gs`
 /// dL/d(feature pair) at this level; `grad` is this level's slice of the table gradient.
-/// Returns the number of samples done (a multiple of 8); the caller finishes the rest.
+/// Returns the number of samples done (a multiple of 8, 0 if `grad` is shorter than the level);
+/// the caller finishes the rest.
 ///
 /// # Safety
-/// AVX2 and FMA available; `k` describes `grad` (checked by `level_lanes`) and `xs` lie in
-/// [0, 1], so every corner index lies inside `grad`.
+/// AVX2 and FMA available.
 #[target_feature(enable = "avx2,fma")]
-pub(crate) unsafe fn scatter_level(k: &LevelConsts, xs: &[[f32; 3]], gs: &[[f32; 2]], grad: &mut [f32]) -> usize {
+pub(crate) unsafe fn scatter_level(
+    level_params: &LevelParams,
+    xs: &[[f32; 3]],
+    gs: &[[f32; 2]],
+    grad: &mut [f32],
+) -> usize {
+    if grad.len() < 2 * level_params.size as usize {
+        return 0;
+    }
+    // SAFETY: AVX2/FMA per the contract; corner indices are < size (`corner8`), so 2 index + 1
+    // < grad.len() (checked above).
     unsafe {
+        let k = LevelConsts::new(level_params);
         let n = xs.len().min(gs.len()) / 8 * 8;
+        let len = grad.len();
         let out = grad.as_mut_ptr();
         let mut j = 0;
         while j < n {
@@ -316,11 +350,12 @@ pub(crate) unsafe fn scatter_level(k: &LevelConsts, xs: &[[f32; 3]], gs: &[[f32;
             let (g0, g1) = (_mm256_loadu_ps(g0.as_ptr()), _mm256_loadu_ps(g1.as_ptr()));
             for c in 0..8u32 {
                 let (e, w) = k.corner8(&cells, c);
-                let (mut ei, mut a0, mut a1) = ([0i32; 8], [0f32; 8], [0f32; 8]);
+                let (mut ei, mut a0, mut a1) = ([0u32; 8], [0f32; 8], [0f32; 8]);
                 _mm256_storeu_si256(ei.as_mut_ptr() as *mut __m256i, e);
                 _mm256_storeu_ps(a0.as_mut_ptr(), _mm256_mul_ps(w, g0));
                 _mm256_storeu_ps(a1.as_mut_ptr(), _mm256_mul_ps(w, g1));
                 for l in 0..8 {
+                    debug_assert!(2 * (ei[l] as usize) + 1 < len, "entry {} outside the level", ei[l]);
                     let p = out.add(2 * ei[l] as usize);
                     *p += a0[l];
                     *p.add(1) += a1[l];

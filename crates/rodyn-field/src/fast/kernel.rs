@@ -1,0 +1,290 @@
+//! The fused per-ray kernel, stage by stage: sample and forward (stopping once the rest of the
+//! ray cannot matter), render (bell weights, truncation, colour where the weight is non-zero),
+//! the ray's loss and its derivatives, and the backward through every sample into the weights,
+//! the table log and the pose.
+
+use super::decoder::{backward_sample, forward_colour, forward_geometry, Sample, Sinks, Transposed};
+use super::grid::GridRef;
+use super::{PassStats, Worker};
+use crate::config::*;
+use crate::field::Field;
+use crate::rays::{band, sample_depths, Band, LossNorms, Ray, RayBatch};
+use crate::simd::Isa;
+
+/// Read-only view of everything the kernel needs.
+pub(super) struct Ctx<'a> {
+    pub(super) field: &'a Field,
+    pub(super) params: &'a [f32],
+    pub(super) batch: &'a RayBatch,
+    pub(super) render: &'a RenderConfig,
+    pub(super) loss: &'a LossConfig,
+    pub(super) norms: LossNorms,
+    pub(super) mode: Mode,
+    pub(super) min: [f32; 3],
+    pub(super) inv_ext: [f32; 3],
+    /// The hash grid (validated levels over the table).
+    pub(super) grid: GridRef<'a>,
+    pub(super) t: Transposed,
+}
+
+/// A worker's per-ray buffers (allocated once, `MAX_SAMPLES` long).
+pub(super) struct RayScratch {
+    samples: Vec<Sample>,
+    z: Vec<f64>,
+    points: Vec<[f32; 3]>,
+    /// Unnormalised weights `sigmoid(k s) sigmoid(-k s)` (0 where truncated).
+    bell: Vec<f32>,
+    /// Inside the truncation (before the first sign change + tr).
+    keep: Vec<bool>,
+    /// dL/dw_i (normalised weights).
+    dw: Vec<f32>,
+}
+
+impl RayScratch {
+    pub(super) fn new(max_samples: usize) -> Self {
+        Self {
+            samples: vec![Sample::default(); max_samples],
+            z: vec![0.0; max_samples],
+            points: vec![[0.0; 3]; max_samples],
+            bell: vec![0.0; max_samples],
+            keep: vec![false; max_samples],
+            dw: vec![0.0; max_samples],
+        }
+    }
+}
+
+/// What a ray rendered.
+struct Rendered {
+    /// Samples evaluated (the rest are past the truncation and every loss band).
+    n: usize,
+    inv_total: f32,
+    col: [f32; 3],
+    depth: f32,
+    var: f32,
+    /// `sum w_i (z_i - D^)`, for the variance's derivative.
+    a_sum: f32,
+}
+
+/// The ray loss's derivatives w.r.t. what it rendered.
+struct RayLossGrad {
+    col: [f32; 3],
+    depth: f32,
+    var: f32,
+}
+
+/// Runs rays `range` of the batch, adding to the worker's stats, pose gradients, renders and
+/// (Map mode) weight gradients and table log.
+#[inline(always)]
+pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>) {
+    let Worker { scratch, grad, log, rg, pose_grad, renders, stats } = worker;
+    for ri in range {
+        let ray = &ctx.batch.rays[ri];
+        let (n, cross) = forward_ray(isa, ctx, ray, ri, scratch);
+        let r = render_ray::<I>(ctx, scratch, n, cross, stats);
+        renders.push([r.col[0], r.col[1], r.col[2], r.depth, r.var]);
+        let dl = ray_loss(ctx, ray, &r, stats);
+        let pg = backward_ray::<I>(ctx, ray, scratch, &r, &dl, stats, &mut Sinks { grad, log, rg });
+        let g = &mut pose_grad[ray.pose as usize];
+        for k in 0..6 {
+            g[k] += pg[k];
+        }
+        if ctx.mode == Mode::Map {
+            rg.flush::<I>(ctx.field, &scratch.samples, grad);
+        }
+    }
+}
+
+/// Samples the ray and runs the geometry forward in depth order, stopping once a sample is past
+/// both the truncation (first sign change + tr) and every loss band (behind D + tr, or no
+/// depth): it and all later samples (sorted) have zero weight, zero loss and zero gradient, so
+/// the results are those of evaluating all of them. Returns the number evaluated and the depth
+/// of the sample before the first sign change of the SDF, if any.
+#[inline(always)]
+fn forward_ray<I: Isa>(isa: I, ctx: &Ctx, ray: &Ray, index: usize, sc: &mut RayScratch) -> (usize, Option<f64>) {
+    let ns = ctx.render.samples_per_ray();
+    let tr = ctx.field.config().truncation_m;
+    let z = &mut sc.z[..ns];
+    sample_depths(ray, index, ctx.render, z);
+    let pose = &ctx.batch.world_from_cam[ray.pose as usize];
+    let d = pose.transform_vector(&rodyn_geom::Vec3::new(
+        ray.dir_cam[0] as f64,
+        ray.dir_cam[1] as f64,
+        ray.dir_cam[2] as f64,
+    ));
+    let o = pose.translation;
+    for i in 0..ns {
+        let p = o + d * z[i];
+        sc.points[i] = [p.x as f32, p.y as f32, p.z as f32];
+    }
+    let d_obs = ray.depth_m as f64;
+    let mut cross: Option<f64> = None;
+    for i in 0..ns {
+        // (`z > D` too: at `z = D - tr` rounding can put a sample outside both the free-space
+        // and the tail test, and later samples are back in the band.)
+        let behind_bands = d_obs <= 0.0 || (z[i] > d_obs && band(z[i], d_obs, tr, ctx.loss.middle_band) == Band::None);
+        if behind_bands && cross.is_some_and(|zc| z[i] >= zc + tr) {
+            return (i, cross);
+        }
+        forward_geometry(isa, ctx, sc.points[i], &mut sc.samples[i]);
+        if cross.is_none() && i > 0 && sc.samples[i - 1].out[0] * sc.samples[i].out[0] < 0.0 {
+            cross = Some(z[i - 1]);
+        }
+    }
+    (ns, cross)
+}
+
+/// Weights with truncation after the first sign change (SPEC 2), the colour decoder where a
+/// weight is non-zero, and the rendered colour, depth and variance. `cross`: see
+/// [`forward_ray`].
+#[inline(always)]
+fn render_ray<I: Isa>(ctx: &Ctx, sc: &mut RayScratch, n: usize, cross: Option<f64>, stats: &mut PassStats) -> Rendered {
+    let tr = ctx.field.config().truncation_m;
+    let k_bell = ctx.render.bell_sharpness as f32;
+    stats.samples += n;
+    let z = &sc.z[..n];
+    let mut total = 1e-8f32;
+    for i in 0..n {
+        sc.keep[i] = cross.is_none_or(|zc| z[i] < zc + tr);
+        let sg = super::vecmath::sigmoid(k_bell * sc.samples[i].out[0]);
+        sc.bell[i] = if sc.keep[i] { sg * (1.0 - sg) } else { 0.0 };
+        total += sc.bell[i];
+    }
+    let inv_total = 1.0 / total;
+    let (mut col, mut depth) = ([0.0f32; 3], 0.0f32);
+    for i in 0..n {
+        if sc.bell[i] > 0.0 {
+            forward_colour::<I>(ctx, &mut sc.samples[i]);
+            stats.colour_samples += 1;
+            let w = sc.bell[i] * inv_total;
+            for k in 0..3 {
+                col[k] = I::madd(w, sc.samples[i].c[k], col[k]);
+            }
+            depth = I::madd(w, z[i] as f32, depth);
+        }
+    }
+    let (mut var, mut a_sum) = (0.0f32, 0.0f32);
+    for i in 0..n {
+        let w = sc.bell[i] * inv_total;
+        let dz = z[i] as f32 - depth;
+        var = I::madd(w, dz * dz, var);
+        a_sum = I::madd(w, dz, a_sum);
+    }
+    Rendered { n, inv_total, col, depth, var, a_sum }
+}
+
+/// The ray's colour and depth loss terms (SPEC 3; added to `stats`) and their derivatives
+/// w.r.t. the rendered colour, depth and variance.
+#[inline(always)]
+fn ray_loss(ctx: &Ctx, ray: &Ray, r: &Rendered, stats: &mut PassStats) -> RayLossGrad {
+    let norms = &ctx.norms;
+    let m = ray.weight as f64;
+    let d_obs = ray.depth_m as f64;
+    let mut g = RayLossGrad { col: [0.0; 3], depth: 0.0, var: 0.0 };
+    for k in 0..3 {
+        let res = r.col[k] as f64 - ray.rgb[k] as f64;
+        stats.loss.rgb += m * norms.rgb * res * res;
+        g.col[k] = (m * norms.rgb * 2.0 * res) as f32;
+    }
+    if d_obs > 0.0 {
+        let res = r.depth as f64 - d_obs;
+        match ctx.loss.depth_form {
+            DepthLoss::Plain => {
+                stats.loss.depth += m * norms.depth * res * res;
+                g.depth = (m * norms.depth * 2.0 * res) as f32;
+            }
+            DepthLoss::VarianceNormalised => {
+                let v = r.var as f64 + ctx.loss.variance_eps;
+                stats.loss.depth += m * norms.depth * res * res / v;
+                g.depth = (m * norms.depth * 2.0 * res / v) as f32;
+                g.var = (-m * norms.depth * res * res / (v * v)) as f32;
+            }
+        }
+    }
+    g
+}
+
+/// Per sample: dL/ds from the rendering (through the weight normalisation and the bell) and
+/// from its free-space / SDF band term (added to `stats`), dL/dc from the colour; then the
+/// sample's backward (Track and Map modes). Returns the ray's pose gradient (left
+/// perturbation, `[rho; phi]`: `dL/drho = sum g`, `dL/dphi = sum p x g`).
+#[inline(always)]
+fn backward_ray<I: Isa>(
+    ctx: &Ctx,
+    ray: &Ray,
+    sc: &mut RayScratch,
+    r: &Rendered,
+    dl: &RayLossGrad,
+    stats: &mut PassStats,
+    sinks: &mut Sinks,
+) -> [f64; 6] {
+    let tr = ctx.field.config().truncation_m;
+    let trf = tr as f32;
+    let k_bell = ctx.render.bell_sharpness as f32;
+    let norms = &ctx.norms;
+    let (m, d_obs) = (ray.weight as f64, ray.depth_m as f64);
+    let n = r.n;
+    // dL/dw_i, and its projection on the weights (the normalisation's derivative).
+    let mut dw_dot_w = 0.0f32;
+    for i in 0..n {
+        sc.dw[i] = 0.0;
+        if sc.bell[i] > 0.0 {
+            let c = &sc.samples[i].c;
+            let zi = sc.z[i] as f32;
+            let dz = zi - r.depth;
+            let v = dl.col[0] * c[0]
+                + dl.col[1] * c[1]
+                + dl.col[2] * c[2]
+                + dl.depth * zi
+                + dl.var * (dz * dz - 2.0 * r.a_sum * zi);
+            sc.dw[i] = v;
+            dw_dot_w = I::madd(v, sc.bell[i] * r.inv_total, dw_dot_w);
+        }
+    }
+    let mut pg = [0.0f64; 6];
+    for i in 0..n {
+        let s = &sc.samples[i];
+        let si = s.out[0];
+        let zi = sc.z[i];
+        let mut ds = 0.0f32;
+        if sc.keep[i] {
+            let sg = super::vecmath::sigmoid(k_bell * si);
+            ds = (sc.dw[i] - dw_dot_w) * r.inv_total * k_bell * sg * (1.0 - sg) * (1.0 - 2.0 * sg);
+        }
+        match band(zi, d_obs, tr, ctx.loss.middle_band) {
+            Band::FreeSpace => {
+                let res = si as f64 - 1.0;
+                stats.loss.free_space += m * norms.free_space * res * res;
+                ds += (m * norms.free_space * 2.0 * res) as f32;
+            }
+            Band::Middle => {
+                let res = zi + si as f64 * tr - d_obs;
+                stats.loss.sdf_middle += m * norms.middle * res * res;
+                ds += (m * norms.middle * 2.0 * res) as f32 * trf;
+            }
+            Band::Tail => {
+                let res = zi + si as f64 * tr - d_obs;
+                stats.loss.sdf_tail += m * norms.tail * res * res;
+                ds += (m * norms.tail * 2.0 * res) as f32 * trf;
+            }
+            Band::None => {}
+        }
+        if ctx.mode == Mode::Render {
+            continue;
+        }
+        let w = sc.bell[i] * r.inv_total;
+        let dc = (sc.bell[i] > 0.0).then(|| [dl.col[0] * w, dl.col[1] * w, dl.col[2] * w]);
+        if ds == 0.0 && dc.is_none_or(|c| c == [0.0; 3]) {
+            continue;
+        }
+        stats.backward_samples += 1;
+        let dp = backward_sample::<I>(ctx, s, ds, dc, i, sinks);
+        let (p, g) = (s.p.map(|v| v as f64), dp.map(|v| v as f64));
+        pg[0] += g[0];
+        pg[1] += g[1];
+        pg[2] += g[2];
+        pg[3] += p[1] * g[2] - p[2] * g[1];
+        pg[4] += p[2] * g[0] - p[0] * g[2];
+        pg[5] += p[0] * g[1] - p[1] * g[0];
+    }
+    pg
+}

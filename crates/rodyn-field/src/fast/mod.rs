@@ -1,0 +1,326 @@
+//! The fast path: one fused kernel per ray (sample, encode, decode, render, loss, backward),
+//! f32, vectorised over the 32 hidden units, sparse in the OneBlob inputs (only 3 of 16 bins
+//! per axis are non-zero), skipping the colour decoder where the weight is zero and the
+//! backward where a sample has no gradient. Rays are split in fixed contiguous chunks, one per
+//! worker with its own gradient buffer (merged without atomics), so results depend on the
+//! thread count only, not on scheduling.
+//!
+//! Layout: [`kernel`] (the per-ray stages), [`decoder`] (one sample forward and backward),
+//! [`grid`] (the hash grid across levels, the table-gradient log), `grid_avx2` (its AVX2
+//! code), [`smooth`] (the smoothness pass), [`vecmath`] (the decoders' vector operations).
+//! Every kernel is generic over an [`Isa`](crate::simd::Isa) and compiled once per variant;
+//! the AVX2+FMA instances run inside `#[target_feature]` functions entered only with a token
+//! from run-time detection (see [`crate::simd`]).
+
+mod decoder;
+pub(crate) mod grid;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod grid_avx2;
+mod kernel;
+mod smooth;
+mod vecmath;
+
+use crate::config::*;
+use crate::field::Field;
+use crate::rays::{loss_norms, RayBatch};
+use crate::simd::{IsaChoice, Plain};
+use crate::smoothness::Lattice;
+use crate::{FieldError, LossBreakdown};
+use decoder::{RayGrads, Transposed};
+use grid::{apply_logs, LevelLanes, ScatterLog};
+use kernel::{Ctx, RayScratch};
+use rayon::prelude::*;
+use smooth::SmoothJob;
+
+/// Largest samples per ray the engine supports.
+pub const MAX_SAMPLES: usize = 512;
+
+/// Which kernel variant [`Kernel::Auto`] runs on this machine: `"avx2+fma"`, `"neon"` or
+/// `"portable"`.
+pub fn simd_level() -> &'static str {
+    IsaChoice::best().name()
+}
+
+/// What a pass did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PassStats {
+    /// Loss terms.
+    pub loss: LossBreakdown,
+    /// Samples evaluated (geometry decoder).
+    pub samples: usize,
+    /// Samples whose colour decoder ran (non-zero weight).
+    pub colour_samples: usize,
+    /// Samples that went through the backward pass.
+    pub backward_samples: usize,
+}
+
+impl std::ops::AddAssign for PassStats {
+    fn add_assign(&mut self, o: Self) {
+        let (a, b) = (&mut self.loss, o.loss);
+        a.rgb += b.rgb;
+        a.depth += b.depth;
+        a.free_space += b.free_space;
+        a.sdf_middle += b.sdf_middle;
+        a.sdf_tail += b.sdf_tail;
+        a.total += b.total;
+        self.samples += o.samples;
+        self.colour_samples += o.colour_samples;
+        self.backward_samples += o.backward_samples;
+    }
+}
+
+/// A worker's buffers (allocated once, reused every pass).
+pub(crate) struct Worker {
+    scratch: RayScratch,
+    /// Decoder gradients (the table's part is filled level by level after the pass: see
+    /// [`ScatterLog`]); full parameter length so decoder indices are the layout's.
+    grad: Vec<f32>,
+    /// Table gradient contributions of this worker's samples, applied after the pass.
+    pub(crate) log: ScatterLog,
+    /// The current ray's output-side gradients (Map mode).
+    rg: RayGrads,
+    pose_grad: Vec<[f64; 6]>,
+    renders: Vec<[f32; 5]>,
+    stats: PassStats,
+}
+
+impl Worker {
+    fn new() -> Self {
+        Self {
+            scratch: RayScratch::new(MAX_SAMPLES),
+            grad: Vec::new(),
+            log: ScatterLog::default(),
+            rg: RayGrads::new(MAX_SAMPLES),
+            pose_grad: Vec::new(),
+            renders: Vec::new(),
+            stats: PassStats::default(),
+        }
+    }
+}
+
+/// Which kernel variant an [`Engine`] runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Kernel {
+    /// The fastest this CPU supports ([`simd_level`]).
+    #[default]
+    Auto,
+    /// The portable, unfused one on every architecture (what machines without AVX2+FMA run on
+    /// x86-64; tests use it to check that path on any machine).
+    Portable,
+}
+
+/// The fast engine. Keeps per-worker buffers between passes: no allocation per iteration once
+/// warm.
+pub struct Engine {
+    workers: Vec<Worker>,
+    isa: IsaChoice,
+    /// Merged parameter gradient of the last Map pass (layout of [`Field::params`]).
+    pub grad: Vec<f32>,
+    /// Pose gradients of the last Track/Map pass (left perturbation, `[rho; phi]`).
+    pub pose_grad: Vec<[f64; 6]>,
+    /// Per ray of the last pass: rendered colour (3), depth, variance.
+    pub renders: Vec<[f32; 5]>,
+}
+
+impl Engine {
+    /// An engine with `workers` chunks (0: the rayon pool's thread count).
+    pub fn new(workers: usize) -> Self {
+        let n = if workers == 0 { rayon::current_num_threads() } else { workers };
+        Self {
+            workers: (0..n).map(|_| Worker::new()).collect(),
+            isa: IsaChoice::best(),
+            grad: Vec::new(),
+            pose_grad: Vec::new(),
+            renders: Vec::new(),
+        }
+    }
+
+    /// Chooses the kernel variant (default [`Kernel::Auto`]).
+    pub fn set_kernel(&mut self, kernel: Kernel) {
+        self.isa = match kernel {
+            Kernel::Auto => IsaChoice::best(),
+            Kernel::Portable => IsaChoice::Plain,
+        };
+    }
+
+    /// The name of the variant this engine runs (`"avx2+fma"`, `"neon"`, `"portable"`).
+    pub fn kernel_name(&self) -> &'static str {
+        self.isa.name()
+    }
+
+    /// Number of worker chunks.
+    pub fn workers(&self) -> usize {
+        self.workers.len()
+    }
+
+    /// Runs one pass over `batch`. Map mode fills [`Engine::grad`]; Track and Map fill
+    /// [`Engine::pose_grad`]; every mode fills [`Engine::renders`].
+    pub fn run(
+        &mut self,
+        field: &Field,
+        batch: &RayBatch,
+        render: &RenderConfig,
+        loss: &LossConfig,
+        mode: Mode,
+    ) -> Result<PassStats, FieldError> {
+        batch.validate()?;
+        render.validate()?;
+        loss.validate()?;
+        let b = field.bound();
+        let lanes = LevelLanes::of(field)?;
+        let grid = lanes.view(&field.params()[field.layout().grid.clone()]).ok_or(FieldError::Config {
+            field: "grid layout",
+            message: "table length does not match the levels".into(),
+        })?;
+        let ctx = Ctx {
+            field,
+            params: field.params(),
+            batch,
+            render,
+            loss,
+            norms: loss_norms(batch, render, loss, field.config().truncation_m),
+            mode,
+            min: [b.min[0] as f32, b.min[1] as f32, b.min[2] as f32],
+            inv_ext: [0, 1, 2].map(|k| (1.0 / (b.max[k] - b.min[k])) as f32),
+            grid,
+            t: Transposed::new(field),
+        };
+        let n_rays = batch.rays.len();
+        let chunk = n_rays.div_ceil(self.workers.len());
+        let n_params = field.params().len();
+        let n_poses = batch.world_from_cam.len();
+        let dec = field.layout().decoders();
+        let isa = self.isa;
+        self.workers.par_iter_mut().enumerate().for_each(|(w, worker)| {
+            let range = (w * chunk).min(n_rays)..((w + 1) * chunk).min(n_rays);
+            worker.stats = PassStats::default();
+            worker.pose_grad.clear();
+            worker.pose_grad.resize(n_poses, [0.0; 6]);
+            worker.renders.clear();
+            if mode == Mode::Map {
+                if worker.grad.len() == n_params {
+                    worker.grad[dec.clone()].fill(0.0);
+                } else {
+                    worker.grad.clear();
+                    worker.grad.resize(n_params, 0.0);
+                }
+                worker.log.clear();
+            }
+            run_chunk(isa, &ctx, worker, range);
+        });
+        // Merge (fixed order: deterministic for a given worker count).
+        let mut stats = PassStats::default();
+        self.pose_grad.clear();
+        self.pose_grad.resize(n_poses, [0.0; 6]);
+        self.renders.clear();
+        for wk in &self.workers {
+            stats += wk.stats;
+            for (a, b) in self.pose_grad.iter_mut().zip(&wk.pose_grad) {
+                for k in 0..6 {
+                    a[k] += b[k];
+                }
+            }
+            self.renders.extend_from_slice(&wk.renders);
+        }
+        if mode == Mode::Map {
+            self.grad.resize(n_params, 0.0);
+            let workers = &self.workers;
+            let (table, decoders) = self.grad.split_at_mut(dec.start);
+            decoders.copy_from_slice(&workers[0].grad[dec.clone()]);
+            for wk in &workers[1..] {
+                for (o, g) in decoders.iter_mut().zip(&wk.grad[dec.clone()]) {
+                    *o += g;
+                }
+            }
+            let table = &mut table[field.layout().grid.clone()];
+            table.par_chunks_mut(1 << 16).for_each(|c| c.fill(0.0));
+            apply_logs(isa, &lanes, workers, table);
+        }
+        stats.loss.total =
+            stats.loss.rgb + stats.loss.depth + stats.loss.free_space + stats.loss.sdf_middle + stats.loss.sdf_tail;
+        Ok(stats)
+    }
+
+    /// The smoothness term (see [`crate::smoothness`]) on `lattice` with `weight`: returns the
+    /// loss and adds its gradient to [`Engine::grad`] (call it after a Map pass, before the
+    /// optimiser step; a gradient of another length is first reset to zeros). Lattice planes
+    /// are split among the workers, each with its own buffer, merged in a fixed order.
+    pub fn smoothness(&mut self, field: &Field, lattice: &Lattice, weight: f64) -> Result<f64, FieldError> {
+        if !(weight.is_finite() && weight >= 0.0) {
+            return Err(FieldError::Config { field: "smoothness.weight", message: format!("{weight} must be >= 0") });
+        }
+        lattice.validate()?;
+        let lanes = LevelLanes::of(field)?;
+        let grid = lanes.view(&field.params()[field.layout().grid.clone()]).ok_or(FieldError::Config {
+            field: "grid layout",
+            message: "table length does not match the levels".into(),
+        })?;
+        let b = field.bound();
+        let n = lattice.n;
+        let job = SmoothJob {
+            grid,
+            lattice,
+            min: b.min,
+            inv_ext: [0, 1, 2].map(|k| 1.0 / (b.max[k] - b.min[k])),
+            norm: (weight / (n * n * n) as f64) as f32,
+        };
+        let per = n.div_ceil(self.workers.len());
+        let isa = self.isa;
+        let losses: Vec<f64> = self
+            .workers
+            .par_iter_mut()
+            .enumerate()
+            .map(|(w, worker)| {
+                worker.log.clear();
+                let planes = (w * per).min(n)..((w + 1) * per).min(n);
+                smooth_planes(isa, &job, planes, &mut worker.log)
+            })
+            .collect();
+        let n_params = field.params().len();
+        if self.grad.len() != n_params {
+            self.grad.clear();
+            self.grad.resize(n_params, 0.0);
+        }
+        apply_logs(isa, &lanes, &self.workers, &mut self.grad[field.layout().grid.clone()]);
+        Ok(losses.iter().sum())
+    }
+}
+
+/// [`kernel::run_chunk`] for the chosen variant; the AVX2 instance compiled with AVX2+FMA.
+fn run_chunk(isa: IsaChoice, ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>) {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn avx2(t: crate::simd::Avx2Fma, ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>) {
+        kernel::run_chunk(t, ctx, worker, range)
+    }
+    match isa {
+        IsaChoice::Plain => kernel::run_chunk(Plain, ctx, worker, range),
+        #[cfg(target_arch = "aarch64")]
+        IsaChoice::Neon => kernel::run_chunk(crate::simd::Neon, ctx, worker, range),
+        // SAFETY: the token proves AVX2 and FMA were detected on this CPU.
+        #[cfg(target_arch = "x86_64")]
+        IsaChoice::Avx2(t) => unsafe { avx2(t, ctx, worker, range) },
+    }
+}
+
+/// [`smooth::smooth_planes`] for the chosen variant; the AVX2 instance compiled with AVX2+FMA.
+fn smooth_planes(isa: IsaChoice, job: &SmoothJob, planes: std::ops::Range<usize>, log: &mut ScatterLog) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn avx2(
+        t: crate::simd::Avx2Fma,
+        job: &SmoothJob,
+        planes: std::ops::Range<usize>,
+        log: &mut ScatterLog,
+    ) -> f64 {
+        smooth::smooth_planes(t, job, planes, log)
+    }
+    match isa {
+        IsaChoice::Plain => smooth::smooth_planes(Plain, job, planes, log),
+        #[cfg(target_arch = "aarch64")]
+        IsaChoice::Neon => smooth::smooth_planes(crate::simd::Neon, job, planes, log),
+        // SAFETY: the token proves AVX2 and FMA were detected on this CPU.
+        #[cfg(target_arch = "x86_64")]
+        IsaChoice::Avx2(t) => unsafe { avx2(t, job, planes, log) },
+    }
+}
