@@ -1,0 +1,542 @@
+//! Motion-mask pieces (SPEC section 6): per-pixel Sampson distance of a dense flow, thresholds,
+//! fusion over keyframe windows, dilation, distance to a mask, and the depth-consistency check.
+//!
+//! All functions are pure: they take images and return images.
+
+use crate::edt::{distance_transform, squared_distance_transform};
+use crate::error::{check_config, check_size, Result, VisionError};
+use crate::flow::FlowField;
+use crate::fundamental::{sampson_distance, Correspondence, Mat3};
+use crate::imgproc::image_from;
+use crate::Mask;
+use rayon::prelude::*;
+use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
+use serde::{Deserialize, Serialize};
+
+/// Per-pixel Sampson distance (pixels) of the correspondences `x -> x + flow(x)` under `f`;
+/// NaN where the flow is not finite.
+pub fn sampson_image(flow: &FlowField, f: &Mat3) -> Image<f32> {
+    let (w, h) = (flow.width(), flow.height());
+    let mut out = vec![0.0f32; w * h];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+        let (ur, vr) = (flow.u().row(y), flow.v().row(y));
+        for x in 0..w {
+            let (du, dv) = (ur[x] as f64, vr[x] as f64);
+            row[x] = if du.is_finite() && dv.is_finite() {
+                let c = Correspondence { a: [x as f64, y as f64], b: [x as f64 + du, y as f64 + dv] };
+                sampson_distance(f, &c) as f32
+            } else {
+                f32::NAN
+            };
+        }
+    });
+    image_from(w, h, out)
+}
+
+/// Correspondences `x -> x + flow(x)` on a grid of spacing `stride` px (offset `stride / 2`),
+/// for RANSAC: only pixels with finite flow whose target lies inside the image, and where
+/// `valid` is set if given (e.g. pixels with depth, or outside a semantic mask).
+pub fn flow_correspondences(flow: &FlowField, stride: usize, valid: Option<&Mask>) -> Result<Vec<Correspondence>> {
+    check_config("stride", stride as f64, "at least 1 pixel", stride >= 1)?;
+    let (w, h) = (flow.width(), flow.height());
+    if let Some(m) = valid {
+        check_size("validity mask", w, h, m.width(), m.height())?;
+    }
+    let mut out = Vec::new();
+    for y in (stride / 2..h).step_by(stride) {
+        for x in (stride / 2..w).step_by(stride) {
+            if valid.is_some_and(|m| !m[(x, y)]) {
+                continue;
+            }
+            let [du, dv] = flow.at(x, y);
+            let (bx, by) = (x as f64 + du as f64, y as f64 + dv as f64);
+            if bx >= 0.0 && by >= 0.0 && bx <= (w - 1) as f64 && by <= (h - 1) as f64 {
+                out.push(Correspondence { a: [x as f64, y as f64], b: [bx, by] });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// How a distance image becomes a mask.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum ThresholdRule {
+    /// Moving where the value exceeds `e_th` (the paper's fixed threshold; Sampson px).
+    Fixed {
+        /// Threshold in the image's units.
+        e_th: f32,
+    },
+    /// Moving where the value exceeds this percentile (0-100, linear interpolation between
+    /// order statistics as numpy's default) of the image's finite values (the released code:
+    /// 85 per keyframe).
+    Percentile {
+        /// Percentile in `[0, 100]`.
+        percentile: f32,
+    },
+}
+
+impl Default for ThresholdRule {
+    fn default() -> Self {
+        Self::Percentile { percentile: 85.0 }
+    }
+}
+
+/// The `p`-th percentile (0-100) of `values`' finite entries, linear between order statistics
+/// (numpy's default); `None` if there is none.
+pub fn percentile(values: &[f32], p: f32) -> Result<Option<f32>> {
+    check_config("percentile", p as f64, "a percentile in [0, 100]", (0.0..=100.0).contains(&p))?;
+    let mut v: Vec<f32> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return Ok(None);
+    }
+    let pos = p as f64 / 100.0 * (v.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let frac = pos - lo as f64;
+    let (_, lo_v, rest) = v.select_nth_unstable_by(lo, |a, b| a.total_cmp(b));
+    let lo_v = *lo_v as f64;
+    let hi_v = rest.iter().copied().min_by(|a, b| a.total_cmp(b)).map_or(lo_v, |x| x as f64);
+    Ok(Some((lo_v + (hi_v - lo_v) * frac) as f32))
+}
+
+/// Thresholds a distance image: `true` where the value is finite and `> threshold`. Returns
+/// the mask and the threshold used (for a percentile rule on an image with no finite value,
+/// infinity: nothing is flagged).
+pub fn threshold(values: &Image<f32>, rule: ThresholdRule) -> Result<(Mask, f32)> {
+    let t = match rule {
+        ThresholdRule::Fixed { e_th } => {
+            check_config("e_th", e_th as f64, "a finite threshold", true)?;
+            e_th
+        }
+        ThresholdRule::Percentile { percentile: p } => percentile(values.data(), p)?.unwrap_or(f32::INFINITY),
+    };
+    let data = values.data().iter().map(|&v| v.is_finite() && v > t).collect();
+    Ok((image_from(values.width(), values.height(), data), t))
+}
+
+/// Fusion over keyframe windows (SPEC 6): moving where at least `o_th` of the masks are set
+/// (the released code: all of them, `o_th = masks.len()`).
+pub fn fuse_windows(masks: &[&Mask], o_th: usize) -> Result<Mask> {
+    let first = masks.first().ok_or(VisionError::NoMasks { what: "window fusion" })?;
+    let (w, h) = (first.width(), first.height());
+    for m in masks {
+        check_size("window mask", w, h, m.width(), m.height())?;
+    }
+    check_config("o_th", o_th as f64, "between 1 and the number of windows", o_th >= 1 && o_th <= masks.len())?;
+    let data = (0..w * h).map(|i| masks.iter().filter(|m| m.data()[i]).count() >= o_th).collect();
+    Ok(image_from(w, h, data))
+}
+
+/// Pixel-wise OR of two masks.
+pub fn or_masks(a: &Mask, b: &Mask) -> Result<Mask> {
+    check_size("second mask", a.width(), a.height(), b.width(), b.height())?;
+    let data = a.data().iter().zip(b.data()).map(|(&x, &y)| x || y).collect();
+    Ok(image_from(a.width(), a.height(), data))
+}
+
+/// Structuring element of a dilation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Structuring {
+    /// A `(2r + 1) x (2r + 1)` square (Chebyshev distance `<= radius_px`).
+    Square {
+        /// Half side, pixels.
+        radius_px: usize,
+    },
+    /// A disk: Euclidean distance `<= radius_px`.
+    Disk {
+        /// Radius, pixels.
+        radius_px: usize,
+    },
+}
+
+/// Binary dilation. The disk uses the exact distance transform (`D^2 <= r^2`); the square is a
+/// separable running-max (rows, then columns).
+pub fn dilate(mask: &Mask, element: Structuring) -> Mask {
+    let (w, h) = (mask.width(), mask.height());
+    match element {
+        Structuring::Disk { radius_px } => {
+            let r2 = (radius_px * radius_px) as f32;
+            let d2 = squared_distance_transform(mask);
+            let data = d2.data().iter().map(|&d| d <= r2).collect();
+            image_from(w, h, data)
+        }
+        Structuring::Square { radius_px: r } => {
+            // Distance to the last set pixel along a line, scanned both ways.
+            let line = |get: &dyn Fn(usize) -> bool, n: usize| -> Vec<bool> {
+                let mut out = vec![false; n];
+                let mut last: Option<usize> = None;
+                for (i, o) in out.iter_mut().enumerate() {
+                    if get(i) {
+                        last = Some(i);
+                    }
+                    *o = last.is_some_and(|l| i - l <= r);
+                }
+                let mut next: Option<usize> = None;
+                for i in (0..n).rev() {
+                    if get(i) {
+                        next = Some(i);
+                    }
+                    out[i] |= next.is_some_and(|l| l - i <= r);
+                }
+                out
+            };
+            let mut rows = Image::filled(w, h, false);
+            for y in 0..h {
+                let row = line(&|x| mask[(x, y)], w);
+                rows.data_mut()[y * w..(y + 1) * w].copy_from_slice(&row);
+            }
+            let mut out = Image::filled(w, h, false);
+            for x in 0..w {
+                let col = line(&|y| rows[(x, y)], h);
+                for (y, &c) in col.iter().enumerate() {
+                    out[(x, y)] = c;
+                }
+            }
+            out
+        }
+    }
+}
+
+/// Brute-force twin of [`dilate`].
+pub fn dilate_reference(mask: &Mask, element: Structuring) -> Mask {
+    let (w, h) = (mask.width() as i64, mask.height() as i64);
+    let r = match element {
+        Structuring::Square { radius_px } | Structuring::Disk { radius_px } => radius_px as i64,
+    };
+    Image::from_fn(w as usize, h as usize, |x, y| {
+        let (x, y) = (x as i64, y as i64);
+        (-r..=r).any(|dy| {
+            (-r..=r).any(|dx| {
+                let inside = match element {
+                    Structuring::Square { .. } => true,
+                    Structuring::Disk { .. } => dx * dx + dy * dy <= r * r,
+                };
+                let (nx, ny) = (x + dx, y + dy);
+                inside && nx >= 0 && ny >= 0 && nx < w && ny < h && mask[(nx as usize, ny as usize)]
+            })
+        })
+    })
+}
+
+/// Distance (pixels) from every pixel to the nearest set pixel of `mask` (infinite if the mask
+/// is empty): "edge pixels within 6 px of a motion mask are dropped" is `distance <= 6`.
+pub fn distance_to_mask(mask: &Mask) -> Image<f32> {
+    distance_transform(mask)
+}
+
+/// The flow a static scene point would have, from depth and camera motion.
+#[derive(Clone, Debug)]
+pub struct RigidFlow {
+    /// `proj(K, b_from_a * unproj(K, x, depth_a(x))) - x`; NaN where depth is missing
+    /// (`<= 0` or not finite) or the point is behind camera b.
+    pub flow: FlowField,
+    /// Depth (metres, along z of camera b) of the same point seen from b; NaN where undefined.
+    pub depth_in_b_m: Image<f32>,
+}
+
+fn check_pinhole(camera: &PinholeCamera, what: &'static str, w: usize, h: usize) -> Result<()> {
+    if !camera.distortion.is_none() {
+        return Err(VisionError::DistortedCamera { what });
+    }
+    check_size("depth image vs camera", camera.width, camera.height, w, h)
+}
+
+/// Rigid flow of every pixel of frame a under the relative motion `b_from_a` (maps points in
+/// camera a to camera b), given a's depth (metres along z). The camera must be undistorted.
+pub fn rigid_flow(depth_a_m: &Image<f32>, camera: &PinholeCamera, b_from_a: &Se3) -> Result<RigidFlow> {
+    let (w, h) = (depth_a_m.width(), depth_a_m.height());
+    check_pinhole(camera, "rigid flow", w, h)?;
+    let mut u = vec![f32::NAN; w * h];
+    let mut v = vec![f32::NAN; w * h];
+    let mut z = vec![f32::NAN; w * h];
+    u.par_chunks_mut(w.max(1)).zip(v.par_chunks_mut(w.max(1))).zip(z.par_chunks_mut(w.max(1))).enumerate().for_each(
+        |(y, ((ur, vr), zr))| {
+            let drow = depth_a_m.row(y);
+            for x in 0..w {
+                let d = drow[x] as f64;
+                if !(d.is_finite() && d > 0.0) {
+                    continue;
+                }
+                let p = Vec3::new((x as f64 - camera.cx) / camera.fx * d, (y as f64 - camera.cy) / camera.fy * d, d);
+                let q = b_from_a.transform_point(&p);
+                if q.z.is_nan() || q.z <= 1e-9 {
+                    continue;
+                }
+                ur[x] = (camera.fx * q.x / q.z + camera.cx - x as f64) as f32;
+                vr[x] = (camera.fy * q.y / q.z + camera.cy - y as f64) as f32;
+                zr[x] = q.z as f32;
+            }
+        },
+    );
+    Ok(RigidFlow {
+        flow: FlowField::from_components(image_from(w, h, u), image_from(w, h, v))?,
+        depth_in_b_m: image_from(w, h, z),
+    })
+}
+
+/// Depth-consistency check settings (issue 10, "beyond the paper").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DepthCheckConfig {
+    /// Flag a pixel whose measured flow differs from its rigid flow by more than this (pixels).
+    /// Default 3 px: DIS's endpoint error on static synthetic pairs is ~1 px, plus pose error.
+    pub flow_threshold_px: f32,
+    /// Also compare b's measured depth at `x + flow(x)` with the depth the rigid motion
+    /// predicts. Default true.
+    pub compare_depth: bool,
+    /// Depth disagreement allowed: `abs_m + rel * depth`. Default 0.05 relative (Kinect-like
+    /// noise is ~1.5% at 2 m; three sigma) ...
+    pub depth_threshold_rel: f32,
+    /// ... plus 0.02 m absolute.
+    pub depth_threshold_abs_m: f32,
+}
+
+impl Default for DepthCheckConfig {
+    fn default() -> Self {
+        Self { flow_threshold_px: 3.0, compare_depth: true, depth_threshold_rel: 0.05, depth_threshold_abs_m: 0.02 }
+    }
+}
+
+impl DepthCheckConfig {
+    /// Checks the thresholds are finite and non-negative.
+    pub fn validate(&self) -> Result<()> {
+        let f = self.flow_threshold_px as f64;
+        check_config("flow_threshold_px", f, "a distance >= 0 in pixels", f >= 0.0)?;
+        let r = self.depth_threshold_rel as f64;
+        check_config("depth_threshold_rel", r, "a fraction >= 0", r >= 0.0)?;
+        let a = self.depth_threshold_abs_m as f64;
+        check_config("depth_threshold_abs_m", a, "a depth >= 0 in metres", a >= 0.0)
+    }
+}
+
+/// Result of the depth-consistency check.
+#[derive(Clone, Debug)]
+pub struct DepthCheck {
+    /// Flagged as moving: flow or depth disagrees with the rigid motion.
+    pub moving: Mask,
+    /// Where the check could be made (depth in a, point in front of b).
+    pub checked: Mask,
+    /// `|measured flow - rigid flow|`, pixels (NaN where not checked).
+    pub flow_residual_px: Image<f32>,
+}
+
+/// Flags pixels of frame a whose measured flow `flow_ab` (a -> b) disagrees with the rigid flow
+/// of a static point (from `depth_a_m`, `camera`, `b_from_a`), and, with `depth_b_m` given and
+/// `compare_depth` set, whose depth in b at `x + flow(x)` (nearest pixel, skipped where b has no
+/// depth) disagrees with the depth predicted by the motion. An object moving along its
+/// epipolar line passes the Sampson test but not this one.
+pub fn depth_consistency(
+    flow_ab: &FlowField,
+    depth_a_m: &Image<f32>,
+    depth_b_m: Option<&Image<f32>>,
+    camera: &PinholeCamera,
+    b_from_a: &Se3,
+    config: &DepthCheckConfig,
+) -> Result<DepthCheck> {
+    config.validate()?;
+    let (w, h) = (flow_ab.width(), flow_ab.height());
+    check_size("depth of frame a", w, h, depth_a_m.width(), depth_a_m.height())?;
+    if let Some(d) = depth_b_m {
+        check_size("depth of frame b", w, h, d.width(), d.height())?;
+    }
+    let rigid = rigid_flow(depth_a_m, camera, b_from_a)?;
+    let n = w * h;
+    let mut moving = vec![false; n];
+    let mut checked = vec![false; n];
+    let mut residual = vec![f32::NAN; n];
+    for i in 0..n {
+        let (ru, rv) = (rigid.flow.u().data()[i], rigid.flow.v().data()[i]);
+        let (mu, mv) = (flow_ab.u().data()[i], flow_ab.v().data()[i]);
+        if !(ru.is_finite() && rv.is_finite() && mu.is_finite() && mv.is_finite()) {
+            continue;
+        }
+        checked[i] = true;
+        let r = (mu - ru).hypot(mv - rv);
+        residual[i] = r;
+        let mut flag = r > config.flow_threshold_px;
+        if let (Some(db), true) = (depth_b_m, config.compare_depth) {
+            let (x, y) = ((i % w) as f32 + mu, (i / w) as f32 + mv);
+            let (xi, yi) = (x.round(), y.round());
+            if xi >= 0.0 && yi >= 0.0 && (xi as usize) < w && (yi as usize) < h {
+                let measured = db[(xi as usize, yi as usize)];
+                let predicted = rigid.depth_in_b_m.data()[i];
+                if measured.is_finite() && measured > 0.0 {
+                    let tol = config.depth_threshold_abs_m + config.depth_threshold_rel * predicted;
+                    flag |= (measured - predicted).abs() > tol;
+                }
+            }
+        }
+        moving[i] = flag;
+    }
+    Ok(DepthCheck {
+        moving: image_from(w, h, moving),
+        checked: image_from(w, h, checked),
+        flow_residual_px: image_from(w, h, residual),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fundamental::{estimate_fundamental, fundamental_from_pose, FundamentalConfig};
+    use crate::rng::SplitMix64;
+    use rodyn_geom::{Distortion, Vec6};
+
+    fn random_mask(w: usize, h: usize, seed: u64, per_mille: usize) -> Mask {
+        let mut rng = SplitMix64::new(seed, 0);
+        Image::from_fn(w, h, |_, _| rng.below(1000) < per_mille)
+    }
+
+    #[test]
+    fn dilation_matches_brute_force() {
+        for seed in 0..3 {
+            let m = random_mask(37, 23, seed, 15);
+            for r in [0, 1, 2, 5] {
+                for el in [Structuring::Square { radius_px: r }, Structuring::Disk { radius_px: r }] {
+                    assert_eq!(dilate(&m, el), dilate_reference(&m, el), "seed {seed} {el:?}");
+                }
+            }
+        }
+        let mut one = Image::filled(11, 11, false);
+        one[(5, 5)] = true;
+        let disk = dilate(&one, Structuring::Disk { radius_px: 3 });
+        assert_eq!(disk.data().iter().filter(|&&b| b).count(), 29, "lattice points in a radius-3 disk");
+        assert!(disk[(8, 5)] && !disk[(8, 6)] && disk[(7, 7)]);
+        let d = distance_to_mask(&one);
+        assert_eq!(d[(8, 9)], 5.0);
+    }
+
+    #[test]
+    fn thresholds_fusion_and_or() {
+        let img = Image::from_fn(10, 10, |x, y| (y * 10 + x) as f32);
+        assert_eq!(percentile(img.data(), 85.0).unwrap(), Some(84.15));
+        assert_eq!(percentile(img.data(), 0.0).unwrap(), Some(0.0));
+        assert_eq!(percentile(img.data(), 100.0).unwrap(), Some(99.0));
+        assert_eq!(percentile(&[f32::NAN], 50.0).unwrap(), None);
+        assert!(percentile(img.data(), 101.0).is_err());
+        let (m, t) = threshold(&img, ThresholdRule::Percentile { percentile: 85.0 }).unwrap();
+        assert_eq!(t, 84.15);
+        assert_eq!(m.data().iter().filter(|&&b| b).count(), 15);
+        let (m2, _) = threshold(&img, ThresholdRule::Fixed { e_th: 89.5 }).unwrap();
+        assert_eq!(m2.data().iter().filter(|&&b| b).count(), 10);
+        let a = random_mask(8, 6, 1, 500);
+        let b = random_mask(8, 6, 2, 500);
+        let c = random_mask(8, 6, 3, 500);
+        let all = fuse_windows(&[&a, &b, &c], 3).unwrap();
+        let two = fuse_windows(&[&a, &b, &c], 2).unwrap();
+        let any = fuse_windows(&[&a, &b, &c], 1).unwrap();
+        for i in 0..48 {
+            let k = [&a, &b, &c].iter().filter(|m| m.data()[i]).count();
+            assert_eq!(all.data()[i], k == 3);
+            assert_eq!(two.data()[i], k >= 2);
+            assert_eq!(any.data()[i], k >= 1);
+        }
+        assert_eq!(or_masks(&a, &b).unwrap(), fuse_windows(&[&a, &b], 1).unwrap());
+        assert!(fuse_windows(&[&a, &b], 3).is_err());
+        assert!(fuse_windows(&[], 1).is_err());
+        assert!(or_masks(&a, &Image::filled(3, 3, false)).is_err());
+    }
+
+    /// A two-view synthetic scene: a wall at 4 m and a block (x in [60, 100), y in [40, 80) of
+    /// image a) at 2 m, camera b translated 0.1 m along x (epipolar lines are the image rows).
+    /// The block also moves 0.05 m along x between the frames: its flow stays on its epipolar
+    /// line, so the Sampson distance cannot see it.
+    fn epipolar_scene() -> (PinholeCamera, Se3, Image<f32>, Image<f32>, FlowField, Mask) {
+        let (w, h) = (160, 120);
+        let cam = PinholeCamera::new(w, h, 150.0, 150.0, 79.5, 59.5, Distortion::none()).unwrap();
+        let b_from_a = Se3::exp(&Vec6::new(-0.1, 0.0, 0.0, 0.0, 0.0, 0.0));
+        let in_block = |x: usize, y: usize| (60..100).contains(&x) && (40..80).contains(&y);
+        let depth_a = Image::from_fn(w, h, |x, y| if in_block(x, y) { 2.0 } else { 4.0 });
+        // Flow of a point at depth d under a pure x translation tx: fx * tx / d.
+        let flow = FlowField::from_fn(w, h, |x, y| {
+            let d = depth_a[(x, y)] as f64;
+            let tx = if in_block(x, y) { -0.1 + 0.05 } else { -0.1 };
+            [(150.0 * tx / d) as f32, 0.0]
+        });
+        // b's depth: the wall at 4 m, the block (moved) still at 2 m.
+        let depth_b = Image::from_fn(w, h, |_, _| 4.0f32);
+        let truth = Image::from_fn(w, h, in_block);
+        (cam, b_from_a, depth_a, depth_b, flow, truth)
+    }
+
+    #[test]
+    fn block_moving_along_epipolar_line_passes_sampson_but_not_the_depth_check() {
+        let (cam, b_from_a, depth_a, depth_b, flow, truth) = epipolar_scene();
+        // Sampson: the true F and a RANSAC F both leave the block at ~0.
+        let k = Mat3::new(cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0);
+        let m = b_from_a.matrix();
+        let r = m.fixed_view::<3, 3>(0, 0).into_owned();
+        let t = nalgebra::Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+        let f_true = fundamental_from_pose(&k, &r, &t).unwrap();
+        let s = sampson_image(&flow, &f_true);
+        assert!(s.data().iter().all(|&d| d < 1e-4), "all flow is on its epipolar line");
+        // The depth check catches exactly the block (flow residual 150 * 0.05 / 2 = 3.75 px).
+        let cfg = DepthCheckConfig { compare_depth: false, ..DepthCheckConfig::default() };
+        let check = depth_consistency(&flow, &depth_a, None, &cam, &b_from_a, &cfg).unwrap();
+        assert_eq!(check.moving, truth);
+        assert!((check.flow_residual_px[(70, 50)] - 3.75).abs() < 1e-4);
+        assert!(check.flow_residual_px[(10, 10)].abs() < 1e-4);
+        // Depth alone: the block's predicted depth in b is 2 m, b measures 4 m where the flow
+        // lands... unless that is the block's own new position. Here b's depth is the wall
+        // everywhere, so the depth test flags the block too.
+        let cfg = DepthCheckConfig { flow_threshold_px: 100.0, ..DepthCheckConfig::default() };
+        let check = depth_consistency(&flow, &depth_a, Some(&depth_b), &cam, &b_from_a, &cfg).unwrap();
+        assert_eq!(check.moving, truth);
+        // Missing depth is not checked and not flagged.
+        let mut holes = depth_a.clone();
+        holes[(70, 50)] = 0.0;
+        let check = depth_consistency(&flow, &holes, None, &cam, &b_from_a, &DepthCheckConfig::default()).unwrap();
+        assert!(!check.checked[(70, 50)] && !check.moving[(70, 50)] && check.flow_residual_px[(70, 50)].is_nan());
+        // A distorted camera is refused.
+        let dist = PinholeCamera { distortion: Distortion { k1: 0.1, ..Distortion::none() }, ..cam };
+        assert!(matches!(rigid_flow(&depth_a, &dist, &b_from_a), Err(VisionError::DistortedCamera { .. })));
+        assert!(depth_consistency(&flow, &Image::filled(3, 3, 1.0), None, &cam, &b_from_a, &cfg).is_err());
+    }
+
+    #[test]
+    fn sampson_mask_flags_off_epipolar_motion_with_a_ransac_f() {
+        // A general motion with enough parallax: F is only pinned down by depth variation off a
+        // plane. With a 0.1 m baseline and +-0.5 m bumps at 4 m (~1 px of parallax) an F with
+        // another epipole explained the block's motion as parallax within 1 px (measured: every
+        // point an inlier), so the baseline is 0.3 m and the wall bumps span 2.5-5.5 m.
+        let (w, h) = (160, 120);
+        let cam = PinholeCamera::new(w, h, 150.0, 150.0, 79.5, 59.5, Distortion::none()).unwrap();
+        let b_from_a = Se3::exp(&Vec6::new(-0.3, 0.05, 0.1, 0.01, -0.02, 0.005));
+        let in_block = |x: usize, y: usize| (60..100).contains(&x) && (40..80).contains(&y);
+        let depth_a = Image::from_fn(w, h, |x, y| {
+            let (xf, yf) = (x as f32, y as f32);
+            if in_block(x, y) {
+                2.0 + 0.2 * (xf / 7.0).sin() * (yf / 9.0).cos()
+            } else {
+                4.0 + 1.5 * (xf / 15.0).sin() * (yf / 20.0).cos()
+            }
+        });
+        let rigid = rigid_flow(&depth_a, &cam, &b_from_a).unwrap().flow;
+        // The block also moves 6 px down in the image.
+        let flow = FlowField::from_fn(w, h, |x, y| {
+            let [u, v] = rigid.at(x, y);
+            [u, v + if in_block(x, y) { 6.0 } else { 0.0 }]
+        });
+        let corrs = flow_correspondences(&flow, 2, None).unwrap();
+        let est = estimate_fundamental(&corrs, &FundamentalConfig::default()).unwrap();
+        let s = sampson_image(&flow, &est.f);
+        let (mask, _) = threshold(&s, ThresholdRule::Fixed { e_th: 1.0 }).unwrap();
+        let (mut hit, mut block, mut false_alarm) = (0, 0, 0);
+        for y in 0..h {
+            for x in 0..w {
+                if in_block(x, y) {
+                    block += 1;
+                    hit += mask[(x, y)] as usize;
+                } else {
+                    false_alarm += mask[(x, y)] as usize;
+                }
+            }
+        }
+        assert!(hit as f64 >= 0.95 * block as f64, "{hit} of {block} block pixels flagged");
+        assert_eq!(false_alarm, 0, "static pixels flagged");
+        // The 85th-percentile rule of the released code flags the block (13% of the image) and
+        // a few static pixels with the largest (still tiny) distances.
+        let (pmask, t) = threshold(&s, ThresholdRule::Percentile { percentile: 85.0 }).unwrap();
+        assert!(t < 1e-3, "the 85th percentile is a static pixel's distance: {t}");
+        assert!((0..h).all(|y| (0..w).all(|x| !in_block(x, y) || pmask[(x, y)])));
+    }
+}
