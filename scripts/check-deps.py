@@ -7,7 +7,7 @@ import json
 import subprocess
 import sys
 
-# crate -> rodyn crates it may depend on (normal and dev dependencies alike).
+# crate -> rodyn crates it may depend on (normal and dev dependencies alike; see DEV_ONLY).
 ALLOWED = {
     "rodyn-geom": set(),
     "rodyn-field": {"rodyn-geom"},
@@ -17,7 +17,12 @@ ALLOWED = {
     "rodyn-synth": {"rodyn-geom", "rodyn-io"},
     "rodyn-slam": {"rodyn-geom", "rodyn-field", "rodyn-vision"},
     "rodyn-cli": None,  # the binary may use everything
+    "rodyn-testdata": set(),  # where tests find ../shared/data; std only
 }
+
+# Test-only crates: any crate may list them under [dev-dependencies], none as a normal or build
+# dependency (a library must not carry a source-tree path).
+DEV_ONLY = {"rodyn-testdata"}
 
 meta = json.loads(subprocess.check_output(["cargo", "metadata", "--format-version", "1", "--no-deps"]))
 bad = []
@@ -27,10 +32,15 @@ for pkg in meta["packages"]:
         bad.append(f"{name}: not listed in scripts/check-deps.py (add it with its allowed dependencies)")
         continue
     allowed = ALLOWED[name]
-    if allowed is None:
-        continue
     for dep in pkg["dependencies"]:
         d = dep["name"]
+        # cargo metadata: "kind" is null for normal dependencies, "dev" or "build" otherwise.
+        if d in DEV_ONLY:
+            if dep.get("kind") != "dev":
+                bad.append(f"{name} may list {d} only under [dev-dependencies]")
+            continue
+        if allowed is None:
+            continue
         if d.startswith("rodyn-") and d not in allowed:
             bad.append(f"{name} must not depend on {d} (allowed: {sorted(allowed) or 'no rodyn crate'})")
 if bad:
