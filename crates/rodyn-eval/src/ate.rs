@@ -176,8 +176,10 @@ pub fn rpe(gt: &Trajectory, est: &Trajectory, delta: usize, max_time_diff_s: f64
         return Err(EvalError::InvalidOption { field: "delta", message: "must be at least 1 frame".into() });
     }
     let p = pairs(gt, est, max_time_diff_s)?;
+    // Saturating: `delta + 1` overflowed (a panic in debug builds) for delta = usize::MAX.
+    let needed = delta.saturating_add(1);
     if p.len() <= delta {
-        return Err(EvalError::TooFewPairs { pairs: p.len(), needed: delta + 1, what: "RPE with this delta" });
+        return Err(EvalError::TooFewPairs { pairs: p.len(), needed, what: "RPE with this delta" });
     }
     let (mut trans, mut rot) = (Vec::new(), Vec::new());
     for w in 0..p.len() - delta {
@@ -188,7 +190,7 @@ pub fn rpe(gt: &Trajectory, est: &Trajectory, delta: usize, max_time_diff_s: f64
         trans.push(e.translation.norm());
         rot.push(e.rotation.angle().to_degrees());
     }
-    let too_few = || EvalError::TooFewPairs { pairs: p.len(), needed: delta + 1, what: "RPE" };
+    let too_few = || EvalError::TooFewPairs { pairs: p.len(), needed, what: "RPE" };
     Ok(RpeResult {
         translation: ErrorStats::of(&trans).ok_or_else(too_few)?,
         rotation_deg: ErrorStats::of(&rot).ok_or_else(too_few)?,
@@ -286,6 +288,9 @@ mod tests {
         let r = rpe(&gt, &jumped, 1, 0.02).unwrap();
         assert!((r.translation.max - 0.1).abs() < 1e-9);
         assert!(rpe(&gt, &est, 0, 0.02).is_err());
+        // Found by tests/fuzz_options.rs: `delta + 1` overflowed for the largest delta.
+        let e = rpe(&gt, &est, usize::MAX, 0.02).unwrap_err();
+        assert!(matches!(e, EvalError::TooFewPairs { pairs: 30, needed: usize::MAX, .. }), "{e}");
     }
 
     #[test]
