@@ -364,13 +364,20 @@ mod tests {
         let total = 3.0 + 5f64.sqrt();
         let (b, _) = p.at(1.0 + total);
         assert!((b[0] - 1.0).abs() < 1e-9);
-        // Heading changes continuously through the corner at (2, 0).
+        // Heading changes continuously through the corner at (2, 0): no step (the shortest
+        // signed angle between consecutive headings) of either sign above MAX_STEP_RAD, and the
+        // steps add up to the corner's quarter turn.
+        const MAX_STEP_RAD: f64 = 0.1; // a quarter turn over 2 TURN_M = 0.7 m is 0.022 rad per cm
         let mut last = p.at(1.5).1;
+        let mut turned = 0.0;
         for k in 1..=100 {
             let h = p.at(1.5 + k as f64 * 0.01).1;
-            assert!(angle_lerp(last, h, 1.0) - last < 0.1, "jump at step {k}");
+            let step = angle_lerp(last, h, 1.0) - last;
+            assert!(step.abs() < MAX_STEP_RAD, "heading jumps by {step} rad at step {k}");
+            turned += step;
             last = h;
         }
+        assert!((turned - std::f64::consts::FRAC_PI_2).abs() < 1e-9, "turned {turned} rad");
     }
 
     #[test]

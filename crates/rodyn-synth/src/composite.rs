@@ -36,22 +36,23 @@ pub struct CompositeConfig {
 }
 
 /// The rigid motion from the preset's room frame to the sequence's world frame (see the module
-/// docs); `median_depth_m` is the real scene's median depth.
-pub fn anchor(poses: &[Se3], median_depth_m: f64) -> Result<Se3, String> {
+/// docs); `median_depth_m` is the real scene's median depth. Errors name the sequence `real`.
+pub(crate) fn anchor(real: &Path, poses: &[Se3], median_depth_m: f64) -> Result<Se3, SynthError> {
+    let bad = |message: &str| Err(SynthError::Composite { path: real.to_path_buf(), message: message.into() });
     if poses.is_empty() {
-        return Err("no frame has a ground-truth pose".into());
+        return bad("no frame has a ground-truth pose");
     }
     let n = poses.len() as f64;
     let mean_pos = poses.iter().map(|p| p.translation).sum::<Vec3>() / n;
     let up = -poses.iter().map(|p| p.transform_vector(&Vec3::y())).sum::<Vec3>();
     let fwd = poses.iter().map(|p| p.transform_vector(&Vec3::z())).sum::<Vec3>();
     if up.norm() < 0.3 * n {
-        return Err("the camera's up direction varies too much over the sequence to place a floor".into());
+        return bad("the camera's up direction varies too much over the ground-truth poses to place a floor");
     }
     let up = up.normalize();
     let fwd = fwd - up * fwd.dot(&up);
     if fwd.norm() < 1e-6 {
-        return Err("the camera looks straight up or down on average".into());
+        return bad("the camera looks straight up or down on average over the ground-truth poses");
     }
     let fwd = fwd.normalize();
     let right = fwd.cross(&up);
@@ -71,7 +72,7 @@ pub fn composite(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<SynthSummary, SynthError> {
     let started = Instant::now();
-    cfg.sensor.validate().map_err(|m| SynthError::Config { field: "sensor", message: m })?;
+    cfg.sensor.validate()?;
     if cfg.frames == Some(0) {
         return Err(SynthError::Config { field: "frames", message: "must be at least 1".into() });
     }
@@ -95,7 +96,7 @@ pub fn composite(
     }
     depths.sort_by(f64::total_cmp);
     let median_depth = depths.get(depths.len() / 2).copied().unwrap_or(f64::NAN);
-    let world_from_room = anchor(&poses, median_depth).map_err(bad)?;
+    let world_from_room = anchor(real, &poses, median_depth)?;
     if out.canonicalize().ok().is_some_and(|o| real.canonicalize().ok().is_some_and(|r| o == r)) {
         return Err(SynthError::Output {
             path: out.into(),

@@ -86,7 +86,7 @@ impl SynthConfig {
         if !(0.0..=1.0).contains(&self.shutter_fraction) {
             return bad("shutter_fraction", format!("{} must be in [0, 1]", self.shutter_fraction));
         }
-        self.sensor.validate().map_err(|m| SynthError::Config { field: "sensor", message: m })
+        self.sensor.validate()
     }
 
     /// The camera: TUM freiburg3 intrinsics (no distortion), scaled to the image size.

@@ -34,7 +34,7 @@ pub mod scene;
 pub mod sensor;
 pub mod texture;
 
-pub use composite::{anchor, composite, CompositeConfig};
+pub use composite::{composite, CompositeConfig};
 pub use error::SynthError;
 pub use generate::{generate, prepare_output, Generator, SynthConfig, SynthFrame, SynthSummary, MARKER};
 pub use preset::{Preset, PresetScene};

@@ -11,6 +11,7 @@
 //! Random numbers are counter-based (a hash of seed, frame, pixel and channel), so a frame is the
 //! same whatever the thread count or the order frames are made in.
 
+use crate::SynthError;
 use serde::{Deserialize, Serialize};
 
 /// A small, fast, deterministic generator (SplitMix64, Steele et al. 2014).
@@ -141,29 +142,37 @@ impl SensorConfig {
         }
     }
 
-    /// Checks the values; the message names the field.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks the values; the error names the field (`sensor.<name>`).
+    pub fn validate(&self) -> Result<(), SynthError> {
         let checks = [
-            ("depth_noise_coeff", self.depth_noise_coeff, self.depth_noise_coeff >= 0.0),
-            ("depth_scale", self.depth_scale, self.depth_scale > 0.0),
-            ("max_depth_m", self.max_depth_m, self.max_depth_m > self.min_depth_m),
-            ("min_depth_m", self.min_depth_m, self.min_depth_m >= 0.0),
-            ("grazing_cos_min", self.grazing_cos_min, (0.0..=1.0).contains(&self.grazing_cos_min)),
-            ("grazing_cos_soft", self.grazing_cos_soft, self.grazing_cos_soft <= 1.0),
-            ("edge_jump_m", self.edge_jump_m, self.edge_jump_m >= 0.0),
-            ("edge_jump_rel", self.edge_jump_rel, self.edge_jump_rel >= 0.0),
-            ("colour_noise", self.colour_noise, self.colour_noise >= 0.0),
+            ("sensor.depth_noise_coeff", self.depth_noise_coeff, self.depth_noise_coeff >= 0.0, ">= 0"),
+            ("sensor.depth_scale", self.depth_scale, self.depth_scale > 0.0, "> 0 units per metre"),
+            ("sensor.min_depth_m", self.min_depth_m, self.min_depth_m >= 0.0, ">= 0 m"),
+            ("sensor.max_depth_m", self.max_depth_m, self.max_depth_m > self.min_depth_m, "> sensor.min_depth_m"),
+            ("sensor.grazing_cos_min", self.grazing_cos_min, (0.0..=1.0).contains(&self.grazing_cos_min), "in [0, 1]"),
+            ("sensor.grazing_cos_soft", self.grazing_cos_soft, self.grazing_cos_soft <= 1.0, "<= 1"),
+            ("sensor.edge_jump_m", self.edge_jump_m, self.edge_jump_m >= 0.0, ">= 0 m"),
+            ("sensor.edge_jump_rel", self.edge_jump_rel, self.edge_jump_rel >= 0.0, ">= 0"),
+            ("sensor.colour_noise", self.colour_noise, self.colour_noise >= 0.0, ">= 0 levels"),
         ];
-        for (name, v, ok) in checks {
+        for (field, v, ok, expected) in checks {
             if !v.is_finite() || !ok {
-                return Err(format!("sensor.{name} = {v} is out of range"));
+                return Err(SynthError::Config {
+                    field,
+                    message: format!("{v} is out of range (expected {expected})"),
+                });
             }
         }
         if 65535.0 / self.depth_scale < self.max_depth_m {
-            return Err(format!(
-                "sensor.max_depth_m = {} does not fit 16-bit depth at depth_scale {}",
-                self.max_depth_m, self.depth_scale
-            ));
+            return Err(SynthError::Config {
+                field: "sensor.max_depth_m",
+                message: format!(
+                    "{} m does not fit 16-bit depth at sensor.depth_scale {} (at most {} m)",
+                    self.max_depth_m,
+                    self.depth_scale,
+                    65535.0 / self.depth_scale
+                ),
+            });
         }
         Ok(())
     }
@@ -261,7 +270,9 @@ mod tests {
         let s = SensorConfig::default();
         assert!(!s.depth_kept(5.5, 1.0, 0.5) && !s.depth_kept(0.1, 1.0, 0.5) && s.depth_kept(2.0, 1.0, 0.0));
         assert!(!s.depth_kept(2.0, 0.05, 0.99) && s.depth_kept(2.0, 0.2, 0.99) && !s.depth_kept(2.0, 0.2, 0.1));
-        assert!(SensorConfig { max_depth_m: 20.0, ..s.clone() }.validate().unwrap_err().contains("max_depth_m"));
-        assert!(SensorConfig { colour_noise: f64::NAN, ..s }.validate().unwrap_err().contains("colour_noise"));
+        let e = SensorConfig { max_depth_m: 20.0, ..s.clone() }.validate().unwrap_err();
+        assert!(matches!(e, SynthError::Config { field: "sensor.max_depth_m", .. }), "{e}");
+        let e = SensorConfig { colour_noise: f64::NAN, ..s }.validate().unwrap_err().to_string();
+        assert!(e.contains("sensor.colour_noise") && e.contains("NaN"), "{e}");
     }
 }

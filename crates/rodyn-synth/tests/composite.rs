@@ -10,7 +10,7 @@ use rodyn_synth::{composite, CompositeConfig, Preset, SensorConfig};
 
 #[test]
 fn composite_changes_only_the_covered_pixels() {
-    let Some(real) = rodyn_io::dev_data::tum_slice() else { return };
+    let Some(real) = rodyn_testdata::tum_slice() else { return };
     let out = temp_dir("composite");
     let cfg =
         CompositeConfig { preset: Preset::WalkingXyz, seed: 1, frames: Some(40), sensor: SensorConfig::default() };
@@ -64,7 +64,7 @@ fn composite_refuses_bad_sources() {
     let e = composite(&missing, &cfg, &out.join("o1"), false, &mut |_, _| {}).unwrap_err().to_string();
     assert!(e.contains("no-such-seq"), "{e}");
     // A sequence without ground truth cannot be composited.
-    let Some(real) = rodyn_io::dev_data::tum_slice() else { return };
+    let Some(real) = rodyn_testdata::tum_slice() else { return };
     let copy = out.join("nogt");
     std::fs::create_dir_all(&copy).unwrap();
     for f in ["rgb.txt", "depth.txt"] {
