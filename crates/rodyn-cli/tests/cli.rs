@@ -34,9 +34,17 @@ fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
-fn golden_est() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../rodyn-eval/tests/golden/est_perturbed.txt")
+/// A file of rodyn-eval's evo cross-check (see its golden/README.md).
+fn golden(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../rodyn-eval/tests/golden").join(name)
 }
+
+fn golden_est() -> PathBuf {
+    golden("est_perturbed.txt")
+}
+
+/// Agreement with evo's golden figures (as rodyn-eval's cross-check): 1e-6 m or degrees.
+const EVO_TOL: f64 = 1e-6;
 
 /// Reads a number after `"key":` in a flat JSON object.
 fn json_number(text: &str, key: &str) -> f64 {
@@ -46,7 +54,7 @@ fn json_number(text: &str, key: &str) -> f64 {
 
 #[test]
 fn info_on_the_real_slice() {
-    let Some(d) = rodyn_io::dev_data::tum_slice() else { return };
+    let Some(d) = rodyn_testdata::tum_slice() else { return };
     let o = rodyn(&["info", d.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j = stdout(&o);
@@ -61,10 +69,9 @@ fn info_on_the_real_slice() {
 
 #[test]
 fn eval_ate_json_matches_evo_and_plot_is_a_png() {
-    let Some(d) = rodyn_io::dev_data::tum_slice() else { return };
     let dir = temp_dir("ate");
     let plot = dir.join("ate.png");
-    let gt = d.join("groundtruth.txt");
+    let gt = golden("groundtruth.txt");
     let o = rodyn(&[
         "eval",
         "ate",
@@ -84,19 +91,28 @@ fn eval_ate_json_matches_evo_and_plot_is_a_png() {
         assert!(keys.contains(&k), "missing {k} in {j}");
     }
     // evo_ape's rmse for this pair (golden/evo_stats.json).
-    assert!((json_number(&j, "rmse_m") - 0.018987477363239136).abs() < 1e-6);
+    assert!((json_number(&j, "rmse_m") - 0.018987477363239136).abs() < EVO_TOL);
     assert_eq!(json_number(&j, "pairs"), 344.0);
     let bytes = std::fs::read(&plot).unwrap();
     assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000);
 }
 
 #[test]
-fn eval_rpe_runs() {
-    let Some(d) = rodyn_io::dev_data::tum_slice() else { return };
-    let gt = d.join("groundtruth.txt");
-    let o = rodyn(&["eval", "rpe", "--gt", gt.to_str().unwrap(), "--est", golden_est().to_str().unwrap(), "--json"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(json_number(&stdout(&o), "trans_rmse_m") > 0.0);
+fn eval_rpe_json_matches_evo_rpe() {
+    let (gt, est) = (golden("groundtruth.txt"), golden_est());
+    for (delta, suffix) in [("1", "d1"), ("5", "d5_all")] {
+        let args = ["eval", "rpe", "--gt", gt.to_str().unwrap(), "--est", est.to_str().unwrap()];
+        let o = rodyn(&[&args[..], &["--delta", delta, "--json"]].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        let j = stdout(&o);
+        for (ours, evo_file) in [
+            ("trans_rmse_m", format!("evo_rpe_trans_part_{suffix}.json")),
+            ("rot_rmse_deg", format!("evo_rpe_angle_deg_{suffix}.json")),
+        ] {
+            let evo = json_number(&std::fs::read_to_string(golden(&evo_file)).unwrap(), "rmse");
+            assert!((json_number(&j, ours) - evo).abs() < EVO_TOL, "delta {delta} {ours}: {j} vs evo {evo}");
+        }
+    }
 }
 
 #[test]
@@ -126,14 +142,9 @@ fn help_is_complete_for_every_subcommand() {
 fn bad_inputs_fail_cleanly() {
     let dir = temp_dir("bad");
     assert_clean_failure(&rodyn(&["info", "/nonexistent/seq"]), &["/nonexistent/seq"]);
-    let Some(d) = rodyn_io::dev_data::tum_slice() else { return };
-    assert_clean_failure(
-        &rodyn(&["info", d.to_str().unwrap(), "--camera", "kinect9"]),
-        &["kinect9", "fr1, fr2, fr3, bonn"],
-    );
     let nan = dir.join("nan.txt");
     std::fs::write(&nan, "1 0 0 0 0 0 0 1\n2 0 0 NaN 0 0 0 1\n").unwrap();
-    let gt = d.join("groundtruth.txt");
+    let gt = golden("groundtruth.txt");
     assert_clean_failure(
         &rodyn(&["eval", "ate", "--gt", gt.to_str().unwrap(), "--est", nan.to_str().unwrap()]),
         &["nan.txt:2", "tz", "finite"],
@@ -166,6 +177,12 @@ fn bad_inputs_fail_cleanly() {
         &["max_time_diff_s"],
     );
     assert_clean_failure(&rodyn(&["eval", "rpe", "--gt", g, "--est", e, "--delta", "0"]), &["delta"]);
+    // Options of `info` on the real slice.
+    let Some(d) = rodyn_testdata::tum_slice() else { return };
+    assert_clean_failure(
+        &rodyn(&["info", d.to_str().unwrap(), "--camera", "kinect9"]),
+        &["kinect9", "fr1, fr2, fr3, bonn"],
+    );
     assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--depth-scale", "0"]), &["depth_scale"]);
     assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--max-time-diff=-1"]), &["max_time_diff_s"]);
 }
