@@ -154,6 +154,25 @@ fn default_depth_scale() -> f64 {
     5000.0
 }
 
+/// Smallest accepted depth scale, units per metre: one unit = 1000 km. Any real sensor's scale is
+/// far above it (TUM 5000, 7-Scenes 1000); below it the largest 16-bit value would overflow `f32`
+/// metres at scales near 1e-34, so the bound is well clear of that.
+pub(crate) const MIN_DEPTH_SCALE: f64 = 1e-6;
+
+/// Checks a depth scale (units per metre); the error names `origin` (a file, or the option) and
+/// `depth_scale`.
+pub(crate) fn check_depth_scale(depth_scale: f64, origin: &Path) -> Result<()> {
+    if depth_scale.is_finite() && depth_scale >= MIN_DEPTH_SCALE {
+        return Ok(());
+    }
+    Err(IoError::Config {
+        path: origin.to_path_buf(),
+        message: format!(
+            "depth_scale = {depth_scale:?} must be a positive number of units per metre (at least {MIN_DEPTH_SCALE:?})"
+        ),
+    })
+}
+
 impl CameraConfig {
     /// Reads and validates a camera TOML file.
     pub fn read_toml(path: &Path) -> Result<Self> {
@@ -161,12 +180,7 @@ impl CameraConfig {
         let cfg: CameraConfig =
             toml::from_str(&text).map_err(|e| IoError::Config { path: path.to_path_buf(), message: e.to_string() })?;
         cfg.camera().map_err(|e| IoError::Config { path: path.to_path_buf(), message: e.to_string() })?;
-        if !(cfg.depth_scale.is_finite() && cfg.depth_scale > 0.0) {
-            return Err(IoError::Config {
-                path: path.to_path_buf(),
-                message: format!("depth_scale = {} must be a positive number of units per metre", cfg.depth_scale),
-            });
-        }
+        check_depth_scale(cfg.depth_scale, path)?;
         Ok(cfg)
     }
 

@@ -13,6 +13,13 @@ fn read_bytes(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| IoError::read(path, e))
 }
 
+/// Largest decoded image accepted, bytes (1 GiB: a 16-bit RGBA image of 11k x 11k pixels). A
+/// corrupt header must not make the reader allocate more (an allocation failure aborts).
+const MAX_DECODED_BYTES: usize = 1 << 30;
+/// Deflate's largest compression ratio is about 1032:1, so a PNG of `n` bytes cannot decode to
+/// more than ~1032 n bytes; a header claiming more is corrupt (checked before allocating).
+const DEFLATE_MAX_RATIO: usize = 1100;
+
 /// Decoded PNG: size, colour type, bit depth and raw (big-endian for 16-bit) samples.
 struct RawPng {
     width: usize,
@@ -30,7 +37,19 @@ fn decode_png(path: &Path, bytes: &[u8], expand: bool) -> Result<RawPng> {
         decoder.set_transformations(png::Transformations::IDENTITY);
     }
     let mut reader = decoder.read_info().map_err(|e| image_err(path, e))?;
-    let mut data = vec![0; reader.output_buffer_size()];
+    let size = reader.output_buffer_size();
+    if size > MAX_DECODED_BYTES || size / DEFLATE_MAX_RATIO > bytes.len() {
+        let (w, h) = (reader.info().width, reader.info().height);
+        return Err(image_err(
+            path,
+            format!(
+                "header claims {w}x{h} pixels ({size} bytes decoded), more than {} bytes of PNG can hold \
+                 (or above rodyn's limit of {MAX_DECODED_BYTES} bytes)",
+                bytes.len()
+            ),
+        ));
+    }
+    let mut data = vec![0; size];
     let info = reader.next_frame(&mut data).map_err(|e| image_err(path, e))?;
     data.truncate(info.buffer_size());
     Ok(RawPng {
@@ -69,7 +88,13 @@ fn decode_jpeg(path: &Path, bytes: &[u8]) -> Result<Image<Rgb8>> {
     let mut decoder = zune_jpeg::JpegDecoder::new_with_options(bytes, options);
     let data = decoder.decode().map_err(|e| image_err(path, format!("{e:?}")))?;
     let (w, h) = decoder.dimensions().ok_or_else(|| image_err(path, "JPEG without dimensions"))?;
-    let px = data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    // A grayscale JPEG decodes to one channel whatever output colour space is asked for.
+    let channels = decoder.get_output_colorspace().map_or(3, |c| c.num_components());
+    let px = match channels {
+        1 => data.iter().map(|&g| [g, g, g]).collect(),
+        n if n >= 3 => data.chunks_exact(n).map(|c| [c[0], c[1], c[2]]).collect(),
+        n => return Err(image_err(path, format!("JPEG decoded to {n} channels; expected 1 or 3"))),
+    };
     Image::from_vec(w, h, px).map_err(|e| image_err(path, e))
 }
 
@@ -105,7 +130,9 @@ pub fn read_gray8(path: &Path) -> Result<Image<u8>> {
 }
 
 /// Reads a depth PNG as metres: `raw / depth_scale`; 0 and `invalid` become 0 (no depth).
+/// `depth_scale` must be at least 1e-6 units per metre (else a [`IoError::Config`] naming the file).
 pub fn read_depth_m(path: &Path, depth_scale: f64, invalid: Option<u16>) -> Result<Image<f32>> {
+    crate::camera_config::check_depth_scale(depth_scale, path)?;
     let raw = read_depth_raw(path)?;
     let inv = 1.0 / depth_scale;
     let px =
@@ -179,6 +206,51 @@ mod tests {
         assert_eq!(m[(1, 0)], 1.0);
         assert_eq!(m[(0, 3)], 0.0);
         assert_eq!(m[(0, 2)], 0.002);
+    }
+
+    /// CRC-32 (IEEE) of a PNG chunk's type and data.
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in bytes {
+            crc ^= u32::from(b);
+            for _ in 0..8 {
+                crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+            }
+        }
+        !crc
+    }
+
+    #[test]
+    fn a_header_claiming_a_huge_image_is_an_error_not_an_abort() {
+        // Found by tests/fuzz_readers.rs (a mutated IHDR with a valid CRC): the reader allocated
+        // the claimed 57 GB before reading the data, and the failed allocation aborted the process.
+        let p = tmp("huge.png");
+        write_rgb_png(&p, &Image::filled(2, 2, [9u8, 9, 9])).unwrap();
+        let mut bytes = std::fs::read(&p).unwrap();
+        // IHDR data starts at byte 16 (8 signature, 4 length, 4 type): width, height; 300 GB of
+        // RGB, more than any machine here can allocate.
+        bytes[16..20].copy_from_slice(&1_000_000u32.to_be_bytes());
+        bytes[20..24].copy_from_slice(&100_000u32.to_be_bytes());
+        let crc = crc32(&bytes[12..29]).to_be_bytes();
+        bytes[29..33].copy_from_slice(&crc);
+        std::fs::write(&p, &bytes).unwrap();
+        for e in [read_rgb(&p).unwrap_err(), read_depth_raw(&p).unwrap_err(), read_gray8(&p).unwrap_err()] {
+            let e = e.to_string();
+            assert!(e.contains("huge.png") && e.contains("1000000x100000"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_bad_depth_scale_is_an_error_naming_the_file() {
+        // Seen while writing tests/fuzz_readers.rs: a scale of 1e-300 gave infinite depths,
+        // 0 or NaN gave inf/NaN depths without an error.
+        let p = tmp("scale.png");
+        write_gray16_png(&p, &Image::filled(2, 2, 60000u16)).unwrap();
+        for scale in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e-300] {
+            let e = read_depth_m(&p, scale, None).unwrap_err().to_string();
+            assert!(e.contains("scale.png") && e.contains("depth_scale"), "{scale}: {e}");
+        }
+        assert_eq!(read_depth_m(&p, 1e-6, None).unwrap()[(0, 0)], 6e10);
     }
 
     #[test]

@@ -24,7 +24,6 @@
 //! ```
 
 mod camera_config;
-pub mod dev_data;
 mod error;
 mod fsutil;
 pub mod image_io;

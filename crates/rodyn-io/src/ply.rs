@@ -224,6 +224,7 @@ fn parse(path: &Path, bytes: &[u8]) -> Result<PlyMesh> {
     };
     let truncated =
         |what: &str| IoError::Image { path: path.to_path_buf(), message: format!("truncated or malformed {what}") };
+    let malformed = |message: String| IoError::Image { path: path.to_path_buf(), message };
     let mut mesh = PlyMesh::default();
     for e in &elements {
         let pos = |n: &str| e.props.iter().position(|p| matches!(p, Property::Scalar(m, _) if m == n));
@@ -235,18 +236,31 @@ fn parse(path: &Path, bytes: &[u8]) -> Result<PlyMesh> {
         if e.name == "vertex" && xyz.iter().any(Option::is_none) {
             return Err(bad(1, "vertex element lacks x, y or z"));
         }
+        if e.props.is_empty() {
+            // Nothing to read, however large the count (looping over it would hang on a count
+            // such as 2^64 - 1).
+            continue;
+        }
         let mut row = vec![0.0f64; e.props.len()];
+        // Every row reads at least one value (one byte or one token), so the loop ends at the
+        // end of the body whatever the count says.
         for _ in 0..e.count {
             let mut face: Vec<u32> = Vec::new();
             for (k, p) in e.props.iter().enumerate() {
                 match p {
                     Property::Scalar(_, t) => row[k] = values.next(*t).ok_or_else(|| truncated(&e.name))?,
                     Property::List(name, ct, vt) => {
-                        let n = values.next(*ct).ok_or_else(|| truncated(&e.name))? as usize;
+                        let n = values.next(*ct).ok_or_else(|| truncated(&e.name))?;
+                        let n = as_index(n).ok_or_else(|| {
+                            malformed(format!("{} list `{name}` has length {n}; expected a count", e.name))
+                        })?;
                         for _ in 0..n {
                             let v = values.next(*vt).ok_or_else(|| truncated(&e.name))?;
                             if e.name == "face" && (name == "vertex_indices" || name == "vertex_index") {
-                                face.push(v as u32);
+                                let i = as_index(v).and_then(|i| u32::try_from(i).ok()).ok_or_else(|| {
+                                    malformed(format!("face vertex index {v}; expected a non-negative integer"))
+                                })?;
+                                face.push(i);
                             }
                         }
                     }
@@ -270,6 +284,11 @@ fn parse(path: &Path, bytes: &[u8]) -> Result<PlyMesh> {
     }
     mesh.validate(path)?;
     Ok(mesh)
+}
+
+/// A list length or vertex index read as a number: `None` unless a non-negative integer.
+fn as_index(v: f64) -> Option<usize> {
+    (v >= 0.0 && v.fract() == 0.0 && v <= usize::MAX as f64).then_some(v as usize)
 }
 
 /// Writes a point cloud with optional normals (atomically); a convenience over [`PlyMesh::write`].
@@ -326,5 +345,31 @@ mod tests {
         let text = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0\n";
         std::fs::write(&p, text).unwrap();
         assert!(PlyMesh::read(&p).unwrap_err().to_string().contains("truncated"));
+    }
+
+    #[test]
+    fn an_element_without_properties_and_a_huge_count_is_skipped_at_once() {
+        // Seen while writing tests/fuzz_readers.rs (its random headers hung on it): this looped
+        // 2^64 - 1 times.
+        let p = tmp("huge.ply");
+        let text = "ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+                    property float z\nelement extra 18446744073709551615\nend_header\n";
+        std::fs::write(&p, [text.as_bytes(), &[0u8; 12]].concat()).unwrap();
+        assert_eq!(PlyMesh::read(&p).unwrap().vertices, vec![[0.0; 3]]);
+    }
+
+    #[test]
+    fn negative_and_fractional_face_indices_are_errors() {
+        // Seen while writing tests/fuzz_readers.rs: `-1 as u32` saturated to 0, a silently wrong face.
+        let p = tmp("neg.ply");
+        for (face, what) in [("3 0 1 -1", "index -1"), ("3 0 1.5 2", "index 1.5"), ("-3 0 1 2", "length -3")] {
+            let text = format!(
+                "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+                 element face 1\nproperty list int int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n{face}\n"
+            );
+            std::fs::write(&p, text).unwrap();
+            let e = PlyMesh::read(&p).unwrap_err().to_string();
+            assert!(e.contains("neg.ply") && e.contains(what), "{face}: {e}");
+        }
     }
 }

@@ -63,8 +63,13 @@ impl Trajectory {
             for (k, f) in fields.iter().enumerate() {
                 v[k] = parse_f64(path, line, f, NAMES[k])?;
             }
-            let world_from_cam = Se3::from_tum([v[1], v[2], v[3]], [v[4], v[5], v[6], v[7]])
-                .ok_or_else(|| IoError::parse(path, line, "quaternion has zero norm"))?;
+            let world_from_cam = Se3::from_tum([v[1], v[2], v[3]], [v[4], v[5], v[6], v[7]]).ok_or_else(|| {
+                IoError::parse(
+                    path,
+                    line,
+                    "quaternion norm is zero or overflows; expected a unit quaternion qx qy qz qw",
+                )
+            })?;
             poses.push(StampedPose { timestamp_s: v[0], world_from_cam });
         }
         if poses.is_empty() {

@@ -1,6 +1,6 @@
 //! Sequences in the TUM RGB-D layout.
 
-use crate::camera_config::{CameraConfig, CameraSource};
+use crate::camera_config::{check_depth_scale, CameraConfig, CameraSource};
 use crate::image_io::{read_depth_m, read_rgb};
 use crate::lists::{associate, nearest, read_list};
 use crate::{IoError, Result, Trajectory};
@@ -106,7 +106,7 @@ impl TumSequence {
         let dir = dir.as_ref().to_path_buf();
         if !(options.max_time_diff_s.is_finite() && options.max_time_diff_s >= 0.0) {
             return Err(IoError::Config {
-                path: "max_time_diff_s".into(),
+                path: "option max_time_diff_s".into(),
                 message: format!("{} must be a non-negative number of seconds", options.max_time_diff_s),
             });
         }
@@ -115,9 +115,7 @@ impl TumSequence {
         }
         let (mut camera_config, camera_origin) = CameraConfig::resolve(&options.camera, &dir)?;
         if let Some(s) = options.depth_scale {
-            if !(s.is_finite() && s > 0.0) {
-                return Err(IoError::Config { path: "depth_scale".into(), message: format!("{s} must be positive") });
-            }
+            check_depth_scale(s, Path::new("option depth_scale"))?;
             camera_config.depth_scale = s;
         }
         let camera = camera_config

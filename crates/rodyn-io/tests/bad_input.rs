@@ -153,7 +153,7 @@ fn nan_in_trajectory() {
     let e = Trajectory::read_tum(&p).unwrap_err().to_string();
     assert!(e.contains("est.txt:2") && e.contains("ty") && e.contains("finite"), "{e}");
     std::fs::write(&p, "1.0 0 0 0 0 0 0 0\n").unwrap();
-    assert!(Trajectory::read_tum(&p).unwrap_err().to_string().contains("zero norm"));
+    assert!(Trajectory::read_tum(&p).unwrap_err().to_string().contains("quaternion norm is zero"));
     std::fs::write(&p, "# nothing\n").unwrap();
     assert!(Trajectory::read_tum(&p).unwrap_err().to_string().contains("no poses"));
 }

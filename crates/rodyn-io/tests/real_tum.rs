@@ -6,7 +6,7 @@ use rodyn_io::{CameraSource, TumOptions, TumSequence};
 
 #[test]
 fn opens_the_real_slice_and_associates_every_frame() {
-    let Some(dir) = rodyn_io::dev_data::tum_slice() else { return };
+    let Some(dir) = rodyn_testdata::tum_slice() else { return };
     let seq = TumSequence::open(&dir, &TumOptions::default()).unwrap();
     let info = seq.info();
     assert_eq!(info.rgb_listed, 250);
@@ -25,7 +25,7 @@ fn opens_the_real_slice_and_associates_every_frame() {
 
 #[test]
 fn frames_load_with_plausible_depth_and_stream_equals_random_access() {
-    let Some(dir) = rodyn_io::dev_data::tum_slice() else { return };
+    let Some(dir) = rodyn_testdata::tum_slice() else { return };
     let seq = TumSequence::open(
         &dir,
         &TumOptions { camera: CameraSource::Preset(rodyn_io::CameraPreset::Fr1), ..Default::default() },
