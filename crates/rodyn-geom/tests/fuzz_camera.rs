@@ -8,11 +8,15 @@ use rodyn_geom::{CameraError, Distortion, PinholeCamera, Vec3};
 
 /// Cases per property: a few hundred random parameter sets, in well under a second.
 const CASES: u32 = 256;
-/// Seed of the cases, so a run is reproducible; `PROPTEST_RNG_SEED=<n>` explores others.
+/// Seed of the cases, so a run is reproducible.
 const SEED: u64 = 8;
 
 fn config() -> ProptestConfig {
-    let mut c = ProptestConfig { cases: CASES, failure_persistence: None, ..ProptestConfig::default() };
+    // `PROPTEST_CASES` and `PROPTEST_RNG_SEED` still override, for longer explorations.
+    let mut c = ProptestConfig { failure_persistence: None, ..ProptestConfig::default() };
+    if std::env::var_os("PROPTEST_CASES").is_none() {
+        c.cases = CASES;
+    }
     if std::env::var_os("PROPTEST_RNG_SEED").is_none() {
         c.rng_seed = proptest::test_runner::RngSeed::Fixed(SEED);
     }
