@@ -291,11 +291,6 @@ fn as_index(v: f64) -> Option<usize> {
     (v >= 0.0 && v.fract() == 0.0 && v <= usize::MAX as f64).then_some(v as usize)
 }
 
-/// Writes a point cloud with optional normals (atomically); a convenience over [`PlyMesh::write`].
-pub fn write_points(path: &Path, points: &[[f32; 3]], normals: &[[f32; 3]]) -> Result<()> {
-    PlyMesh { vertices: points.to_vec(), normals: normals.to_vec(), ..Default::default() }.write(path)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

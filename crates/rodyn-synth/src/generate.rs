@@ -215,7 +215,7 @@ pub struct SynthSummary {
 
 /// Prepares `out`: creates it, or accepts an empty folder or a previous generator output
 /// (whose frame folders are cleared). Refuses anything else, so no user file is lost.
-pub fn prepare_output(out: &Path) -> Result<(), SynthError> {
+pub(crate) fn prepare_output(out: &Path) -> Result<(), SynthError> {
     if out.exists() {
         if !out.is_dir() {
             return Err(SynthError::Output { path: out.into(), message: "exists and is not a folder".into() });

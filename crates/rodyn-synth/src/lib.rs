@@ -36,6 +36,6 @@ pub mod texture;
 
 pub use composite::{composite, CompositeConfig};
 pub use error::SynthError;
-pub use generate::{generate, prepare_output, Generator, SynthConfig, SynthFrame, SynthSummary, MARKER};
+pub use generate::{generate, Generator, SynthConfig, SynthFrame, SynthSummary, MARKER};
 pub use preset::{Preset, PresetScene};
 pub use sensor::SensorConfig;
