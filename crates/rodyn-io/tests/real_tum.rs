@@ -1,4 +1,4 @@
-//! The loader on the real TUM fr1/rpy slice in ../shared/data.
+//! The loader on the real TUM fr1/rpy and Bonn crowd slices in ../shared/data.
 #![allow(clippy::unwrap_used)]
 
 mod common;
@@ -50,4 +50,19 @@ fn frames_load_with_plausible_depth_and_stream_equals_random_access() {
     // First ground-truth pose of fr1/rpy near t = 1305031229.5287.
     assert!((gt.translation.x - 1.3).abs() < 0.05, "{:?}", gt.translation);
     assert!(seq.frame(250).is_err());
+}
+
+#[test]
+fn opens_the_bonn_slice_with_its_camera_file() {
+    let Some(dir) = rodyn_testdata::bonn_slice() else { return };
+    let seq = TumSequence::open(&dir, &TumOptions::default()).unwrap();
+    let info = seq.info();
+    assert_eq!((info.rgb_listed, info.depth_listed), (120, 122));
+    assert_eq!(info.frames, 120);
+    assert_eq!(info.frames_with_gt, 120);
+    assert!(seq.camera_origin().contains("camera.toml"), "{}", seq.camera_origin());
+    assert!((seq.camera().fx - 542.822841).abs() < 1e-12 && (seq.camera().distortion.k1 - 0.039903).abs() < 1e-12);
+    let f = seq.frame(60).unwrap();
+    assert_eq!((f.depth_m.width(), f.depth_m.height()), (640, 480));
+    assert!(f.world_from_cam_gt.is_some());
 }
