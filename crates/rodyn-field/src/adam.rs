@@ -12,6 +12,9 @@ pub struct AdamGroup {
     pub lr: f32,
     /// Epsilon (1e-15 for the hash table, as Co-SLAM; 1e-8 otherwise).
     pub eps: f32,
+    /// Coupled L2 weight decay: `g + weight_decay * p` enters the moments (torch Adam's
+    /// `weight_decay`; the released code: 1e-6 on the decoders, 0 on the table).
+    pub weight_decay: f32,
 }
 
 /// Adam (Kingma & Ba) with bias correction over a flat f32 parameter vector.
@@ -36,11 +39,11 @@ impl Adam {
 
     /// The map's optimiser (SPEC section 5): the hash table and the decoders of `field` at
     /// learning rate `lr`, epsilon 1e-15 for the table (Co-SLAM) and 1e-8 for the decoders,
-    /// betas 0.9 / 0.99.
+    /// weight decay 1e-6 on the decoders (the released code), betas 0.9 / 0.99.
     pub fn for_map(field: &crate::Field, lr: f32) -> Self {
         let groups = vec![
-            AdamGroup { range: field.layout().grid.clone(), lr, eps: 1e-15 },
-            AdamGroup { range: field.layout().decoders(), lr, eps: 1e-8 },
+            AdamGroup { range: field.layout().grid.clone(), lr, eps: 1e-15, weight_decay: 0.0 },
+            AdamGroup { range: field.layout().decoders(), lr, eps: 1e-8, weight_decay: 1e-6 },
         ];
         Self::new(field.params().len(), groups, 0.9, 0.99)
     }
@@ -74,7 +77,7 @@ impl Adam {
             let r = g.range.clone();
             // m_hat / (sqrt(v_hat) + eps) with m_hat = m / c1, v_hat = v / c2: one division
             // per element instead of three.
-            let k = Coeffs { b1, b2, lr_c1: g.lr / c1, inv_c2: 1.0 / c2, eps: g.eps };
+            let k = Coeffs { b1, b2, lr_c1: g.lr / c1, inv_c2: 1.0 / c2, eps: g.eps, wd: g.weight_decay };
             const CHUNK: usize = 1 << 14;
             params[r.clone()]
                 .par_chunks_mut(CHUNK)
@@ -101,14 +104,16 @@ struct Coeffs {
     lr_c1: f32,
     inv_c2: f32,
     eps: f32,
+    wd: f32,
 }
 
 /// The element-wise update (autovectorised; compiled again with AVX2+FMA below).
 #[inline(always)]
 fn update(k: &Coeffs, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
     for i in 0..p.len() {
-        m[i] = k.b1 * m[i] + (1.0 - k.b1) * g[i];
-        v[i] = k.b2 * v[i] + (1.0 - k.b2) * g[i] * g[i];
+        let g = g[i] + k.wd * p[i];
+        m[i] = k.b1 * m[i] + (1.0 - k.b1) * g;
+        v[i] = k.b2 * v[i] + (1.0 - k.b2) * g * g;
         p[i] -= k.lr_c1 * m[i] / ((v[i] * k.inv_c2).sqrt() + k.eps);
     }
 }
@@ -129,7 +134,10 @@ mod tests {
         let mut p = vec![0.0f32; 4];
         let mut adam = Adam::new(
             4,
-            vec![AdamGroup { range: 0..2, lr: 0.1, eps: 1e-8 }, AdamGroup { range: 2..4, lr: 0.0, eps: 1e-8 }],
+            vec![
+                AdamGroup { range: 0..2, lr: 0.1, eps: 1e-8, weight_decay: 0.0 },
+                AdamGroup { range: 2..4, lr: 0.0, eps: 1e-8, weight_decay: 0.0 },
+            ],
             0.9,
             0.99,
         );
@@ -141,12 +149,18 @@ mod tests {
         assert_eq!(&p[2..], &[0.0, 0.0]);
         // First step moves by lr exactly (bias-corrected).
         let mut q = vec![1.0f32];
-        let mut a = Adam::new(1, vec![AdamGroup { range: 0..1, lr: 0.01, eps: 1e-15 }], 0.9, 0.99);
+        let mut a = Adam::new(1, vec![AdamGroup { range: 0..1, lr: 0.01, eps: 1e-15, weight_decay: 0.0 }], 0.9, 0.99);
         a.step(&mut q, &[5.0]).unwrap();
         assert!((q[0] - 0.99).abs() < 1e-6);
         // A gradient of the wrong length is an error and changes nothing.
         let e = a.step(&mut q, &[1.0, 2.0]).unwrap_err().to_string();
         assert!(e.contains("2 gradients"), "{e}");
         assert!((q[0] - 0.99).abs() < 1e-6 && a.steps() == 1);
+        // Coupled weight decay: with a zero loss gradient the parameter still shrinks, and the
+        // first step moves it by lr against its sign.
+        let mut r = vec![2.0f32];
+        let mut d = Adam::new(1, vec![AdamGroup { range: 0..1, lr: 0.01, eps: 1e-15, weight_decay: 0.1 }], 0.9, 0.99);
+        d.step(&mut r, &[0.0]).unwrap();
+        assert!((r[0] - 1.99).abs() < 1e-6, "{}", r[0]);
     }
 }

@@ -116,10 +116,15 @@ pub struct RenderConfig {
     pub far_m: f64,
     /// Half width of the near-surface interval, metres (0.25).
     pub surface_range_m: f64,
-    /// Stratified jitter of the uniform samples (on while mapping).
+    /// Jitter every sample uniformly between the midpoints to its neighbours (the released
+    /// code does it in every pass, tracking included: with the ~+-4 mm weight bell, a fixed comb
+    /// renders a ray well only when a sample happens to sit near its zero crossing).
     pub jitter: bool,
-    /// Seed of the jitter (each ray draws from its own stream: thread-count independent).
+    /// Seed of the jitter (each ray draws from its own stream: thread-count independent);
+    /// change it every pass for new draws.
     pub seed: u64,
+    /// Weights of a ray whose SDF never changes sign.
+    pub no_crossing: NoCrossing,
     /// Sharpness `k` of the weight bell `sigmoid(k s) sigmoid(-k s)`, with `s` the decoder's
     /// SDF in units of `tr`. Co-SLAM/RoDyn code divides by `tr` once more: `k = 1 / tr = 20`
     /// (default). `k = 1` is SPEC section 2 read literally; it leaves free-space samples
@@ -138,6 +143,7 @@ impl Default for RenderConfig {
             surface_range_m: 0.25,
             jitter: false,
             seed: 0,
+            no_crossing: NoCrossing::FirstSamples,
             bell_sharpness: 20.0,
         }
     }
@@ -185,6 +191,17 @@ impl RenderConfig {
     }
 }
 
+/// What a ray whose SDF has no sign change renders from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum NoCrossing {
+    /// Only the samples with `z < z_0 + tr` (the released code: the argmax of an all-false
+    /// mask is 0, so its truncation starts at the first sample).
+    #[default]
+    FirstSamples,
+    /// Every sample.
+    AllSamples,
+}
+
 /// Form of the depth loss.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum DepthLoss {
@@ -195,19 +212,24 @@ pub enum DepthLoss {
     VarianceNormalised,
 }
 
-/// Loss weights (SPEC section 3, TUM values).
+/// Loss weights (SPEC section 3, TUM values) and the per-ray filters of the released code.
 ///
-/// With `N` rays of `S` samples, `n_fs`, `n_mid`, `n_tail` the counts of free-space, middle-band
-/// and tail-band samples over rays with depth, and `n = n_fs + n_mid + n_tail`:
-/// - `rgb * 1/(3N) sum_r |C_r - C*_r|^2`
-/// - `depth * 1/N_d sum_{r: D>0} (D^_r - D_r)^2` (optionally `/ (V_r + variance_eps)`)
-/// - `free_space * (1 - n_fs/n) * 1/(N S) sum_{z < D - tr} (s - 1)^2`
-/// - `sdf_middle * (1 - n_mid/n) * 1/(N S) sum_{|z - D| < 0.4 tr} (z + s tr - D)^2`
-/// - `sdf_tail * (1 - n_tail/n) * 1/(N S) sum_{0.4 tr <= |z - D| <= tr} (z + s tr - D)^2`
+/// Rays first get a role: dropped (weight 0, or with `drop_outside_box` a measured depth
+/// beyond the point where the ray leaves the map box), valid (depth in `(0, far)` and, with
+/// `outlier_factor = Some(k)`, `|D - D^| / sqrt(V + 1e-10) < k * median` of that ratio over
+/// the non-dropped rays of the batch, on the current render), or counted (the rest). With `N_c`
+/// the counted + valid rays, `N_v` the valid ones, `S` samples per ray, `n_fs`, `n_mid`,
+/// `n_tail` the counts of free-space, middle-band and tail-band samples over the valid rays,
+/// `n = n_fs + n_mid + n_tail`, and sums over valid rays only:
+/// - `rgb * 1/(3 N_c) sum_r |C_r - C*_r|^2`
+/// - `depth * 1/N_v sum_r (D^_r - D_r)^2` (optionally `/ (V_r + variance_eps)`)
+/// - `free_space * (1 - n_fs/n) * 1/(N_v S) sum_{z < D - tr} (s - 1)^2`
+/// - `sdf_middle * (1 - n_mid/n) * 1/(N_v S) sum_{|z - D| < 0.4 tr} (z + s tr - D)^2`
+/// - `sdf_tail * (1 - n_tail/n) * 1/(N_v S) sum_{0.4 tr <= |z - D| <= tr} (z + s tr - D)^2`
 ///
-/// This is Co-SLAM's normalisation (`term * (1 - n_band/n_total) * mean over all samples`),
-/// with the SDF band split in two as the paper does. Every ray's terms are multiplied by its
-/// `weight` (0 drops a ray, e.g. a moving pixel).
+/// These are the released code's denominators (torch means over the filtered tensors:
+/// `term * (1 - n_band/n_total) * mean over all samples`), with the SDF band split in two as
+/// the paper does. Every ray's terms are multiplied by its `weight`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LossConfig {
     /// Colour weight (1).
@@ -226,6 +248,11 @@ pub struct LossConfig {
     pub sdf_tail: f64,
     /// Middle band half width as a fraction of `tr` (0.4).
     pub middle_band: f64,
+    /// Drop rays whose measured depth lies beyond the point where they leave the map box (the
+    /// code; true).
+    pub drop_outside_box: bool,
+    /// Outlier test factor `k` (the code: 6); `None` keeps every ray with usable depth.
+    pub outlier_factor: Option<f64>,
 }
 
 impl Default for LossConfig {
@@ -239,6 +266,8 @@ impl Default for LossConfig {
             sdf_middle: 2000.0,
             sdf_tail: 500.0,
             middle_band: 0.4,
+            drop_outside_box: true,
+            outlier_factor: Some(6.0),
         }
     }
 }
@@ -263,6 +292,14 @@ impl LossConfig {
                 field: "loss.variance_eps",
                 message: format!("{} must be > 0", self.variance_eps),
             });
+        }
+        if let Some(k) = self.outlier_factor {
+            if !(k.is_finite() && k > 0.0) {
+                return Err(FieldError::Config {
+                    field: "loss.outlier_factor",
+                    message: format!("{k} must be a positive factor (or none)"),
+                });
+            }
         }
         if !(self.middle_band.is_finite() && self.middle_band > 0.0 && self.middle_band <= 1.0) {
             return Err(FieldError::Config {

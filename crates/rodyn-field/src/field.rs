@@ -75,7 +75,8 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 impl Field {
     /// A new field: table uniform in `[-1e-4, 1e-4]` (as tiny-cuda-nn), decoder weights
-    /// Kaiming-normal (`N(0, 2 / fan_in)`), from `config.seed`.
+    /// uniform in `[-1/sqrt(fan_in), 1/sqrt(fan_in)]` (torch's `nn.Linear` default, which the
+    /// released code uses), from `config.seed`.
     pub fn new(config: FieldConfig, bound: SceneBox) -> Result<Self, FieldError> {
         config.validate()?;
         bound.validate()?;
@@ -89,9 +90,9 @@ impl Field {
         }
         for (range, fan_in) in [(&layout.w1, GEO_IN), (&layout.w2, HIDDEN), (&layout.c1, COL_IN), (&layout.c2, HIDDEN)]
         {
-            let std = (2.0 / fan_in as f64).sqrt();
+            let bound = 1.0 / (fan_in as f64).sqrt();
             for p in &mut params[range.clone()] {
-                *p = (rng.normal() * std) as f32;
+                *p = ((rng.uniform() * 2.0 - 1.0) * bound) as f32;
             }
         }
         Ok(Self { config, bound, grid, layout, params })

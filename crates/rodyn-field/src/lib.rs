@@ -28,6 +28,8 @@
 
 // Kernels index several same-length arrays in one loop; iterator zips would obscure the maths.
 #![allow(clippy::needless_range_loop)]
+// `!(x < limit)` is how a test lets NaN fail: a diverged render is an outlier, not a keeper.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod adam;
 mod config;
@@ -45,8 +47,8 @@ pub mod smoothness;
 
 pub use adam::{Adam, AdamGroup};
 pub use config::{
-    DepthLoss, FieldConfig, LossConfig, Mode, RenderConfig, SceneBox, BINS, COL_IN, ENC_DIM, FEATURES, GEO_IN, GEO_OUT,
-    GRID_DIM, HIDDEN, LEVELS,
+    DepthLoss, FieldConfig, LossConfig, Mode, NoCrossing, RenderConfig, SceneBox, BINS, COL_IN, ENC_DIM, FEATURES,
+    GEO_IN, GEO_OUT, GRID_DIM, HIDDEN, LEVELS,
 };
 pub use error::FieldError;
 pub use fast::{simd_level, Engine, Kernel, PassStats, MAX_SAMPLES};

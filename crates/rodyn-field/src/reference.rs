@@ -21,6 +21,8 @@ pub struct ReferencePass {
     /// Gradient per pose w.r.t. a left perturbation `exp(xi) * world_from_cam`, `[rho; phi]`
     /// (Track and Map modes; zeros in Render mode).
     pub pose_grad: Vec<[f64; 6]>,
+    /// Per ray: it has every loss term (see [`LossConfig`]).
+    pub full: Vec<bool>,
 }
 
 struct Sample {
@@ -207,34 +209,39 @@ fn backward_point(
     [0, 1, 2].map(|k| if s.inside[k] { dx[k] / (b.max[k] - b.min[k]) } else { 0.0 })
 }
 
-/// The sample depths of ray `index`, plainly: the uniform samples (linspace over [near, far],
-/// or stratified with one uniform draw per sample from the ray's stream when jittering), the
-/// near-surface ones (linspace over [D - r, D + r], clamped at 0), all together sorted.
-/// Rays without depth get every sample uniform.
+/// The sample depths of ray `index`, plainly: `n_uniform` evenly over [near, far] (linspace)
+/// and `n_surface` evenly over [D - r, D + r] clamped at 0 (over [near, far] too for a ray
+/// without depth), all sorted; with jitter each then drawn uniformly between the midpoints to
+/// its sorted neighbours (one draw per sample, in order, from the ray's stream).
 fn depths(ray: &Ray, index: usize, cfg: &RenderConfig) -> Vec<f64> {
-    let total = cfg.n_uniform + cfg.n_surface;
+    let linspace = |a: f64, b: f64, n: usize| -> Vec<f64> {
+        if n == 1 {
+            vec![0.5 * (a + b)]
+        } else {
+            (0..n).map(|k| a + (b - a) * k as f64 / (n - 1) as f64).collect()
+        }
+    };
     let d = ray.depth_m as f64;
-    let n_uniform = if d > 0.0 { cfg.n_uniform } else { total };
-    let (near, far) = (cfg.near_m, cfg.far_m);
-    let mut rng = SplitMix64::new(cfg.seed, index as u64);
-    let mut z: Vec<f64> = (0..n_uniform)
-        .map(|k| {
-            if cfg.jitter {
-                near + (far - near) / n_uniform as f64 * (k as f64 + rng.uniform())
-            } else {
-                near + (far - near) * k as f64 / (n_uniform - 1) as f64
-            }
-        })
-        .collect();
+    let mut z = linspace(cfg.near_m, cfg.far_m, cfg.n_uniform);
     if d > 0.0 {
         let r = cfg.surface_range_m;
-        for k in 0..cfg.n_surface {
-            let t = if cfg.n_surface == 1 { 0.5 } else { k as f64 / (cfg.n_surface - 1) as f64 };
-            z.push((d - r + 2.0 * r * t).max(0.0));
-        }
+        z.extend(linspace(d - r, d + r, cfg.n_surface).into_iter().map(|v| v.max(0.0)));
+    } else {
+        z.extend(linspace(cfg.near_m, cfg.far_m, cfg.n_surface));
     }
     z.sort_by(f64::total_cmp);
-    z
+    if !cfg.jitter {
+        return z;
+    }
+    let mut rng = SplitMix64::new(cfg.seed, index as u64);
+    let n = z.len();
+    (0..n)
+        .map(|k| {
+            let lo = if k == 0 { z[0] } else { (z[k - 1] + z[k]) / 2.0 };
+            let hi = if k == n - 1 { z[n - 1] } else { (z[k] + z[k + 1]) / 2.0 };
+            lo + (hi - lo) * rng.uniform()
+        })
+        .collect()
 }
 
 /// Loss band of a sample (SPEC 3): which of the free-space, middle and tail terms it feeds.
@@ -258,8 +265,72 @@ fn term(z: f64, d: f64, tr: f64, middle: f64) -> Term {
     }
 }
 
+/// A ray's part in the loss (see [`LossConfig`]).
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum Part {
+    Ignored,
+    DenominatorOnly,
+    Full,
+}
+
+/// The parts of every ray, plainly: weight, the box exit (the smallest over the axes of the
+/// larger of the two face crossings), the depth range, then the outlier test against the lower
+/// median of `|D - D^| / sqrt(V + 1e-10)` over the rays not ignored.
+fn parts(field: &Field, batch: &RayBatch, cfg: &RenderConfig, loss: &LossConfig, renders: &[Rendered]) -> Vec<Part> {
+    let b = field.bound();
+    let mut parts: Vec<Part> = batch
+        .rays
+        .iter()
+        .map(|ray| {
+            if ray.weight <= 0.0 {
+                return Part::Ignored;
+            }
+            let pose = &batch.world_from_cam[ray.pose as usize];
+            let dir = pose.rotation.matrix()
+                * rodyn_geom::Vec3::new(ray.dir_cam[0] as f64, ray.dir_cam[1] as f64, ray.dir_cam[2] as f64);
+            let o = pose.translation;
+            let exit = (0..3)
+                .map(|k| {
+                    let t0 = (b.min[k] - o[k]) / dir[k];
+                    let t1 = (b.max[k] - o[k]) / dir[k];
+                    if t0.is_nan() || t1.is_nan() {
+                        f64::INFINITY
+                    } else {
+                        t0.max(t1)
+                    }
+                })
+                .fold(f64::INFINITY, f64::min);
+            let d = ray.depth_m as f64;
+            if loss.drop_outside_box && !(exit >= d) {
+                Part::Ignored
+            } else if d > 0.0 && d < cfg.far_m {
+                Part::Full
+            } else {
+                Part::DenominatorOnly
+            }
+        })
+        .collect();
+    if let Some(k) = loss.outlier_factor {
+        let ratio = |i: usize| {
+            let r = &renders[i];
+            ((batch.rays[i].depth_m as f64 - r.depth).abs() / (r.var + 1e-10).sqrt()) as f32
+        };
+        let mut ratios: Vec<f32> = (0..parts.len()).filter(|&i| parts[i] != Part::Ignored).map(ratio).collect();
+        ratios.sort_by(f32::total_cmp);
+        if let Some(&median) = ratios.get(ratios.len().saturating_sub(1) / 2) {
+            let limit = (k * median as f64) as f32;
+            for (i, p) in parts.iter_mut().enumerate() {
+                if *p == Part::Full && !(ratio(i) < limit) {
+                    *p = Part::DenominatorOnly;
+                }
+            }
+        }
+    }
+    parts
+}
+
 /// The per-element factors of each term (the normalisation documented at
-/// [`LossConfig`]), counted plainly over the batch.
+/// [`LossConfig`]), counted plainly over the rays with a full part.
 struct Factors {
     rgb: f64,
     depth: f64,
@@ -268,13 +339,13 @@ struct Factors {
     tail: f64,
 }
 
-fn factors(field: &Field, batch: &RayBatch, cfg: &RenderConfig, loss: &LossConfig) -> Factors {
+fn factors(field: &Field, batch: &RayBatch, cfg: &RenderConfig, loss: &LossConfig, parts: &[Part]) -> Factors {
     let tr = field.config().truncation_m;
     let mut counts = [0usize; 3];
-    let mut with_depth = 0usize;
+    let full = parts.iter().filter(|&&p| p == Part::Full).count();
+    let counted = parts.iter().filter(|&&p| p != Part::Ignored).count();
     for (i, ray) in batch.rays.iter().enumerate() {
-        if ray.depth_m > 0.0 && ray.weight > 0.0 {
-            with_depth += 1;
+        if parts[i] == Part::Full {
             for z in depths(ray, i, cfg) {
                 match term(z, ray.depth_m as f64, tr, loss.middle_band) {
                     Term::Free => counts[0] += 1,
@@ -286,16 +357,67 @@ fn factors(field: &Field, batch: &RayBatch, cfg: &RenderConfig, loss: &LossConfi
         }
     }
     let all = counts.iter().sum::<usize>().max(1) as f64;
-    let rays = batch.rays.len() as f64;
-    let per_sample = 1.0 / (rays * (cfg.n_uniform + cfg.n_surface) as f64);
+    let per_sample = 1.0 / (full.max(1) as f64 * (cfg.n_uniform + cfg.n_surface) as f64);
     let share = |k: usize| 1.0 - counts[k] as f64 / all;
     Factors {
-        rgb: loss.rgb / (3.0 * rays),
-        depth: if with_depth > 0 { loss.depth / with_depth as f64 } else { 0.0 },
+        rgb: loss.rgb / (3.0 * counted.max(1) as f64),
+        depth: loss.depth / full.max(1) as f64,
         free: loss.free_space * share(0) * per_sample,
         middle: loss.sdf_middle * share(1) * per_sample,
         tail: loss.sdf_tail * share(2) * per_sample,
     }
+}
+
+/// A ray rendered by the twin.
+struct Rendered {
+    z: Vec<f64>,
+    samples: Vec<Sample>,
+    keep: Vec<f64>,
+    total: f64,
+    w: Vec<f64>,
+    col: [f64; 3],
+    depth: f64,
+    var: f64,
+}
+
+/// Renders ray `index`: every sample, bell weights truncated after the first sign change + tr
+/// (without one: after the first sample + tr, or not at all, per [`NoCrossing`]).
+fn render_ray(field: &Field, params: &[f64], batch: &RayBatch, index: usize, cfg: &RenderConfig) -> Rendered {
+    let ray = &batch.rays[index];
+    let tr = field.config().truncation_m;
+    let z = depths(ray, index, cfg);
+    let pose = &batch.world_from_cam[ray.pose as usize];
+    let dir = pose.rotation.matrix()
+        * rodyn_geom::Vec3::new(ray.dir_cam[0] as f64, ray.dir_cam[1] as f64, ray.dir_cam[2] as f64);
+    let o = pose.translation;
+    let samples: Vec<Sample> = z
+        .iter()
+        .map(|&zi| {
+            let p = o + dir * zi;
+            eval_point(field, params, [p.x, p.y, p.z])
+        })
+        .collect();
+    let s: Vec<f64> = samples.iter().map(|x| x.out[0]).collect();
+    let ns = z.len();
+    let first_change = (0..ns - 1).find(|&i| s[i] * s[i + 1] < 0.0).map(|i| z[i]);
+    let z_cut = match cfg.no_crossing {
+        NoCrossing::FirstSamples => Some(first_change.unwrap_or(z[0])),
+        NoCrossing::AllSamples => first_change,
+    };
+    let keep: Vec<f64> = z.iter().map(|&zi| if z_cut.is_none_or(|zc| zi < zc + tr) { 1.0 } else { 0.0 }).collect();
+    let k_bell = cfg.bell_sharpness;
+    let bell: Vec<f64> = (0..ns).map(|i| sigmoid(k_bell * s[i]) * sigmoid(-k_bell * s[i]) * keep[i]).collect();
+    let total: f64 = bell.iter().sum::<f64>() + 1e-8;
+    let w: Vec<f64> = bell.iter().map(|b| b / total).collect();
+    let mut col = [0.0; 3];
+    for (wi, smp) in w.iter().zip(&samples) {
+        for k in 0..3 {
+            col[k] += wi * smp.c[k];
+        }
+    }
+    let depth: f64 = (0..ns).map(|i| w[i] * z[i]).sum();
+    let var: f64 = (0..ns).map(|i| w[i] * (z[i] - depth).powi(2)).sum();
+    Rendered { z, samples, keep, total, w, col, depth, var }
 }
 
 /// Runs the reference pass with parameters `params` (f64 copies of `field.params`, or
@@ -312,46 +434,22 @@ pub fn reference_pass(
     render.validate()?;
     loss_cfg.validate()?;
     let tr = field.config().truncation_m;
-    let norms = factors(field, batch, render, loss_cfg);
-    let ns = render.samples_per_ray();
+    let rendered: Vec<Rendered> = (0..batch.rays.len()).map(|i| render_ray(field, params, batch, i, render)).collect();
+    let parts = parts(field, batch, render, loss_cfg, &rendered);
+    let norms = factors(field, batch, render, loss_cfg, &parts);
+    let k_bell = render.bell_sharpness;
     let mut loss = LossBreakdown::default();
-    let mut renders = Vec::with_capacity(batch.rays.len());
+    let renders = rendered.iter().map(|r| (r.col, r.depth, r.var)).collect();
     let mut param_grad = if mode == Mode::Map { vec![0.0; params.len()] } else { Vec::new() };
     let mut pose_grad = vec![[0.0; 6]; batch.world_from_cam.len()];
     for (ri, ray) in batch.rays.iter().enumerate() {
-        let z = depths(ray, ri, render);
-        let pose = &batch.world_from_cam[ray.pose as usize];
-        let dir = pose.transform_vector(&rodyn_geom::Vec3::new(
-            ray.dir_cam[0] as f64,
-            ray.dir_cam[1] as f64,
-            ray.dir_cam[2] as f64,
-        ));
-        let o = pose.translation;
-        let samples: Vec<Sample> = z
-            .iter()
-            .map(|&zi| {
-                let p = o + dir * zi;
-                eval_point(field, params, [p.x, p.y, p.z])
-            })
-            .collect();
-        let s: Vec<f64> = samples.iter().map(|x| x.out[0]).collect();
-        // Truncate after the first sign change + tr.
-        let z_cross = (0..ns - 1).find(|&i| s[i] * s[i + 1] < 0.0).map(|i| z[i]);
-        let keep: Vec<f64> =
-            z.iter().map(|&zi| if z_cross.is_none_or(|zc| zi < zc + tr) { 1.0 } else { 0.0 }).collect();
-        let k_bell = render.bell_sharpness;
-        let bell: Vec<f64> = (0..ns).map(|i| sigmoid(k_bell * s[i]) * sigmoid(-k_bell * s[i]) * keep[i]).collect();
-        let total: f64 = bell.iter().sum::<f64>() + 1e-8;
-        let w: Vec<f64> = bell.iter().map(|b| b / total).collect();
-        let mut col = [0.0; 3];
-        for (wi, smp) in w.iter().zip(&samples) {
-            for k in 0..3 {
-                col[k] += wi * smp.c[k];
-            }
+        if parts[ri] != Part::Full {
+            continue;
         }
-        let depth: f64 = (0..ns).map(|i| w[i] * z[i]).sum();
-        let var: f64 = (0..ns).map(|i| w[i] * (z[i] - depth).powi(2)).sum();
-        renders.push((col, depth, var));
+        let Rendered { z, samples, keep, total, w, col, depth, var } = &rendered[ri];
+        let (total, depth, var) = (*total, *depth, *var);
+        let ns = z.len();
+        let s: Vec<f64> = samples.iter().map(|x| x.out[0]).collect();
         let m = ray.weight as f64;
         let d_obs = ray.depth_m as f64;
         // Loss terms and their derivatives.
@@ -428,5 +526,5 @@ pub fn reference_pass(
         }
     }
     loss.total = loss.rgb + loss.depth + loss.free_space + loss.sdf_middle + loss.sdf_tail;
-    Ok(ReferencePass { loss, renders, param_grad, pose_grad })
+    Ok(ReferencePass { loss, renders, param_grad, pose_grad, full: parts.iter().map(|&p| p == Part::Full).collect() })
 }

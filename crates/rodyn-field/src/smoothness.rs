@@ -1,11 +1,12 @@
 //! Smoothness regulariser (SPEC section 3, mapping only): total variation of the grid features
 //! on a random lattice,
 //!
-//! `L_smooth = weight / n^3 * sum_axes sum_{p, p + e_axis in lattice} |F(p + e_axis) - F(p)|^2`,
+//! `L_smooth = weight / (n + 1)^3 * sum_axes sum_{p, p + e_axis in lattice} |F(p + e_axis) - F(p)|^2`,
 //!
 //! with `F` the 32 concatenated hash-grid features (no decoder) at a lattice of `n^3` points
 //! spaced `spacing_m` apart, placed at a random offset inside the map box (Co-SLAM's
-//! `smoothness`, normalised by `n^3` as there). The fast pass is [`crate::Engine::smoothness`];
+//! `smoothness`: its lattice has `sample_points - 1 = 63` points per axis and the sum is
+//! divided by `sample_points^3 = 64^3`, hence `(n + 1)^3`). The fast pass is [`crate::Engine::smoothness`];
 //! [`smoothness_reference`] is its f64 twin, checked against finite differences.
 
 use crate::config::{FEATURES, GRID_DIM};
@@ -22,13 +23,14 @@ pub struct SmoothnessConfig {
     pub points_per_axis: usize,
     /// Lattice spacing, metres (0.04).
     pub spacing_m: f64,
-    /// Distance kept from the box faces when placing the lattice, metres (0.05).
+    /// Distance kept from the box faces when placing the lattice, metres (0: the released
+    /// code's configs).
     pub margin_m: f64,
 }
 
 impl Default for SmoothnessConfig {
     fn default() -> Self {
-        Self { weight: 1e-4, points_per_axis: 63, spacing_m: 0.04, margin_m: 0.05 }
+        Self { weight: 1e-4, points_per_axis: 63, spacing_m: 0.04, margin_m: 0.0 }
     }
 }
 
@@ -92,11 +94,15 @@ impl Lattice {
         cfg.validate()?;
         let mut rng = SplitMix64::new(seed, 0x5300_7400);
         let b = field.bound();
-        let extent = (cfg.points_per_axis - 1) as f64 * cfg.spacing_m;
+        // As the code: an offset in the room left by `n` spacings, plus one random sub-spacing
+        // shift of the whole lattice.
+        let extent = cfg.points_per_axis as f64 * cfg.spacing_m;
         let origin_m = [0, 1, 2].map(|k| {
             let room = (b.max[k] - b.min[k] - extent - 2.0 * cfg.margin_m).max(0.0);
             b.min[k] + cfg.margin_m + rng.uniform() * room
         });
+        let shift = [rng.uniform(), rng.uniform(), rng.uniform()];
+        let origin_m = [0, 1, 2].map(|k| origin_m[k] + shift[k] * cfg.spacing_m);
         Ok(Self { origin_m, spacing_m: cfg.spacing_m, n: cfg.points_per_axis })
     }
 
@@ -162,7 +168,7 @@ pub fn smoothness_reference(field: &Field, params: &[f64], lattice: &Lattice, we
             }
         }
     }
-    let norm = weight / (n * n * n) as f64;
+    let norm = weight / ((n + 1) * (n + 1) * (n + 1)) as f64;
     let mut loss = 0.0;
     let mut dfeat = vec![[0.0; GRID_DIM]; n * n * n];
     for k in 0..n {

@@ -9,6 +9,10 @@ use rodyn_field::*;
 /// f32 kernels with FMA and a different summation order against f64: agreement to 1e-4
 /// relative (the bound) on every loss term and on each gradient group's L2 norm.
 const TWIN_REL_TOL: f64 = 1e-4;
+/// Rendered colour and depth, f32 against f64: a jittered sample's f32 position is off by up to
+/// ~1e-7 m, and near a zero crossing a weight moves by `k / tr` ~ 400 per metre of it, so
+/// colours can differ by ~1e-5 on rays that render from one or two samples.
+const RENDER_ABS_TOL: f64 = 5e-5;
 
 fn rel(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs().max(1e-12)
@@ -25,13 +29,18 @@ fn compare(render: &RenderConfig, loss: &LossConfig, workers: usize) {
 }
 
 fn compare_kernel(render: &RenderConfig, loss: &LossConfig, workers: usize, kernel: Kernel) {
+    compare_batch(render, loss, workers, kernel, &test_batch(64, 3, 21));
+}
+
+fn compare_batch(render: &RenderConfig, loss: &LossConfig, workers: usize, kernel: Kernel, batch: &RayBatch) {
     let field = test_field(4);
-    let batch = test_batch(64, 3, 21);
+    let batch = batch.clone();
     let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
     let r = reference_pass(&field, &params, &batch, render, loss, Mode::Map).unwrap();
     let mut engine = Engine::new(workers);
     engine.set_kernel(kernel);
     let stats = engine.run(&field, &batch, render, loss, Mode::Map).unwrap();
+    assert_eq!(engine.ray_valid().collect::<Vec<_>>(), r.full, "ray roles");
     let (a, b) = (stats.loss, r.loss);
     for (name, x, y) in [
         ("total", a.total, b.total),
@@ -45,11 +54,15 @@ fn compare_kernel(render: &RenderConfig, loss: &LossConfig, workers: usize, kern
             assert!(rel(x, y) < TWIN_REL_TOL, "loss {name}: fast {x} vs reference {y}");
         }
     }
-    for (fr, rr) in engine.renders.iter().zip(&r.renders) {
+    for (i, (fr, rr)) in engine.renders.iter().zip(&r.renders).enumerate() {
         for k in 0..3 {
-            assert!((fr[k] as f64 - rr.0[k]).abs() < 1e-5);
+            assert!(
+                (fr[k] as f64 - rr.0[k]).abs() < RENDER_ABS_TOL,
+                "ray {i} {:?}: fast {fr:?} vs {rr:?}",
+                batch.rays[i]
+            );
         }
-        assert!((fr[3] as f64 - rr.1).abs() < 1e-5 * rr.1.max(1.0));
+        assert!((fr[3] as f64 - rr.1).abs() < RENDER_ABS_TOL * rr.1.max(1.0), "ray {i}: {fr:?} vs {rr:?}");
     }
     let lay = field.layout();
     for (name, range) in [("grid", &lay.grid), ("w1", &lay.w1), ("w2", &lay.w2), ("c1", &lay.c1), ("c2", &lay.c2)] {
@@ -83,6 +96,33 @@ fn fast_equals_reference_variance_depth_and_jitter() {
     let render = RenderConfig { near_m: 0.1, far_m: 1.9, jitter: true, seed: 5, ..Default::default() };
     let loss = LossConfig { depth_form: DepthLoss::VarianceNormalised, depth: 1.0, ..Default::default() };
     compare(&render, &loss, 3);
+}
+
+#[test]
+fn fast_equals_reference_with_every_ray_role() {
+    // Dropped (weight 0, depth beyond the box), counted (no depth, depth beyond far, outliers)
+    // and valid rays in one batch; both no-crossing rules.
+    let mut batch = test_batch(96, 3, 8);
+    for (i, r) in batch.rays.iter_mut().enumerate() {
+        match i % 12 {
+            3 => r.weight = 0.0,
+            5 => r.depth_m = 2.6,
+            7 => r.depth_m = 1.88,
+            _ => {}
+        }
+    }
+    let field = test_field(4);
+    let base = RenderConfig { near_m: 0.1, far_m: 1.85, jitter: true, seed: 3, ..Default::default() };
+    let loss = LossConfig { outlier_factor: Some(2.0), ..Default::default() };
+    let s = Engine::new(2).run(&field, &batch, &base, &loss, Mode::Render).unwrap();
+    assert!(s.dropped_rays >= 16 && s.outlier_rays > 0 && s.valid_rays > 20, "{s:?}");
+    for no_crossing in [NoCrossing::FirstSamples, NoCrossing::AllSamples] {
+        let render = RenderConfig { no_crossing, ..base.clone() };
+        compare_batch(&render, &loss, 2, Kernel::Auto, &batch);
+        compare_batch(&render, &loss, 3, Kernel::Portable, &batch);
+    }
+    let no_filters = LossConfig { outlier_factor: None, drop_outside_box: false, ..loss };
+    compare_batch(&base, &no_filters, 2, Kernel::Auto, &batch);
 }
 
 #[test]

@@ -65,15 +65,23 @@ fn field_fits_a_sphere_in_a_box() {
     );
     assert!(outliers < OUTLIER_SHARE_MAX, "{outliers} of rays > 5 cm off");
     assert!(median_t < DEPTH_ERR_TARGET_M, "training sampler: median {median_t} m (mean {mean_t} m)");
-    // The pose gradient at the true poses is small compared with a perturbed pose's.
+    // The pose gradient at the true poses is small compared with a perturbed pose's. Rendered
+    // as tracking does (every sample jittered, a new draw per iteration: with the narrow bell a
+    // fixed comb renders ~18% of rays one sample early, see above), averaged over 8 draws.
     let mut moved = test.clone();
     moved.world_from_cam[0] = Se3::exp(&Vec6::new(0.02, 0.0, 0.0, 0.0, 0.0, 0.0)) * moved.world_from_cam[0];
-    let g_true = {
-        engine.run(&field, &test, &eval, &loss, Mode::Track).unwrap();
-        engine.pose_grad[0]
+    let mut mean_grad = |batch: &RayBatch| {
+        let mut g = [0.0f64; 6];
+        for seed in 0..8 {
+            let r = RenderConfig { jitter: true, seed: 500 + seed, ..eval.clone() };
+            engine.run(&field, batch, &r, &loss, Mode::Track).unwrap();
+            for (a, b) in g.iter_mut().zip(engine.pose_grad[0]) {
+                *a += b / 8.0;
+            }
+        }
+        g
     };
-    engine.run(&field, &moved, &eval, &loss, Mode::Track).unwrap();
-    let g_moved = engine.pose_grad[0];
+    let (g_true, g_moved) = (mean_grad(&test), mean_grad(&moved));
     // Moving +2 cm along x: the gradient pushes back (positive d/drho_x).
     assert!(g_moved[0] > 0.0 && g_moved[0].abs() > 3.0 * g_true[0].abs(), "{g_true:?} vs {g_moved:?}");
 }

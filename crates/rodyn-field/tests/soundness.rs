@@ -96,9 +96,15 @@ fn nan_parameters_give_nan_not_out_of_bounds() {
     }
     let batch = test_batch(32, 2, 6);
     let render = RenderConfig { near_m: 0.1, far_m: 1.9, ..Default::default() };
+    // With the outlier test every ray's ratio is NaN (an outlier): no valid ray, zero loss.
+    // Without it the loss is NaN.
+    let no_outliers = LossConfig { outlier_factor: None, ..Default::default() };
     for kernel in KERNELS {
         for mode in MODES {
             let s = engine(kernel).run(&field, &batch, &render, &LossConfig::default(), mode).unwrap();
+            let with_depth = batch.rays.iter().filter(|r| r.depth_m > 0.0).count();
+            assert!(s.valid_rays == 0 && s.outlier_rays == with_depth, "{kernel:?} {mode:?}: {s:?}");
+            let s = engine(kernel).run(&field, &batch, &render, &no_outliers, mode).unwrap();
             assert!(s.loss.total.is_nan(), "{kernel:?} {mode:?}: {:?}", s.loss);
         }
         let lattice = Lattice { origin_m: [-0.5; 3], spacing_m: 0.1, n: 9 };

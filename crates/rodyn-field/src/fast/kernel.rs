@@ -8,7 +8,7 @@ use super::grid::GridRef;
 use super::{PassStats, Worker};
 use crate::config::*;
 use crate::field::Field;
-use crate::rays::{band, sample_depths, Band, LossNorms, Ray, RayBatch};
+use crate::rays::{band, sample_depths, Band, LossNorms, Ray, RayBatch, RayRole};
 use crate::simd::Isa;
 
 /// Read-only view of everything the kernel needs.
@@ -18,7 +18,10 @@ pub(super) struct Ctx<'a> {
     pub(super) batch: &'a RayBatch,
     pub(super) render: &'a RenderConfig,
     pub(super) loss: &'a LossConfig,
+    /// Set after the probe phase (see `Engine::run`).
     pub(super) norms: LossNorms,
+    /// Each ray's role in the loss, set after the probe phase.
+    pub(super) roles: &'a [RayRole],
     pub(super) mode: Mode,
     pub(super) min: [f32; 3],
     pub(super) inv_ext: [f32; 3],
@@ -76,12 +79,17 @@ struct RayLossGrad {
 /// (Map mode) weight gradients and table log.
 #[inline(always)]
 pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>) {
-    let Worker { scratch, grad, log, rg, pose_grad, renders, stats } = worker;
+    let Worker { scratch, grad, log, rg, pose_grad, renders, stats, .. } = worker;
     for ri in range {
         let ray = &ctx.batch.rays[ri];
-        let (n, cross) = forward_ray(isa, ctx, ray, ri, scratch);
+        let active = ctx.roles.get(ri) == Some(&RayRole::Valid);
+        let (n, cross) = forward_ray(isa, ctx, ray, ri, active, scratch);
+        stats.samples += n;
         let r = render_ray::<I>(ctx, scratch, n, cross, stats);
         renders.push([r.col[0], r.col[1], r.col[2], r.depth, r.var]);
+        if !active {
+            continue;
+        }
         let dl = ray_loss(ctx, ray, &r, stats);
         let pg = backward_ray::<I>(ctx, ray, scratch, &r, &dl, stats, &mut Sinks { grad, log, rg });
         let g = &mut pose_grad[ray.pose as usize];
@@ -94,13 +102,45 @@ pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: s
     }
 }
 
-/// Samples the ray and runs the geometry forward in depth order, stopping once a sample is past
-/// both the truncation (first sign change + tr) and every loss band (behind D + tr, or no
-/// depth): it and all later samples (sorted) have zero weight, zero loss and zero gradient, so
-/// the results are those of evaluating all of them. Returns the number evaluated and the depth
-/// of the sample before the first sign change of the SDF, if any.
+/// The probe phase of a ray (see `Engine::run`): its rendered depth and variance (geometry
+/// only: the colour decoder does not change them), and the samples evaluated.
 #[inline(always)]
-fn forward_ray<I: Isa>(isa: I, ctx: &Ctx, ray: &Ray, index: usize, sc: &mut RayScratch) -> (usize, Option<f64>) {
+pub(super) fn probe_ray<I: Isa>(isa: I, ctx: &Ctx, ray: &Ray, index: usize, sc: &mut RayScratch) -> (f32, f32, usize) {
+    let (n, cross) = forward_ray(isa, ctx, ray, index, false, sc);
+    let inv_total = weights(ctx, sc, n, cross);
+    let mut depth = 0.0f32;
+    for i in 0..n {
+        depth = I::madd(sc.bell[i] * inv_total, sc.z[i] as f32, depth);
+    }
+    let mut var = 0.0f32;
+    for i in 0..n {
+        let dz = sc.z[i] as f32 - depth;
+        var = I::madd(sc.bell[i] * inv_total, dz * dz, var);
+    }
+    (depth, var, n)
+}
+
+/// The sample depths of the ray (for the probe's band counts).
+pub(super) fn ray_depths<'s>(ctx: &Ctx, ray: &Ray, index: usize, sc: &'s mut RayScratch) -> &'s [f64] {
+    let z = &mut sc.z[..ctx.render.samples_per_ray()];
+    sample_depths(ray, index, ctx.render, z);
+    z
+}
+
+/// Samples the ray and runs the geometry forward in depth order, stopping once a sample is past
+/// both the truncation (first sign change + tr) and, if its loss is `active`, every loss band
+/// (behind D + tr, or no depth): it and all later samples (sorted) have zero weight, zero loss
+/// and zero gradient, so the results are those of evaluating all of them. Returns the number
+/// evaluated and the depth of the sample before the first sign change of the SDF, if any.
+#[inline(always)]
+fn forward_ray<I: Isa>(
+    isa: I,
+    ctx: &Ctx,
+    ray: &Ray,
+    index: usize,
+    active: bool,
+    sc: &mut RayScratch,
+) -> (usize, Option<f64>) {
     let ns = ctx.render.samples_per_ray();
     let tr = ctx.field.config().truncation_m;
     let z = &mut sc.z[..ns];
@@ -121,7 +161,8 @@ fn forward_ray<I: Isa>(isa: I, ctx: &Ctx, ray: &Ray, index: usize, sc: &mut RayS
     for i in 0..ns {
         // (`z > D` too: at `z = D - tr` rounding can put a sample outside both the free-space
         // and the tail test, and later samples are back in the band.)
-        let behind_bands = d_obs <= 0.0 || (z[i] > d_obs && band(z[i], d_obs, tr, ctx.loss.middle_band) == Band::None);
+        let behind_bands =
+            !active || d_obs <= 0.0 || (z[i] > d_obs && band(z[i], d_obs, tr, ctx.loss.middle_band) == Band::None);
         if behind_bands && cross.is_some_and(|zc| z[i] >= zc + tr) {
             return (i, cross);
         }
@@ -138,18 +179,8 @@ fn forward_ray<I: Isa>(isa: I, ctx: &Ctx, ray: &Ray, index: usize, sc: &mut RayS
 /// [`forward_ray`].
 #[inline(always)]
 fn render_ray<I: Isa>(ctx: &Ctx, sc: &mut RayScratch, n: usize, cross: Option<f64>, stats: &mut PassStats) -> Rendered {
-    let tr = ctx.field.config().truncation_m;
-    let k_bell = ctx.render.bell_sharpness as f32;
-    stats.samples += n;
+    let inv_total = weights(ctx, sc, n, cross);
     let z = &sc.z[..n];
-    let mut total = 1e-8f32;
-    for i in 0..n {
-        sc.keep[i] = cross.is_none_or(|zc| z[i] < zc + tr);
-        let sg = super::vecmath::sigmoid(k_bell * sc.samples[i].out[0]);
-        sc.bell[i] = if sc.keep[i] { sg * (1.0 - sg) } else { 0.0 };
-        total += sc.bell[i];
-    }
-    let inv_total = 1.0 / total;
     let (mut col, mut depth) = ([0.0f32; 3], 0.0f32);
     for i in 0..n {
         if sc.bell[i] > 0.0 {
@@ -170,6 +201,27 @@ fn render_ray<I: Isa>(ctx: &Ctx, sc: &mut RayScratch, n: usize, cross: Option<f6
         a_sum = I::madd(w, dz, a_sum);
     }
     Rendered { n, inv_total, col, depth, var, a_sum }
+}
+
+/// The bell weights of the first `n` samples with the truncation after the first sign change
+/// (`cross`; without one, the [`NoCrossing`] rule), into `sc.bell` and `sc.keep`; returns the
+/// normaliser `1 / (sum + 1e-8)`.
+#[inline(always)]
+fn weights(ctx: &Ctx, sc: &mut RayScratch, n: usize, cross: Option<f64>) -> f32 {
+    let tr = ctx.field.config().truncation_m;
+    let k_bell = ctx.render.bell_sharpness as f32;
+    let cross = match ctx.render.no_crossing {
+        NoCrossing::FirstSamples => cross.or(sc.z.first().copied()),
+        NoCrossing::AllSamples => cross,
+    };
+    let mut total = 1e-8f32;
+    for i in 0..n {
+        sc.keep[i] = cross.is_none_or(|zc| sc.z[i] < zc + tr);
+        let sg = super::vecmath::sigmoid(k_bell * sc.samples[i].out[0]);
+        sc.bell[i] = if sc.keep[i] { sg * (1.0 - sg) } else { 0.0 };
+        total += sc.bell[i];
+    }
+    1.0 / total
 }
 
 /// The ray's colour and depth loss terms (SPEC 3; added to `stats`) and their derivatives

@@ -22,13 +22,13 @@ mod vecmath;
 
 use crate::config::*;
 use crate::field::Field;
-use crate::rays::{loss_norms, RayBatch};
+use crate::rays::{outlier_ratio, outlier_threshold, pre_role, BandCounts, RayBatch, RayRole};
 use crate::simd::{IsaChoice, Plain};
 use crate::smoothness::Lattice;
 use crate::{FieldError, LossBreakdown};
 use decoder::{RayGrads, Transposed};
 use grid::{apply_logs, LevelLanes, ScatterLog};
-use kernel::{Ctx, RayScratch};
+use kernel::{probe_ray, ray_depths, Ctx, RayScratch};
 use rayon::prelude::*;
 use smooth::SmoothJob;
 
@@ -52,6 +52,14 @@ pub struct PassStats {
     pub colour_samples: usize,
     /// Samples that went through the backward pass.
     pub backward_samples: usize,
+    /// Samples evaluated by the probe phase (the outlier test's render, geometry only).
+    pub probe_samples: usize,
+    /// Rays with every loss term (see [`LossConfig`]).
+    pub valid_rays: usize,
+    /// Rays the outlier test removed.
+    pub outlier_rays: usize,
+    /// Rays dropped (weight 0 or depth beyond the map box).
+    pub dropped_rays: usize,
 }
 
 impl std::ops::AddAssign for PassStats {
@@ -66,6 +74,10 @@ impl std::ops::AddAssign for PassStats {
         self.samples += o.samples;
         self.colour_samples += o.colour_samples;
         self.backward_samples += o.backward_samples;
+        self.probe_samples += o.probe_samples;
+        self.valid_rays += o.valid_rays;
+        self.outlier_rays += o.outlier_rays;
+        self.dropped_rays += o.dropped_rays;
     }
 }
 
@@ -82,6 +94,9 @@ pub(crate) struct Worker {
     pose_grad: Vec<[f64; 6]>,
     renders: Vec<[f32; 5]>,
     stats: PassStats,
+    /// Probe phase, per ray of the chunk: role before the outlier test, outlier ratio, band
+    /// counts if valid.
+    probe: Vec<(RayRole, f32, BandCounts)>,
 }
 
 impl Worker {
@@ -94,6 +109,7 @@ impl Worker {
             pose_grad: Vec::new(),
             renders: Vec::new(),
             stats: PassStats::default(),
+            probe: Vec::new(),
         }
     }
 }
@@ -120,6 +136,8 @@ pub struct Engine {
     pub pose_grad: Vec<[f64; 6]>,
     /// Per ray of the last pass: rendered colour (3), depth, variance.
     pub renders: Vec<[f32; 5]>,
+    /// Per ray of the last pass: its role in the loss.
+    roles: Vec<RayRole>,
 }
 
 impl Engine {
@@ -132,6 +150,7 @@ impl Engine {
             grad: Vec::new(),
             pose_grad: Vec::new(),
             renders: Vec::new(),
+            roles: Vec::new(),
         }
     }
 
@@ -154,7 +173,13 @@ impl Engine {
     }
 
     /// Runs one pass over `batch`. Map mode fills [`Engine::grad`]; Track and Map fill
-    /// [`Engine::pose_grad`]; every mode fills [`Engine::renders`].
+    /// [`Engine::pose_grad`]; every mode fills [`Engine::renders`] (every ray, whatever its role).
+    ///
+    /// Two phases: a probe gives every ray its role (see [`LossConfig`]: dropped, counted or
+    /// valid; the outlier test needs the median over the batch of each ray's rendered depth
+    /// error, so with `outlier_factor` set the probe renders depth and variance, geometry only)
+    /// and the band counts of the valid rays; then the fused kernel runs with the resulting
+    /// normalisation, the loss and backward on valid rays only.
     pub fn run(
         &mut self,
         field: &Field,
@@ -172,13 +197,15 @@ impl Engine {
             field: "grid layout",
             message: "table length does not match the levels".into(),
         })?;
-        let ctx = Ctx {
+        let tr = field.config().truncation_m;
+        let mut ctx = Ctx {
             field,
             params: field.params(),
             batch,
             render,
             loss,
-            norms: loss_norms(batch, render, loss, field.config().truncation_m),
+            norms: BandCounts::default().norms(loss, render.samples_per_ray()),
+            roles: &[],
             mode,
             min: [b.min[0] as f32, b.min[1] as f32, b.min[2] as f32],
             inv_ext: [0, 1, 2].map(|k| (1.0 / (b.max[k] - b.min[k])) as f32),
@@ -191,9 +218,68 @@ impl Engine {
         let n_poses = batch.world_from_cam.len();
         let dec = field.layout().decoders();
         let isa = self.isa;
+        // Phase 1: roles before the outlier test, outlier ratios, band counts.
+        let probe = loss.outlier_factor.is_some();
         self.workers.par_iter_mut().enumerate().for_each(|(w, worker)| {
             let range = (w * chunk).min(n_rays)..((w + 1) * chunk).min(n_rays);
             worker.stats = PassStats::default();
+            worker.probe.clear();
+            for ri in range {
+                let ray = &batch.rays[ri];
+                let pose = &batch.world_from_cam[ray.pose as usize];
+                let role = pre_role(ray, pose, (&b.min, &b.max), render, loss);
+                let mut ratio = 0.0;
+                if role != RayRole::Dropped && probe {
+                    let (depth, var, n) = probe_one(isa, &ctx, ray, ri, &mut worker.scratch);
+                    worker.stats.probe_samples += n;
+                    ratio = outlier_ratio(ray.depth_m, depth, var);
+                }
+                let mut counts = BandCounts::default();
+                if role == RayRole::Valid {
+                    let z = ray_depths(&ctx, ray, ri, &mut worker.scratch);
+                    counts.add_valid(z, ray.depth_m as f64, tr, loss.middle_band);
+                } else if role == RayRole::Counted {
+                    counts.counted_rays = 1;
+                }
+                worker.probe.push((role, ratio, counts));
+            }
+        });
+        // The outlier threshold over the batch (non-dropped rays), final roles and counts.
+        let mut ratios: Vec<f32> = Vec::with_capacity(n_rays);
+        for wk in &self.workers {
+            ratios.extend(wk.probe.iter().filter(|p| p.0 != RayRole::Dropped).map(|p| p.1));
+        }
+        let threshold = match loss.outlier_factor {
+            Some(k) => outlier_threshold(&mut ratios, k),
+            None => f32::INFINITY,
+        };
+        let mut counts = BandCounts::default();
+        let (mut outliers, mut dropped) = (0, 0);
+        self.roles.clear();
+        for wk in &self.workers {
+            for &(role, ratio, c) in &wk.probe {
+                let role = match role {
+                    // (`!(<)`: a NaN ratio is an outlier too.)
+                    RayRole::Valid if probe && !(ratio < threshold) => {
+                        outliers += 1;
+                        counts.counted_rays += 1;
+                        RayRole::Counted
+                    }
+                    r => {
+                        counts += c;
+                        dropped += usize::from(r == RayRole::Dropped);
+                        r
+                    }
+                };
+                self.roles.push(role);
+            }
+        }
+        ctx.norms = counts.norms(loss, render.samples_per_ray());
+        ctx.roles = &self.roles;
+        // Phase 2: the fused kernel.
+        let ctx = &ctx;
+        self.workers.par_iter_mut().enumerate().for_each(|(w, worker)| {
+            let range = (w * chunk).min(n_rays)..((w + 1) * chunk).min(n_rays);
             worker.pose_grad.clear();
             worker.pose_grad.resize(n_poses, [0.0; 6]);
             worker.renders.clear();
@@ -206,10 +292,15 @@ impl Engine {
                 }
                 worker.log.clear();
             }
-            run_chunk(isa, &ctx, worker, range);
+            run_chunk(isa, ctx, worker, range);
         });
         // Merge (fixed order: deterministic for a given worker count).
-        let mut stats = PassStats::default();
+        let mut stats = PassStats {
+            valid_rays: counts.valid_rays,
+            outlier_rays: outliers,
+            dropped_rays: dropped,
+            ..Default::default()
+        };
         self.pose_grad.clear();
         self.pose_grad.resize(n_poses, [0.0; 6]);
         self.renders.clear();
@@ -241,6 +332,12 @@ impl Engine {
         Ok(stats)
     }
 
+    /// The role of each ray in the last pass's loss, as `(valid, counted)` flags: valid rays
+    /// have every term, counted ones only count in the colour denominator, others were dropped.
+    pub fn ray_valid(&self) -> impl Iterator<Item = bool> + '_ {
+        self.roles.iter().map(|r| *r == RayRole::Valid)
+    }
+
     /// The smoothness term (see [`crate::smoothness`]) on `lattice` with `weight`: returns the
     /// loss and adds its gradient to [`Engine::grad`] (call it after a Map pass, before the
     /// optimiser step; a gradient of another length is first reset to zeros). Lattice planes
@@ -262,7 +359,7 @@ impl Engine {
             lattice,
             min: b.min,
             inv_ext: [0, 1, 2].map(|k| 1.0 / (b.max[k] - b.min[k])),
-            norm: (weight / (n * n * n) as f64) as f32,
+            norm: (weight / ((n + 1) * (n + 1) * (n + 1)) as f64) as f32,
         };
         let per = n.div_ceil(self.workers.len());
         let isa = self.isa;
@@ -300,6 +397,29 @@ fn run_chunk(isa: IsaChoice, ctx: &Ctx, worker: &mut Worker, range: std::ops::Ra
         // SAFETY: the token proves AVX2 and FMA were detected on this CPU.
         #[cfg(target_arch = "x86_64")]
         IsaChoice::Avx2(t) => unsafe { avx2(t, ctx, worker, range) },
+    }
+}
+
+/// [`kernel::probe_ray`] for the chosen variant; the AVX2 instance compiled with AVX2+FMA.
+fn probe_one(isa: IsaChoice, ctx: &Ctx, ray: &crate::Ray, index: usize, sc: &mut RayScratch) -> (f32, f32, usize) {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn avx2(
+        t: crate::simd::Avx2Fma,
+        ctx: &Ctx,
+        ray: &crate::Ray,
+        index: usize,
+        sc: &mut RayScratch,
+    ) -> (f32, f32, usize) {
+        probe_ray(t, ctx, ray, index, sc)
+    }
+    match isa {
+        IsaChoice::Plain => probe_ray(Plain, ctx, ray, index, sc),
+        #[cfg(target_arch = "aarch64")]
+        IsaChoice::Neon => probe_ray(crate::simd::Neon, ctx, ray, index, sc),
+        // SAFETY: the token proves AVX2 and FMA were detected on this CPU.
+        #[cfg(target_arch = "x86_64")]
+        IsaChoice::Avx2(t) => unsafe { avx2(t, ctx, ray, index, sc) },
     }
 }
 

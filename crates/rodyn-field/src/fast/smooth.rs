@@ -14,7 +14,7 @@ pub(super) struct SmoothJob<'a> {
     pub(super) lattice: &'a Lattice,
     pub(super) min: [f64; 3],
     pub(super) inv_ext: [f64; 3],
-    /// `weight / n^3`.
+    /// `weight / (n + 1)^3`.
     pub(super) norm: f32,
 }
 
