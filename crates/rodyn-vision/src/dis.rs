@@ -59,7 +59,9 @@ impl Default for RefinementConfig {
     }
 }
 
-/// DIS parameters. Defaults: [`DisPreset::Medium`].
+/// DIS parameters. Default: [`DisPreset::Fast`], the preset that meets issue 10's targets
+/// (endpoint error within 20% of OpenCV's medium preset, <= 40 ms per 640x480 pair on the
+/// project's 2-core machine; measured in `FLOW.md`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DisConfig {
@@ -135,7 +137,7 @@ impl DisConfig {
 
 impl Default for DisConfig {
     fn default() -> Self {
-        Self::preset(DisPreset::Medium)
+        Self::preset(DisPreset::Fast)
     }
 }
 
@@ -243,13 +245,27 @@ struct Template {
     gy: Vec<f32>,
     /// Inverse of the damped Hessian, `[h11, h12, h22]`.
     hinv: [f32; 3],
-    warped: Vec<f32>,
+    /// One warped row (border patches).
+    row: Vec<f32>,
 }
+
+/// Sums over a patch of the residuals `d = b(x + u) - a(x)`: `sum d`, `sum d^2`,
+/// `sum gx d`, `sum gy d`.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sums {
+    s: f32,
+    s2: f32,
+    bx: f32,
+    by: f32,
+}
+
+/// Lanes of the patch sums (8 f32: two SSE registers, one AVX register).
+const LANES: usize = 8;
 
 impl Template {
     fn new(ps: usize) -> Self {
         let n = ps * ps;
-        Self { ps, t: vec![0.0; n], gx: vec![0.0; n], gy: vec![0.0; n], hinv: [0.0; 3], warped: vec![0.0; n] }
+        Self { ps, t: vec![0.0; n], gx: vec![0.0; n], gy: vec![0.0; n], hinv: [0.0; 3], row: vec![0.0; ps] }
     }
 
     fn load(&mut self, lv: &Level, px: usize, py: usize, mean_norm: bool) {
@@ -278,40 +294,133 @@ impl Template {
         self.hinv = [h22 / det, -h12 / det, h11 / det];
     }
 
-    /// Warps image b's patch by `u` into `self.warped` and returns the residuals' sum of squares
-    /// (mean-normalised if asked) and mean.
-    fn warp(&mut self, lv: &Level, px: usize, py: usize, u: [f32; 2], mean_norm: bool) -> (f32, f32) {
+    /// Residual sums of image b's patch warped by `u`, in one fused pass. Inside the image the
+    /// bilinear weights are shared by the whole patch and the sums run in [`LANES`] independent
+    /// lanes (so the inner loop vectorises); at the border every sample is clamped.
+    fn sums(&mut self, lv: &Level, px: usize, py: usize, u: [f32; 2]) -> Sums {
         let ps = self.ps;
+        let (w, h) = (lv.w, lv.h);
+        let (tx, ty) = (px as f32 + u[0], py as f32 + u[1]);
+        let (fx0, fy0) = (tx.floor(), ty.floor());
+        let inside = fx0 >= 0.0 && fy0 >= 0.0 && (fx0 as usize + ps) < w && (fy0 as usize + ps) < h;
+        let mut acc = Sums::default();
+        if !inside {
+            for r in 0..ps {
+                sample_run(&lv.b, (w, h), px, py + r, u[0], u[1], &mut self.row);
+                for c in 0..ps {
+                    let k = r * ps + c;
+                    let d = self.row[c] - self.t[k];
+                    acc.s += d;
+                    acc.s2 += d * d;
+                    acc.bx += self.gx[k] * d;
+                    acc.by += self.gy[k] * d;
+                }
+            }
+            return acc;
+        }
+        let (ix, iy) = (fx0 as usize, fy0 as usize);
+        let (fx, fy) = (tx - fx0, ty - fy0);
+        let (w00, w10, w01, w11) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy);
+        let mut s = [0.0f32; LANES];
+        let mut s2 = [0.0f32; LANES];
+        let mut bx = [0.0f32; LANES];
+        let mut by = [0.0f32; LANES];
+        let full = ps / LANES * LANES;
         for r in 0..ps {
-            sample_run(&lv.b, (lv.w, lv.h), px, py + r, u[0], u[1], &mut self.warped[r * ps..(r + 1) * ps]);
+            let o0 = (iy + r) * w + ix;
+            let (r0, r1) = (&lv.b[o0..o0 + ps + 1], &lv.b[o0 + w..o0 + w + ps + 1]);
+            let k0 = r * ps;
+            let (t, gx, gy) = (&self.t[k0..k0 + ps], &self.gx[k0..k0 + ps], &self.gy[k0..k0 + ps]);
+            for c0 in (0..full).step_by(LANES) {
+                let (a0, a1) = (&r0[c0..c0 + LANES + 1], &r1[c0..c0 + LANES + 1]);
+                let (tt, gxx, gyy) = (&t[c0..c0 + LANES], &gx[c0..c0 + LANES], &gy[c0..c0 + LANES]);
+                for l in 0..LANES {
+                    let d = w00 * a0[l] + w10 * a0[l + 1] + w01 * a1[l] + w11 * a1[l + 1] - tt[l];
+                    s[l] += d;
+                    s2[l] += d * d;
+                    bx[l] += gxx[l] * d;
+                    by[l] += gyy[l] * d;
+                }
+            }
+            for c in full..ps {
+                let d = w00 * r0[c] + w10 * r0[c + 1] + w01 * r1[c] + w11 * r1[c + 1] - t[c];
+                s[0] += d;
+                s2[0] += d * d;
+                bx[0] += gx[c] * d;
+                by[0] += gy[c] * d;
+            }
         }
-        let n = (ps * ps) as f32;
-        let (mut s, mut s2) = (0.0f32, 0.0f32);
-        for (wv, t) in self.warped.iter().zip(&self.t) {
-            let d = wv - t;
-            s += d;
-            s2 += d * d;
-        }
-        let mean = if mean_norm { s / n } else { 0.0 };
-        (s2 - if mean_norm { s * s / n } else { 0.0 }, mean)
+        acc.s = s.iter().sum();
+        acc.s2 = s2.iter().sum();
+        acc.bx = bx.iter().sum();
+        acc.by = by.iter().sum();
+        acc
     }
 
-    /// Gauss-Newton from `start`; returns the result or `start` if it did not improve.
+    /// Patch SSD from sums: mean-normalised (`sum (d - mean d)^2`) or plain.
+    fn ssd(&self, s: &Sums, mean_norm: bool) -> f32 {
+        if mean_norm {
+            s.s2 - s.s * s.s / (self.ps * self.ps) as f32
+        } else {
+            s.s2
+        }
+    }
+
+    /// Gauss-Newton from `start`; returns the result or `start` if it did not improve. With
+    /// mean normalisation the gradient is centred, so `sum g (d - mean d) = sum g d`: the
+    /// update needs no mean.
     fn search(&mut self, lv: &Level, px: usize, py: usize, start: [f32; 2], iters: usize, mean_norm: bool) -> [f32; 2] {
-        let (ssd0, mut mean) = self.warp(lv, px, py, start, mean_norm);
+        let first = self.sums(lv, px, py, start);
+        self.search_from(lv, (px, py), start, first, iters, mean_norm)
+    }
+
+    /// Spatial propagation: starts from whichever of `current` and the neighbours'
+    /// displacements `cands` has the lowest patch SSD (a candidate equal to the best so far is
+    /// not evaluated again), then searches.
+    fn propagate_and_search(
+        &mut self,
+        lv: &Level,
+        (px, py): (usize, usize),
+        current: [f32; 2],
+        cands: [Option<[f32; 2]>; 2],
+        iters: usize,
+        mean_norm: bool,
+    ) -> [f32; 2] {
+        let mut best = current;
+        let mut best_sums = self.sums(lv, px, py, best);
+        let mut best_ssd = self.ssd(&best_sums, mean_norm);
+        for cand in cands.into_iter().flatten() {
+            if cand == best {
+                continue;
+            }
+            let sums = self.sums(lv, px, py, cand);
+            let ssd = self.ssd(&sums, mean_norm);
+            if ssd < best_ssd {
+                (best, best_sums, best_ssd) = (cand, sums, ssd);
+            }
+        }
+        self.search_from(lv, (px, py), best, best_sums, iters, mean_norm)
+    }
+
+    /// Gauss-Newton from `start`, whose residual sums are `first`.
+    fn search_from(
+        &mut self,
+        lv: &Level,
+        (px, py): (usize, usize),
+        start: [f32; 2],
+        first: Sums,
+        iters: usize,
+        mean_norm: bool,
+    ) -> [f32; 2] {
+        let ssd0 = self.ssd(&first, mean_norm);
+        let mut sums = first;
         let mut u = start;
         for it in 0..iters {
             if it > 0 {
-                mean = self.warp(lv, px, py, u, mean_norm).1;
+                sums = self.sums(lv, px, py, u);
             }
-            let (mut bx, mut by) = (0.0f32, 0.0f32);
-            for i in 0..self.t.len() {
-                let r = self.warped[i] - self.t[i] - mean;
-                bx += self.gx[i] * r;
-                by += self.gy[i] * r;
-            }
-            let du = self.hinv[0] * bx + self.hinv[1] * by;
-            let dv = self.hinv[1] * bx + self.hinv[2] * by;
+            let du = self.hinv[0] * sums.bx + self.hinv[1] * sums.by;
+            let dv = self.hinv[1] * sums.bx + self.hinv[2] * sums.by;
             if !(du.is_finite() && dv.is_finite()) {
                 return start;
             }
@@ -324,8 +433,8 @@ impl Template {
         if moved > self.ps as f32 {
             return start;
         }
-        let (ssd1, _) = self.warp(lv, px, py, u, mean_norm);
-        if ssd1 <= ssd0 {
+        let last = self.sums(lv, px, py, u);
+        if self.ssd(&last, mean_norm) <= ssd0 {
             u
         } else {
             start
@@ -379,16 +488,9 @@ fn inverse_search(lv: &Level, grid: &Grid, init_u: &[f32], init_v: &[f32], cfg: 
                 for i in 0..nx {
                     let (px, py) = (grid.xs[i], grid.ys[j0 + jj]);
                     tpl.load(lv, px, py, mn);
-                    let mut best = stripe[jj * nx + i];
-                    let mut best_ssd = tpl.warp(lv, px, py, best, mn).0;
                     let cands = [(i > 0).then(|| stripe[jj * nx + i - 1]), (jj > 0).then(|| stripe[(jj - 1) * nx + i])];
-                    for cand in cands.into_iter().flatten() {
-                        let ssd = tpl.warp(lv, px, py, cand, mn).0;
-                        if ssd < best_ssd {
-                            (best, best_ssd) = (cand, ssd);
-                        }
-                    }
-                    stripe[jj * nx + i] = tpl.search(lv, px, py, best, first_half, mn);
+                    stripe[jj * nx + i] =
+                        tpl.propagate_and_search(lv, (px, py), stripe[jj * nx + i], cands, first_half, mn);
                 }
             }
             // Backward sweep: candidates from the right and from below.
@@ -396,19 +498,12 @@ fn inverse_search(lv: &Level, grid: &Grid, init_u: &[f32], init_v: &[f32], cfg: 
                 for i in (0..nx).rev() {
                     let (px, py) = (grid.xs[i], grid.ys[j0 + jj]);
                     tpl.load(lv, px, py, mn);
-                    let mut best = stripe[jj * nx + i];
-                    let mut best_ssd = tpl.warp(lv, px, py, best, mn).0;
                     let cands = [
                         (i + 1 < nx).then(|| stripe[jj * nx + i + 1]),
                         (jj + 1 < nrows).then(|| stripe[(jj + 1) * nx + i]),
                     ];
-                    for cand in cands.into_iter().flatten() {
-                        let ssd = tpl.warp(lv, px, py, cand, mn).0;
-                        if ssd < best_ssd {
-                            (best, best_ssd) = (cand, ssd);
-                        }
-                    }
-                    stripe[jj * nx + i] = tpl.search(lv, px, py, best, second_half, mn);
+                    stripe[jj * nx + i] =
+                        tpl.propagate_and_search(lv, (px, py), stripe[jj * nx + i], cands, second_half, mn);
                 }
             }
         },
@@ -455,16 +550,42 @@ fn densify(lv: &Level, grid: &Grid, flows: &[[f32; 2]], ps: usize) -> (Vec<f32>,
     (u, v)
 }
 
-/// Per-pixel coefficients of the linearised data terms for one fixed-point iteration.
-struct DataTerms {
-    /// `[a11, a12, a22, b1, b2]` per pixel (see [`refine`]).
-    coef: Vec<[f32; 5]>,
-    /// Smoothness edge weights to the right and below (0 at the border).
-    right: Vec<f32>,
-    down: Vec<f32>,
+/// Rows per parallel task in the refinement: small levels run as one task (the work of a
+/// sweep over a 40x30 level is less than waking a thread).
+fn rows_per_task(w: usize) -> usize {
+    (REFINE_PIXELS_PER_TASK / w.max(1)).max(1)
 }
 
-/// Image derivatives the refinement needs, computed once per level from a and warped b.
+/// Pixels per rayon task in the refinement's sweeps.
+const REFINE_PIXELS_PER_TASK: usize = 8192;
+
+/// The refinement increments `(du, dv)` stored by checkerboard colour, so that a red-black
+/// half-sweep writes one colour's rows in parallel while reading the other colour: colour `c`,
+/// row `y` holds the pixels `x` with `(x + y) % 2 == c`, at index `y * half + x / 2`.
+#[derive(Clone, Debug, PartialEq)]
+struct Checker {
+    half: usize,
+    du: [Vec<f32>; 2],
+    dv: [Vec<f32>; 2],
+}
+
+impl Checker {
+    fn zeros(w: usize, h: usize) -> Self {
+        let half = w.div_ceil(2);
+        let z = vec![0.0f32; half * h];
+        Self { half, du: [z.clone(), z.clone()], dv: [z.clone(), z] }
+    }
+
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> (f32, f32) {
+        let (c, k) = ((x + y) % 2, y * self.half + x / 2);
+        (self.du[c][k], self.dv[c][k])
+    }
+}
+
+/// Image derivatives the refinement needs, computed once per level from a and b warped by the
+/// current flow (Brox et al.: first and second derivatives of the average of the two images,
+/// temporal differences of the image and of its gradient).
 struct Derivs {
     ix: Vec<f32>,
     iy: Vec<f32>,
@@ -474,8 +595,18 @@ struct Derivs {
     iyy: Vec<f32>,
     ixz: Vec<f32>,
     iyz: Vec<f32>,
-    /// Warp target inside image b.
+    /// Data-term normalisations `1 / (|grad|^2 + zeta^2)` of brightness and of the x and y
+    /// gradient constancy (Zimmer et al.).
+    ni: Vec<f32>,
+    ngx: Vec<f32>,
+    ngy: Vec<f32>,
+    /// Warp target inside image b (elsewhere only smoothness acts).
     valid: Vec<bool>,
+}
+
+fn clamped_row(img: &[f32], w: usize, h: usize, yy: isize) -> &[f32] {
+    let yy = yy.clamp(0, h as isize - 1) as usize;
+    &img[yy * w..(yy + 1) * w]
 }
 
 fn derivatives(lv: &Level, u: &[f32], v: &[f32]) -> Derivs {
@@ -483,45 +614,104 @@ fn derivatives(lv: &Level, u: &[f32], v: &[f32]) -> Derivs {
     let n = w * h;
     let mut bw = vec![0.0f32; n];
     let mut valid = vec![false; n];
-    bw.par_chunks_mut(w).zip(valid.par_chunks_mut(w)).enumerate().for_each(|(y, (row, vrow))| {
-        for x in 0..w {
-            let (tx, ty) = (x as f32 + u[y * w + x], y as f32 + v[y * w + x]);
-            row[x] = sample_clamped(&lv.b, w, h, tx, ty);
-            vrow[x] = tx >= 0.0 && ty >= 0.0 && tx <= (w - 1) as f32 && ty <= (h - 1) as f32;
+    bw.par_chunks_mut(w).zip(valid.par_chunks_mut(w)).enumerate().with_min_len(rows_per_task(w)).for_each(
+        |(y, (row, vrow))| {
+            for x in 0..w {
+                let (tx, ty) = (x as f32 + u[y * w + x], y as f32 + v[y * w + x]);
+                row[x] = sample_clamped(&lv.b, w, h, tx, ty);
+                vrow[x] = tx >= 0.0 && ty >= 0.0 && tx <= (w - 1) as f32 && ty <= (h - 1) as f32;
+            }
+        },
+    );
+    let avg: Vec<f32> = lv.a.iter().zip(&bw).map(|(a, b)| 0.5 * (a + b)).collect();
+    let mut out: Vec<[f32; 8]> = vec![[0.0; 8]; n];
+    out.par_chunks_mut(w).enumerate().with_min_len(rows_per_task(w)).for_each(|(y, orow)| {
+        let row = |img, yy| clamped_row(img, w, h, yy);
+        let yi = y as isize;
+        let (a0, a_up, a_dn) = (row(&avg, yi), row(&avg, yi - 1), row(&avg, yi + 1));
+        let (b0, b_up, b_dn) = (row(&bw, yi), row(&bw, yi - 1), row(&bw, yi + 1));
+        let (i0, i_up, i_dn) = (row(&lv.a, yi), row(&lv.a, yi - 1), row(&lv.a, yi + 1));
+        for (x, o) in orow.iter_mut().enumerate() {
+            let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let dx = |r: &[f32]| 0.5 * (r[xr] - r[xl]);
+            *o = [
+                dx(a0),
+                0.5 * (a_dn[x] - a_up[x]),
+                b0[x] - i0[x],
+                a0[xr] - 2.0 * a0[x] + a0[xl],
+                0.25 * (a_dn[xr] - a_dn[xl] - a_up[xr] + a_up[xl]),
+                a_dn[x] - 2.0 * a0[x] + a_up[x],
+                dx(b0) - dx(i0),
+                0.5 * (b_dn[x] - b_up[x]) - 0.5 * (i_dn[x] - i_up[x]),
+            ];
         }
     });
-    let avg: Vec<f32> = lv.a.iter().zip(&bw).map(|(a, b)| 0.5 * (a + b)).collect();
-    let at = |img: &[f32], x: isize, y: isize| {
-        img[(y.clamp(0, h as isize - 1) as usize) * w + x.clamp(0, w as isize - 1) as usize]
-    };
-    let dx = |img: &[f32], x: isize, y: isize| 0.5 * (at(img, x + 1, y) - at(img, x - 1, y));
-    let dy = |img: &[f32], x: isize, y: isize| 0.5 * (at(img, x, y + 1) - at(img, x, y - 1));
-    let mut d = Derivs {
-        ix: vec![0.0; n],
-        iy: vec![0.0; n],
-        iz: vec![0.0; n],
-        ixx: vec![0.0; n],
-        ixy: vec![0.0; n],
-        iyy: vec![0.0; n],
-        ixz: vec![0.0; n],
-        iyz: vec![0.0; n],
+    let pick = |k: usize| out.iter().map(|o| o[k]).collect::<Vec<f32>>();
+    let norm = |f: &dyn Fn(&[f32; 8]) -> f32| out.iter().map(|o| 1.0 / (f(o) + ZETA2)).collect::<Vec<f32>>();
+    Derivs {
+        ni: norm(&|o| o[0] * o[0] + o[1] * o[1]),
+        ngx: norm(&|o| o[3] * o[3] + o[4] * o[4]),
+        ngy: norm(&|o| o[4] * o[4] + o[5] * o[5]),
+        ix: pick(0),
+        iy: pick(1),
+        iz: pick(2),
+        ixx: pick(3),
+        ixy: pick(4),
+        iyy: pick(5),
+        ixz: pick(6),
+        iyz: pick(7),
         valid,
-    };
-    for y in 0..h as isize {
-        for x in 0..w as isize {
-            let i = y as usize * w + x as usize;
-            d.ix[i] = dx(&avg, x, y);
-            d.iy[i] = dy(&avg, x, y);
-            d.iz[i] = bw[i] - lv.a[i];
-            d.ixx[i] = at(&avg, x + 1, y) - 2.0 * at(&avg, x, y) + at(&avg, x - 1, y);
-            d.iyy[i] = at(&avg, x, y + 1) - 2.0 * at(&avg, x, y) + at(&avg, x, y - 1);
-            d.ixy[i] = 0.25
-                * (at(&avg, x + 1, y + 1) - at(&avg, x - 1, y + 1) - at(&avg, x + 1, y - 1) + at(&avg, x - 1, y - 1));
-            d.ixz[i] = dx(&bw, x, y) - dx(&lv.a, x, y);
-            d.iyz[i] = dy(&bw, x, y) - dy(&lv.a, x, y);
+    }
+}
+
+/// One fixed-point iteration's SOR coefficients of the linearised Euler-Lagrange equations
+/// `(a11 + sw) du = b1 - a12 dv + sum_q w_q (u_q + du_q - u)` (and alike for `dv`), per pixel,
+/// stored by checkerboard colour like [`Checker`] and as one array per coefficient (so a
+/// half-sweep streams only its colour's coefficients, contiguously): the smoothness weights to
+/// the left, right, upper and lower neighbour (0 where there is none), `a12`, `1 / (a11 + sw)`,
+/// `1 / (a22 + sw)`, and `b1`, `b2` with the constant `sum_q w_q (u_q - u)` folded in.
+struct SorTerms {
+    half: usize,
+    c: [SorColour; 2],
+}
+
+/// The coefficient arrays of one colour (index `y * half + x / 2`).
+#[derive(Clone, Debug, Default)]
+struct SorColour {
+    w: [Vec<f32>; 4],
+    a12: Vec<f32>,
+    inv1: Vec<f32>,
+    inv2: Vec<f32>,
+    b1: Vec<f32>,
+    b2: Vec<f32>,
+}
+
+impl SorColour {
+    fn zeros(n: usize) -> Self {
+        let z = vec![0.0f32; n];
+        Self {
+            w: [z.clone(), z.clone(), z.clone(), z.clone()],
+            a12: z.clone(),
+            inv1: z.clone(),
+            inv2: z.clone(),
+            b1: z.clone(),
+            b2: z,
         }
     }
-    d
+}
+
+/// Added to the SOR diagonal: keeps `1 / (a11 + sw)` finite where no term acts (alpha = 0 on
+/// a pixel whose warp leaves the image); its increment then relaxes to 0.
+const SOR_DIAGONAL_FLOOR: f32 = 1e-9;
+
+/// Mutable row slices of one colour's coefficient arrays.
+struct SorRow<'a> {
+    w: [&'a mut [f32]; 4],
+    a12: &'a mut [f32],
+    inv1: &'a mut [f32],
+    inv2: &'a mut [f32],
+    b1: &'a mut [f32],
+    b2: &'a mut [f32],
 }
 
 fn data_terms(
@@ -529,133 +719,173 @@ fn data_terms(
     (w, h): (usize, usize),
     u: &[f32],
     v: &[f32],
-    du: &[f32],
-    dv: &[f32],
+    inc: &Checker,
     r: &RefinementConfig,
-) -> DataTerms {
+) -> SorTerms {
     let n = w * h;
-    let mut coef = vec![[0.0f32; 5]; n];
-    let mut ws = vec![0.0f32; n];
-    coef.par_chunks_mut(w).zip(ws.par_chunks_mut(w)).enumerate().for_each(|(y, (crow, wrow))| {
-        for x in 0..w {
-            let i = y * w + x;
-            // Smoothness weight from forward differences of u + du, v + dv.
-            let (xr, yd) = (if x + 1 < w { i + 1 } else { i }, if y + 1 < h { i + w } else { i });
-            let g = |a: &[f32], b: &[f32], j: usize| (a[j] + b[j]) - (a[i] + b[i]);
-            let s = g(u, du, xr).powi(2) + g(u, du, yd).powi(2) + g(v, dv, xr).powi(2) + g(v, dv, yd).powi(2);
-            wrow[x] = r.alpha * 0.5 / (s + EPS2).sqrt();
-            if !d.valid[i] {
-                continue;
-            }
-            let (ix, iy, iz) = (d.ix[i], d.iy[i], d.iz[i]);
-            let (ixx, ixy, iyy, ixz, iyz) = (d.ixx[i], d.ixy[i], d.iyy[i], d.ixz[i], d.iyz[i]);
-            let ni = 1.0 / (ix * ix + iy * iy + ZETA2);
-            let ngx = 1.0 / (ixx * ixx + ixy * ixy + ZETA2);
-            let ngy = 1.0 / (ixy * ixy + iyy * iyy + ZETA2);
-            let ei = iz + ix * du[i] + iy * dv[i];
-            let wi = r.delta * 0.5 / (ei * ei * ni + EPS2).sqrt() * ni;
-            let egx = ixz + ixx * du[i] + ixy * dv[i];
-            let egy = iyz + ixy * du[i] + iyy * dv[i];
-            let wg = r.gamma * 0.5 / (egx * egx * ngx + egy * egy * ngy + EPS2).sqrt();
-            let (wgx, wgy) = (wg * ngx, wg * ngy);
-            crow[x] = [
-                wi * ix * ix + wgx * ixx * ixx + wgy * ixy * ixy,
-                wi * ix * iy + wgx * ixx * ixy + wgy * ixy * iyy,
-                wi * iy * iy + wgx * ixy * ixy + wgy * iyy * iyy,
-                -(wi * ix * iz + wgx * ixx * ixz + wgy * ixy * iyz),
-                -(wi * iy * iz + wgx * ixy * ixz + wgy * iyy * iyz),
-            ];
-        }
-    });
-    let mut right = vec![0.0f32; n];
-    let mut down = vec![0.0f32; n];
+    // Current flow u + du in full layout.
+    let mut uu = u.to_vec();
+    let mut vv = v.to_vec();
     for y in 0..h {
         for x in 0..w {
-            let i = y * w + x;
-            if x + 1 < w {
-                right[i] = 0.5 * (ws[i] + ws[i + 1]);
-            }
-            if y + 1 < h {
-                down[i] = 0.5 * (ws[i] + ws[i + w]);
-            }
+            let (du, dv) = inc.at(x, y);
+            uu[y * w + x] += du;
+            vv[y * w + x] += dv;
         }
     }
-    DataTerms { coef, right, down }
+    let dfull: Vec<f32> = (0..n).map(|i| uu[i] - u[i]).collect();
+    let vfull: Vec<f32> = (0..n).map(|i| vv[i] - v[i]).collect();
+    // Pass 1: robust smoothness weight (forward differences of u + du) and data coefficients.
+    let mut ws = vec![0.0f32; n];
+    let mut coef = vec![[0.0f32; 5]; n];
+    ws.par_chunks_mut(w).zip(coef.par_chunks_mut(w)).enumerate().with_min_len(rows_per_task(w)).for_each(
+        |(y, (wrow, crow))| {
+            let yd = (y + 1).min(h - 1);
+            let (u0, u1) = (&uu[y * w..(y + 1) * w], &uu[yd * w..(yd + 1) * w]);
+            let (v0, v1) = (&vv[y * w..(y + 1) * w], &vv[yd * w..(yd + 1) * w]);
+            for x in 0..w {
+                let xr = (x + 1).min(w - 1);
+                let (gux, guy, gvx, gvy) = (u0[xr] - u0[x], u1[x] - u0[x], v0[xr] - v0[x], v1[x] - v0[x]);
+                wrow[x] = r.alpha * 0.5 / (gux * gux + guy * guy + gvx * gvx + gvy * gvy + EPS2).sqrt();
+            }
+            for (x, c) in crow.iter_mut().enumerate() {
+                let i = y * w + x;
+                if !d.valid[i] {
+                    continue;
+                }
+                let (du, dv) = (dfull[i], vfull[i]);
+                let (ix, iy, iz) = (d.ix[i], d.iy[i], d.iz[i]);
+                let (ixx, ixy, iyy, ixz, iyz) = (d.ixx[i], d.ixy[i], d.iyy[i], d.ixz[i], d.iyz[i]);
+                let (ni, ngx, ngy) = (d.ni[i], d.ngx[i], d.ngy[i]);
+                let ei = iz + ix * du + iy * dv;
+                let wi = r.delta * 0.5 / (ei * ei * ni + EPS2).sqrt() * ni;
+                let egx = ixz + ixx * du + ixy * dv;
+                let egy = iyz + ixy * du + iyy * dv;
+                let wg = r.gamma * 0.5 / (egx * egx * ngx + egy * egy * ngy + EPS2).sqrt();
+                let (wgx, wgy) = (wg * ngx, wg * ngy);
+                *c = [
+                    wi * ix * ix + wgx * ixx * ixx + wgy * ixy * ixy,
+                    wi * ix * iy + wgx * ixx * ixy + wgy * ixy * iyy,
+                    wi * iy * iy + wgx * ixy * ixy + wgy * iyy * iyy,
+                    -(wi * ix * iz + wgx * ixx * ixz + wgy * ixy * iyz),
+                    -(wi * iy * iz + wgx * ixy * ixz + wgy * iyy * iyz),
+                ];
+            }
+        },
+    );
+    // Pass 2: per colour, the SOR coefficients with the neighbour weights folded in.
+    let half = inc.half;
+    let mut out = SorTerms { half, c: [SorColour::zeros(half * h), SorColour::zeros(half * h)] };
+    for (colour, sc) in out.c.iter_mut().enumerate() {
+        let SorColour { w: [w0, w1, w2, w3], a12, inv1, inv2, b1, b2 } = sc;
+        let rows = w0
+            .par_chunks_mut(half)
+            .zip(w1.par_chunks_mut(half))
+            .zip(w2.par_chunks_mut(half))
+            .zip(w3.par_chunks_mut(half))
+            .zip(a12.par_chunks_mut(half))
+            .zip(inv1.par_chunks_mut(half))
+            .zip(inv2.par_chunks_mut(half))
+            .zip(b1.par_chunks_mut(half).zip(b2.par_chunks_mut(half)))
+            .map(|(((((((w0, w1), w2), w3), a12), inv1), inv2), (b1, b2))| SorRow {
+                w: [w0, w1, w2, w3],
+                a12,
+                inv1,
+                inv2,
+                b1,
+                b2,
+            });
+        rows.enumerate().with_min_len(rows_per_task(w)).for_each(|(y, row)| {
+            let SorRow { w: [rw0, rw1, rw2, rw3], a12, inv1, inv2, b1, b2 } = row;
+            for x in ((y + colour) % 2..w).step_by(2) {
+                let i = y * w + x;
+                let k = x / 2;
+                // Neighbours left, right, up, down (None at the border: weight 0).
+                let nbr = [
+                    (x > 0).then(|| i - 1),
+                    (x + 1 < w).then(|| i + 1),
+                    (y > 0).then(|| i - w),
+                    (y + 1 < h).then(|| i + w),
+                ];
+                let mut wq = [0.0f32; 4];
+                let (mut sw, mut cu, mut cv) = (0.0f32, 0.0f32, 0.0f32);
+                for (q, j) in nbr.iter().enumerate() {
+                    if let Some(j) = *j {
+                        wq[q] = 0.5 * (ws[i] + ws[j]);
+                        sw += wq[q];
+                        cu += wq[q] * (u[j] - u[i]);
+                        cv += wq[q] * (v[j] - v[i]);
+                    }
+                }
+                let [c11, c12, c22, cb1, cb2] = coef[i];
+                rw0[k] = wq[0];
+                rw1[k] = wq[1];
+                rw2[k] = wq[2];
+                rw3[k] = wq[3];
+                a12[k] = c12;
+                inv1[k] = 1.0 / (c11 + sw + SOR_DIAGONAL_FLOOR);
+                inv2[k] = 1.0 / (c22 + sw + SOR_DIAGONAL_FLOOR);
+                b1[k] = cb1 + cu;
+                b2[k] = cb2 + cv;
+            }
+        });
+    }
+    out
 }
 
-/// One SOR update of pixel `(x, y)` reading the increments of its neighbours from `du`, `dv`
-/// and its own old increments `(du0, dv0)`; returns the new `(du, dv)`.
-#[inline]
-#[allow(clippy::too_many_arguments)]
-fn sor_pixel(
-    t: &DataTerms,
-    w: usize,
-    h: usize,
-    x: usize,
-    y: usize,
-    u: &[f32],
-    v: &[f32],
-    du: &[f32],
-    dv: &[f32],
-    omega: f32,
-) -> (f32, f32) {
-    let i = y * w + x;
-    let (mut sw, mut nu, mut nv) = (0.0f32, 0.0f32, 0.0f32);
-    let mut add = |j: usize, wt: f32| {
-        sw += wt;
-        nu += wt * (u[j] + du[j] - u[i]);
-        nv += wt * (v[j] + dv[j] - v[i]);
-    };
-    if x > 0 {
-        add(i - 1, t.right[i - 1]);
-    }
-    if x + 1 < w {
-        add(i + 1, t.right[i]);
-    }
-    if y > 0 {
-        add(i - w, t.down[i - w]);
-    }
-    if y + 1 < h {
-        add(i + w, t.down[i]);
-    }
-    let [a11, a12, a22, b1, b2] = t.coef[i];
-    let (du0, dv0) = (du[i], dv[i]);
-    let d1 = a11 + sw;
-    let du1 = if d1 > 0.0 { (1.0 - omega) * du0 + omega * (b1 - a12 * dv0 + nu) / d1 } else { du0 };
-    let d2 = a22 + sw;
-    let dv1 = if d2 > 0.0 { (1.0 - omega) * dv0 + omega * (b2 - a12 * du1 + nv) / d2 } else { dv0 };
+/// The SOR update of one pixel (coefficients `t.c[colour]` at index `k`) from its
+/// neighbours' increments (left, right, up, down; any finite value where the weight is 0) and
+/// its old increments: Gauss-Seidel for `du` with relaxation `omega`, then `dv` with the new
+/// `du`.
+#[inline(always)]
+fn sor_solve(t: &SorColour, k: usize, ndu: [f32; 4], ndv: [f32; 4], du0: f32, dv0: f32, omega: f32) -> (f32, f32) {
+    let nu = t.w[0][k] * ndu[0] + t.w[1][k] * ndu[1] + t.w[2][k] * ndu[2] + t.w[3][k] * ndu[3];
+    let nv = t.w[0][k] * ndv[0] + t.w[1][k] * ndv[1] + t.w[2][k] * ndv[2] + t.w[3][k] * ndv[3];
+    let du1 = (1.0 - omega) * du0 + omega * (t.b1[k] - t.a12[k] * dv0 + nu) * t.inv1[k];
+    let dv1 = (1.0 - omega) * dv0 + omega * (t.b2[k] - t.a12[k] * du1 + nv) * t.inv2[k];
     (du1, dv1)
 }
 
-/// Red-black SOR sweeps, rows in parallel: each half-sweep writes the pixels of one colour
-/// (`(x + y) % 2`) from the other colour's values, into a second buffer.
-fn sor_sweeps(
-    t: &DataTerms,
-    (w, h): (usize, usize),
-    u: &[f32],
-    v: &[f32],
-    du: &mut Vec<f32>,
-    dv: &mut Vec<f32>,
-    r: &RefinementConfig,
-) {
-    let mut ndu = du.clone();
-    let mut ndv = dv.clone();
+/// Red-black SOR sweeps: each half-sweep updates the pixels of one colour, rows in parallel,
+/// reading the other colour (so the result is that of the sequential red-black order). In a
+/// row whose first pixel of this colour is at `x = o`, pixel `k` (at `x = 2k + o`) has its left
+/// and right neighbours at other-colour indices `k + o - 1` and `k + o`, and its upper and lower
+/// ones at `k`.
+fn sor_sweeps(t: &SorTerms, (w, h): (usize, usize), inc: &mut Checker, r: &RefinementConfig) {
+    let half = t.half;
+    debug_assert_eq!(half, inc.half);
     for _ in 0..r.sor_iterations {
         for colour in 0..2 {
-            ndu.par_chunks_mut(w).zip(ndv.par_chunks_mut(w)).enumerate().for_each(|(y, (ru, rv))| {
-                for x in 0..w {
-                    if (x + y) % 2 == colour {
-                        let (a, b) = sor_pixel(t, w, h, x, y, u, v, du, dv, r.omega);
-                        ru[x] = a;
-                        rv[x] = b;
-                    } else {
-                        ru[x] = du[y * w + x];
-                        rv[x] = dv[y * w + x];
+            let tc = &t.c[colour];
+            let [du_c0, du_c1] = &mut inc.du;
+            let [dv_c0, dv_c1] = &mut inc.dv;
+            let (dst_u, src_u, dst_v, src_v) =
+                if colour == 0 { (du_c0, &*du_c1, dv_c0, &*dv_c1) } else { (du_c1, &*du_c0, dv_c1, &*dv_c0) };
+            dst_u
+                .par_chunks_mut(half)
+                .zip(dst_v.par_chunks_mut(half))
+                .enumerate()
+                .with_min_len(rows_per_task(w))
+                .for_each(|(y, (ru, rv))| {
+                    let o = (y + colour) % 2;
+                    let row = y * half;
+                    // Neighbour rows of the other colour (this row where there is none: weight 0).
+                    let up = if y > 0 { row - half } else { row };
+                    let down = if y + 1 < h { row + half } else { row };
+                    let (su, sv) = (&src_u[row..row + half], &src_v[row..row + half]);
+                    let (su_up, sv_up) = (&src_u[up..up + half], &src_v[up..up + half]);
+                    let (su_dn, sv_dn) = (&src_u[down..down + half], &src_v[down..down + half]);
+                    let count = (w - o).div_ceil(2);
+                    for k in 0..count {
+                        let x = 2 * k + o;
+                        let (kl, kr) = ((x.max(1) - 1) / 2, (x + 1).min(w - 1) / 2);
+                        let ndu = [su[kl], su[kr], su_up[k], su_dn[k]];
+                        let ndv = [sv[kl], sv[kr], sv_up[k], sv_dn[k]];
+                        let (a, b) = sor_solve(tc, row + k, ndu, ndv, ru[k], rv[k], r.omega);
+                        ru[k] = a;
+                        rv[k] = b;
                     }
-                }
-            });
-            std::mem::swap(du, &mut ndu);
-            std::mem::swap(dv, &mut ndv);
+                });
         }
     }
 }
@@ -667,32 +897,60 @@ fn refine(lv: &Level, u: &mut [f32], v: &mut [f32], r: &RefinementConfig) {
     }
     let (w, h) = (lv.w, lv.h);
     let d = derivatives(lv, u, v);
-    let mut du = vec![0.0f32; w * h];
-    let mut dv = vec![0.0f32; w * h];
+    let mut inc = Checker::zeros(w, h);
     for _ in 0..r.fixed_point_iterations {
-        let terms = data_terms(&d, (w, h), u, v, &du, &dv, r);
-        sor_sweeps(&terms, (w, h), u, v, &mut du, &mut dv, r);
+        let terms = data_terms(&d, (w, h), u, v, &inc, r);
+        sor_sweeps(&terms, (w, h), &mut inc, r);
     }
-    for i in 0..w * h {
-        if du[i].is_finite() && dv[i].is_finite() {
-            u[i] += du[i];
-            v[i] += dv[i];
+    for y in 0..h {
+        for x in 0..w {
+            let (du, dv) = inc.at(x, y);
+            if du.is_finite() && dv.is_finite() {
+                u[y * w + x] += du;
+                v[y * w + x] += dv;
+            }
         }
     }
 }
 
-/// Upsamples a flow component from `(wc, hc)` to `(wf, hf)` for pyramid levels `factor` apart:
-/// fine pixel `x` reads coarse `(x + 0.5) / factor - 0.5` (area-pyramid geometry), times `factor`.
-fn upsample(c: &[f32], wc: usize, hc: usize, wf: usize, hf: usize, factor: f32) -> Vec<f32> {
-    let mut out = vec![0.0f32; wf * hf];
-    out.par_chunks_mut(wf).enumerate().for_each(|(y, row)| {
-        let yc = (y as f32 + 0.5) / factor - 0.5;
-        for (x, o) in row.iter_mut().enumerate() {
-            let xc = (x as f32 + 0.5) / factor - 0.5;
-            *o = factor * sample_clamped(c, wc, hc, xc, yc);
+/// Source index pair and weight of bilinear upsampling along one axis by `factor`: fine pixel
+/// `x` reads coarse `(x + 0.5) / factor - 0.5` (area-pyramid geometry), clamped.
+fn upsample_axis(n_coarse: usize, n_fine: usize, factor: f32) -> Vec<(usize, usize, f32)> {
+    (0..n_fine)
+        .map(|x| {
+            let s = ((x as f32 + 0.5) / factor - 0.5).clamp(0.0, (n_coarse - 1) as f32);
+            let i0 = s.floor() as usize;
+            (i0, (i0 + 1).min(n_coarse - 1), s - i0 as f32)
+        })
+        .collect()
+}
+
+/// Upsamples both flow components from `(wc, hc)` to `(wf, hf)` for pyramid levels `factor`
+/// apart (bilinear, values times `factor`). Rows in parallel, weights tabulated per axis.
+fn upsample(
+    cu: &[f32],
+    cv: &[f32],
+    (wc, hc): (usize, usize),
+    (wf, hf): (usize, usize),
+    factor: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let xs = upsample_axis(wc, wf, factor);
+    let ys = upsample_axis(hc, hf, factor);
+    let mut u = vec![0.0f32; wf * hf];
+    let mut v = vec![0.0f32; wf * hf];
+    u.par_chunks_mut(wf).zip(v.par_chunks_mut(wf)).zip(ys.par_iter()).for_each(|((ru, rv), &(y0, y1, fy))| {
+        let (u0, u1) = (&cu[y0 * wc..(y0 + 1) * wc], &cu[y1 * wc..(y1 + 1) * wc]);
+        let (v0, v1) = (&cv[y0 * wc..(y0 + 1) * wc], &cv[y1 * wc..(y1 + 1) * wc]);
+        for ((ou, ov), &(x0, x1, fx)) in ru.iter_mut().zip(rv.iter_mut()).zip(&xs) {
+            let top = u0[x0] + (u0[x1] - u0[x0]) * fx;
+            let bottom = u1[x0] + (u1[x1] - u1[x0]) * fx;
+            *ou = factor * (top + (bottom - top) * fy);
+            let top = v0[x0] + (v0[x1] - v0[x0]) * fx;
+            let bottom = v1[x0] + (v1[x1] - v1[x0]) * fx;
+            *ov = factor * (top + (bottom - top) * fy);
         }
     });
-    out
+    (u, v)
 }
 
 /// The automatic coarsest level (see [`DisConfig::coarsest_scale`]).
@@ -745,8 +1003,7 @@ pub fn dis_flow(a: &Image<f32>, b: &Image<f32>, cfg: &DisConfig) -> Result<FlowF
         let (init_u, init_v) = if l == coarsest {
             (vec![0.0; lw * lh], vec![0.0; lw * lh])
         } else {
-            let (pw, ph) = prev_size;
-            (upsample(&flow_u, pw, ph, lw, lh, 2.0), upsample(&flow_v, pw, ph, lw, lh, 2.0))
+            upsample(&flow_u, &flow_v, prev_size, (lw, lh), 2.0)
         };
         let grid = Grid { xs: patch_origins(lw, ps, cfg.patch_stride), ys: patch_origins(lh, ps, cfg.patch_stride) };
         let flows = inverse_search(&lv, &grid, &init_u, &init_v, cfg);
@@ -761,7 +1018,7 @@ pub fn dis_flow(a: &Image<f32>, b: &Image<f32>, cfg: &DisConfig) -> Result<FlowF
         (flow_u, flow_v)
     } else {
         let f = (1u32 << cfg.finest_scale) as f32;
-        (upsample(&flow_u, pw, ph, w, h, f), upsample(&flow_v, pw, ph, w, h, f))
+        upsample(&flow_u, &flow_v, (pw, ph), (w, h), f)
     };
     // Belt and braces: the kernels guard their divisions, but no NaN may leave this function.
     let clean = |x: f32| if x.is_finite() { x } else { 0.0 };

@@ -87,25 +87,28 @@ fn densify_matches_scatter_twin() {
     }
 }
 
-/// In-place sequential red-black SOR: the twin of the buffered parallel sweeps.
-fn sor_reference(
-    t: &DataTerms,
-    (w, h): (usize, usize),
-    u: &[f32],
-    v: &[f32],
-    du: &mut [f32],
-    dv: &mut [f32],
-    r: &RefinementConfig,
-) {
+/// In-place sequential red-black SOR on full-layout increments: the twin of the parallel
+/// checkerboard sweeps (same per-pixel arithmetic, so results are equal).
+fn sor_reference(t: &SorTerms, (w, h): (usize, usize), du: &mut [f32], dv: &mut [f32], r: &RefinementConfig) {
     for _ in 0..r.sor_iterations {
         for colour in 0..2 {
             for y in 0..h {
                 for x in 0..w {
-                    if (x + y) % 2 == colour {
-                        let (a, b) = sor_pixel(t, w, h, x, y, u, v, du, dv, r.omega);
-                        du[y * w + x] = a;
-                        dv[y * w + x] = b;
+                    if (x + y) % 2 != colour {
+                        continue;
                     }
+                    let i = y * w + x;
+                    // Missing neighbours have weight 0; read the pixel itself there.
+                    let l = if x > 0 { i - 1 } else { i };
+                    let rr = if x + 1 < w { i + 1 } else { i };
+                    let up = if y > 0 { i - w } else { i };
+                    let dn = if y + 1 < h { i + w } else { i };
+                    let nb = [l, rr, up, dn];
+                    let k = y * t.half + x / 2;
+                    let (a, b) =
+                        sor_solve(&t.c[colour], k, nb.map(|j| du[j]), nb.map(|j| dv[j]), du[i], dv[i], r.omega);
+                    du[i] = a;
+                    dv[i] = b;
                 }
             }
         }
@@ -121,15 +124,27 @@ fn parallel_sor_matches_sequential_twin() {
     let v: Vec<f32> = (0..w * h).map(|_| uniform(&mut rng, -1.0, 1.0)).collect();
     let r = RefinementConfig::default();
     let d = derivatives(&lv, &u, &v);
+    let mut inc = Checker::zeros(w, h);
     let (mut du, mut dv) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
-    let (mut du2, mut dv2) = (du.clone(), dv.clone());
     for _ in 0..3 {
-        let t = data_terms(&d, (w, h), &u, &v, &du, &dv, &r);
-        sor_sweeps(&t, (w, h), &u, &v, &mut du, &mut dv, &r);
-        let t2 = data_terms(&d, (w, h), &u, &v, &du2, &dv2, &r);
-        sor_reference(&t2, (w, h), &u, &v, &mut du2, &mut dv2, &r);
-        assert_eq!(du, du2);
-        assert_eq!(dv, dv2);
+        let t = data_terms(&d, (w, h), &u, &v, &inc, &r);
+        sor_sweeps(&t, (w, h), &mut inc, &r);
+        // The twin starts from the same increments, in full layout.
+        let mut full = Checker::zeros(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let k = (x + y) % 2;
+                full.du[k][y * full.half + x / 2] = du[y * w + x];
+                full.dv[k][y * full.half + x / 2] = dv[y * w + x];
+            }
+        }
+        let t2 = data_terms(&d, (w, h), &u, &v, &full, &r);
+        sor_reference(&t2, (w, h), &mut du, &mut dv, &r);
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(inc.at(x, y), (du[y * w + x], dv[y * w + x]), "({x}, {y})");
+            }
+        }
     }
     assert!(du.iter().any(|&x| x != 0.0));
 }
