@@ -2,6 +2,7 @@
 
 mod demo;
 mod eval_cmd;
+mod flow_cmd;
 mod info;
 mod plot;
 mod synth;
@@ -33,6 +34,8 @@ enum Command {
     /// Make a synthetic dynamic RGB-D sequence with complete ground truth (TUM layout, label
     /// masks, static mesh), or insert moving people into a real sequence (--composite).
     Synth(synth::SynthArgs),
+    /// Dense optical flow (DIS) between two images, written as a Middlebury .flo file.
+    Flow(flow_cmd::FlowArgs),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -41,6 +44,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval(c) => eval_cmd::run(&c),
         Command::Demo(a) => demo::run(&a),
         Command::Synth(a) => synth::run(&a),
+        Command::Flow(a) => flow_cmd::run(&a),
     }
 }
 
