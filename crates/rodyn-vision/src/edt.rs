@@ -23,37 +23,54 @@ const NO_FEATURE: u32 = u32::MAX;
 /// Squared Euclidean distance (pixels^2) from every pixel to the nearest set pixel of
 /// `features`; `f32::INFINITY` everywhere if none is set.
 pub fn squared_distance_transform(features: &Mask) -> Image<f32> {
+    transform(features, false)
+}
+
+/// Euclidean distance (pixels) to the nearest set pixel: the square root of
+/// [`squared_distance_transform`].
+pub fn distance_transform(features: &Mask) -> Image<f32> {
+    transform(features, true)
+}
+
+fn transform(features: &Mask, take_sqrt: bool) -> Image<f32> {
     let (w, h) = (features.width(), features.height());
     let f = features.data();
-    // Pass 1: distance along each column, scanned row by row so the inner loop is contiguous.
+    // Pass 1: distance along each column, scanned row by row so the inner loops run along
+    // contiguous memory and vectorise (NO_FEATURE saturates).
     let mut g = vec![NO_FEATURE; w * h];
     for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            g[i] = if f[i] {
-                0
-            } else if y > 0 && g[i - w] != NO_FEATURE {
-                g[i - w] + 1
-            } else {
-                NO_FEATURE
-            };
-        }
-    }
-    for y in (0..h.saturating_sub(1)).rev() {
-        for x in 0..w {
-            let i = y * w + x;
-            let below = g[i + w];
-            if below != NO_FEATURE && below + 1 < g[i] {
-                g[i] = below + 1;
+        let (done, rest) = g.split_at_mut(y * w);
+        let row = &mut rest[..w];
+        let frow = &f[y * w..(y + 1) * w];
+        if y == 0 {
+            for (gi, &fi) in row.iter_mut().zip(frow) {
+                *gi = if fi { 0 } else { NO_FEATURE };
+            }
+        } else {
+            let prev = &done[(y - 1) * w..];
+            for ((gi, &fi), &p) in row.iter_mut().zip(frow).zip(prev) {
+                *gi = if fi { 0 } else { p.saturating_add(1) };
             }
         }
     }
-    // Pass 2: lower envelope of parabolas per row.
+    for y in (0..h.saturating_sub(1)).rev() {
+        let (head, below) = g.split_at_mut((y + 1) * w);
+        let row = &mut head[y * w..];
+        for (gi, &b) in row.iter_mut().zip(&below[..w]) {
+            *gi = (*gi).min(b.saturating_add(1));
+        }
+    }
+    // Pass 2: lower envelope of parabolas per row (rows in parallel), then the square root.
     let mut out = vec![f32::INFINITY; w * h];
     if w > 0 {
         out.par_chunks_mut(w).zip(g.par_chunks(w)).for_each_init(
             || (Vec::with_capacity(w), Vec::with_capacity(w + 1)),
-            |(v, z), (orow, grow)| lower_envelope(grow, orow, v, z),
+            |(v, z), (orow, grow)| {
+                lower_envelope(grow, orow, v, z);
+                if take_sqrt {
+                    orow.iter_mut().for_each(|d| *d = (*d as f64).sqrt() as f32);
+                }
+            },
         );
     }
     image_from(w, h, out)
@@ -103,14 +120,6 @@ fn lower_envelope(g: &[u32], out: &mut [f32], v: &mut Vec<usize>, z: &mut Vec<f6
         let d = p as f64 - v[k] as f64;
         *o = (d * d + cost(v[k])) as f32;
     }
-}
-
-/// Euclidean distance (pixels) to the nearest set pixel: the square root of
-/// [`squared_distance_transform`].
-pub fn distance_transform(features: &Mask) -> Image<f32> {
-    let mut d = squared_distance_transform(features);
-    d.data_mut().par_iter_mut().for_each(|v| *v = (*v as f64).sqrt() as f32);
-    d
 }
 
 /// Brute-force twin of [`distance_transform`]: every pixel against every feature. O(N^2).
