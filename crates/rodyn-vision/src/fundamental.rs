@@ -9,12 +9,10 @@
 
 use crate::error::{check_config, Result, VisionError};
 use crate::rng::SplitMix64;
-use nalgebra::{Matrix3, SMatrix, SymmetricEigen, Vector3};
+use nalgebra::{SMatrix, SymmetricEigen, Vector3};
 use rayon::prelude::*;
+use rodyn_geom::Mat3;
 use serde::{Deserialize, Serialize};
-
-/// 3x3 matrix of f64 (the fundamental matrix).
-pub type Mat3 = Matrix3<f64>;
 
 /// A pixel in image a and the pixel it corresponds to in image b.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -70,7 +70,7 @@ pub use dis::{dis_flow, dis_flow_gray, DisConfig, DisPreset, RefinementConfig};
 pub use flow::{FlowField, FLO_MAGIC};
 pub use fundamental::{
     eight_point, estimate_fundamental, fundamental_from_pose, sampson_distance, Correspondence, FundamentalConfig,
-    FundamentalEstimate, Mat3, RobustMethod, MIN_CORRESPONDENCES,
+    FundamentalEstimate, RobustMethod, MIN_CORRESPONDENCES,
 };
 pub use mask::{
     depth_consistency, dilate, dilate_reference, distance_to_mask, flow_correspondences, fuse_windows, or_masks,

@@ -6,11 +6,11 @@
 use crate::edt::{distance_transform, squared_distance_transform};
 use crate::error::{check_config, check_size, Result, VisionError};
 use crate::flow::FlowField;
-use crate::fundamental::{sampson_distance, Correspondence, Mat3};
+use crate::fundamental::{sampson_distance, Correspondence};
 use crate::imgproc::image_from;
 use crate::Mask;
 use rayon::prelude::*;
-use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
+use rodyn_geom::{Image, Mat3, PinholeCamera, Se3, Vec3};
 use serde::{Deserialize, Serialize};
 
 /// Per-pixel Sampson distance (pixels) of the correspondences `x -> x + flow(x)` under `f`;
@@ -313,7 +313,8 @@ impl DepthCheckConfig {
 pub struct DepthCheck {
     /// Flagged as moving: flow or depth disagrees with the rigid motion.
     pub moving: Mask,
-    /// Where the check could be made (depth in a, point in front of b).
+    /// Where the check could be made: depth in a, the static point in front of b and inside
+    /// its image (a point that leaves the view has no correspondence to compare).
     pub checked: Mask,
     /// `|measured flow - rigid flow|`, pixels (NaN where not checked).
     pub flow_residual_px: Image<f32>,
@@ -347,6 +348,11 @@ pub fn depth_consistency(
         let (ru, rv) = (rigid.flow.u().data()[i], rigid.flow.v().data()[i]);
         let (mu, mv) = (flow_ab.u().data()[i], flow_ab.v().data()[i]);
         if !(ru.is_finite() && rv.is_finite() && mu.is_finite() && mv.is_finite()) {
+            continue;
+        }
+        // A static point that leaves the view has no correspondence the flow could find.
+        let (tx, ty) = ((i % w) as f32 + ru, (i / w) as f32 + rv);
+        if !(tx >= 0.0 && ty >= 0.0 && tx <= (w - 1) as f32 && ty <= (h - 1) as f32) {
             continue;
         }
         checked[i] = true;
