@@ -583,25 +583,26 @@ impl Checker {
     }
 }
 
-/// Image derivatives the refinement needs, computed once per level from a and b warped by the
-/// current flow (Brox et al.: first and second derivatives of the average of the two images,
-/// temporal differences of the image and of its gradient).
-struct Derivs {
-    ix: Vec<f32>,
-    iy: Vec<f32>,
-    iz: Vec<f32>,
-    ixx: Vec<f32>,
-    ixy: Vec<f32>,
-    iyy: Vec<f32>,
-    ixz: Vec<f32>,
-    iyz: Vec<f32>,
-    /// Data-term normalisations `1 / (|grad|^2 + zeta^2)` of brightness and of the x and y
-    /// gradient constancy (Zimmer et al.).
-    ni: Vec<f32>,
-    ngx: Vec<f32>,
-    ngy: Vec<f32>,
-    /// Warp target inside image b (elsewhere only smoothness acts).
-    valid: Vec<bool>,
+/// Image derivatives the refinement needs per pixel, computed once per level from a and b
+/// warped by the current flow (Brox et al.: first and second derivatives of the average of the
+/// two images, temporal differences of the image and of its gradient), with the data-term
+/// normalisations `1 / (|grad|^2 + zeta^2)` of brightness and of the x and y gradient constancy
+/// (Zimmer et al.), and `valid` (1 where the warp target lies inside b, else 0: there only
+/// smoothness acts). One array of structs: the refinement reads all of them per pixel.
+#[derive(Clone, Copy, Debug, Default)]
+struct PixelDerivs {
+    ix: f32,
+    iy: f32,
+    iz: f32,
+    ixx: f32,
+    ixy: f32,
+    iyy: f32,
+    ixz: f32,
+    iyz: f32,
+    ni: f32,
+    ngx: f32,
+    ngy: f32,
+    valid: f32,
 }
 
 fn clamped_row(img: &[f32], w: usize, h: usize, yy: isize) -> &[f32] {
@@ -609,59 +610,54 @@ fn clamped_row(img: &[f32], w: usize, h: usize, yy: isize) -> &[f32] {
     &img[yy * w..(yy + 1) * w]
 }
 
-fn derivatives(lv: &Level, u: &[f32], v: &[f32]) -> Derivs {
+fn derivatives(lv: &Level, u: &[f32], v: &[f32]) -> Vec<PixelDerivs> {
     let (w, h) = (lv.w, lv.h);
     let n = w * h;
     let mut bw = vec![0.0f32; n];
-    let mut valid = vec![false; n];
+    let mut valid = vec![0.0f32; n];
     bw.par_chunks_mut(w).zip(valid.par_chunks_mut(w)).enumerate().with_min_len(rows_per_task(w)).for_each(
         |(y, (row, vrow))| {
             for x in 0..w {
                 let (tx, ty) = (x as f32 + u[y * w + x], y as f32 + v[y * w + x]);
                 row[x] = sample_clamped(&lv.b, w, h, tx, ty);
-                vrow[x] = tx >= 0.0 && ty >= 0.0 && tx <= (w - 1) as f32 && ty <= (h - 1) as f32;
+                let inside = tx >= 0.0 && ty >= 0.0 && tx <= (w - 1) as f32 && ty <= (h - 1) as f32;
+                vrow[x] = if inside { 1.0 } else { 0.0 };
             }
         },
     );
     let avg: Vec<f32> = lv.a.iter().zip(&bw).map(|(a, b)| 0.5 * (a + b)).collect();
-    let mut out: Vec<[f32; 8]> = vec![[0.0; 8]; n];
+    let mut out = vec![PixelDerivs::default(); n];
     out.par_chunks_mut(w).enumerate().with_min_len(rows_per_task(w)).for_each(|(y, orow)| {
         let row = |img, yy| clamped_row(img, w, h, yy);
         let yi = y as isize;
         let (a0, a_up, a_dn) = (row(&avg, yi), row(&avg, yi - 1), row(&avg, yi + 1));
         let (b0, b_up, b_dn) = (row(&bw, yi), row(&bw, yi - 1), row(&bw, yi + 1));
         let (i0, i_up, i_dn) = (row(&lv.a, yi), row(&lv.a, yi - 1), row(&lv.a, yi + 1));
+        let vr = &valid[y * w..(y + 1) * w];
         for (x, o) in orow.iter_mut().enumerate() {
             let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
             let dx = |r: &[f32]| 0.5 * (r[xr] - r[xl]);
-            *o = [
-                dx(a0),
-                0.5 * (a_dn[x] - a_up[x]),
-                b0[x] - i0[x],
-                a0[xr] - 2.0 * a0[x] + a0[xl],
-                0.25 * (a_dn[xr] - a_dn[xl] - a_up[xr] + a_up[xl]),
-                a_dn[x] - 2.0 * a0[x] + a_up[x],
-                dx(b0) - dx(i0),
-                0.5 * (b_dn[x] - b_up[x]) - 0.5 * (i_dn[x] - i_up[x]),
-            ];
+            let (ix, iy) = (dx(a0), 0.5 * (a_dn[x] - a_up[x]));
+            let ixx = a0[xr] - 2.0 * a0[x] + a0[xl];
+            let ixy = 0.25 * (a_dn[xr] - a_dn[xl] - a_up[xr] + a_up[xl]);
+            let iyy = a_dn[x] - 2.0 * a0[x] + a_up[x];
+            *o = PixelDerivs {
+                ix,
+                iy,
+                iz: b0[x] - i0[x],
+                ixx,
+                ixy,
+                iyy,
+                ixz: dx(b0) - dx(i0),
+                iyz: 0.5 * (b_dn[x] - b_up[x]) - 0.5 * (i_dn[x] - i_up[x]),
+                ni: 1.0 / (ix * ix + iy * iy + ZETA2),
+                ngx: 1.0 / (ixx * ixx + ixy * ixy + ZETA2),
+                ngy: 1.0 / (ixy * ixy + iyy * iyy + ZETA2),
+                valid: vr[x],
+            };
         }
     });
-    let pick = |k: usize| out.iter().map(|o| o[k]).collect::<Vec<f32>>();
-    let norm = |f: &dyn Fn(&[f32; 8]) -> f32| out.iter().map(|o| 1.0 / (f(o) + ZETA2)).collect::<Vec<f32>>();
-    Derivs {
-        ni: norm(&|o| o[0] * o[0] + o[1] * o[1]),
-        ngx: norm(&|o| o[3] * o[3] + o[4] * o[4]),
-        ngy: norm(&|o| o[4] * o[4] + o[5] * o[5]),
-        ix: pick(0),
-        iy: pick(1),
-        iz: pick(2),
-        ixx: pick(3),
-        ixy: pick(4),
-        iyy: pick(5),
-        ixz: pick(6),
-        iyz: pick(7),
-        valid,
-    }
+    out
 }
 
 /// One fixed-point iteration's SOR coefficients of the linearised Euler-Lagrange equations
@@ -715,7 +711,7 @@ struct SorRow<'a> {
 }
 
 fn data_terms(
-    d: &Derivs,
+    d: &[PixelDerivs],
     (w, h): (usize, usize),
     u: &[f32],
     v: &[f32],
@@ -723,52 +719,48 @@ fn data_terms(
     r: &RefinementConfig,
 ) -> SorTerms {
     let n = w * h;
-    // Current flow u + du in full layout.
-    let mut uu = u.to_vec();
-    let mut vv = v.to_vec();
+    // Increments in full layout.
+    let mut dfull = vec![0.0f32; n];
+    let mut vfull = vec![0.0f32; n];
     for y in 0..h {
         for x in 0..w {
-            let (du, dv) = inc.at(x, y);
-            uu[y * w + x] += du;
-            vv[y * w + x] += dv;
+            (dfull[y * w + x], vfull[y * w + x]) = inc.at(x, y);
         }
     }
-    let dfull: Vec<f32> = (0..n).map(|i| uu[i] - u[i]).collect();
-    let vfull: Vec<f32> = (0..n).map(|i| vv[i] - v[i]).collect();
-    // Pass 1: robust smoothness weight (forward differences of u + du) and data coefficients.
+    // Pass 1: robust smoothness weight (forward differences of u + du) and data coefficients
+    // (branch-free: multiplied by `valid`).
     let mut ws = vec![0.0f32; n];
     let mut coef = vec![[0.0f32; 5]; n];
     ws.par_chunks_mut(w).zip(coef.par_chunks_mut(w)).enumerate().with_min_len(rows_per_task(w)).for_each(
         |(y, (wrow, crow))| {
             let yd = (y + 1).min(h - 1);
-            let (u0, u1) = (&uu[y * w..(y + 1) * w], &uu[yd * w..(yd + 1) * w]);
-            let (v0, v1) = (&vv[y * w..(y + 1) * w], &vv[yd * w..(yd + 1) * w]);
+            let r0 = y * w..(y + 1) * w;
+            let r1 = yd * w..(yd + 1) * w;
+            let (u0, u1, du0, du1) = (&u[r0.clone()], &u[r1.clone()], &dfull[r0.clone()], &dfull[r1.clone()]);
+            let (v0, v1, dv0, dv1) = (&v[r0.clone()], &v[r1.clone()], &vfull[r0.clone()], &vfull[r1]);
             for x in 0..w {
                 let xr = (x + 1).min(w - 1);
-                let (gux, guy, gvx, gvy) = (u0[xr] - u0[x], u1[x] - u0[x], v0[xr] - v0[x], v1[x] - v0[x]);
+                let gux = (u0[xr] + du0[xr]) - (u0[x] + du0[x]);
+                let guy = (u1[x] + du1[x]) - (u0[x] + du0[x]);
+                let gvx = (v0[xr] + dv0[xr]) - (v0[x] + dv0[x]);
+                let gvy = (v1[x] + dv1[x]) - (v0[x] + dv0[x]);
                 wrow[x] = r.alpha * 0.5 / (gux * gux + guy * guy + gvx * gvx + gvy * gvy + EPS2).sqrt();
             }
-            for (x, c) in crow.iter_mut().enumerate() {
-                let i = y * w + x;
-                if !d.valid[i] {
-                    continue;
-                }
-                let (du, dv) = (dfull[i], vfull[i]);
-                let (ix, iy, iz) = (d.ix[i], d.iy[i], d.iz[i]);
-                let (ixx, ixy, iyy, ixz, iyz) = (d.ixx[i], d.ixy[i], d.iyy[i], d.ixz[i], d.iyz[i]);
-                let (ni, ngx, ngy) = (d.ni[i], d.ngx[i], d.ngy[i]);
-                let ei = iz + ix * du + iy * dv;
-                let wi = r.delta * 0.5 / (ei * ei * ni + EPS2).sqrt() * ni;
-                let egx = ixz + ixx * du + ixy * dv;
-                let egy = iyz + ixy * du + iyy * dv;
-                let wg = r.gamma * 0.5 / (egx * egx * ngx + egy * egy * ngy + EPS2).sqrt();
-                let (wgx, wgy) = (wg * ngx, wg * ngy);
+            let drow = &d[r0];
+            for (x, (c, p)) in crow.iter_mut().zip(drow).enumerate() {
+                let (du, dv) = (du0[x], dv0[x]);
+                let ei = p.iz + p.ix * du + p.iy * dv;
+                let wi = p.valid * r.delta * 0.5 / (ei * ei * p.ni + EPS2).sqrt() * p.ni;
+                let egx = p.ixz + p.ixx * du + p.ixy * dv;
+                let egy = p.iyz + p.ixy * du + p.iyy * dv;
+                let wg = p.valid * r.gamma * 0.5 / (egx * egx * p.ngx + egy * egy * p.ngy + EPS2).sqrt();
+                let (wgx, wgy) = (wg * p.ngx, wg * p.ngy);
                 *c = [
-                    wi * ix * ix + wgx * ixx * ixx + wgy * ixy * ixy,
-                    wi * ix * iy + wgx * ixx * ixy + wgy * ixy * iyy,
-                    wi * iy * iy + wgx * ixy * ixy + wgy * iyy * iyy,
-                    -(wi * ix * iz + wgx * ixx * ixz + wgy * ixy * iyz),
-                    -(wi * iy * iz + wgx * ixy * ixz + wgy * iyy * iyz),
+                    wi * p.ix * p.ix + wgx * p.ixx * p.ixx + wgy * p.ixy * p.ixy,
+                    wi * p.ix * p.iy + wgx * p.ixx * p.ixy + wgy * p.ixy * p.iyy,
+                    wi * p.iy * p.iy + wgx * p.ixy * p.ixy + wgy * p.iyy * p.iyy,
+                    -(wi * p.ix * p.iz + wgx * p.ixx * p.ixz + wgy * p.ixy * p.iyz),
+                    -(wi * p.iy * p.iz + wgx * p.ixy * p.ixz + wgy * p.iyy * p.iyz),
                 ];
             }
         },
