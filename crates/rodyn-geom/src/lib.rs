@@ -32,11 +32,13 @@
 
 mod camera;
 mod image;
+mod marching_cubes;
 mod se3;
 mod so3;
 
 pub use camera::{CameraError, Distortion, PinholeCamera, UndistortMap};
 pub use image::{Image, ImageError, Rgb8};
+pub use marching_cubes::{marching_cubes, marching_cubes_slab, merge_slabs, MeshError, MeshSlab, TriMesh};
 pub use se3::Se3;
 pub use so3::{hat, vee, So3};
 
