@@ -11,7 +11,7 @@ use crate::error::{check_config, Result, VisionError};
 use crate::rng::SplitMix64;
 use nalgebra::{SMatrix, SymmetricEigen, Vector3};
 use rayon::prelude::*;
-use rodyn_geom::Mat3;
+use rodyn_geom::{Mat3, Se3};
 use serde::{Deserialize, Serialize};
 
 /// A pixel in image a and the pixel it corresponds to in image b.
@@ -328,11 +328,16 @@ pub fn estimate_fundamental(corrs: &[Correspondence], cfg: &FundamentalConfig) -
     Ok(FundamentalEstimate { f, inliers, n_inliers, iterations: drawn, threshold_px: threshold })
 }
 
-/// `F = K^-T [t]_x R K^-1` for a camera with intrinsics `k` and the motion `b_from_a`
-/// (rotation `r`, translation `t`): the ground truth the tests compare with, and what a caller
-/// with a known relative pose can use instead of estimating.
-pub fn fundamental_from_pose(k: &Mat3, r: &Mat3, t: &Vector3<f64>) -> Option<Mat3> {
+/// `F = K^-T [t]_x R K^-1` for intrinsics `k` (the same camera in both views) and the motion
+/// `b_from_a = [R | t]` (maps points in camera a to camera b): the ground truth the tests
+/// compare with, and what a caller with a known relative pose can use instead of estimating.
+/// Unit Frobenius norm; `None` for a singular `k` or a pure rotation (`t = 0`: no epipolar
+/// geometry).
+pub fn fundamental_from_pose(k: &Mat3, b_from_a: &Se3) -> Option<Mat3> {
     let kinv = k.try_inverse()?;
+    let m = b_from_a.matrix();
+    let r = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let t = Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
     let tx = Mat3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
     normalise(&(kinv.transpose() * tx * r * kinv))
 }
@@ -340,7 +345,7 @@ pub fn fundamental_from_pose(k: &Mat3, r: &Mat3, t: &Vector3<f64>) -> Option<Mat
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rodyn_geom::{Se3, Vec3, Vec6};
+    use rodyn_geom::{Vec3, Vec6};
 
     /// A two-view scene: random points in front of both cameras, pixels in a 640x480 image.
     fn scene(n: usize, seed: u64) -> (Mat3, Se3, Vec<Correspondence>) {
@@ -365,10 +370,7 @@ mod tests {
     }
 
     fn true_f(k: &Mat3, b_from_a: &Se3) -> Mat3 {
-        let m = b_from_a.matrix();
-        let r = m.fixed_view::<3, 3>(0, 0).into_owned();
-        let t = Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
-        fundamental_from_pose(k, &r, &t).unwrap()
+        fundamental_from_pose(k, b_from_a).unwrap()
     }
 
     /// Noise-free data: the epipolar residual is rounding only (pixels ~1e2, F ~1e-3..1).

@@ -469,10 +469,7 @@ mod tests {
         let (cam, b_from_a, depth_a, depth_b, flow, truth) = epipolar_scene();
         // Sampson: the true F and a RANSAC F both leave the block at ~0.
         let k = Mat3::new(cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0);
-        let m = b_from_a.matrix();
-        let r = m.fixed_view::<3, 3>(0, 0).into_owned();
-        let t = nalgebra::Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
-        let f_true = fundamental_from_pose(&k, &r, &t).unwrap();
+        let f_true = fundamental_from_pose(&k, &b_from_a).unwrap();
         let s = sampson_image(&flow, &f_true);
         assert!(s.data().iter().all(|&d| d < 1e-4), "all flow is on its epipolar line");
         // The depth check catches exactly the block (flow residual 150 * 0.05 / 2 = 3.75 px).
