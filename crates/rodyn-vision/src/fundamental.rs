@@ -130,7 +130,9 @@ fn normalise(f: &Mat3) -> Option<Mat3> {
 pub enum RobustMethod {
     /// Maximise the number of correspondences within `inlier_threshold_px` (Sampson).
     Ransac,
-    /// Minimise the median squared Sampson distance; inliers within 2.5 robust sigmas.
+    /// Minimise the median squared Sampson distance; inliers within 2.5 robust sigmas. Always
+    /// draws `max_iterations` hypotheses, each scored on every correspondence with a median
+    /// selection: ~40x RANSAC's time (90 ms vs 2 ms for 11k correspondences, `benches/`).
     Lmeds,
 }
 

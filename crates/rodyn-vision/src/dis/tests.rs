@@ -277,13 +277,14 @@ fn epe(est: &FlowField, gt: &FlowField, margin: usize) -> f64 {
     est.mean_endpoint_error(gt, Some(&valid)).unwrap().unwrap_or(f64::INFINITY)
 }
 
-/// EPE bounds (pixels) on the synthetic pairs, per preset: a bit above what each preset
-/// measured here (medium ~0.02-0.1, fast ~0.05-0.2, ultrafast ~0.1-0.4 px), so a regression of
-/// the method shows while a change of rounding does not.
+/// EPE bounds (pixels) on the synthetic pairs, per preset: about 1.5-2x what each preset
+/// measured here (translations: ultrafast <= 0.13, fast <= 0.06, medium <= 0.017; the smooth
+/// field: 0.54, 0.48, 0.13), so a regression of the method shows while a change of rounding or
+/// summation order does not.
 const TRANSLATION_EPE_PX: [(DisPreset, f64); 3] =
-    [(DisPreset::UltraFast, 0.5), (DisPreset::Fast, 0.3), (DisPreset::Medium, 0.15)];
+    [(DisPreset::UltraFast, 0.3), (DisPreset::Fast, 0.15), (DisPreset::Medium, 0.05)];
 const SMOOTH_EPE_PX: [(DisPreset, f64); 3] =
-    [(DisPreset::UltraFast, 0.8), (DisPreset::Fast, 0.5), (DisPreset::Medium, 0.3)];
+    [(DisPreset::UltraFast, 0.9), (DisPreset::Fast, 0.8), (DisPreset::Medium, 0.25)];
 
 #[test]
 fn known_translations_are_recovered() {
@@ -292,6 +293,7 @@ fn known_translations_are_recovered() {
         for (preset, bound) in TRANSLATION_EPE_PX {
             let est = dis_flow(&a, &b, &DisConfig::preset(preset)).unwrap();
             let e = epe(&est, &gt, 8);
+            eprintln!("translation {t:?} {preset:?}: EPE {e:.3} px");
             assert!(e < bound, "{preset:?} t {t:?}: EPE {e:.3} px >= {bound}");
         }
     }
@@ -308,6 +310,7 @@ fn smooth_flow_field_is_recovered() {
     for (preset, bound) in SMOOTH_EPE_PX {
         let est = dis_flow(&a, &b, &DisConfig::preset(preset)).unwrap();
         let e = epe(&est, &gt, 8);
+        eprintln!("smooth field {preset:?}: EPE {e:.3} px");
         assert!(e < bound, "{preset:?}: EPE {e:.3} px >= {bound}");
     }
 }
