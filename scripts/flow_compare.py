@@ -165,15 +165,62 @@ def rodyn_flow(binary, pa, pb, preset, repeat):
         return read_flo(out), ms
 
 
+def photometric_error(ga, gb, flow):
+    """Mean |b(x + flow(x)) - a(x)| in grey levels (b sampled bilinearly, border replicated)."""
+    h, w = ga.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    wb = cv2.remap(
+        gb.astype(np.float32), xx + flow[..., 0], yy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    return float(np.abs(wb - ga.astype(np.float32)).mean())
+
+
+def agreement(args):
+    """Real frames without ground truth: rodyn vs OpenCV per preset, and each one's photometric
+    error after warping."""
+    seq_rgb = read_list(os.path.join(args.agreement, "rgb.txt"))
+    n = len(seq_rgb)
+    gap = args.gaps[0]
+    starts = np.linspace(0, n - 1 - gap, args.pairs).round().astype(int)
+    rows = {}
+    for i in starts:
+        pa = os.path.join(args.agreement, seq_rgb[i][1])
+        pb = os.path.join(args.agreement, seq_rgb[i + gap][1])
+        ga = cv2.cvtColor(cv2.imread(pa), cv2.COLOR_BGR2GRAY)
+        gb = cv2.cvtColor(cv2.imread(pb), cv2.COLOR_BGR2GRAY)
+        for preset in args.presets:
+            f_cv, _ = opencv_flow(ga, gb, preset, 1)
+            f_rd, _ = rodyn_flow(args.rodyn, pa, pb, preset, 1)
+            d = np.linalg.norm(f_rd - f_cv, axis=-1)
+            rows.setdefault(preset, []).append(
+                (float(d.mean()), float(np.median(d)), photometric_error(ga, gb, f_rd), photometric_error(ga, gb, f_cv),
+                 float(np.linalg.norm(f_cv, axis=-1).mean()))
+            )
+    print(f"| preset | mean (median) |rodyn - OpenCV| px | photometric error rodyn / OpenCV (grey levels) | mean |flow| px |")
+    print("|---|---|---|---|")
+    for preset, v in rows.items():
+        m = lambda k: statistics.mean(x[k] for x in v)
+        print(f"| {preset} | {m(0):.2f} ({m(1):.2f}) | {m(2):.2f} / {m(3):.2f} | {m(4):.2f} |")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("sequences", nargs="+", help="TUM-layout folders written by `rodyn synth`")
+    ap.add_argument("sequences", nargs="*", help="TUM-layout folders written by `rodyn synth`")
+    ap.add_argument(
+        "--agreement",
+        metavar="SEQ",
+        help="instead: a real sequence without flow ground truth; compare rodyn with OpenCV (first --gaps value)",
+    )
     ap.add_argument("--rodyn", default="target/release/rodyn", help="the rodyn binary")
     ap.add_argument("--gaps", type=int, nargs="+", default=[1, 3], help="frame gaps b - a")
     ap.add_argument("--pairs", type=int, default=5, help="pairs per sequence and gap (evenly spaced)")
     ap.add_argument("--repeat", type=int, default=5, help="timing runs per pair (median)")
     ap.add_argument("--presets", nargs="+", default=list(PRESETS), choices=list(PRESETS))
     args = ap.parse_args()
+    if args.agreement:
+        return agreement(args)
+    if not args.sequences:
+        ap.error("give synthetic sequences, or --agreement SEQ")
 
     rows = {}  # (method, preset) -> list of (epe, ms)
     for root in args.sequences:

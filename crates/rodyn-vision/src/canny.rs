@@ -12,6 +12,11 @@
 //!    through such maxima, to one with magnitude `> high`.
 //!
 //! No blur is applied (as `cv2.Canny`); blur first with [`crate::gaussian_blur`] if wanted.
+//!
+//! Own code rather than imageproc: its Canny is a small part of a crate that (0.26, per its
+//! published manifest) pulls `image` 0.25, `rand` 0.9, `rand_distr`, `itertools`, `num` and a
+//! second `nalgebra` (^0.34, the workspace has 0.33) into a 2-core build (its build cost was not
+//! measured); this one is ~150 lines with a tested twin.
 //! [`canny`] runs the first two passes over rows in parallel; [`canny_reference`] is the plain
 //! twin (per-pixel functions, hysteresis by sweeping to a fixed point) the tests compare with.
 
