@@ -868,7 +868,7 @@ fn sor_sweeps(t: &SorTerms, (w, h): (usize, usize), inc: &mut Checker, r: &Refin
                     let (su_up, sv_up) = (&src_u[up..up + half], &src_v[up..up + half]);
                     let (su_dn, sv_dn) = (&src_u[down..down + half], &src_v[down..down + half]);
                     let count = (w - o).div_ceil(2);
-                    for k in 0..count {
+                    let edge = |k: usize, ru: &mut [f32], rv: &mut [f32]| {
                         let x = 2 * k + o;
                         let (kl, kr) = ((x.max(1) - 1) / 2, (x + 1).min(w - 1) / 2);
                         let ndu = [su[kl], su[kr], su_up[k], su_dn[k]];
@@ -876,6 +876,39 @@ fn sor_sweeps(t: &SorTerms, (w, h): (usize, usize), inc: &mut Checker, r: &Refin
                         let (a, b) = sor_solve(tc, row + k, ndu, ndv, ru[k], rv[k], r.omega);
                         ru[k] = a;
                         rv[k] = b;
+                    };
+                    // Interior pixels (both horizontal neighbours inside): left at k + o - 1,
+                    // right at k + o. Equal-length slices, so the loop has no bounds checks and
+                    // vectorises; the same arithmetic as `sor_solve`.
+                    let k0 = usize::from(o == 0);
+                    let k1 = if w >= 2 + o { (w - 2 - o) / 2 + 1 } else { 0 };
+                    for k in 0..k0.min(count) {
+                        edge(k, ru, rv);
+                    }
+                    if k1 > k0 {
+                        let n = k1 - k0;
+                        let (lo, ro) = (k0 + o - 1, k0 + o);
+                        let (ul, ur, uu, ud) = (&su[lo..lo + n], &su[ro..ro + n], &su_up[k0..k1], &su_dn[k0..k1]);
+                        let (vl, vr, vu, vd) = (&sv[lo..lo + n], &sv[ro..ro + n], &sv_up[k0..k1], &sv_dn[k0..k1]);
+                        let c = row + k0..row + k1;
+                        let (w0, w1, w2, w3) =
+                            (&tc.w[0][c.clone()], &tc.w[1][c.clone()], &tc.w[2][c.clone()], &tc.w[3][c.clone()]);
+                        let (a12, inv1, inv2) = (&tc.a12[c.clone()], &tc.inv1[c.clone()], &tc.inv2[c.clone()]);
+                        let (b1, b2) = (&tc.b1[c.clone()], &tc.b2[c]);
+                        let (du, dv) = (&mut ru[k0..k1], &mut rv[k0..k1]);
+                        let om = r.omega;
+                        for j in 0..n {
+                            let nu = w0[j] * ul[j] + w1[j] * ur[j] + w2[j] * uu[j] + w3[j] * ud[j];
+                            let nv = w0[j] * vl[j] + w1[j] * vr[j] + w2[j] * vu[j] + w3[j] * vd[j];
+                            let (du0, dv0) = (du[j], dv[j]);
+                            let du1 = (1.0 - om) * du0 + om * (b1[j] - a12[j] * dv0 + nu) * inv1[j];
+                            let dv1 = (1.0 - om) * dv0 + om * (b2[j] - a12[j] * du1 + nv) * inv2[j];
+                            du[j] = du1;
+                            dv[j] = dv1;
+                        }
+                    }
+                    for k in k1.max(k0)..count {
+                        edge(k, ru, rv);
                     }
                 });
         }
