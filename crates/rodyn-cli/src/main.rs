@@ -4,7 +4,12 @@ mod demo;
 mod eval_cmd;
 mod flow_cmd;
 mod info;
+mod map_file;
+mod masks;
+mod outputs;
 mod plot;
+mod progress;
+mod run_cmd;
 mod synth;
 
 use anyhow::Result;
@@ -31,6 +36,10 @@ enum Command {
     /// (walking_xyz), describes it and evaluates a drifting trajectory estimate against its
     /// ground truth.
     Demo(demo::DemoArgs),
+    /// Run SLAM on an RGB-D sequence: trajectory, map, mesh, timing (and metrics with --eval).
+    Run(run_cmd::RunArgs),
+    /// Extract a mesh from a saved map (OUT/map of `rodyn run`).
+    Mesh(map_file::MeshArgs),
     /// Make a synthetic dynamic RGB-D sequence with complete ground truth (TUM layout, label
     /// masks, static mesh), or insert moving people into a real sequence (--composite).
     Synth(synth::SynthArgs),
@@ -44,6 +53,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval(c) => eval_cmd::run(&c),
         Command::Demo(a) => demo::run(&a),
         Command::Synth(a) => synth::run(&a),
+        Command::Run(a) => run_cmd::run(&a),
+        Command::Mesh(a) => map_file::run_mesh(&a),
         Command::Flow(a) => flow_cmd::run(&a),
     }
 }

@@ -119,6 +119,12 @@ fn eval_point(field: &Field, params: &[f64], p: [f64; 3]) -> Sample {
     Sample { p, inside, denc, dgrid, geo_in, a1, out, col_in, a2, c }
 }
 
+/// The SDF (units of the truncation) and colour of the field with parameters `params` at world
+/// points `points` (the twin of `Engine::query`).
+pub fn query_reference(field: &Field, params: &[f64], points: &[[f64; 3]]) -> Vec<(f64, [f64; 3])> {
+    points.iter().map(|&p| eval_point(field, params, p)).map(|s| (s.out[0], s.c)).collect()
+}
+
 /// Backpropagates `ds` (SDF) and `dc` (colour) of one sample into the parameter gradient
 /// (if `grad` is given) and returns the gradient w.r.t. the world point.
 fn backward_point(

@@ -196,3 +196,28 @@ fn smoothness_fast_equals_reference() {
         .to_string()
         .contains("spacing_m"));
 }
+
+#[test]
+fn query_equals_reference() {
+    use rodyn_field::reference::query_reference;
+    let field = test_field(9);
+    let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
+    let mut rng = SplitMix64::new(4, 4);
+    // Inside the box, on its faces and outside it (clamped).
+    let points: Vec<[f32; 3]> = (0..300).map(|_| [0, 1, 2].map(|_| (rng.uniform() * 2.6 - 1.3) as f32)).collect();
+    let p64: Vec<[f64; 3]> = points.iter().map(|p| p.map(|v| v as f64)).collect();
+    let r = query_reference(&field, &params, &p64);
+    for kernel in [Kernel::Auto, Kernel::Portable] {
+        let mut e = Engine::new(2);
+        e.set_kernel(kernel);
+        let q = e.query(&field, &points, true).unwrap();
+        let no_colour = e.query(&field, &points, false).unwrap();
+        for ((a, b), c) in q.iter().zip(&r).zip(&no_colour) {
+            assert!((a[0] as f64 - b.0).abs() < 1e-4 * b.0.abs().max(1.0), "{kernel:?}: sdf {} vs {}", a[0], b.0);
+            for k in 0..3 {
+                assert!((a[1 + k] as f64 - b.1[k]).abs() < 1e-5, "{kernel:?}: colour {a:?} vs {b:?}");
+            }
+            assert_eq!((c[0], c[1]), (a[0], 0.0));
+        }
+    }
+}

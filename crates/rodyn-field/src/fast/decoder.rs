@@ -113,6 +113,7 @@ impl RayGrads {
 
     /// Adds the ray's dense decoder-weight gradients (w1 grid rows, w2, c1 feature rows, c2)
     /// to `grad` as outer-product sums over its samples, and forgets the ray.
+    #[inline(always)]
     pub(super) fn flush<I: Isa>(&mut self, field: &Field, samples: &[Sample], grad: &mut [f32]) {
         let lay = field.layout();
         let rg = &*self;

@@ -17,6 +17,7 @@ pub(crate) mod grid;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod grid_avx2;
 mod kernel;
+mod query;
 mod smooth;
 mod vecmath;
 
@@ -338,6 +339,39 @@ impl Engine {
         self.roles.iter().map(|r| *r == RayRole::Valid)
     }
 
+    /// The field at `points` (world, metres): per point `[s, r, g, b]`, `s` the SDF in units of
+    /// the truncation, the colour in [0, 1] if `colour` (else 0). Parallel over the points;
+    /// non-finite points give the values at the nearest box face (as in a pass).
+    pub fn query(&mut self, field: &Field, points: &[[f32; 3]], colour: bool) -> Result<Vec<[f32; 4]>, FieldError> {
+        let lanes = LevelLanes::of(field)?;
+        let grid = lanes.view(&field.params()[field.layout().grid.clone()]).ok_or(FieldError::Config {
+            field: "grid layout",
+            message: "table length does not match the levels".into(),
+        })?;
+        let b = field.bound();
+        let batch = RayBatch::default();
+        let (render, loss) = (RenderConfig::default(), LossConfig::default());
+        let ctx = Ctx {
+            field,
+            params: field.params(),
+            batch: &batch,
+            render: &render,
+            loss: &loss,
+            norms: BandCounts::default().norms(&loss, render.samples_per_ray()),
+            roles: &[],
+            mode: Mode::Render,
+            min: [b.min[0] as f32, b.min[1] as f32, b.min[2] as f32],
+            inv_ext: [0, 1, 2].map(|k| (1.0 / (b.max[k] - b.min[k])) as f32),
+            grid,
+            t: Transposed::new(field),
+        };
+        let mut out = vec![[0.0f32; 4]; points.len()];
+        let isa = self.isa;
+        const CHUNK: usize = 4096;
+        out.par_chunks_mut(CHUNK).zip(points.par_chunks(CHUNK)).for_each(|(o, p)| query_chunk(isa, &ctx, p, colour, o));
+        Ok(out)
+    }
+
     /// The smoothness term (see [`crate::smoothness`]) on `lattice` with `weight`: returns the
     /// loss and adds its gradient to [`Engine::grad`] (call it after a Map pass, before the
     /// optimiser step; a gradient of another length is first reset to zeros). Lattice planes
@@ -420,6 +454,23 @@ fn probe_one(isa: IsaChoice, ctx: &Ctx, ray: &crate::Ray, index: usize, sc: &mut
         // SAFETY: the token proves AVX2 and FMA were detected on this CPU.
         #[cfg(target_arch = "x86_64")]
         IsaChoice::Avx2(t) => unsafe { avx2(t, ctx, ray, index, sc) },
+    }
+}
+
+/// [`query::query_points`] for the chosen variant; the AVX2 instance compiled with AVX2+FMA.
+fn query_chunk(isa: IsaChoice, ctx: &Ctx, points: &[[f32; 3]], colour: bool, out: &mut [[f32; 4]]) {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn avx2(t: crate::simd::Avx2Fma, ctx: &Ctx, points: &[[f32; 3]], colour: bool, out: &mut [[f32; 4]]) {
+        query::query_points(t, ctx, points, colour, out)
+    }
+    match isa {
+        IsaChoice::Plain => query::query_points(Plain, ctx, points, colour, out),
+        #[cfg(target_arch = "aarch64")]
+        IsaChoice::Neon => query::query_points(crate::simd::Neon, ctx, points, colour, out),
+        // SAFETY: the token proves AVX2 and FMA were detected on this CPU.
+        #[cfg(target_arch = "x86_64")]
+        IsaChoice::Avx2(t) => unsafe { avx2(t, ctx, points, colour, out) },
     }
 }
 

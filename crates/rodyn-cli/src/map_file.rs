@@ -1,0 +1,157 @@
+//! The map folder of a run (`OUT/map`): `field.rfld` (the neural field, `rodyn_field::Field::save`)
+//! and `map.toml` (layout version, the processed camera, every keyframe's frame, time and pose),
+//! and the mesh extracted from it (`rodyn mesh`, and OUT/mesh.ply at the end of a run).
+
+use crate::outputs::MAP_VERSION;
+use anyhow::{bail, Context, Result};
+use rodyn_field::{Engine, Field};
+use rodyn_geom::{Distortion, PinholeCamera, Se3};
+use rodyn_io::PlyMesh;
+use rodyn_slam::config::MeshConfig;
+use rodyn_slam::{extract_mesh, Mesh, Slam, Views};
+use std::path::{Path, PathBuf};
+
+/// map.toml of a run.
+pub fn map_toml(slam: &Slam) -> String {
+    let c = slam.camera();
+    let mut s = format!(
+        "# rodyn map (rodyn run): the field is field.rfld; keyframe poses are world_from_cam, TUM order tx ty tz qx qy qz qw\nversion = {MAP_VERSION}\n\n[camera]\nwidth = {}\nheight = {}\nfx = {:?}\nfy = {:?}\ncx = {:?}\ncy = {:?}\n",
+        c.width, c.height, c.fx, c.fy, c.cx, c.cy
+    );
+    for kf in slam.keyframes().keyframes() {
+        let p = kf.world_from_cam.to_tum();
+        s += &format!(
+            "\n[[keyframes]]\nframe = {}\ntimestamp_s = {:?}\npose = [{:?}, {:?}, {:?}, {:?}, {:?}, {:?}, {:?}]\n",
+            kf.frame, kf.timestamp_s, p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+        );
+    }
+    s
+}
+
+/// The mesh as a PLY file.
+fn write_ply(mesh: &Mesh, path: &Path) -> Result<()> {
+    let ply = PlyMesh {
+        vertices: mesh.vertices.clone(),
+        normals: mesh.normals.clone(),
+        colors: mesh.colours.clone(),
+        faces: mesh.triangles.clone(),
+    };
+    ply.write(path).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Writes the run's mesh (from its keyframes' views) to `path`; returns (vertices, triangles).
+pub fn write_slam_mesh(slam: &mut Slam, path: &Path) -> Result<(usize, usize)> {
+    let poses: Vec<Se3> = slam.keyframes().keyframes().iter().map(|k| k.world_from_cam).collect();
+    let camera = *slam.camera();
+    let cfg = slam.config().clone();
+    let Some(field) = slam.field().cloned() else { bail!("no map to mesh (no frame was processed)") };
+    let views = Views { camera: &camera, poses: &poses, far_m: cfg.render.far_m };
+    let mesh = extract_mesh(slam.engine_mut(), &field, &views, &cfg.mesh)?;
+    write_ply(&mesh, path)?;
+    Ok((mesh.vertices.len(), mesh.triangles.len()))
+}
+
+/// A saved map: the field and what map.toml says.
+pub struct SavedMap {
+    /// The field.
+    pub field: Field,
+    /// The processed camera.
+    pub camera: PinholeCamera,
+    /// Keyframes: frame, timestamp, world_from_cam.
+    pub keyframes: Vec<(usize, f64, Se3)>,
+}
+
+/// Reads a map folder (OUT/map, or the run folder OUT).
+pub fn read_map(path: &Path) -> Result<SavedMap> {
+    let dir = if path.join("map.toml").is_file() { path.to_path_buf() } else { path.join("map") };
+    let toml_path = dir.join("map.toml");
+    let text = std::fs::read_to_string(&toml_path).with_context(|| {
+        format!("reading {} (a rodyn map folder holds map.toml and field.rfld)", toml_path.display())
+    })?;
+    let doc: toml::Value = toml::from_str(&text).with_context(|| format!("parsing {}", toml_path.display()))?;
+    let version = doc.get("version").and_then(toml::Value::as_integer).unwrap_or(-1);
+    if version != MAP_VERSION as i64 {
+        bail!("{}: map version {version}, this build reads version {MAP_VERSION}", toml_path.display());
+    }
+    let num = |t: &toml::Value, k: &str| -> Result<f64> {
+        t.get(k)
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+            .with_context(|| format!("{}: missing number `{k}`", toml_path.display()))
+    };
+    let cam = doc.get("camera").with_context(|| format!("{}: no [camera]", toml_path.display()))?;
+    let camera = PinholeCamera::new(
+        num(cam, "width")? as usize,
+        num(cam, "height")? as usize,
+        num(cam, "fx")?,
+        num(cam, "fy")?,
+        num(cam, "cx")?,
+        num(cam, "cy")?,
+        Distortion::none(),
+    )
+    .with_context(|| format!("{}: [camera]", toml_path.display()))?;
+    let mut keyframes = Vec::new();
+    for (i, kf) in
+        doc.get("keyframes").and_then(toml::Value::as_array).map(Vec::as_slice).unwrap_or(&[]).iter().enumerate()
+    {
+        let pose: Vec<f64> = kf
+            .get("pose")
+            .and_then(toml::Value::as_array)
+            .map(|a| a.iter().filter_map(toml::Value::as_float).collect())
+            .unwrap_or_default();
+        let p = (pose.len() == 7)
+            .then(|| Se3::from_tum([pose[0], pose[1], pose[2]], [pose[3], pose[4], pose[5], pose[6]]))
+            .flatten()
+            .with_context(|| {
+                format!("{}: keyframe {i}: `pose` must be 7 numbers tx ty tz qx qy qz qw", toml_path.display())
+            })?;
+        keyframes.push((num(kf, "frame")? as usize, num(kf, "timestamp_s")?, p));
+    }
+    let field_path = dir.join("field.rfld");
+    let field = Field::load(&field_path)?;
+    Ok(SavedMap { field, camera, keyframes })
+}
+
+/// Arguments of `rodyn mesh`.
+#[derive(clap::Args, Debug)]
+pub struct MeshArgs {
+    /// A map folder (OUT/map of a run, or the run folder).
+    pub map: PathBuf,
+    /// Marching-cubes voxel, metres.
+    #[arg(long, default_value_t = 0.03)]
+    pub voxel: f64,
+    /// Samples with |SDF| >= this (units of the truncation) are skipped.
+    #[arg(long, default_value_t = 3.0)]
+    pub skip_abs_sdf: f64,
+    /// Farthest depth the keyframes see, metres (frustum culling).
+    #[arg(long, default_value_t = 5.0)]
+    pub far: f64,
+    /// Output PLY file.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// `rodyn mesh MAP --voxel V --out M.ply`.
+pub fn run_mesh(args: &MeshArgs) -> Result<()> {
+    let cfg = MeshConfig { voxel_m: args.voxel, skip_abs_sdf: args.skip_abs_sdf };
+    if !(cfg.voxel_m.is_finite() && cfg.voxel_m > 0.0) {
+        bail!("--voxel {}: must be a positive size in metres", args.voxel);
+    }
+    if !(cfg.skip_abs_sdf.is_finite() && cfg.skip_abs_sdf > 0.0 && args.far.is_finite() && args.far > 0.0) {
+        bail!("--skip-abs-sdf and --far must be positive numbers");
+    }
+    let map = read_map(&args.map)?;
+    let poses: Vec<Se3> = map.keyframes.iter().map(|k| k.2).collect();
+    let views = Views { camera: &map.camera, poses: &poses, far_m: args.far };
+    let t = std::time::Instant::now();
+    let mesh = extract_mesh(&mut Engine::new(0), &map.field, &views, &cfg)?;
+    write_ply(&mesh, &args.out)?;
+    eprintln!(
+        "rodyn mesh: {} vertices, {} triangles at {} m in {:.1} s -> {}",
+        mesh.vertices.len(),
+        mesh.triangles.len(),
+        cfg.voxel_m,
+        t.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,191 @@
+//! What `rodyn run` writes into OUT: config.toml, trajectory.txt, timing.json, map/, mesh.ply,
+//! metrics.json. Every file is written atomically (a failure never leaves half a file).
+
+use anyhow::{Context, Result};
+use rodyn_eval::{ate, AteOptions};
+use rodyn_io::{write_atomic, StampedPose, Trajectory};
+use rodyn_slam::{FrameReport, Preset, Slam, SlamConfig};
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+
+/// Version of the map folder's layout (`map/map.toml`, `map/field.rfld`).
+pub const MAP_VERSION: u32 = 1;
+
+/// One frame's line of timing.json.
+#[derive(Clone, Debug)]
+pub struct FrameTiming {
+    index: usize,
+    timestamp_s: f64,
+    keyframe: bool,
+    tracking_ms: f64,
+    mapping_ms: f64,
+    tracking_iterations: usize,
+    tracking_loss: f64,
+    rejected_iterations: usize,
+    mapping_loss: f64,
+    no_depth: bool,
+    rays_outside_box: f64,
+    moving_fraction: f64,
+    samples_per_ray: f64,
+}
+
+impl FrameTiming {
+    /// The timing of frame `index` (its index in the sequence).
+    pub fn of(index: usize, r: &FrameReport) -> Self {
+        let t = r.tracking;
+        let m = r.mapping;
+        Self {
+            index,
+            timestamp_s: r.timestamp_s,
+            keyframe: r.keyframe,
+            tracking_ms: r.tracking_ms,
+            mapping_ms: r.mapping_ms,
+            tracking_iterations: t.map_or(0, |t| t.iterations),
+            tracking_loss: t.map_or(f64::NAN, |t| t.best_loss),
+            rejected_iterations: t.map_or(0, |t| t.rejected) + m.map_or(0, |m| m.rejected),
+            mapping_loss: m.map_or(f64::NAN, |m| m.last_loss),
+            no_depth: r.no_depth,
+            rays_outside_box: r.rays_outside_box,
+            moving_fraction: r.moving_fraction,
+            samples_per_ray: t.map_or(f64::NAN, |t| t.samples_per_ray),
+        }
+    }
+
+    fn json(&self) -> Value {
+        let num = |v: f64| if v.is_finite() { json!(v) } else { Value::Null };
+        json!({
+            "frame": self.index,
+            "timestamp_s": self.timestamp_s,
+            "keyframe": self.keyframe,
+            "tracking_ms": num(self.tracking_ms),
+            "mapping_ms": num(self.mapping_ms),
+            "tracking_iterations": self.tracking_iterations,
+            "tracking_loss": num(self.tracking_loss),
+            "mapping_loss": num(self.mapping_loss),
+            "rejected_iterations": self.rejected_iterations,
+            "no_depth": self.no_depth,
+            "rays_outside_box": num(self.rays_outside_box),
+            "moving_fraction": num(self.moving_fraction),
+            "tracking_samples_per_ray": num(self.samples_per_ray),
+        })
+    }
+}
+
+/// The outputs of a run being written.
+pub struct RunOutputs {
+    dir: PathBuf,
+    timings: Vec<FrameTiming>,
+}
+
+fn write_text(path: &Path, text: &str) -> Result<()> {
+    write_atomic(path, |w| w.write_all(text.as_bytes())).with_context(|| format!("writing {}", path.display()))
+}
+
+impl RunOutputs {
+    /// Starts the outputs in `dir`: writes the resolved configuration.
+    pub fn new(dir: &Path, cfg: &SlamConfig, preset: Preset, fast: bool) -> Result<Self> {
+        let header = format!(
+            "# Resolved configuration of a rodyn run ({} preset{}). `rodyn run SEQ --config this-file` repeats it.\n",
+            preset.name(),
+            if fast { " + fast profile" } else { "" }
+        );
+        write_text(&dir.join("config.toml"), &(header + &cfg.to_toml()))?;
+        Ok(Self { dir: dir.to_path_buf(), timings: Vec::new() })
+    }
+
+    /// Adds a frame's timing.
+    pub fn record(&mut self, t: FrameTiming) {
+        self.timings.push(t);
+    }
+
+    /// OUT/trajectory.txt (TUM format: what evo reads).
+    pub fn write_trajectory(&self, poses: &[StampedPose]) -> Result<()> {
+        let path = self.dir.join("trajectory.txt");
+        Trajectory::new(poses.to_vec()).write_tum(&path).with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// OUT/timing.json: one object per frame.
+    pub fn write_timing(&self) -> Result<()> {
+        let frames: Vec<Value> = self.timings.iter().map(FrameTiming::json).collect();
+        let text = serde_json::to_string_pretty(&json!({ "frames": frames }))?;
+        write_text(&self.dir.join("timing.json"), &(text + "\n"))
+    }
+
+    /// OUT/map/: the field (field.rfld) and map.toml (version, processed camera, keyframes).
+    pub fn write_map(&self, slam: &Slam) -> Result<()> {
+        let Some(field) = slam.field() else { return Ok(()) };
+        let dir = self.dir.join("map");
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        field.save(&dir.join("field.rfld")).with_context(|| format!("writing the map in {}", dir.display()))?;
+        write_text(&dir.join("map.toml"), &crate::map_file::map_toml(slam))
+    }
+
+    /// OUT/mesh.ply from the map; returns (vertices, triangles).
+    pub fn write_mesh(&self, slam: &mut Slam) -> Result<(usize, usize)> {
+        crate::map_file::write_slam_mesh(slam, &self.dir.join("mesh.ply"))
+    }
+
+    /// OUT/metrics.json: ATE against `gt` and the run's speed.
+    pub fn write_metrics(&self, gt: &Trajectory, est: &[StampedPose], wall_s: f64) -> Result<Value> {
+        let r = ate(gt, &Trajectory::new(est.to_vec()), &AteOptions::default()).context("ATE of the run")?;
+        let later: Vec<&FrameTiming> = self.timings.iter().skip(1).collect();
+        let mean = |f: &dyn Fn(&FrameTiming) -> f64| {
+            if later.is_empty() {
+                0.0
+            } else {
+                later.iter().map(|t| f(t)).sum::<f64>() / later.len() as f64
+            }
+        };
+        let first_s = self.timings.first().map_or(0.0, |t| (t.tracking_ms + t.mapping_ms) / 1e3);
+        let m = json!({
+            "ate_rmse_m": r.stats.rmse,
+            "ate_mean_m": r.stats.mean,
+            "ate_median_m": r.stats.median,
+            "ate_std_m": r.stats.std,
+            "ate_max_m": r.stats.max,
+            "pairs": r.stats.count,
+            "frames": self.timings.len(),
+            "seconds_per_frame": mean(&|t| (t.tracking_ms + t.mapping_ms) / 1e3),
+            "tracking_ms_mean": mean(&|t| t.tracking_ms),
+            "mapping_ms_mean": mean(&|t| t.mapping_ms),
+            "first_frame_s": first_s,
+            "wall_s": wall_s,
+            "peak_rss_mb": peak_rss_mb(),
+            "frames_without_depth": self.timings.iter().filter(|t| t.no_depth).count(),
+            "rejected_iterations": self.timings.iter().map(|t| t.rejected_iterations).sum::<usize>(),
+        });
+        write_text(&self.dir.join("metrics.json"), &(serde_json::to_string_pretty(&m)? + "\n"))?;
+        Ok(m)
+    }
+}
+
+/// The metrics as a few lines of text.
+pub fn metrics_text(m: &Value) -> String {
+    let f = |k: &str| m[k].as_f64().unwrap_or(f64::NAN);
+    format!(
+        "ATE RMSE {:.2} cm (mean {:.2}, median {:.2}, max {:.2} cm; {} pairs)\n{:.3} s per frame after frame 0 (tracking {:.0} ms, mapping {:.0} ms), frame 0 {:.1} s, peak memory {:.0} MB",
+        100.0 * f("ate_rmse_m"),
+        100.0 * f("ate_mean_m"),
+        100.0 * f("ate_median_m"),
+        100.0 * f("ate_max_m"),
+        m["pairs"],
+        f("seconds_per_frame"),
+        f("tracking_ms_mean"),
+        f("mapping_ms_mean"),
+        f("first_frame_s"),
+        f("peak_rss_mb"),
+    )
+}
+
+/// Peak resident memory of this process, MB (Linux; 0 elsewhere).
+fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}

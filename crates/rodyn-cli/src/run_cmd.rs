@@ -1,0 +1,263 @@
+//! `rodyn run SEQ --out OUT`: the SLAM loop over a sequence, with its outputs.
+
+use crate::info::SequenceArgs;
+use crate::masks::MaskSource;
+use crate::outputs::{self, FrameTiming, RunOutputs};
+use crate::progress::Progress;
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use rodyn_io::{StampedPose, TumSequence};
+use rodyn_slam::{Frame, Preset, Slam, SlamConfig};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Marks a folder as written by `rodyn run`, so a later run may overwrite it.
+pub const MARKER: &str = ".rodyn-run";
+
+/// Where frame 0's pose comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum FirstPose {
+    /// The identity: frame 0 defines the world.
+    Identity,
+    /// Frame 0's ground-truth pose (the trajectory is then in the ground truth's frame).
+    Gt,
+}
+
+/// Arguments of `rodyn run`.
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub seq: SequenceArgs,
+    /// Output folder (created; must be empty, an earlier `rodyn run` output, or --force).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Configuration TOML applied on top of the preset (OUT/config.toml of a run repeats it).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Dataset preset (default: chosen from the sequence: synthetic, bonn or tum).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// The fast profile: fewer iterations and rays, for interactive use.
+    #[arg(long)]
+    pub fast: bool,
+    /// Frames A..B (half-open, 0-based; B past the end is clamped; `A..` to the end).
+    #[arg(long)]
+    pub frames: Option<String>,
+    /// Every K-th frame of the range.
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
+    /// Per-frame motion masks: label PNGs listed in a masks.txt (as synthetic gt/), or named
+    /// as the colour images; non-zero = moving.
+    #[arg(long)]
+    pub masks: Option<PathBuf>,
+    /// Only these label values are moving (comma-separated; default every non-zero value).
+    #[arg(long, value_delimiter = ',')]
+    pub mask_labels: Vec<u8>,
+    /// Frame 0's pose.
+    #[arg(long, value_enum, default_value_t = FirstPose::Identity)]
+    pub first_pose: FirstPose,
+    /// Evaluate against the sequence's ground truth: OUT/metrics.json, also printed.
+    #[arg(long)]
+    pub eval: bool,
+    /// Skip the mesh at the end.
+    #[arg(long)]
+    pub no_mesh: bool,
+    /// Overwrite OUT even if it is not an earlier run's output.
+    #[arg(long)]
+    pub force: bool,
+    /// Map-engine worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Parses `A..B` / `A..` into a clamped half-open range of `0..len`.
+pub fn parse_frames(spec: Option<&str>, len: usize) -> Result<std::ops::Range<usize>> {
+    let Some(spec) = spec else { return Ok(0..len) };
+    let Some((a, b)) = spec.split_once("..") else {
+        bail!("--frames {spec}: expected A..B (half-open) or A..");
+    };
+    let a: usize = a.trim().parse().with_context(|| format!("--frames {spec}: `{a}` is not a frame index"))?;
+    let b: usize = if b.trim().is_empty() {
+        len
+    } else {
+        b.trim().parse().with_context(|| format!("--frames {spec}: `{b}` is not a frame index"))?
+    };
+    if a >= len {
+        bail!("--frames {spec}: the sequence has {len} frames (0..{len})");
+    }
+    if b <= a {
+        bail!("--frames {spec}: the range is empty");
+    }
+    Ok(a..b.min(len))
+}
+
+/// The dataset preset a sequence suggests: synthetic (written by `rodyn synth`), Bonn (its
+/// camera), else TUM.
+fn guess_preset(seq: &TumSequence) -> Preset {
+    let dir = seq.dir();
+    if dir.join(rodyn_synth::MARKER).exists() || dir.join("gt/synth.toml").exists() {
+        Preset::Synthetic
+    } else if seq.camera_origin().contains("bonn") || dir.to_string_lossy().to_lowercase().contains("bonn") {
+        Preset::Bonn
+    } else {
+        Preset::Tum
+    }
+}
+
+/// Refuses an OUT that holds something other than an earlier run (unless forced), then marks it.
+fn prepare_out(out: &Path, force: bool) -> Result<()> {
+    if out.exists() {
+        if !out.is_dir() {
+            bail!("--out {}: exists and is not a folder", out.display());
+        }
+        let mut entries = std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))?;
+        if entries.next().is_some() && !out.join(MARKER).exists() && !force {
+            bail!(
+                "--out {}: the folder is not empty and not an earlier rodyn run; choose another or pass --force",
+                out.display()
+            );
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(out.join(MARKER), "written by rodyn run\n")
+        .with_context(|| format!("writing in {}", out.display()))?;
+    Ok(())
+}
+
+pub fn run(args: &RunArgs) -> Result<()> {
+    if args.stride == 0 {
+        bail!("--stride 0: must be at least 1");
+    }
+    let seq = args.seq.open()?;
+    if seq.is_empty() {
+        bail!("{}: no frames (no colour frame has depth within {} s)", seq.dir().display(), args.seq.max_time_diff);
+    }
+    let range = parse_frames(args.frames.as_deref(), seq.len())?;
+    let preset = match &args.preset {
+        Some(name) => Preset::from_name(name)?,
+        None => guess_preset(&seq),
+    };
+    let user = match &args.config {
+        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("reading --config {}", p.display()))?),
+        None => None,
+    };
+    let origin = args.config.as_ref().map(|p| p.display().to_string()).unwrap_or_default();
+    let mut cfg = SlamConfig::resolve(preset, args.fast, user.as_deref().map(|t| (t, origin.as_str())))?;
+    if let Some(t) = args.threads {
+        cfg.threads = t;
+    }
+    let masks = match &args.masks {
+        Some(dir) => Some(MaskSource::open(dir, &args.mask_labels)?),
+        None => None,
+    };
+    let indices: Vec<usize> = range.clone().step_by(args.stride).collect();
+    let first = seq.entries()[indices[0]].clone();
+    let first_pose = match args.first_pose {
+        FirstPose::Identity => rodyn_geom::Se3::identity(),
+        FirstPose::Gt => first.world_from_cam_gt.with_context(|| {
+            format!("--first-pose gt: frame {} ({:.6}) has no ground-truth pose", indices[0], first.timestamp_s)
+        })?,
+    };
+    let gt = seq.ground_truth();
+    let out = &args.out;
+    prepare_out(out, args.force)?;
+    let mut outputs = RunOutputs::new(out, &cfg, preset, args.fast)?;
+    let mut slam = Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose);
+    eprintln!(
+        "rodyn run: {} frames of {} ({} preset{}), {}x{} -> {}x{}, into {}",
+        indices.len(),
+        seq.dir().display(),
+        preset.name(),
+        if args.fast { ", fast profile" } else { "" },
+        seq.camera().width,
+        seq.camera().height,
+        slam.camera().width,
+        slam.camera().height,
+        out.display()
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    // Ctrl-C: finish the frame, keep everything so far (a second Ctrl-C kills at once).
+    let _ = signal_hook::flag::register_conditional_shutdown(signal_hook::consts::SIGINT, 1, Arc::clone(&stop));
+    let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&stop));
+    let mut progress = Progress::new(indices.len(), !gt.is_empty());
+    let started = Instant::now();
+    let mut interrupted = false;
+    for (k, &i) in indices.iter().enumerate() {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        let entry = &seq.entries()[i];
+        let rec = seq.frame(i)?;
+        let motion_mask = match &masks {
+            Some(m) => Some(m.mask(i, entry, rec.rgb.width(), rec.rgb.height())?),
+            None => None,
+        };
+        let frame = Frame { timestamp_s: rec.timestamp_s, rgb: rec.rgb, depth_m: rec.depth_m, motion_mask };
+        let report = slam.process(&frame).with_context(|| format!("frame {i} ({:.6})", rec.timestamp_s))?;
+        outputs.record(FrameTiming::of(i, &report));
+        let trajectory = stamped(&slam);
+        if report.keyframe || k + 1 == indices.len() {
+            outputs.write_trajectory(&trajectory)?;
+        }
+        progress.update(k + 1, &report, &gt, &trajectory);
+    }
+    progress.finish();
+    let wall_s = started.elapsed().as_secs_f64();
+    let trajectory = stamped(&slam);
+    outputs.write_trajectory(&trajectory)?;
+    outputs.write_timing()?;
+    outputs.write_map(&slam)?;
+    if !args.no_mesh && !interrupted {
+        let t = Instant::now();
+        let (v, f) = outputs.write_mesh(&mut slam)?;
+        eprintln!(
+            "rodyn run: mesh {v} vertices, {f} triangles in {:.1} s -> {}",
+            t.elapsed().as_secs_f64(),
+            out.join("mesh.ply").display()
+        );
+    }
+    if args.eval {
+        if gt.is_empty() {
+            eprintln!("rodyn run: --eval: {} has no ground truth; no metrics", seq.dir().display());
+        } else {
+            let m = outputs.write_metrics(&gt, &trajectory, wall_s)?;
+            println!("{}", outputs::metrics_text(&m));
+        }
+    }
+    if interrupted {
+        eprintln!(
+            "rodyn run: interrupted after {} frames; trajectory, timing and map so far are in {}",
+            trajectory.len(),
+            out.display()
+        );
+        std::process::exit(130);
+    }
+    eprintln!("rodyn run: {} frames in {:.1} s; outputs in {}", trajectory.len(), wall_s, out.display());
+    Ok(())
+}
+
+/// The run's trajectory so far as timestamped poses.
+fn stamped(slam: &Slam) -> Vec<StampedPose> {
+    slam.trajectory().into_iter().map(|(t, p)| StampedPose { timestamp_s: t, world_from_cam: p }).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn frame_ranges() {
+        assert_eq!(parse_frames(None, 10).unwrap(), 0..10);
+        assert_eq!(parse_frames(Some("2..5"), 10).unwrap(), 2..5);
+        assert_eq!(parse_frames(Some("2..50"), 10).unwrap(), 2..10);
+        assert_eq!(parse_frames(Some("3.."), 10).unwrap(), 3..10);
+        for bad in ["10..12", "5..5", "6..2", "x..3", "3", "-1..4"] {
+            assert!(parse_frames(Some(bad), 10).is_err(), "{bad}");
+        }
+        assert!(parse_frames(Some("12..20"), 10).unwrap_err().to_string().contains("10 frames"));
+    }
+}

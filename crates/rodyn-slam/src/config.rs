@@ -1,0 +1,644 @@
+//! The SLAM configuration: one serde struct per subsystem, every field documented with its unit
+//! and the value's origin (the released RoDyn-SLAM code's TUM config unless said otherwise),
+//! unknown keys refused. Presets are TOML files in `presets/` that override the defaults.
+
+use crate::SlamError;
+use serde::{Deserialize, Serialize};
+
+/// Everything a run needs besides the frames and the camera.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlamConfig {
+    /// Seed of every random choice (ray sampling, jitter, lattices, map initialisation).
+    pub seed: u64,
+    /// Worker threads of the map engine (0: all of rayon's pool).
+    pub threads: usize,
+    /// Image preparation.
+    pub preprocess: PreprocessConfig,
+    /// The neural map.
+    pub map: MapConfig,
+    /// Ray sampling and rendering.
+    pub render: RenderSettings,
+    /// Loss weights and filters.
+    pub loss: LossSettings,
+    /// Per-frame tracking.
+    pub tracking: TrackingConfig,
+    /// Keyframes and bundle adjustment.
+    pub mapping: MappingConfig,
+    /// Mesh extraction.
+    pub mesh: MeshConfig,
+}
+
+/// A dataset's settings: the released code's config for it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    /// TUM RGB-D (`configs/Tum/tum.yaml`).
+    Tum,
+    /// Bonn RGB-D Dynamic (`configs/BONN/bonn.yaml`).
+    Bonn,
+    /// rodyn's synthetic scenes (TUM settings; exact intrinsics, no distortion).
+    Synthetic,
+}
+
+/// The `fast` profile's overrides (`presets/fast.toml`), applied on top of a dataset preset.
+pub const FAST_PROFILE: &str = include_str!("../presets/fast.toml");
+
+impl Preset {
+    /// Every preset, for help texts.
+    pub const ALL: [Preset; 3] = [Preset::Tum, Preset::Bonn, Preset::Synthetic];
+
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tum => "tum",
+            Preset::Bonn => "bonn",
+            Preset::Synthetic => "synthetic",
+        }
+    }
+
+    /// The preset called `name`.
+    pub fn from_name(name: &str) -> Result<Self, SlamError> {
+        Self::ALL.into_iter().find(|p| p.name() == name).ok_or_else(|| SlamError::Config {
+            field: "preset".into(),
+            message: format!("unknown preset `{name}` (expected one of {})", Self::ALL.map(|p| p.name()).join(", ")),
+        })
+    }
+
+    /// The preset's TOML (overrides of the defaults).
+    pub fn toml(self) -> &'static str {
+        match self {
+            Preset::Tum => include_str!("../presets/tum.toml"),
+            Preset::Bonn => include_str!("../presets/bonn.toml"),
+            Preset::Synthetic => include_str!("../presets/synthetic.toml"),
+        }
+    }
+}
+
+impl SlamConfig {
+    /// The configuration of `preset`.
+    pub fn preset(preset: Preset) -> Result<Self, SlamError> {
+        Self::from_toml(preset.toml(), &format!("preset {}", preset.name()))
+    }
+
+    /// `preset`, then (with `fast`) the fast profile, then the user's TOML (`(text, origin)`).
+    pub fn resolve(preset: Preset, fast: bool, user: Option<(&str, &str)>) -> Result<Self, SlamError> {
+        let mut cfg = Self::preset(preset)?;
+        if fast {
+            cfg = Self::overlay(&cfg, FAST_PROFILE, "profile fast")?;
+        }
+        if let Some((text, origin)) = user {
+            cfg = Self::overlay(&cfg, text, origin)?;
+        }
+        Ok(cfg)
+    }
+
+    /// Parses a TOML configuration (`origin` names it in errors: a file path, a preset) and
+    /// validates it. Keys not given keep their defaults; unknown keys are errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, SlamError> {
+        let cfg: SlamConfig =
+            toml::from_str(text).map_err(|e| SlamError::Config { field: origin.into(), message: e.to_string() })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// `base` with the keys of the TOML `text` applied on top (a preset, then a user file).
+    pub fn overlay(base: &SlamConfig, text: &str, origin: &str) -> Result<Self, SlamError> {
+        let mut merged = toml::Value::try_from(base)
+            .map_err(|e| SlamError::Config { field: origin.into(), message: e.to_string() })?;
+        let top: toml::Value =
+            toml::from_str(text).map_err(|e| SlamError::Config { field: origin.into(), message: e.to_string() })?;
+        merge(&mut merged, top);
+        let cfg: SlamConfig = merged
+            .try_into()
+            .map_err(|e: toml::de::Error| SlamError::Config { field: origin.into(), message: e.to_string() })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The resolved configuration as TOML (what `--config` reads back).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Checks every value; the error names the field (`section.key`) and what was expected.
+    pub fn validate(&self) -> Result<(), SlamError> {
+        let p = &self.preprocess;
+        if !(p.scale.is_finite() && p.scale > 0.0 && p.scale <= 4.0) {
+            return Err(bad("preprocess.scale", format!("{} must be in (0, 4]", p.scale)));
+        }
+        let m = &self.map;
+        if !(4..=24).contains(&m.log2_table_size) {
+            return Err(bad("map.log2_table_size", format!("{} is outside 4..=24", m.log2_table_size)));
+        }
+        positive("map.base_resolution", m.base_resolution)?;
+        positive("map.finest_voxel_m", m.finest_voxel_m)?;
+        positive("map.truncation_m", m.truncation_m)?;
+        non_negative("map.box_margin_m", m.box_margin_m)?;
+        positive("map.box_min_extent_m", m.box_min_extent_m)?;
+        if m.scene_box == SceneBoxMode::Explicit {
+            for k in 0..3 {
+                if !(m.box_min[k].is_finite() && m.box_max[k].is_finite() && m.box_max[k] > m.box_min[k]) {
+                    return Err(bad(
+                        "map.box_min/box_max",
+                        format!("axis {k}: {} .. {} must be finite with max > min", m.box_min[k], m.box_max[k]),
+                    ));
+                }
+            }
+        }
+        let r = &self.render;
+        if r.n_uniform < 2 || r.n_uniform + r.n_surface > rodyn_field::MAX_SAMPLES {
+            return Err(bad(
+                "render.n_uniform/n_surface",
+                format!(
+                    "{} + {}: need n_uniform >= 2 and at most {} samples",
+                    r.n_uniform,
+                    r.n_surface,
+                    rodyn_field::MAX_SAMPLES
+                ),
+            ));
+        }
+        non_negative("render.near_m", r.near_m)?;
+        if !(r.far_m.is_finite() && r.far_m > r.near_m) {
+            return Err(bad("render.far_m", format!("{} must exceed near_m ({})", r.far_m, r.near_m)));
+        }
+        non_negative("render.surface_range_m", r.surface_range_m)?;
+        positive("render.bell_sharpness", r.bell_sharpness)?;
+        let l = &self.loss;
+        for (f, v) in [
+            ("loss.rgb", l.rgb),
+            ("loss.depth", l.depth),
+            ("loss.free_space", l.free_space),
+            ("loss.sdf_middle", l.sdf_middle),
+            ("loss.sdf_tail", l.sdf_tail),
+        ] {
+            non_negative(f, v)?;
+        }
+        non_negative("loss.outlier_factor", l.outlier_factor)?;
+        let t = &self.tracking;
+        positive_usize("tracking.rays", t.rays)?;
+        positive("tracking.lr_rotation", t.lr_rotation)?;
+        positive("tracking.lr_translation", t.lr_translation)?;
+        beta("tracking.beta1", t.beta1)?;
+        beta("tracking.beta2", t.beta2)?;
+        let mp = &self.mapping;
+        positive_usize("mapping.every", mp.every)?;
+        positive_usize("mapping.keyframe_every", mp.keyframe_every)?;
+        positive_usize("mapping.rays", mp.rays)?;
+        positive_usize("mapping.keyframe_rays", mp.keyframe_rays)?;
+        positive_usize("mapping.first_frame_rays", mp.first_frame_rays)?;
+        positive_usize("mapping.pose_step_every", mp.pose_step_every)?;
+        positive_usize("mapping.smoothness_every", mp.smoothness_every)?;
+        positive("mapping.lr", mp.lr)?;
+        non_negative("mapping.pose_lr", mp.pose_lr)?;
+        non_negative("mapping.smoothness_weight", mp.smoothness_weight)?;
+        if mp.smoothness_points < 2 {
+            return Err(bad("mapping.smoothness_points", format!("{} must be at least 2", mp.smoothness_points)));
+        }
+        positive("mapping.smoothness_spacing_m", mp.smoothness_spacing_m)?;
+        positive("mesh.voxel_m", self.mesh.voxel_m)?;
+        positive("mesh.skip_abs_sdf", self.mesh.skip_abs_sdf)?;
+        // The map engine's own checks, with its field names.
+        self.render_config(0).validate().map_err(SlamError::Field)?;
+        self.loss_config().validate().map_err(SlamError::Field)?;
+        self.field_config().validate().map_err(SlamError::Field)?;
+        Ok(())
+    }
+
+    /// The map engine's configuration of the field.
+    pub fn field_config(&self) -> rodyn_field::FieldConfig {
+        let m = &self.map;
+        rodyn_field::FieldConfig {
+            log2_table_size: m.log2_table_size,
+            base_resolution: m.base_resolution,
+            finest_voxel_m: m.finest_voxel_m,
+            truncation_m: m.truncation_m,
+            seed: self.seed,
+        }
+    }
+
+    /// The map engine's render configuration, jitter drawn from `seed`.
+    pub fn render_config(&self, seed: u64) -> rodyn_field::RenderConfig {
+        let r = &self.render;
+        rodyn_field::RenderConfig {
+            n_uniform: r.n_uniform,
+            n_surface: r.n_surface,
+            near_m: r.near_m,
+            far_m: r.far_m,
+            surface_range_m: r.surface_range_m,
+            jitter: r.jitter,
+            seed,
+            no_crossing: match r.no_crossing {
+                NoCrossingRule::FirstSamples => rodyn_field::NoCrossing::FirstSamples,
+                NoCrossingRule::AllSamples => rodyn_field::NoCrossing::AllSamples,
+            },
+            bell_sharpness: r.bell_sharpness,
+        }
+    }
+
+    /// The map engine's loss configuration.
+    pub fn loss_config(&self) -> rodyn_field::LossConfig {
+        let l = &self.loss;
+        rodyn_field::LossConfig {
+            rgb: l.rgb,
+            depth: l.depth,
+            depth_form: match l.depth_form {
+                DepthForm::Plain => rodyn_field::DepthLoss::Plain,
+                DepthForm::VarianceNormalised => rodyn_field::DepthLoss::VarianceNormalised,
+            },
+            variance_eps: 1e-4,
+            free_space: l.free_space,
+            sdf_middle: l.sdf_middle,
+            sdf_tail: l.sdf_tail,
+            middle_band: 0.4,
+            drop_outside_box: l.drop_outside_box,
+            outlier_factor: (l.outlier_factor > 0.0).then_some(l.outlier_factor),
+        }
+    }
+}
+
+/// Overlays `top` onto `base` table by table.
+fn merge(base: &mut toml::Value, top: toml::Value) {
+    match (base, top) {
+        (toml::Value::Table(b), toml::Value::Table(t)) => {
+            for (k, v) in t {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, t) => *b = t,
+    }
+}
+
+fn bad(field: &str, message: String) -> SlamError {
+    SlamError::Config { field: field.into(), message }
+}
+
+fn positive(field: &str, v: f64) -> Result<(), SlamError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(bad(field, format!("{v} must be a positive number")))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), SlamError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(bad(field, format!("{v} must be a number >= 0")))
+    }
+}
+
+fn positive_usize(field: &str, v: usize) -> Result<(), SlamError> {
+    if v > 0 {
+        Ok(())
+    } else {
+        Err(bad(field, "must be at least 1".into()))
+    }
+}
+
+fn beta(field: &str, v: f64) -> Result<(), SlamError> {
+    if v.is_finite() && (0.0..1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(bad(field, format!("{v} must be in [0, 1)")))
+    }
+}
+
+/// Image preparation (SPEC 7 and 10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PreprocessConfig {
+    /// Undistort the colour image (the code: colour only; depth is used as recorded).
+    pub undistort: bool,
+    /// Resize factor before cropping (0.8: 640x480 -> 512x384, the code).
+    pub scale: f64,
+    /// Pixels cropped from every side after resizing (8).
+    pub crop_px: usize,
+    /// Dilation of the motion mask, pixels (disk radius; 0 = none).
+    pub mask_dilation_px: usize,
+}
+
+impl Default for PreprocessConfig {
+    fn default() -> Self {
+        Self { undistort: true, scale: 0.8, crop_px: 8, mask_dilation_px: 4 }
+    }
+}
+
+/// How the map box is chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SceneBoxMode {
+    /// From the first frame's depth and the sensor range (see [`MapConfig`]).
+    #[default]
+    Auto,
+    /// `box_min` .. `box_max` (world frame, metres).
+    Explicit,
+}
+
+/// The neural map (SPEC 1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MapConfig {
+    /// log2 of the hash table size per level (16).
+    pub log2_table_size: u32,
+    /// Coarsest grid resolution (16).
+    pub base_resolution: f64,
+    /// Finest voxel, metres (0.02): finest resolution = largest box side / this.
+    pub finest_voxel_m: f64,
+    /// SDF truncation, metres (0.05).
+    pub truncation_m: f64,
+    /// How the box is chosen.
+    pub scene_box: SceneBoxMode,
+    /// Explicit box, lower corner (world, metres).
+    pub box_min: [f64; 3],
+    /// Explicit box, upper corner.
+    pub box_max: [f64; 3],
+    /// Automatic box: margin around the first frame's back-projected depth, metres (1.0).
+    pub box_margin_m: f64,
+    /// Automatic box: every side at least this long, centred on the first frame's points,
+    /// metres (the camera may turn towards what frame 0 did not see; 4.0).
+    pub box_min_extent_m: f64,
+}
+
+impl Default for MapConfig {
+    fn default() -> Self {
+        Self {
+            log2_table_size: 16,
+            base_resolution: 16.0,
+            finest_voxel_m: 0.02,
+            truncation_m: 0.05,
+            scene_box: SceneBoxMode::Auto,
+            box_min: [0.0; 3],
+            box_max: [0.0; 3],
+            box_margin_m: 1.0,
+            box_min_extent_m: 4.0,
+        }
+    }
+}
+
+/// What a ray without an SDF sign change renders from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum NoCrossingRule {
+    /// Samples with `z < z_0 + tr` (the code).
+    #[default]
+    FirstSamples,
+    /// Every sample.
+    AllSamples,
+}
+
+/// Ray sampling and rendering (SPEC 2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RenderSettings {
+    /// Samples evenly spaced over [near, far] (64).
+    pub n_uniform: usize,
+    /// Samples over the measured depth +- surface_range_m (21).
+    pub n_surface: usize,
+    /// Near plane, metres (0).
+    pub near_m: f64,
+    /// Far plane, metres (5); also the largest usable depth.
+    pub far_m: f64,
+    /// Half width of the near-surface samples, metres (0.25).
+    pub surface_range_m: f64,
+    /// Sharpness of the weight bell (20 = 1/truncation, the code).
+    pub bell_sharpness: f64,
+    /// Jitter every sample, a new draw every iteration (the code: true).
+    pub jitter: bool,
+    /// Rays without a sign change.
+    pub no_crossing: NoCrossingRule,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        Self {
+            n_uniform: 64,
+            n_surface: 21,
+            near_m: 0.0,
+            far_m: 5.0,
+            surface_range_m: 0.25,
+            bell_sharpness: 20.0,
+            jitter: true,
+            no_crossing: NoCrossingRule::FirstSamples,
+        }
+    }
+}
+
+/// Form of the depth term.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthForm {
+    /// Squared error (the code).
+    #[default]
+    Plain,
+    /// Divided by the rendered variance (the paper).
+    VarianceNormalised,
+}
+
+/// Loss weights and per-ray filters (SPEC 3 and 10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LossSettings {
+    /// Colour weight (TUM 1, BONN 20).
+    pub rgb: f64,
+    /// Depth weight (TUM 0.1, BONN 0.01).
+    pub depth: f64,
+    /// Depth term form.
+    pub depth_form: DepthForm,
+    /// Free-space weight (TUM 10, BONN 5).
+    pub free_space: f64,
+    /// Middle SDF band weight (100 x 20).
+    pub sdf_middle: f64,
+    /// Tail SDF band weight (100 x 5).
+    pub sdf_tail: f64,
+    /// Outlier test factor on `|D - D^| / sqrt(V)` against the batch median (6; 0 = off).
+    pub outlier_factor: f64,
+    /// Drop rays whose depth lies beyond the map box (true).
+    pub drop_outside_box: bool,
+}
+
+impl Default for LossSettings {
+    fn default() -> Self {
+        Self {
+            rgb: 1.0,
+            depth: 0.1,
+            depth_form: DepthForm::Plain,
+            free_space: 10.0,
+            sdf_middle: 2000.0,
+            sdf_tail: 500.0,
+            outlier_factor: 6.0,
+            drop_outside_box: true,
+        }
+    }
+}
+
+/// Where a frame's pose optimisation starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseStart {
+    /// The previous frame's pose (the code's default).
+    #[default]
+    Previous,
+    /// The previous pose moved by the last inter-frame motion.
+    ConstantVelocity,
+}
+
+/// Per-frame render tracking (SPEC 4 and 10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackingConfig {
+    /// Adam iterations per frame (20).
+    pub iterations: usize,
+    /// Rays drawn once per frame from usable pixels (1024).
+    pub rays: usize,
+    /// Learning rate of the rotation (rad; TUM 0.01, BONN 0.005).
+    pub lr_rotation: f64,
+    /// Learning rate of the translation (m; TUM 0.01, BONN 0.001).
+    pub lr_translation: f64,
+    /// Adam beta1 (torch default 0.9).
+    pub beta1: f64,
+    /// Adam beta2 (torch default 0.999).
+    pub beta2: f64,
+    /// Image border ignored, pixels of the processed image (20).
+    pub border_px: usize,
+    /// Pixels closer than this to a motion mask are not used, pixels (6).
+    pub mask_margin_px: usize,
+    /// Start of the optimisation.
+    pub start: PoseStart,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 20,
+            rays: 1024,
+            lr_rotation: 0.01,
+            lr_translation: 0.01,
+            beta1: 0.9,
+            beta2: 0.999,
+            border_px: 20,
+            mask_margin_px: 6,
+            start: PoseStart::Previous,
+        }
+    }
+}
+
+/// Keyframes and global bundle adjustment (SPEC 5 and 10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MappingConfig {
+    /// Bundle adjustment every this many frames (5).
+    pub every: usize,
+    /// A keyframe every this many frames (5).
+    pub keyframe_every: usize,
+    /// BA iterations (30).
+    pub iterations: usize,
+    /// Rays per BA iteration from the keyframe database (2048).
+    pub rays: usize,
+    /// Current-frame rays per BA iteration: max(rays / keyframes, this) (100).
+    pub min_frame_rays: usize,
+    /// Map learning rate (TUM 0.01, BONN 0.001).
+    pub lr: f64,
+    /// Keyframe pose learning rate (0.001; 0 freezes the poses).
+    pub pose_lr: f64,
+    /// Keyframe poses step once per this many BA iterations, on the summed gradients (5).
+    pub pose_step_every: usize,
+    /// Rays stored per keyframe (the code's int(0.05 x 464 x 624) = 14476).
+    pub keyframe_rays: usize,
+    /// First-frame iterations (TUM 2000, BONN 1000).
+    pub first_frame_iterations: usize,
+    /// Rays per first-frame iteration (2048).
+    pub first_frame_rays: usize,
+    /// Smoothness weight (TUM 1e-4, BONN 0).
+    pub smoothness_weight: f64,
+    /// Smoothness lattice points per axis (63).
+    pub smoothness_points: usize,
+    /// Smoothness lattice spacing, metres (0.04).
+    pub smoothness_spacing_m: f64,
+    /// Smoothness every this many BA iterations, weight scaled by it (1: every one, the code).
+    pub smoothness_every: usize,
+}
+
+impl Default for MappingConfig {
+    fn default() -> Self {
+        Self {
+            every: 5,
+            keyframe_every: 5,
+            iterations: 30,
+            rays: 2048,
+            min_frame_rays: 100,
+            lr: 0.01,
+            pose_lr: 0.001,
+            pose_step_every: 5,
+            keyframe_rays: 14476,
+            first_frame_iterations: 2000,
+            first_frame_rays: 2048,
+            smoothness_weight: 1e-4,
+            smoothness_points: 63,
+            smoothness_spacing_m: 0.04,
+            smoothness_every: 1,
+        }
+    }
+}
+
+/// Mesh extraction (SPEC 5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MeshConfig {
+    /// Marching-cubes voxel, metres (0.03).
+    pub voxel_m: f64,
+    /// Samples with |SDF| >= this (units of the truncation) count as far from any surface (3).
+    pub skip_abs_sdf: f64,
+}
+
+impl Default for MeshConfig {
+    fn default() -> Self {
+        Self { voxel_m: 0.03, skip_abs_sdf: 3.0 }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn presets_parse_and_round_trip() {
+        for p in Preset::ALL {
+            let cfg = SlamConfig::preset(p).unwrap();
+            let again = SlamConfig::from_toml(&cfg.to_toml(), "round trip").unwrap();
+            assert_eq!(cfg, again, "{}", p.name());
+        }
+        let bonn = SlamConfig::preset(Preset::Bonn).unwrap();
+        assert_eq!((bonn.loss.rgb, bonn.loss.depth, bonn.mapping.lr), (20.0, 0.01, 0.001));
+        assert_eq!(SlamConfig::preset(Preset::Tum).unwrap(), SlamConfig::default());
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_name_the_field() {
+        let e = SlamConfig::from_toml("[tracking]\niterationz = 3\n", "my.toml").unwrap_err().to_string();
+        assert!(e.contains("my.toml") && e.contains("iterationz"), "{e}");
+        let e = SlamConfig::from_toml("[mapping]\nlr = -1.0\n", "x").unwrap_err().to_string();
+        assert!(e.contains("mapping.lr"), "{e}");
+        let e = SlamConfig::from_toml("[map]\nscene_box = \"explicit\"\n", "x").unwrap_err().to_string();
+        assert!(e.contains("map.box_min/box_max"), "{e}");
+        let e = SlamConfig::from_toml("[render]\nfar_m = nan\n", "x").unwrap_err().to_string();
+        assert!(e.contains("render.far_m"), "{e}");
+        assert!(Preset::from_name("nope").unwrap_err().to_string().contains("tum, bonn"));
+    }
+
+    #[test]
+    fn overlay_keeps_what_is_not_given() {
+        let base = SlamConfig::preset(Preset::Bonn).unwrap();
+        let cfg = SlamConfig::overlay(&base, "seed = 7\n[tracking]\niterations = 3\n", "user").unwrap();
+        assert_eq!((cfg.seed, cfg.tracking.iterations, cfg.loss.rgb), (7, 3, 20.0));
+        assert!(SlamConfig::overlay(&base, "[tracking]\nnope = 1\n", "user").is_err());
+        let fast = SlamConfig::resolve(Preset::Bonn, true, Some(("seed = 2", "user"))).unwrap();
+        assert_eq!((fast.seed, fast.tracking.iterations, fast.loss.rgb), (2, 10, 20.0));
+    }
+}

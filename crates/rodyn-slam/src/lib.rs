@@ -1,0 +1,41 @@
+//! The SLAM core of rodyn: dense neural RGB-D SLAM (Co-SLAM's loop as RoDyn-SLAM runs it).
+//!
+//! The core sees frames, masks and a camera, never folders: feed [`Frame`]s in order to
+//! [`Slam::process`]; read [`Slam::trajectory`], the map ([`Slam::field`]) and the keyframes.
+//!
+//! # The loop (one call of [`Slam::process`])
+//! 1. [`preprocess`]: undistort the colour image, resize, crop (SPEC 10); the motion mask
+//!    (dilated) removes moving pixels from everything below.
+//! 2. Frame 0 ([`mapper::first_frame`]): the map box ([`scene_box`]), the map, 2000 mapping
+//!    iterations; it becomes keyframe 0 and defines the world.
+//! 3. [`tracker::render_track`]: from the previous pose, 20 Adam iterations on the rendering
+//!    loss (SPEC 3) of 1024 rays drawn once per frame; the lowest-loss pose is kept.
+//! 4. Every 5th frame, [`mapper::bundle_adjust`]: 30 iterations on rays from the keyframe
+//!    database and the current frame, the map and the keyframe poses (but the first) optimised
+//!    jointly, with the smoothness term; then the frame becomes a keyframe.
+//! 5. Every frame's pose is stored relative to its keyframe, so bundle adjustment carries it.
+//!
+//! [`extract_mesh`] turns the map into a coloured triangle mesh where the keyframes saw it.
+//!
+//! Poses are `world_from_cam` (camera to world); see [`pose`] for how they are optimised.
+//! Every random choice comes from the config's seed ([`rng`]): the same config, seed and thread
+//! count give the same trajectory, bit for bit.
+
+pub mod config;
+mod error;
+pub mod keyframes;
+pub mod mapper;
+pub mod mesh;
+pub mod pose;
+pub mod preprocess;
+pub mod rng;
+pub mod scene_box;
+mod slam;
+pub mod tracker;
+
+pub use config::{Preset, SlamConfig};
+pub use error::SlamError;
+pub use keyframes::{Keyframe, KeyframeDb};
+pub use mesh::{extract_mesh, Mesh, Views};
+pub use preprocess::{Frame, Prepared, Preprocessor};
+pub use slam::{FrameReport, Slam, MIN_USABLE_PIXELS};

@@ -1,0 +1,187 @@
+//! Mapping (SPEC 5 and 10): the first frame's map initialisation and global bundle adjustment
+//! of the map and the keyframe poses.
+
+use crate::config::SlamConfig;
+use crate::keyframes::{sample_distinct, KeyframeDb};
+use crate::pose::{PoseAdam, PoseParam};
+use crate::preprocess::{Prepared, Preprocessor};
+use crate::rng::{Purpose, Rng};
+use crate::SlamError;
+use rodyn_field::{Adam, Engine, Field, Lattice, Mode, Ray, RayBatch, SmoothnessConfig};
+use rodyn_geom::Se3;
+
+/// The map and its optimiser (one Adam kept from frame 0, as the code).
+pub struct Map {
+    /// The field.
+    pub field: Field,
+    /// Its optimiser.
+    pub adam: Adam,
+}
+
+/// What a mapping call did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MapOutcome {
+    /// Iterations run.
+    pub iterations: usize,
+    /// Loss of the first iteration (rendering terms).
+    pub first_loss: f64,
+    /// Loss of the last iteration (rendering terms).
+    pub last_loss: f64,
+    /// Smoothness term of the last iteration that had one.
+    pub smoothness: f64,
+    /// Iterations with a non-finite loss (no step taken).
+    pub rejected: usize,
+    /// Rays of the last iteration dropped because their depth lies beyond the map box.
+    pub outside_box: usize,
+    /// Largest keyframe translation change, metres.
+    pub max_keyframe_move_m: f64,
+}
+
+/// `n` rays of `prepared`'s map pixels (pose index `pose`).
+pub fn frame_rays(
+    prepared: &Prepared,
+    pre: &Preprocessor,
+    pixels: &[u32],
+    n: usize,
+    pose: u32,
+    rng: &mut Rng,
+) -> Vec<Ray> {
+    let w = pre.camera().width;
+    sample_distinct(pixels.len(), n, rng)
+        .into_iter()
+        .map(|k| {
+            let i = pixels[k];
+            let (x, y) = (i as usize % w, i as usize / w);
+            Ray { dir_cam: pre.dir(i), pose, rgb: prepared.rgb[(x, y)], depth_m: prepared.depth_m[(x, y)], weight: 1.0 }
+        })
+        .collect()
+}
+
+/// One Map pass and an optimiser step; returns the pass's loss (None if not finite: no step).
+fn map_step(
+    engine: &mut Engine,
+    map: &mut Map,
+    cfg: &SlamConfig,
+    batch: &RayBatch,
+    seed: u64,
+    smoothness: Option<(Lattice, f64)>,
+    out: &mut MapOutcome,
+) -> Result<Option<f64>, SlamError> {
+    let Map { field, adam } = map;
+    let stats = engine.run(field, batch, &cfg.render_config(seed), &cfg.loss_config(), Mode::Map)?;
+    out.iterations += 1;
+    out.outside_box = stats.dropped_rays;
+    let mut loss = stats.loss.total;
+    if let Some((lattice, weight)) = smoothness {
+        let s = engine.smoothness(field, &lattice, weight)?;
+        out.smoothness = s;
+        loss += s;
+    }
+    if out.iterations == 1 {
+        out.first_loss = stats.loss.total;
+    }
+    out.last_loss = stats.loss.total;
+    if !loss.is_finite() || !engine.grad.iter().all(|g| g.is_finite()) {
+        out.rejected += 1;
+        return Ok(None);
+    }
+    adam.step(field.params_mut(), &engine.grad)?;
+    Ok(Some(loss))
+}
+
+/// The first frame (SPEC 10): `first_frame_iterations` Map passes of `first_frame_rays` rays
+/// from the frame at `world_from_cam`, no smoothness.
+pub fn first_frame(
+    engine: &mut Engine,
+    map: &mut Map,
+    cfg: &SlamConfig,
+    prepared: &Prepared,
+    pre: &Preprocessor,
+    world_from_cam: Se3,
+) -> Result<MapOutcome, SlamError> {
+    let mp = &cfg.mapping;
+    let mut out = MapOutcome::default();
+    let mut batch = RayBatch { rays: Vec::new(), world_from_cam: vec![world_from_cam] };
+    for it in 0..mp.first_frame_iterations {
+        let mut rng = Rng::for_(cfg.seed, Purpose::MapRays, 0, it);
+        batch.rays = frame_rays(prepared, pre, &prepared.map_pixels, mp.first_frame_rays, 0, &mut rng);
+        if batch.rays.is_empty() {
+            break;
+        }
+        let seed = Rng::for_(cfg.seed, Purpose::MapJitter, 0, it).next_u64();
+        map_step(engine, map, cfg, &batch, seed, None, &mut out)?;
+    }
+    Ok(out)
+}
+
+/// Global bundle adjustment at frame `frame` (SPEC 10): `iterations` Map passes, each on rays
+/// drawn uniformly from the keyframe database plus `max(rays / keyframes, min_frame_rays)` of
+/// the current frame (its pose fixed), with the smoothness term; the map's optimiser steps
+/// every iteration, the keyframe poses (all but the first, a fresh optimiser per call) every
+/// `pose_step_every` iterations on their summed gradients.
+pub fn bundle_adjust(
+    engine: &mut Engine,
+    map: &mut Map,
+    cfg: &SlamConfig,
+    db: &mut KeyframeDb,
+    current: (&Prepared, &Preprocessor, Se3),
+    frame: usize,
+) -> Result<MapOutcome, SlamError> {
+    let mp = &cfg.mapping;
+    let (prepared, pre, current_pose) = current;
+    let n_kf = db.len();
+    let mut out = MapOutcome::default();
+    if n_kf == 0 {
+        return Ok(out);
+    }
+    let starts: Vec<Se3> = db.keyframes().iter().map(|k| k.world_from_cam).collect();
+    let mut params: Vec<PoseParam> = starts.iter().map(|&p| PoseParam::new(p)).collect();
+    let optimise_poses = mp.pose_lr > 0.0 && n_kf > 1;
+    let mut adams: Vec<PoseAdam> = (0..n_kf).map(|_| PoseAdam::new(mp.pose_lr, mp.pose_lr, 0.9, 0.999)).collect();
+    let mut summed = vec![[0.0f64; 6]; n_kf];
+    let smooth_cfg = SmoothnessConfig {
+        weight: mp.smoothness_weight * mp.smoothness_every as f64,
+        points_per_axis: mp.smoothness_points,
+        spacing_m: mp.smoothness_spacing_m,
+        margin_m: 0.0,
+    };
+    let frame_n = (mp.rays / n_kf).max(mp.min_frame_rays);
+    let mut batch = RayBatch { rays: Vec::new(), world_from_cam: Vec::with_capacity(n_kf + 1) };
+    for it in 0..mp.iterations {
+        let mut rng = Rng::for_(cfg.seed, Purpose::MapRays, frame, it);
+        batch.rays = db.sample(mp.rays, &mut rng);
+        batch.rays.extend(frame_rays(prepared, pre, &prepared.map_pixels, frame_n, n_kf as u32, &mut rng));
+        batch.world_from_cam.clear();
+        batch.world_from_cam.extend(params.iter().map(PoseParam::pose));
+        batch.world_from_cam.push(current_pose);
+        let smoothness = (mp.smoothness_weight > 0.0 && it % mp.smoothness_every == 0)
+            .then(|| {
+                Lattice::random(&map.field, &smooth_cfg, Rng::for_(cfg.seed, Purpose::Lattice, frame, it).next_u64())
+            })
+            .transpose()?
+            .map(|l| (l, smooth_cfg.weight));
+        let seed = Rng::for_(cfg.seed, Purpose::MapJitter, frame, it).next_u64();
+        let stepped = map_step(engine, map, cfg, &batch, seed, smoothness, &mut out)?;
+        if !optimise_poses || stepped.is_none() {
+            continue;
+        }
+        for k in 1..n_kf {
+            let g = params[k].gradient(&engine.pose_grad[k]);
+            for (s, v) in summed[k].iter_mut().zip(g) {
+                *s += v;
+            }
+        }
+        if (it + 1) % mp.pose_step_every == 0 {
+            for k in 1..n_kf {
+                adams[k].step(&mut params[k], &summed[k]);
+                summed[k] = [0.0; 6];
+            }
+        }
+    }
+    for (k, p) in params.iter().enumerate() {
+        let pose = p.pose();
+        out.max_keyframe_move_m = out.max_keyframe_move_m.max((pose.translation - starts[k].translation).norm());
+        db.set_pose(k, pose);
+    }
+    Ok(out)
+}

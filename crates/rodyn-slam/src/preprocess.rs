@@ -1,0 +1,225 @@
+//! Frames as the loop uses them (SPEC 7 and 10): colour undistorted, colour and depth resized
+//! (bilinear / nearest) and cropped, the motion mask resized and dilated, and which pixels each
+//! step may use.
+
+use crate::config::SlamConfig;
+use crate::SlamError;
+use rodyn_geom::{Image, PinholeCamera, Rgb8, UndistortMap};
+use rodyn_vision::{dilate, distance_to_mask, resize_bilinear_rgb, resize_nearest, Mask, Structuring};
+
+/// An RGB-D frame as recorded (the camera's own images).
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// Time of the colour image, seconds.
+    pub timestamp_s: f64,
+    /// Colour image.
+    pub rgb: Image<Rgb8>,
+    /// Depth in metres, 0 = no measurement; registered to the colour image.
+    pub depth_m: Image<f32>,
+    /// Moving pixels (`true`), if known (precomputed labels, a segmentation, ground truth).
+    pub motion_mask: Option<Mask>,
+}
+
+/// A frame ready for the loop, in the processed camera's pixels.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    /// Colour in [0, 1].
+    pub rgb: Image<[f32; 3]>,
+    /// Depth in metres, 0 = none (and 0 beyond the far plane).
+    pub depth_m: Image<f32>,
+    /// Moving pixels after dilation.
+    pub moving: Mask,
+    /// Pixels the map may learn from (keyframe database, bundle adjustment): static, with depth.
+    pub map_pixels: Vec<u32>,
+    /// Pixels tracking may use: also away from the border and from any moving pixel.
+    pub track_pixels: Vec<u32>,
+}
+
+/// Prepares frames for one camera.
+pub struct Preprocessor {
+    input: PinholeCamera,
+    processed: PinholeCamera,
+    undistort: Option<UndistortMap>,
+    resized: (usize, usize),
+    crop: usize,
+    dilation: usize,
+    border: usize,
+    mask_margin: usize,
+    far_m: f64,
+    /// Ray direction (z = 1) of every processed pixel.
+    dirs: Vec<[f32; 3]>,
+}
+
+impl Preprocessor {
+    /// A preprocessor for frames of `camera` (their size and intrinsics).
+    pub fn new(cfg: &SlamConfig, camera: &PinholeCamera) -> Result<Self, SlamError> {
+        let p = &cfg.preprocess;
+        let w = ((camera.width as f64 * p.scale).round() as usize).max(1);
+        let h = ((camera.height as f64 * p.scale).round() as usize).max(1);
+        if 2 * p.crop_px + 16 > w.min(h) {
+            return Err(SlamError::Config {
+                field: "preprocess.crop_px".into(),
+                message: format!(
+                    "{} px from {w}x{h} (the {}x{} input scaled) leaves too little image",
+                    p.crop_px, camera.width, camera.height
+                ),
+            });
+        }
+        let undistort = (p.undistort && !camera.distortion.is_none()).then(|| UndistortMap::new(camera));
+        let base = if undistort.is_some() { camera.without_distortion() } else { *camera };
+        let processed = base.scaled(w, h)?.cropped(p.crop_px)?;
+        let mut dirs = Vec::with_capacity(processed.width * processed.height);
+        for v in 0..processed.height {
+            for u in 0..processed.width {
+                let (x, y) = processed
+                    .unproject_normalized(u as f64, v as f64)
+                    .unwrap_or(((u as f64 - processed.cx) / processed.fx, (v as f64 - processed.cy) / processed.fy));
+                dirs.push([x as f32, y as f32, 1.0]);
+            }
+        }
+        Ok(Self {
+            input: *camera,
+            processed,
+            undistort,
+            resized: (w, h),
+            crop: p.crop_px,
+            dilation: p.mask_dilation_px,
+            border: cfg.tracking.border_px,
+            mask_margin: cfg.tracking.mask_margin_px,
+            far_m: cfg.render.far_m,
+            dirs,
+        })
+    }
+
+    /// The camera of the processed images (undistorted if configured, resized, cropped).
+    pub fn camera(&self) -> &PinholeCamera {
+        &self.processed
+    }
+
+    /// Camera-frame ray direction (z = 1) of processed pixel index `i` (`x + width y`).
+    pub fn dir(&self, i: u32) -> [f32; 3] {
+        self.dirs[i as usize]
+    }
+
+    /// Prepares `frame` (frame `index` of the run, for errors).
+    pub fn prepare(&self, frame: &Frame, index: usize) -> Result<Prepared, SlamError> {
+        let (iw, ih) = (self.input.width, self.input.height);
+        let size_err = |what: &str, w: usize, h: usize| SlamError::Frame {
+            index,
+            message: format!("{what} is {w}x{h}, the camera's images are {iw}x{ih}"),
+        };
+        if (frame.rgb.width(), frame.rgb.height()) != (iw, ih) {
+            return Err(size_err("colour image", frame.rgb.width(), frame.rgb.height()));
+        }
+        if (frame.depth_m.width(), frame.depth_m.height()) != (iw, ih) {
+            return Err(size_err("depth image", frame.depth_m.width(), frame.depth_m.height()));
+        }
+        if let Some(m) = &frame.motion_mask {
+            if (m.width(), m.height()) != (iw, ih) {
+                return Err(size_err("motion mask", m.width(), m.height()));
+            }
+        }
+        let rgb = match &self.undistort {
+            Some(map) => map.apply_rgb(&frame.rgb).ok_or_else(|| size_err("colour image", iw, ih))?,
+            None => frame.rgb.clone(),
+        };
+        let (w, h) = self.resized;
+        let rgb = resize_bilinear_rgb(&rgb, w, h)?;
+        let depth = resize_nearest(&frame.depth_m, w, h)?;
+        let moving = match &frame.motion_mask {
+            Some(m) => resize_nearest(m, w, h)?,
+            None => Image::filled(w, h, false),
+        };
+        let (cw, ch) = (self.processed.width, self.processed.height);
+        let c = self.crop;
+        let far = self.far_m as f32;
+        let rgb = Image::from_fn(cw, ch, |x, y| rgb[(x + c, y + c)].map(|v| v as f32 / 255.0));
+        let depth_m = Image::from_fn(cw, ch, |x, y| {
+            let d = depth[(x + c, y + c)];
+            if d.is_finite() && d > 0.0 && d < far {
+                d
+            } else {
+                0.0
+            }
+        });
+        let raw_moving = Image::from_fn(cw, ch, |x, y| moving[(x + c, y + c)]);
+        let any_moving = raw_moving.data().iter().any(|&m| m);
+        let moving = if any_moving && self.dilation > 0 {
+            dilate(&raw_moving, Structuring::Disk { radius_px: self.dilation })
+        } else {
+            raw_moving
+        };
+        let near_mask = any_moving.then(|| distance_to_mask(&moving));
+        let (mut map_pixels, mut track_pixels) = (Vec::new(), Vec::new());
+        let b = self.border;
+        for y in 0..ch {
+            for x in 0..cw {
+                if depth_m[(x, y)] <= 0.0 || moving[(x, y)] {
+                    continue;
+                }
+                let i = (x + cw * y) as u32;
+                map_pixels.push(i);
+                let inner = x >= b && y >= b && x + b < cw && y + b < ch;
+                let clear = near_mask.as_ref().is_none_or(|d| d[(x, y)] > self.mask_margin as f32);
+                if inner && clear {
+                    track_pixels.push(i);
+                }
+            }
+        }
+        Ok(Prepared { rgb, depth_m, moving, map_pixels, track_pixels })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use rodyn_geom::Distortion;
+
+    #[test]
+    fn sizes_intrinsics_and_pixel_sets() {
+        let cfg = SlamConfig::default();
+        let cam = PinholeCamera::new(640, 480, 535.4, 539.2, 320.1, 247.6, Distortion::none()).unwrap();
+        let pre = Preprocessor::new(&cfg, &cam).unwrap();
+        let c = pre.camera();
+        assert_eq!((c.width, c.height), (496, 368));
+        assert!((c.fx - 535.4 * 0.8).abs() < 1e-9);
+        assert!((c.cx - ((320.1 + 0.5) * 0.8 - 0.5 - 8.0)).abs() < 1e-9);
+        let mut depth = Image::filled(640, 480, 1.5f32);
+        depth[(0, 0)] = 0.0;
+        let mut mask = Image::filled(640, 480, false);
+        for y in 200..260 {
+            for x in 300..340 {
+                mask[(x, y)] = true;
+            }
+        }
+        let frame = Frame {
+            timestamp_s: 0.0,
+            rgb: Image::filled(640, 480, [10, 20, 30]),
+            depth_m: depth,
+            motion_mask: Some(mask),
+        };
+        let p = pre.prepare(&frame, 0).unwrap();
+        assert_eq!((p.rgb.width(), p.rgb.height()), (496, 368));
+        assert!((p.rgb[(100, 100)][1] - 20.0 / 255.0).abs() < 1e-6);
+        let n = 496 * 368;
+        assert!(p.map_pixels.len() < n && p.track_pixels.len() < p.map_pixels.len());
+        for &i in &p.track_pixels {
+            let (x, y) = (i as usize % 496, i as usize / 496);
+            assert!(x >= 20 && y >= 20 && x < 476 && y < 348 && !p.moving[(x, y)]);
+        }
+        // No tracking pixel within 6 px of the (dilated) mask.
+        let moving: Vec<(usize, usize)> = (0..n).filter(|&i| p.moving.data()[i]).map(|i| (i % 496, i / 496)).collect();
+        assert!(!moving.is_empty());
+        for &i in p.track_pixels.iter().step_by(97) {
+            let (x, y) = ((i as usize % 496) as f64, (i as usize / 496) as f64);
+            let d = moving
+                .iter()
+                .map(|&(a, b)| ((a as f64 - x).powi(2) + (b as f64 - y).powi(2)).sqrt())
+                .fold(f64::MAX, f64::min);
+            assert!(d > 6.0, "{x},{y}: {d}");
+        }
+        let small = Frame { rgb: Image::filled(320, 240, [0; 3]), ..frame };
+        assert!(pre.prepare(&small, 3).unwrap_err().to_string().contains("frame 3: colour image is 320x240"));
+    }
+}

@@ -1,0 +1,287 @@
+//! The per-frame loop.
+
+use crate::config::{PoseStart, SlamConfig};
+use crate::keyframes::KeyframeDb;
+use crate::mapper::{bundle_adjust, first_frame, frame_rays, Map, MapOutcome};
+use crate::preprocess::{Frame, Prepared, Preprocessor};
+use crate::rng::{Purpose, Rng};
+use crate::scene_box::scene_box;
+use crate::tracker::{render_track, TrackOutcome};
+use crate::SlamError;
+use rodyn_field::{Adam, Engine, Field, RayBatch};
+use rodyn_geom::{PinholeCamera, Se3};
+use std::time::Instant;
+
+/// Fewer usable pixels than this and a frame is not tracked against the map (its pose comes
+/// from the constant-velocity prediction) nor used for mapping.
+pub const MIN_USABLE_PIXELS: usize = 100;
+
+/// What processing one frame did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameReport {
+    /// Index of the frame in the run.
+    pub index: usize,
+    /// Time of its colour image, seconds.
+    pub timestamp_s: f64,
+    /// Its pose when processed (bundle adjustment may move it later: see [`Slam::trajectory`]).
+    pub world_from_cam: Se3,
+    /// It became a keyframe.
+    pub keyframe: bool,
+    /// Time spent tracking, ms.
+    pub tracking_ms: f64,
+    /// Time spent mapping (first frame or bundle adjustment), ms.
+    pub mapping_ms: f64,
+    /// Tracking details (none for the first frame and frames without usable depth).
+    pub tracking: Option<TrackOutcome>,
+    /// Mapping details, if the frame was mapped.
+    pub mapping: Option<MapOutcome>,
+    /// The frame had too little usable depth: its pose is the constant-velocity prediction.
+    pub no_depth: bool,
+    /// Share of the tracking rays whose depth lies beyond the map box (dropped from the loss).
+    pub rays_outside_box: f64,
+    /// Share of the processed image marked as moving.
+    pub moving_fraction: f64,
+}
+
+/// Where a frame's pose lives: relative to the keyframe it was tracked against, so that when
+/// bundle adjustment moves that keyframe the frame moves with it.
+#[derive(Clone, Copy, Debug)]
+struct FrameRecord {
+    timestamp_s: f64,
+    anchor: usize,
+    anchor_from_cam: Se3,
+}
+
+/// A dense neural RGB-D SLAM run: feed frames in order with [`Slam::process`].
+pub struct Slam {
+    cfg: SlamConfig,
+    pre: Preprocessor,
+    engine: Engine,
+    /// Made at the first frame (the automatic box needs its depth).
+    map: Option<Map>,
+    keyframes: KeyframeDb,
+    frames: Vec<FrameRecord>,
+    first_pose: Se3,
+}
+
+impl Slam {
+    /// A run with `config` on frames of `camera` (their size, intrinsics and distortion). The
+    /// first frame defines the world at the identity ([`Slam::with_first_pose`] to change it).
+    pub fn new(config: SlamConfig, camera: PinholeCamera) -> Result<Self, SlamError> {
+        config.validate()?;
+        let pre = Preprocessor::new(&config, &camera)?;
+        Ok(Self {
+            engine: Engine::new(config.threads),
+            cfg: config,
+            pre,
+            map: None,
+            keyframes: KeyframeDb::default(),
+            frames: Vec::new(),
+            first_pose: Se3::identity(),
+        })
+    }
+
+    /// Sets the first frame's pose (`world_from_cam`), e.g. its ground truth for evaluation
+    /// in the ground truth's world frame. Only before the first frame.
+    pub fn with_first_pose(mut self, world_from_cam: Se3) -> Self {
+        if self.frames.is_empty() {
+            self.first_pose = world_from_cam;
+        }
+        self
+    }
+
+    /// Processes the next frame: preprocess, track, map every `mapping.every` frames, add a
+    /// keyframe every `mapping.keyframe_every` frames.
+    pub fn process(&mut self, frame: &Frame) -> Result<FrameReport, SlamError> {
+        let index = self.frames.len();
+        // SPEC 7/10: undistort, resize, crop; the motion mask decides which pixels count.
+        let prepared = self.pre.prepare(frame, index)?;
+        let moving_fraction =
+            fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
+        if index == 0 {
+            return self.initialise(frame, &prepared, moving_fraction);
+        }
+        let usable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
+        // SPEC 4: track from the previous pose (or constant velocity).
+        let start = self.pose_start();
+        let t_track = Instant::now();
+        let tracking = if usable { Some(self.track(&prepared, start, index)?) } else { None };
+        let world_from_cam = tracking.map_or(self.constant_velocity(), |t| t.world_from_cam);
+        let tracking_ms = ms(t_track);
+        // SPEC 5: global bundle adjustment every `every` frames, then the keyframe.
+        let t_map = Instant::now();
+        let mapping = if usable && index.is_multiple_of(self.cfg.mapping.every) {
+            Some(self.bundle_adjust(&prepared, world_from_cam, index)?)
+        } else {
+            None
+        };
+        let keyframe = usable && index.is_multiple_of(self.cfg.mapping.keyframe_every);
+        if keyframe {
+            self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared);
+        }
+        let mapping_ms = ms(t_map);
+        self.record(frame.timestamp_s, world_from_cam, keyframe);
+        Ok(FrameReport {
+            index,
+            timestamp_s: frame.timestamp_s,
+            world_from_cam,
+            keyframe,
+            tracking_ms,
+            mapping_ms,
+            tracking,
+            mapping,
+            no_depth: !usable,
+            rays_outside_box: tracking.map_or(0.0, |t| fraction(t.outside_box, t.rays)),
+            moving_fraction,
+        })
+    }
+
+    /// Frame 0 (SPEC 5): the map box, the map, `first_frame_iterations` of mapping, keyframe 0.
+    fn initialise(
+        &mut self,
+        frame: &Frame,
+        prepared: &Prepared,
+        moving_fraction: f64,
+    ) -> Result<FrameReport, SlamError> {
+        let t = Instant::now();
+        let bound = scene_box(&self.cfg, prepared, &self.pre, &self.first_pose)?;
+        let field = Field::new(self.cfg.field_config(), bound)?;
+        let adam = Adam::for_map(&field, self.cfg.mapping.lr as f32);
+        let mut map = Map { field, adam };
+        let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
+        self.map = Some(map);
+        self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared);
+        self.record(frame.timestamp_s, self.first_pose, true);
+        Ok(FrameReport {
+            index: 0,
+            timestamp_s: frame.timestamp_s,
+            world_from_cam: self.first_pose,
+            keyframe: true,
+            tracking_ms: 0.0,
+            mapping_ms: ms(t),
+            tracking: None,
+            mapping: Some(outcome),
+            no_depth: false,
+            rays_outside_box: 0.0,
+            moving_fraction,
+        })
+    }
+
+    /// Render tracking on `tracking.rays` usable pixels drawn once for the frame.
+    fn track(&mut self, prepared: &Prepared, start: Se3, index: usize) -> Result<TrackOutcome, SlamError> {
+        let Some(map) = &self.map else { return Err(not_initialised(index)) };
+        let mut rng = Rng::for_(self.cfg.seed, Purpose::TrackRays, index, 0);
+        let rays = frame_rays(prepared, &self.pre, &prepared.track_pixels, self.cfg.tracking.rays, 0, &mut rng);
+        let mut batch = RayBatch { rays, world_from_cam: vec![start] };
+        render_track(&mut self.engine, &map.field, &self.cfg, &mut batch, start, index)
+    }
+
+    fn bundle_adjust(
+        &mut self,
+        prepared: &Prepared,
+        world_from_cam: Se3,
+        index: usize,
+    ) -> Result<MapOutcome, SlamError> {
+        let Some(map) = &mut self.map else { return Err(not_initialised(index)) };
+        bundle_adjust(
+            &mut self.engine,
+            map,
+            &self.cfg,
+            &mut self.keyframes,
+            (prepared, &self.pre, world_from_cam),
+            index,
+        )
+    }
+
+    fn add_keyframe(&mut self, index: usize, timestamp_s: f64, world_from_cam: Se3, prepared: &Prepared) {
+        let mut rng = Rng::for_(self.cfg.seed, Purpose::Keyframe, index, 0);
+        let n = self.cfg.mapping.keyframe_rays;
+        self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, &self.pre), n, &mut rng);
+    }
+
+    /// Stores the frame's pose relative to the newest keyframe (itself if it is one).
+    fn record(&mut self, timestamp_s: f64, world_from_cam: Se3, keyframe: bool) {
+        let anchor = self.keyframes.len().saturating_sub(1);
+        let anchor_pose = self.keyframes.last().map_or(Se3::identity(), |k| k.world_from_cam);
+        let anchor_from_cam = if keyframe { Se3::identity() } else { anchor_pose.inverse() * world_from_cam };
+        self.frames.push(FrameRecord { timestamp_s, anchor, anchor_from_cam });
+    }
+
+    /// The current estimate of frame `i`'s pose.
+    fn pose_of(&self, i: usize) -> Se3 {
+        let r = &self.frames[i];
+        let anchor = self.keyframes.keyframes().get(r.anchor).map_or(Se3::identity(), |k| k.world_from_cam);
+        anchor * r.anchor_from_cam
+    }
+
+    fn constant_velocity(&self) -> Se3 {
+        let n = self.frames.len();
+        match n {
+            0 => self.first_pose,
+            1 => self.pose_of(0),
+            _ => {
+                let (a, b) = (self.pose_of(n - 2), self.pose_of(n - 1));
+                b * (a.inverse() * b)
+            }
+        }
+    }
+
+    fn pose_start(&self) -> Se3 {
+        match self.cfg.tracking.start {
+            PoseStart::Previous => self.pose_of(self.frames.len() - 1),
+            PoseStart::ConstantVelocity => self.constant_velocity(),
+        }
+    }
+
+    /// Every processed frame's timestamp and current pose estimate (keyframes as bundle
+    /// adjustment left them, other frames relative to their keyframe).
+    pub fn trajectory(&self) -> Vec<(f64, Se3)> {
+        (0..self.frames.len()).map(|i| (self.frames[i].timestamp_s, self.pose_of(i))).collect()
+    }
+
+    /// The map, after the first frame.
+    pub fn field(&self) -> Option<&Field> {
+        self.map.as_ref().map(|m| &m.field)
+    }
+
+    /// The keyframes.
+    pub fn keyframes(&self) -> &KeyframeDb {
+        &self.keyframes
+    }
+
+    /// The camera of the processed images (what the keyframe poses see through).
+    pub fn camera(&self) -> &PinholeCamera {
+        self.pre.camera()
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SlamConfig {
+        &self.cfg
+    }
+
+    /// The engine (for renders and mesh queries on the map).
+    pub fn engine_mut(&mut self) -> &mut Engine {
+        &mut self.engine
+    }
+
+    /// Frames processed.
+    pub fn frames(&self) -> usize {
+        self.frames.len()
+    }
+}
+
+fn not_initialised(index: usize) -> SlamError {
+    SlamError::Frame { index, message: "the map is not initialised (the first frame failed)".into() }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+fn fraction(a: usize, b: usize) -> f64 {
+    if b == 0 {
+        0.0
+    } else {
+        a as f64 / b as f64
+    }
+}

@@ -1,0 +1,84 @@
+//! Render tracking (SPEC 4 and 10): Adam on the frame's pose against the map, the rendering
+//! loss of section 3 over rays drawn once per frame from usable pixels, a fresh optimiser per
+//! frame, the lowest-loss pose evaluated kept.
+
+use crate::config::SlamConfig;
+use crate::pose::{PoseAdam, PoseParam};
+use crate::rng::{Purpose, Rng};
+use crate::SlamError;
+use rodyn_field::{Engine, Field, Mode, RayBatch};
+use rodyn_geom::Se3;
+
+/// What tracking a frame did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackOutcome {
+    /// The pose kept: the lowest loss evaluated (the start if none was finite).
+    pub world_from_cam: Se3,
+    /// Its loss.
+    pub best_loss: f64,
+    /// Loss at the start pose.
+    pub start_loss: f64,
+    /// Iterations run.
+    pub iterations: usize,
+    /// Iterations whose loss or gradient was not finite (no step taken).
+    pub rejected: usize,
+    /// Rays of the last iteration dropped because their depth lies beyond the map box.
+    pub outside_box: usize,
+    /// Rays per iteration.
+    pub rays: usize,
+    /// Samples evaluated in the last iteration (probe and main pass), per ray.
+    pub samples_per_ray: f64,
+}
+
+/// Tracks the frame whose rays are `batch` (pose index 0) from `start`: `iterations` Adam
+/// steps, each on a new jitter draw; returns the best pose evaluated.
+pub fn render_track(
+    engine: &mut Engine,
+    field: &Field,
+    cfg: &SlamConfig,
+    batch: &mut RayBatch,
+    start: Se3,
+    frame: usize,
+) -> Result<TrackOutcome, SlamError> {
+    let t = &cfg.tracking;
+    let loss_cfg = cfg.loss_config();
+    let mut param = PoseParam::new(start);
+    let mut adam = PoseAdam::new(t.lr_translation, t.lr_rotation, t.beta1, t.beta2);
+    let mut out = TrackOutcome {
+        world_from_cam: start,
+        best_loss: f64::INFINITY,
+        start_loss: f64::NAN,
+        iterations: 0,
+        rejected: 0,
+        outside_box: 0,
+        rays: batch.rays.len(),
+        samples_per_ray: 0.0,
+    };
+    batch.world_from_cam.resize(1, start);
+    for it in 0..t.iterations {
+        let pose = param.pose();
+        batch.world_from_cam[0] = pose;
+        let render = cfg.render_config(Rng::for_(cfg.seed, Purpose::TrackJitter, frame, it).next_u64());
+        let stats = engine.run(field, batch, &render, &loss_cfg, Mode::Track)?;
+        out.iterations += 1;
+        out.outside_box = stats.dropped_rays;
+        out.samples_per_ray = (stats.samples + stats.probe_samples) as f64 / batch.rays.len().max(1) as f64;
+        let loss = stats.loss.total;
+        if it == 0 {
+            out.start_loss = loss;
+        }
+        if !loss.is_finite() {
+            out.rejected += 1;
+            continue;
+        }
+        if loss < out.best_loss {
+            out.best_loss = loss;
+            out.world_from_cam = pose;
+        }
+        let g = param.gradient(&engine.pose_grad[0]);
+        if !adam.step(&mut param, &g) {
+            out.rejected += 1;
+        }
+    }
+    Ok(out)
+}

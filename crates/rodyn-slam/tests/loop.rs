@@ -1,0 +1,131 @@
+//! The SLAM loop end to end on a synthetic static scene with exact poses.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+use common::*;
+use rodyn_field::{Adam, Engine, Field};
+use rodyn_geom::{Image, Se3, Vec6};
+use rodyn_slam::keyframes::KeyframeDb;
+use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
+use rodyn_slam::rng::{Purpose, Rng};
+use rodyn_slam::{Preprocessor, Slam};
+
+/// ATE bound of the 30-frame run (measured: see the test's message; the bound leaves ~2x).
+const ATE_BOUND_M: f64 = 0.015;
+
+fn run(cfg: rodyn_slam::SlamConfig, frames: &[rodyn_slam::Frame], first: Se3) -> (Slam, Vec<rodyn_slam::FrameReport>) {
+    let mut slam = Slam::new(cfg, camera()).unwrap().with_first_pose(first);
+    let reports = frames.iter().map(|f| slam.process(f).unwrap()).collect();
+    (slam, reports)
+}
+
+#[test]
+fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
+    let (frames, gt) = sequence(30, 0.3);
+    let (slam, reports) = run(small_config(), &frames, gt[0]);
+    let est: Vec<Se3> = slam.trajectory().iter().map(|p| p.1).collect();
+    let ate = ate_rmse(&est, &gt);
+    let identity = ate_rmse(&vec![gt[0]; gt.len()], &gt);
+    eprintln!("static scene, 30 frames: ATE {:.2} cm (identity poses: {:.2} cm)", 100.0 * ate, 100.0 * identity);
+    assert!(ate < ATE_BOUND_M, "ATE {ate} m");
+    assert!(identity > 4.0 * ATE_BOUND_M, "the motion is too small to tell: {identity} m");
+    assert_eq!(slam.keyframes().len(), 6);
+    assert!(reports.iter().skip(1).all(|r| r.tracking.is_some() && !r.no_depth));
+    assert!(reports.iter().all(|r| r.rays_outside_box < 0.05), "the automatic box holds the room");
+    // Frames follow the keyframe they were tracked against: frame 6 is keyframe 5's pose (as
+    // bundle adjustment left it) times the relative pose at tracking time.
+    let kfs = slam.keyframes().keyframes();
+    for (i, r) in reports.iter().enumerate().filter(|(i, _)| i % 5 != 0) {
+        let anchor = &kfs[i / 5];
+        let at_tracking = reports[anchor.frame].world_from_cam;
+        let expect = anchor.world_from_cam * (at_tracking.inverse() * r.world_from_cam);
+        let (dt, dr) = est[i].distance_to(&expect);
+        assert!(dt < 1e-9 && dr < 1e-9, "frame {i}: {dt} m, {dr} rad from its keyframe's");
+    }
+    // Bundle adjustment did move keyframes after they were added.
+    let moved = kfs.iter().skip(1).any(|k| k.world_from_cam.distance_to(&reports[k.frame].world_from_cam).0 > 1e-6);
+    assert!(moved);
+}
+
+#[test]
+fn same_seed_same_trajectory_bit_for_bit() {
+    let (frames, gt) = sequence(7, 0.3);
+    let mut cfg = small_config();
+    cfg.mapping.first_frame_iterations = 40;
+    cfg.tracking.iterations = 4;
+    cfg.mapping.iterations = 4;
+    let tum = |s: &Slam| s.trajectory().iter().map(|p| p.1.to_tum().map(f64::to_bits)).collect::<Vec<_>>();
+    let (a, _) = run(cfg.clone(), &frames, gt[0]);
+    let (b, _) = run(cfg.clone(), &frames, gt[0]);
+    assert_eq!(tum(&a), tum(&b));
+    cfg.seed = 1;
+    let (c, _) = run(cfg, &frames, gt[0]);
+    assert_ne!(tum(&a), tum(&c), "another seed, other draws");
+}
+
+#[test]
+fn a_frame_without_depth_is_carried_by_constant_velocity() {
+    let (mut frames, gt) = sequence(9, 0.3);
+    let (w, h) = (frames[7].depth_m.width(), frames[7].depth_m.height());
+    frames[7].depth_m = Image::filled(w, h, 0.0);
+    let mut cfg = small_config();
+    cfg.mapping.first_frame_iterations = 60;
+    cfg.tracking.iterations = 4;
+    cfg.mapping.iterations = 4;
+    let (slam, reports) = run(cfg, &frames, gt[0]);
+    assert!(reports[7].no_depth && reports[7].tracking.is_none());
+    let traj = slam.trajectory();
+    let predicted = traj[6].1 * (traj[5].1.inverse() * traj[6].1);
+    assert!(traj[7].1.distance_to(&predicted).0 < 1e-9, "{:?} vs {:?}", traj[7].1, predicted);
+    assert!(!reports[8].no_depth && reports[8].tracking.is_some(), "the run goes on");
+}
+
+#[test]
+fn bundle_adjustment_pulls_perturbed_keyframes_towards_the_truth() {
+    let (frames, gt) = sequence(16, 0.3);
+    let mut cfg = small_config();
+    cfg.mapping.pose_lr = 0.0;
+    let pre = Preprocessor::new(&cfg, &camera()).unwrap();
+    let prepared: Vec<_> = frames.iter().enumerate().map(|(i, f)| pre.prepare(f, i).unwrap()).collect();
+    let bound = rodyn_slam::scene_box::scene_box(&cfg, &prepared[0], &pre, &gt[0]).unwrap();
+    let field = Field::new(cfg.field_config(), bound).unwrap();
+    let adam = Adam::for_map(&field, cfg.mapping.lr as f32);
+    let mut map = Map { field, adam };
+    let mut engine = Engine::new(2);
+    first_frame(&mut engine, &mut map, &cfg, &prepared[0], &pre, gt[0]).unwrap();
+    // Map with exact keyframe poses first (poses frozen).
+    let mut db = KeyframeDb::default();
+    for k in [0usize, 5, 10, 15] {
+        let mut rng = Rng::for_(cfg.seed, Purpose::Keyframe, k, 0);
+        if k > 0 {
+            bundle_adjust(&mut engine, &mut map, &cfg, &mut db, (&prepared[k], &pre, gt[k]), k).unwrap();
+        }
+        db.add((k, frames[k].timestamp_s, gt[k]), (&prepared[k], &pre), cfg.mapping.keyframe_rays, &mut rng);
+    }
+    // Perturb keyframes 1..3 by ~2 cm and ~1 degree, then adjust them with the map.
+    let wrong: Vec<Se3> = (0..4)
+        .map(
+            |k| if k == 0 { gt[0] } else { Se3::exp(&Vec6::new(0.012, -0.01, 0.012, 0.01, -0.012, 0.008)) * gt[5 * k] },
+        )
+        .collect();
+    for (k, p) in wrong.iter().enumerate() {
+        db.set_pose(k, *p);
+    }
+    let err = |db: &KeyframeDb| -> f64 {
+        (1..4).map(|k| db.keyframes()[k].world_from_cam.distance_to(&gt[5 * k]).0).sum::<f64>() / 3.0
+    };
+    let before = err(&db);
+    cfg.mapping.pose_lr = 0.003;
+    cfg.mapping.iterations = 40;
+    for round in 0..3 {
+        bundle_adjust(&mut engine, &mut map, &cfg, &mut db, (&prepared[15], &pre, gt[15]), 100 + round).unwrap();
+    }
+    let after = err(&db);
+    eprintln!(
+        "keyframe translation error: {:.2} cm before, {:.2} cm after bundle adjustment",
+        100.0 * before,
+        100.0 * after
+    );
+    assert!(after < 0.5 * before, "{before} -> {after}");
+    assert_eq!(db.keyframes()[0].world_from_cam, gt[0], "the first keyframe is fixed");
+}
