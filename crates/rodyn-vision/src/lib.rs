@@ -19,6 +19,7 @@
 //! `d = |x_b^T F x_a| / sqrt((F x_a)_1^2 + (F x_a)_2^2 + (F^T x_b)_1^2 + (F^T x_b)_2^2)` (pixels).
 //!
 //! # Motion-mask pieces
+//! [`epipolar_motion_mask`] (one window composed: flow -> F -> Sampson -> threshold),
 //! [`sampson_image`] (per-pixel distance of a flow under `F`), [`threshold`] (fixed `e_th` or a
 //! percentile, the released code's 85th), [`fuse_windows`] (moving in at least `o_th` of N
 //! windows), [`or_masks`], [`dilate`] (square or disk), [`distance_to_mask`], and the
@@ -73,7 +74,7 @@ pub use fundamental::{
     FundamentalEstimate, RobustMethod, MIN_CORRESPONDENCES,
 };
 pub use mask::{
-    depth_consistency, dilate, dilate_reference, distance_to_mask, flow_correspondences, fuse_windows, or_masks,
-    percentile, rigid_flow, sampson_image, threshold, DepthCheck, DepthCheckConfig, RigidFlow, Structuring,
-    ThresholdRule,
+    depth_consistency, dilate, dilate_reference, distance_to_mask, epipolar_motion_mask, flow_correspondences,
+    fuse_windows, or_masks, percentile, rigid_flow, sampson_image, threshold, DepthCheck, DepthCheckConfig,
+    EpipolarMask, EpipolarMaskConfig, RigidFlow, Structuring, ThresholdRule,
 };

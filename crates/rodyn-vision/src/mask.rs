@@ -6,7 +6,9 @@
 use crate::edt::{distance_transform, squared_distance_transform};
 use crate::error::{check_config, check_size, Result, VisionError};
 use crate::flow::FlowField;
-use crate::fundamental::{sampson_distance, Correspondence};
+use crate::fundamental::{
+    estimate_fundamental, sampson_distance, Correspondence, FundamentalConfig, FundamentalEstimate,
+};
 use crate::imgproc::image_from;
 use crate::Mask;
 use rayon::prelude::*;
@@ -111,6 +113,55 @@ pub fn threshold(values: &Image<f32>, rule: ThresholdRule) -> Result<(Mask, f32)
     };
     let data = values.data().iter().map(|&v| v.is_finite() && v > t).collect();
     Ok((image_from(values.width(), values.height(), data), t))
+}
+
+/// The flow-warp test of one keyframe window (SPEC section 6), composed: correspondences from
+/// the flow on a grid, `F` by [`estimate_fundamental`], the per-pixel Sampson distance, and
+/// its threshold.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EpipolarMaskConfig {
+    /// Grid spacing of the correspondences given to RANSAC, pixels. Default 4: ~11k
+    /// correspondences at 496x368, RANSAC ~1.5 ms (`benches/`).
+    pub correspondence_stride_px: usize,
+    /// The robust estimator.
+    pub fundamental: FundamentalConfig,
+    /// Moving above this; default the released code's 85th percentile per window.
+    pub threshold: ThresholdRule,
+}
+
+impl Default for EpipolarMaskConfig {
+    fn default() -> Self {
+        Self {
+            correspondence_stride_px: 4,
+            fundamental: FundamentalConfig::default(),
+            threshold: ThresholdRule::default(),
+        }
+    }
+}
+
+/// Result of [`epipolar_motion_mask`].
+#[derive(Clone, Debug)]
+pub struct EpipolarMask {
+    /// Pixels whose Sampson distance exceeds the threshold.
+    pub moving: Mask,
+    /// Per-pixel Sampson distance, pixels (NaN where the flow is not finite).
+    pub sampson_px: Image<f32>,
+    /// The fundamental matrix and its inliers.
+    pub fundamental: FundamentalEstimate,
+    /// The threshold applied (pixels).
+    pub threshold_px: f32,
+}
+
+/// One window of the flow-warp mask: `flow` maps the current keyframe to an earlier one;
+/// `valid` (optional) limits the correspondences RANSAC sees (e.g. pixels outside the semantic
+/// mask), not the pixels that are scored.
+pub fn epipolar_motion_mask(flow: &FlowField, valid: Option<&Mask>, cfg: &EpipolarMaskConfig) -> Result<EpipolarMask> {
+    let corrs = flow_correspondences(flow, cfg.correspondence_stride_px, valid)?;
+    let fundamental = estimate_fundamental(&corrs, &cfg.fundamental)?;
+    let sampson_px = sampson_image(flow, &fundamental.f);
+    let (moving, threshold_px) = threshold(&sampson_px, cfg.threshold)?;
+    Ok(EpipolarMask { moving, sampson_px, fundamental, threshold_px })
 }
 
 /// Fusion over keyframe windows (SPEC 6): moving where at least `o_th` of the masks are set

@@ -71,10 +71,8 @@ const MIN_IOU: f64 = 0.7;
 fn dis_flow_and_sampson_find_a_block_moving_across_epipolar_lines() {
     let p = pair([0.0, 6.0]);
     let flow = dis_flow(&p.a, &p.b, &DisConfig::default()).unwrap();
-    let corrs = flow_correspondences(&flow, 4, None).unwrap();
-    let est = estimate_fundamental(&corrs, &FundamentalConfig::default()).unwrap();
-    let sampson = sampson_image(&flow, &est.f);
-    let (moving, _) = threshold(&sampson, ThresholdRule::Fixed { e_th: 1.5 }).unwrap();
+    let cfg = EpipolarMaskConfig { threshold: ThresholdRule::Fixed { e_th: 1.5 }, ..EpipolarMaskConfig::default() };
+    let moving = epipolar_motion_mask(&flow, None, &cfg).unwrap().moving;
     // Fusion over two windows (here the same pair twice: the mask is unchanged at o_th = 2).
     let fused = fuse_windows(&[&moving, &moving], 2).unwrap();
     assert_eq!(fused, moving);
@@ -82,6 +80,12 @@ fn dis_flow_and_sampson_find_a_block_moving_across_epipolar_lines() {
     let mask = dilate(&fused, Structuring::Disk { radius_px: 2 });
     let score = iou(&mask, &p.truth);
     eprintln!("sampson mask IoU {score:.3}");
+    // The released code's rule, the 85th percentile of the window: it flags 15% of the pixels
+    // whatever moves (the block is 15.6% of this image, so here it fits).
+    let by_percentile = epipolar_motion_mask(&flow, None, &EpipolarMaskConfig::default()).unwrap();
+    let pscore = iou(&by_percentile.moving, &p.truth);
+    eprintln!("85th-percentile mask IoU {pscore:.3} (threshold {:.3} px)", by_percentile.threshold_px);
+    assert!(pscore >= MIN_IOU, "85th-percentile IoU {pscore:.3}");
     assert!(score >= MIN_IOU, "IoU {score:.3}");
 }
 
