@@ -56,7 +56,8 @@ pub fn run(args: &FlowArgs) -> Result<()> {
     let mut flow = None;
     for _ in 0..args.repeat.max(1) {
         let start = Instant::now();
-        let f = dis_flow_gray(&ga, &gb, &cfg).with_context(|| format!("flow {} -> {}", args.a.display(), args.b.display()))?;
+        let f = dis_flow_gray(&ga, &gb, &cfg)
+            .with_context(|| format!("flow {} -> {}", args.a.display(), args.b.display()))?;
         times.push(start.elapsed().as_secs_f64() * 1e3);
         flow = Some(f);
     }
