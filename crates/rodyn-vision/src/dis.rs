@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefinementConfig {
-    /// Outer (fixed-point) iterations per level; 0 disables the refinement.
+    /// Outer (fixed-point) iterations per level; 0 disables the refinement. Default 5.
     pub fixed_point_iterations: usize,
     /// Red-black SOR sweeps per outer iteration. Default 5.
     pub sor_iterations: usize,
@@ -66,22 +66,23 @@ impl Default for RefinementConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct DisConfig {
     /// Finest pyramid level computed (0 = full resolution, 1 = half, ...); the flow is
-    /// upsampled bilinearly from there.
+    /// upsampled bilinearly from there. Default (Fast) 2: quarter resolution.
     pub finest_scale: usize,
     /// Coarsest level; `None` = automatic: `round(log2(max(w, h) / (4 patch_size)))`, capped so
-    /// that a patch fits, and at least `finest_scale`.
+    /// that a patch fits, and at least `finest_scale`. Default `None` (4 at 640x480).
     pub coarsest_scale: Option<usize>,
-    /// Patch side, pixels (at each level).
+    /// Patch side, pixels (at each level). Default 8.
     pub patch_size: usize,
-    /// Distance between patch origins, pixels, `1..=patch_size`.
+    /// Distance between patch origins, pixels, `1..=patch_size`. Default 4.
     pub patch_stride: usize,
-    /// Gauss-Newton iterations per patch and level.
+    /// Gauss-Newton iterations per patch and level (at most: a step below 0.01 px stops).
+    /// Default 16.
     pub gradient_descent_iterations: usize,
-    /// Subtract each patch's mean difference (robust to brightness change).
+    /// Subtract each patch's mean difference (robust to brightness change). Default true.
     pub mean_normalization: bool,
-    /// Propagate better neighbour displacements in a forward and a backward sweep.
+    /// Propagate better neighbour displacements in a forward and a backward sweep. Default true.
     pub spatial_propagation: bool,
-    /// Variational refinement per level.
+    /// Variational refinement per level. Default 5 fixed-point iterations.
     pub refinement: RefinementConfig,
 }
 
