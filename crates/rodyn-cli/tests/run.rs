@@ -1,0 +1,250 @@
+//! `rodyn run` and `rodyn mesh` end to end on a small synthetic sequence: every output, a rerun
+//! from OUT/config.toml giving the same trajectory, masks, and bad input (clear error, non-zero
+//! exit, no panic, nothing half-written).
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+fn rodyn(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rodyn")).args(args).output().unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rodyn-run-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn assert_clean_failure(o: &Output, expect: &[&str]) {
+    let err = stderr(o);
+    assert!(!o.status.success(), "expected failure, got success: {err}");
+    assert!(!err.contains("panicked"), "panic: {err}");
+    for e in expect {
+        assert!(err.contains(e), "stderr lacks `{e}`: {err}");
+    }
+}
+
+/// A 12-frame 160x120 walking_xyz sequence (people walking; exact sensor), made once.
+fn sequence() -> &'static Path {
+    static SEQ: OnceLock<PathBuf> = OnceLock::new();
+    SEQ.get_or_init(|| {
+        let dir = temp_dir("seq").join("walking");
+        let o = rodyn(&[
+            "synth",
+            "--preset",
+            "walking_xyz",
+            "--frames",
+            "12",
+            "--size",
+            "160x120",
+            "--exact",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        dir
+    })
+}
+
+/// A quick configuration (the full loop, few iterations and rays).
+fn small_config(dir: &Path) -> PathBuf {
+    let p = dir.join("small.toml");
+    std::fs::write(
+        &p,
+        "threads = 2\n[preprocess]\nscale = 1.0\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\nrays = 256\nborder_px = 8\n\
+         [mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_rays = 512\nsmoothness_every = 5\n\
+         [mesh]\nvoxel_m = 0.06\n",
+    )
+    .unwrap();
+    p
+}
+
+fn run_args<'a>(seq: &'a str, out: &'a str, cfg: &'a str) -> Vec<&'a str> {
+    vec!["run", seq, "--out", out, "--config", cfg]
+}
+
+#[test]
+fn a_run_writes_every_output_and_repeats_from_its_config() {
+    let dir = temp_dir("full");
+    let cfg = small_config(&dir);
+    let (seq, out) = (sequence().to_str().unwrap(), dir.join("out"));
+    let masks = sequence().join("gt/masks");
+    let mut args = run_args(seq, out.to_str().unwrap(), cfg.to_str().unwrap());
+    args.extend(["--eval", "--masks", masks.to_str().unwrap()]);
+    let o = rodyn(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("ATE RMSE") && text.contains("s per frame"), "{text}");
+    // Trajectory (TUM, every frame), timing, metrics, map, mesh, resolved config.
+    let traj = rodyn_io::Trajectory::read_tum(out.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.len(), 12);
+    let timing: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+    let frames = timing["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 12);
+    assert!(frames.iter().skip(1).all(|f| f["tracking_ms"].as_f64().unwrap() > 0.0));
+    assert!(frames.iter().any(|f| f["moving_fraction"].as_f64().unwrap() > 0.01), "the gt masks were used");
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    for k in [
+        "ate_rmse_m",
+        "ate_mean_m",
+        "ate_median_m",
+        "ate_std_m",
+        "ate_max_m",
+        "pairs",
+        "seconds_per_frame",
+        "tracking_ms_mean",
+        "mapping_ms_mean",
+        "first_frame_s",
+        "peak_rss_mb",
+    ] {
+        assert!(metrics[k].as_f64().is_some(), "metrics.json lacks {k}: {metrics}");
+    }
+    assert_eq!(metrics["pairs"].as_f64(), Some(12.0));
+    let mesh = rodyn_io::PlyMesh::read(&out.join("mesh.ply")).unwrap();
+    assert!(
+        mesh.faces.len() > 100 && mesh.normals.len() == mesh.vertices.len() && mesh.colors.len() == mesh.vertices.len()
+    );
+    assert!(out.join("map/field.rfld").is_file() && out.join("map/map.toml").is_file());
+    // The resolved config repeats the run: the same trajectory, byte for byte.
+    let again = dir.join("again");
+    let resolved = out.join("config.toml");
+    let mut args = run_args(seq, again.to_str().unwrap(), resolved.to_str().unwrap());
+    args.extend(["--masks", masks.to_str().unwrap(), "--no-mesh"]);
+    let o = rodyn(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read(out.join("trajectory.txt")).unwrap(),
+        std::fs::read(again.join("trajectory.txt")).unwrap()
+    );
+    // rodyn mesh re-extracts from the saved map.
+    let m2 = dir.join("m2.ply");
+    let o = rodyn(&["mesh", out.join("map").to_str().unwrap(), "--voxel", "0.08", "--out", m2.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(rodyn_io::PlyMesh::read(&m2).unwrap().faces.len() > 50);
+    // An earlier run's folder may be overwritten; another folder may not (without --force).
+    let o = rodyn(
+        &[&run_args(seq, out.to_str().unwrap(), cfg.to_str().unwrap())[..], &["--frames", "0..2", "--no-mesh"]]
+            .concat(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let other = dir.join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("keep.txt"), "mine").unwrap();
+    let o = rodyn(&run_args(seq, other.to_str().unwrap(), cfg.to_str().unwrap()));
+    assert_clean_failure(&o, &["not empty", "--force"]);
+    assert_eq!(std::fs::read_to_string(other.join("keep.txt")).unwrap(), "mine");
+}
+
+#[test]
+fn bad_input_is_a_clear_error() {
+    let dir = temp_dir("bad");
+    let cfg = small_config(&dir);
+    let seq = sequence().to_str().unwrap();
+    let out = dir.join("out");
+    let base = run_args(seq, out.to_str().unwrap(), cfg.to_str().unwrap());
+    // --frames out of range, empty.
+    let o = rodyn(&[&base[..], &["--frames", "40..50"]].concat());
+    assert_clean_failure(&o, &["--frames 40..50", "12 frames"]);
+    let o = rodyn(&[&base[..], &["--frames", "5..5"]].concat());
+    assert_clean_failure(&o, &["empty"]);
+    // A bad config key and a bad value.
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[tracking]\niteratons = 3\n").unwrap();
+    let o = rodyn(&run_args(seq, out.to_str().unwrap(), bad.to_str().unwrap()));
+    assert_clean_failure(&o, &["bad.toml", "iteratons"]);
+    std::fs::write(&bad, "[mapping]\nlr = -0.1\n").unwrap();
+    let o = rodyn(&run_args(seq, out.to_str().unwrap(), bad.to_str().unwrap()));
+    assert_clean_failure(&o, &["mapping.lr"]);
+    // --masks missing a frame: names the frame and the folder.
+    let masks = dir.join("masks");
+    std::fs::create_dir_all(&masks).unwrap();
+    for e in std::fs::read_dir(sequence().join("gt/masks")).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), masks.join(e.file_name())).unwrap();
+    }
+    let listed = std::fs::read_to_string(sequence().join("gt/masks.txt")).unwrap();
+    std::fs::write(masks.join("masks.txt"), &listed).unwrap();
+    let victim = listed.lines().filter(|l| !l.starts_with('#')).nth(3).unwrap().split_whitespace().nth(1).unwrap();
+    std::fs::remove_file(masks.join(Path::new(victim).file_name().unwrap())).unwrap();
+    let o = rodyn(&[&base[..], &["--masks", masks.to_str().unwrap(), "--no-mesh"]].concat());
+    assert_clean_failure(&o, &["mask of frame 3"]);
+    // Unknown preset, --first-pose gt without ground truth.
+    let o = rodyn(&[&base[..], &["--preset", "kitti"]].concat());
+    assert_clean_failure(&o, &["kitti", "tum, bonn, synthetic"]);
+}
+
+#[test]
+fn a_frame_without_depth_is_flagged_and_the_run_goes_on() {
+    let dir = temp_dir("nodepth");
+    let cfg = small_config(&dir);
+    // A copy of the sequence with frame 4's depth all zero.
+    let seq = dir.join("seq");
+    copy_dir(sequence(), &seq);
+    let depth_list = std::fs::read_to_string(seq.join("depth.txt")).unwrap();
+    let name = depth_list.lines().filter(|l| !l.starts_with('#')).nth(4).unwrap().split_whitespace().nth(1).unwrap();
+    let img = rodyn_io::image_io::read_depth_raw(&seq.join(name)).unwrap();
+    let zero = rodyn_geom::Image::filled(img.width(), img.height(), 0u16);
+    rodyn_io::image_io::write_gray16_png(&seq.join(name), &zero).unwrap();
+    let out = dir.join("out");
+    let o = rodyn(
+        &[&run_args(seq.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap())[..], &["--no-mesh"]].concat(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let timing: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+    let frames = timing["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 12);
+    assert_eq!(frames[4]["no_depth"], true);
+    assert!(frames.iter().enumerate().all(|(i, f)| (f["no_depth"] == true) == (i == 4)));
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
+}
+
+#[test]
+fn ctrl_c_keeps_the_trajectory_so_far() {
+    let dir = temp_dir("sigint");
+    let cfg = small_config(&dir);
+    let out = dir.join("out");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
+        .args(run_args(sequence().to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap()))
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for the first trajectory write (frame 0 is a keyframe), then interrupt.
+    let t = std::time::Instant::now();
+    while !out.join("trajectory.txt").exists() && t.elapsed().as_secs() < 120 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(kill.success());
+    let o = child.wait_with_output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    assert!(err.contains("interrupted") && !err.contains("panicked"), "{err}");
+    let traj = rodyn_io::Trajectory::read_tum(out.join("trajectory.txt")).unwrap();
+    assert!(!traj.is_empty() && traj.len() < 12, "{} poses", traj.len());
+    let timing: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+    assert_eq!(timing["frames"].as_array().unwrap().len(), traj.len());
+    assert!(out.join("map/field.rfld").is_file());
+}
