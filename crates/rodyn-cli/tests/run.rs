@@ -225,7 +225,7 @@ fn ctrl_c_keeps_the_trajectory_so_far() {
     let dir = temp_dir("sigint");
     let cfg = small_config(&dir);
     let out = dir.join("out");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
+    let child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
         .args(run_args(sequence().to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap()))
         .stderr(std::process::Stdio::piped())
         .spawn()
