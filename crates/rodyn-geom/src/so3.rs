@@ -158,8 +158,11 @@ impl So3 {
 
 impl std::ops::Mul for So3 {
     type Output = So3;
+    /// Composition, renormalised: the inverse is the conjugate, which is exact only for unit
+    /// quaternions, so a norm off by rounding would otherwise compound through chains such as
+    /// `a * (a.inverse() * b)` (squaring the error each time).
     fn mul(self, rhs: So3) -> So3 {
-        So3 { q: self.q * rhs.q }
+        So3 { q: Quat::new_normalize(self.q.into_inner() * rhs.q.into_inner()) }
     }
 }
 
@@ -173,6 +176,24 @@ impl std::ops::Mul<Vec3> for So3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn long_chains_of_compositions_stay_unit() {
+        // The SLAM loop's pattern: a pose relative to an anchor, recombined, every frame.
+        let step = So3::exp(&Vec3::new(0.013, -0.021, 0.007));
+        let mut anchor = So3::exp(&Vec3::new(0.4, -1.2, 2.5));
+        let mut pose = anchor;
+        for k in 0..100_000 {
+            pose = step * pose;
+            let rel = anchor.inverse() * pose;
+            pose = anchor * rel;
+            if k % 5 == 0 {
+                anchor = pose;
+            }
+        }
+        let n = pose.quaternion().as_ref().coords.norm();
+        assert!((n - 1.0).abs() < 1e-14, "quaternion norm {n}");
+    }
 
     /// Round trips in f64 hold to this (a few ulps of the inputs' scale).
     const ROUND_TRIP_TOL: f64 = 1e-12;
