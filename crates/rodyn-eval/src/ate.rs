@@ -1,40 +1,7 @@
-use crate::ErrorStats;
+use crate::{ErrorStats, EvalError};
 use nalgebra::{Matrix3, Vector3};
 use rodyn_geom::{Se3, So3, Vec3};
 use rodyn_io::{associate, Trajectory};
-
-/// Errors of the evaluation.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum EvalError {
-    /// No timestamps matched.
-    #[error("no pose of the estimate ({est} poses) is within {max_diff_s} s of a ground-truth pose ({gt} poses); are the timestamps in the same clock?")]
-    NoPairs {
-        /// Ground-truth poses.
-        gt: usize,
-        /// Estimated poses.
-        est: usize,
-        /// Tolerance used.
-        max_diff_s: f64,
-    },
-    /// Too few pairs for the requested computation.
-    #[error("only {pairs} associated poses; {what} needs at least {needed}")]
-    TooFewPairs {
-        /// Pairs found.
-        pairs: usize,
-        /// Pairs needed.
-        needed: usize,
-        /// What needed them.
-        what: &'static str,
-    },
-    /// An option is out of range.
-    #[error("invalid evaluation option `{field}`: {message}")]
-    InvalidOption {
-        /// The option.
-        field: &'static str,
-        /// What was wrong.
-        message: String,
-    },
-}
 
 /// How the estimate is aligned to the ground truth before measuring.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -1,4 +1,5 @@
-//! Trajectory evaluation: absolute trajectory error (ATE) and relative pose error (RPE).
+//! Evaluation of any system's outputs: absolute trajectory error (ATE), relative pose error
+//! (RPE), and reconstruction metrics of a mesh against a ground-truth mesh.
 //!
 //! Works on any system's output in TUM format (see [`rodyn_io::Trajectory`]).
 //!
@@ -31,9 +32,45 @@
 //! `associate.py`), while evo matches each pose of the shorter trajectory to its nearest pose in
 //! the longer one, which may then serve twice; they agree unless two poses of the shorter
 //! trajectory share a nearest pose within the tolerance.
+//!
+//! # Reconstruction metrics
+//! [`reconstruction_metrics`] follows the BONN protocol (as NICE-SLAM / Co-SLAM evaluate):
+//! 1. optionally cull the estimated mesh to the faces seen by at least one camera of a
+//!    trajectory ([`cull_mesh`]: frustum, optional occlusion test with 3 cm tolerance against
+//!    the mesh's own depth rendering [`render_depth`]);
+//! 2. sample `N` points (200,000) uniformly by area on each surface ([`ReconOptions::seed`]),
+//!    `E` on the estimate and `G` on the ground truth;
+//! 3. with `d(x, S) = min_{s in S} |x - s|` (exact nearest neighbours, a k-d tree [`KdTree`]):
+//!    - accuracy `= 1/|E| sum_{e in E} d(e, G)` (cm),
+//!    - completion `= 1/|G| sum_{g in G} d(g, E)` (cm),
+//!    - completion ratio `= |{g in G : d(g, E) < t}| / |G|` with `t = 5 cm` (%),
+//!    - precision `= |{e in E : d(e, G) < t}| / |E|`, recall `=` the completion ratio,
+//!      F-score `= 2 P R / (P + R)` (%).
+//!
+//! The sampled distances overestimate the distances to the surfaces (`d(e, G) >= d(e, gt
+//! surface)`, as `G` lies on it) by about the sampling resolution: two independent samplings of
+//! one surface of area `A` are on average `0.5 sqrt(A / N)` apart (the mean nearest-neighbour
+//! distance of a plane Poisson process), 2.7 mm for a 1 m cube at N = 200,000. The exact
+//! point-to-mesh distance is [`distances_to_mesh`].
 
 mod ate;
+mod closest;
+mod cull;
+mod error;
+mod kdtree;
+mod raster;
+mod recon;
+mod sampling;
 mod stats;
 
-pub use ate::{ate, rpe, Alignment, AteOptions, AteResult, EvalError, RpeResult};
+pub use ate::{ate, rpe, Alignment, AteOptions, AteResult, RpeResult};
+pub use closest::{closest_point_on_triangle, distances_to_mesh};
+pub use cull::{cull_mesh, visible_faces, CullOptions, Views};
+pub use error::{EvalError, MeshRole};
+pub use kdtree::{nearest_brute_force, KdTree, Neighbour, LEAF_SIZE};
+pub use raster::{render_depth, render_depth_ray_cast, NEAR_PLANE_M};
+pub use recon::{
+    point_metrics, reconstruction_metrics, PointMetrics, ReconOptions, ReconResult, DEFAULT_SAMPLES, MAX_SAMPLES,
+};
+pub use sampling::{sample_surface, triangle_area, triangles, SplitMix64, Triangle};
 pub use stats::ErrorStats;

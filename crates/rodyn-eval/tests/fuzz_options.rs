@@ -87,6 +87,8 @@ proptest! {
             Err(e @ (EvalError::NoPairs { .. } | EvalError::TooFewPairs { .. })) => {
                 prop_assert!(!e.to_string().is_empty());
             }
+            // The reconstruction errors never come from trajectory evaluation.
+            Err(e) => prop_assert!(false, "unexpected error {e}"),
         }
     }
 
@@ -109,6 +111,7 @@ proptest! {
                 prop_assert!(m.contains("RPE"), "{m}");
             }
             Err(e @ EvalError::NoPairs { .. }) => prop_assert!(e.to_string().contains("within")),
+            Err(e) => prop_assert!(false, "unexpected error {e}"),
         }
     }
 }
