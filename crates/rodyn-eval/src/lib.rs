@@ -52,6 +52,15 @@
 //! one surface of area `A` are on average `0.5 sqrt(A / N)` apart (the mean nearest-neighbour
 //! distance of a plane Poisson process), 2.7 mm for a 1 m cube at N = 200,000. The exact
 //! point-to-mesh distance is [`distances_to_mesh`].
+//!
+//! # Agreement with trimesh and Open3D
+//! Checked on a small mesh pair (`tests/recon_crosscheck.rs`; golden data, the script that
+//! made it and its output in `tests/golden/recon/`): point-to-mesh distances equal trimesh's to
+//! 1e-16 m; the metrics of two fixed point sets equal SciPy's and Open3D's (means to 1e-16 m,
+//! matched counts exactly); the whole protocol at 200,000 samples agrees with trimesh's and
+//! Open3D's within their seed-to-seed spread (0.01 cm here); culling equals the same frustum
+//! test in NumPy and the same occlusion rule on Open3D's ray-cast depth, face for face, and
+//! [`render_depth`] equals that depth to 1e-6 m.
 
 mod ate;
 mod closest;
