@@ -93,6 +93,15 @@ pub enum VisionError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// A segmentation model file (or embedded model) that cannot be used: not ONNX, an
+    /// unsupported operator or shape, or a config that does not fit it.
+    #[error("model {path}: {reason}")]
+    BadModel {
+        /// The model file (or `<built-in ...>`).
+        path: PathBuf,
+        /// What was wrong, naming the node or field.
+        reason: String,
+    },
     /// A Middlebury `.flo` file that is not one, or is truncated.
     #[error("{path}: not a valid Middlebury .flo file: {reason}")]
     BadFlowFile {

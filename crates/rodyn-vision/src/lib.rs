@@ -41,9 +41,16 @@
 //! assert_eq!(s.value, 7.0);
 //! ```
 //!
+//! # Semantic mask (SPEC section 6)
+//! [`Segmenter`]: a person-segmentation network (default MediaPipe Selfie Segmentation,
+//! embedded; or any ONNX file with per-pixel class scores, the movable classes in
+//! [`SegmentConfig`]) run by the crate's own small ONNX interpreter, giving a per-pixel
+//! probability or mask at the frame's size. See [`segment`].
+//!
 //! Every fast kernel has a plain twin that the tests compare it with: [`canny_reference`],
-//! [`distance_transform_reference`], [`dilate_reference`], and, inside the DIS module, the
-//! patch sampler, inverse search, densification and SOR sweeps. All randomness is seeded; the
+//! [`distance_transform_reference`], [`dilate_reference`], inside the DIS module the patch
+//! sampler, inverse search, densification and SOR sweeps, and inside [`segment`] every network
+//! kernel (convolutions, transposed convolution, resize). All randomness is seeded; the
 //! results do not depend on the thread count.
 mod canny;
 mod dis;
@@ -55,6 +62,7 @@ mod imgproc;
 mod mask;
 pub mod pattern;
 mod rng;
+pub mod segment;
 
 pub use canny::{canny, canny_reference, set_pixels, CannyConfig, GradientNorm};
 pub use edt::{
@@ -78,3 +86,4 @@ pub use mask::{
     fuse_windows, or_masks, percentile, rigid_flow, sampson_image, threshold, DepthCheck, DepthCheckConfig,
     EpipolarMask, EpipolarMaskConfig, RigidFlow, Structuring, ThresholdRule,
 };
+pub use segment::{ChannelOrder, OnnxModel, ScoreKind, SegModel, SegmentConfig, Segmenter};
