@@ -1,21 +1,26 @@
-//! `rodyn demo`: runs what rodyn can do today on data it makes itself.
+//! `rodyn demo`: the whole pipeline on data rodyn makes itself.
 //!
-//! Until the SLAM pipeline lands, the demo makes a synthetic dynamic sequence (the walking_xyz
-//! preset of `rodyn synth`, at 320x240: a furnished room, two people walking, a hand-held camera),
-//! with its contact sheet, describes it with `rodyn info`, and evaluates a drifting estimate
-//! (the ground truth with a deterministic random walk added) with `rodyn eval ate`, plot included.
+//! Renders a small synthetic dynamic sequence (the walking_xyz preset of `rodyn synth` at
+//! 320x240: a furnished room, two people walking, a hand-held camera) with its contact sheet,
+//! runs SLAM on it (`rodyn run`, fast profile, the ground-truth motion masks), evaluates the
+//! trajectory against the ground truth with a plot (`rodyn eval ate`), and says where the
+//! trajectory, the mesh and the plot are.
 
 use crate::eval_cmd::{run_ate, AlignArg, AteArgs, PairArgs};
-use crate::info::{InfoArgs, SequenceArgs};
+use crate::info::SequenceArgs;
+use crate::run_cmd::{FirstPose, RunArgs};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use rodyn_geom::Se3;
-use rodyn_io::{StampedPose, Trajectory};
+use rodyn_slam::SlamConfig;
 use rodyn_synth::{generate, Preset, SynthConfig};
 use std::path::{Path, PathBuf};
 
 /// Marks a folder as written by `rodyn demo`, so a rerun may overwrite it.
 const MARKER: &str = ".rodyn-demo";
+
+/// The demo's SLAM settings on top of the fast profile: a shorter first frame (a 320x240
+/// sequence of 60 frames) so the whole demo runs in a couple of minutes.
+const DEMO_CONFIG: &str = "[mapping]\nfirst_frame_iterations = 300\n";
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
@@ -23,8 +28,11 @@ pub struct DemoArgs {
     #[arg(long, default_value = "rodyn-demo")]
     pub out: PathBuf,
     /// Number of frames (30 Hz).
-    #[arg(long, default_value_t = 90)]
+    #[arg(long, default_value_t = 60)]
     pub frames: usize,
+    /// SLAM settings applied on top of the demo's (a TOML file, as `rodyn run --config`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 fn prepare_out(out: &Path) -> Result<()> {
@@ -51,53 +59,54 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     eprintln!("demo: rendering {} frames of walking_xyz at 320x240 into {}", args.frames, seq.display());
     let summary = generate(&cfg, &seq, true, &mut |done, total| {
         if done.is_multiple_of(30) || done == total {
-            eprintln!("demo: {done}/{total} frames");
+            eprintln!("demo: {done}/{total} frames rendered");
         }
     })?;
     eprintln!(
-        "demo: rendered in {:.2} s ({:.1} ms per frame), moving people cover {:.1}% of the pixels on average",
+        "demo: rendered in {:.1} s; moving people cover {:.1}% of the pixels on average",
         summary.wall_s,
-        summary.render_ms_median + summary.write_ms_median,
         100.0 * summary.masked_fraction_mean
     );
-    let gt = Trajectory::read_tum(seq.join("groundtruth.txt"))?;
-
-    // A drifting estimate: random-walk error in the tangent space, plus a rigid offset of the
-    // whole world (removed by the alignment).
-    let mut rng = rodyn_synth::sensor::SplitMix64::new(7);
-    let mut drift = rodyn_geom::Vec6::zeros();
-    let offset = Se3::exp(&rodyn_geom::Vec6::new(0.3, -0.1, 0.2, 0.05, 0.4, -0.1));
-    let est = Trajectory::new(
-        gt.poses
-            .iter()
-            .map(|p| {
-                for k in 0..6 {
-                    drift[k] += if k < 3 { 0.002 } else { 0.0005 } * (rng.next_f64() * 2.0 - 1.0);
-                }
-                StampedPose { timestamp_s: p.timestamp_s, world_from_cam: offset * p.world_from_cam * Se3::exp(&drift) }
-            })
-            .collect(),
-    );
-    let est_path = out.join("estimate_drifting.txt");
-    est.write_tum(&est_path)?;
-
-    println!("== rodyn info {}", seq.display());
-    crate::info::run(&InfoArgs {
+    let mut slam_cfg = SlamConfig::resolve(rodyn_slam::Preset::Synthetic, true, Some((DEMO_CONFIG, "the demo")))?;
+    if let Some(extra) = &args.config {
+        let text = std::fs::read_to_string(extra).with_context(|| format!("reading --config {}", extra.display()))?;
+        slam_cfg = SlamConfig::overlay(&slam_cfg, &text, &extra.display().to_string())?;
+    }
+    let config = out.join("demo.toml");
+    std::fs::write(&config, slam_cfg.to_toml()).with_context(|| format!("writing {}", config.display()))?;
+    let run_dir = out.join("run");
+    eprintln!("\n== rodyn run {} --out {} --fast --masks gt/masks --eval", seq.display(), run_dir.display());
+    crate::run_cmd::run(&RunArgs {
         seq: SequenceArgs { seq: seq.clone(), camera: None, max_time_diff: 0.02, depth_scale: None },
-        sample_frames: 10,
-        json: false,
+        out: run_dir.clone(),
+        config: Some(config),
+        preset: None,
+        fast: true,
+        frames: None,
+        stride: 1,
+        masks: Some(seq.join("gt/masks")),
+        mask_labels: Vec::new(),
+        first_pose: FirstPose::Identity,
+        eval: true,
+        no_mesh: false,
+        force: true,
+        threads: None,
     })?;
     let plot = out.join("ate.png");
-    println!("\n== rodyn eval ate --gt groundtruth.txt --est estimate_drifting.txt --plot ate.png");
+    println!("\n== rodyn eval ate --gt groundtruth.txt --est run/trajectory.txt --plot ate.png");
     run_ate(&AteArgs {
-        pair: PairArgs { gt: seq.join("groundtruth.txt"), est: est_path, max_time_diff: 0.02, json: false },
+        pair: PairArgs {
+            gt: seq.join("groundtruth.txt"),
+            est: run_dir.join("trajectory.txt"),
+            max_time_diff: 0.02,
+            json: false,
+        },
         align: AlignArg::Se3,
-        plot: Some(plot),
+        plot: Some(plot.clone()),
     })?;
-    println!(
-        "\nsequence (with gt/ masks and static mesh, and preview.png) in {}; estimate and plot in {}",
-        seq.display(),
-        out.display()
-    );
+    println!("\nsequence: {} (contact sheet preview.png; ground truth in gt/)", seq.display());
+    println!("trajectory: {} (TUM format)", run_dir.join("trajectory.txt").display());
+    println!("mesh: {} (PLY: MeshLab, Open3D, Blender)", run_dir.join("mesh.ply").display());
+    println!("ATE plot: {}", plot.display());
     Ok(())
 }

@@ -191,13 +191,23 @@ fn bad_inputs_fail_cleanly() {
 fn demo_runs_and_refuses_to_overwrite_foreign_folders() {
     let dir = temp_dir("demo");
     let out = dir.join("out");
-    let o = rodyn(&["demo", "--out", out.to_str().unwrap(), "--frames", "12"]);
+    // The demo's pipeline with fewer iterations (overrides of the demo's own settings).
+    let quick = dir.join("quick.toml");
+    std::fs::write(&quick, "[tracking]\niterations = 4\nrays = 256\n[mapping]\nfirst_frame_iterations = 60\niterations = 4\n[mesh]\nvoxel_m = 0.08\n").unwrap();
+    let demo = |frames: &str| {
+        rodyn(&["demo", "--out", out.to_str().unwrap(), "--frames", frames, "--config", quick.to_str().unwrap()])
+    };
+    let o = demo("12");
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stdout(&o).contains("rmse"));
+    let text = stdout(&o);
+    assert!(text.contains("rmse") && text.contains("ATE RMSE"), "{text}");
     assert!(out.join("ate.png").exists() && out.join("walking_xyz/groundtruth.txt").exists());
     assert!(out.join("walking_xyz/preview.png").exists() && out.join("walking_xyz/gt/static_mesh.ply").exists());
+    let traj = rodyn_io::Trajectory::read_tum(out.join("run/trajectory.txt")).unwrap();
+    assert_eq!(traj.len(), 12);
+    assert!(out.join("run/mesh.ply").exists());
     // Rerun into its own output is fine.
-    assert!(rodyn(&["demo", "--out", out.to_str().unwrap(), "--frames", "5"]).status.success());
+    assert!(demo("5").status.success());
     let foreign = dir.join("foreign");
     std::fs::create_dir_all(&foreign).unwrap();
     std::fs::write(foreign.join("keep.txt"), "precious").unwrap();

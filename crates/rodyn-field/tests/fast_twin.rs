@@ -221,3 +221,22 @@ fn query_equals_reference() {
         }
     }
 }
+
+#[test]
+fn given_ratios_equal_the_probe_on_the_same_render() {
+    // The ratios of a pass fed back on the same rays and poses give the same roles and loss.
+    let field = test_field(4);
+    let batch = test_batch(64, 3, 21);
+    let render = RenderConfig { near_m: 0.1, far_m: 1.9, ..Default::default() };
+    let loss = LossConfig { outlier_factor: Some(3.0), ..Default::default() };
+    let mut e = Engine::new(2);
+    let a = e.run(&field, &batch, &render, &loss, Mode::Track).unwrap();
+    let (roles, grad) = (e.ray_valid().collect::<Vec<_>>(), e.pose_grad.clone());
+    let ratios = e.last_ratios(&batch);
+    let b = e.run_with_ratios(&field, &batch, &render, &loss, Mode::Track, &ratios).unwrap();
+    assert!(a.outlier_rays > 0 && b.probe_samples == 0 && a.probe_samples > 0);
+    assert_eq!(e.ray_valid().collect::<Vec<_>>(), roles);
+    assert_eq!((a.loss, a.valid_rays), (b.loss, b.valid_rays));
+    assert_eq!(e.pose_grad, grad);
+    assert!(e.run_with_ratios(&field, &batch, &render, &loss, Mode::Track, &ratios[1..]).is_err());
+}

@@ -23,6 +23,10 @@ pub struct SlamConfig {
     pub loss: LossSettings,
     /// Per-frame tracking.
     pub tracking: TrackingConfig,
+    /// Edge-warp tracking (first stage of every frame's tracking).
+    pub edge: EdgeConfig,
+    /// Motion masks.
+    pub motion: MotionConfig,
     /// Keyframes and bundle adjustment.
     pub mapping: MappingConfig,
     /// Mesh extraction.
@@ -134,7 +138,7 @@ impl SlamConfig {
         positive("map.finest_voxel_m", m.finest_voxel_m)?;
         positive("map.truncation_m", m.truncation_m)?;
         non_negative("map.box_margin_m", m.box_margin_m)?;
-        positive("map.box_min_extent_m", m.box_min_extent_m)?;
+        non_negative("map.box_reach_m", m.box_reach_m)?;
         if m.scene_box == SceneBoxMode::Explicit {
             for k in 0..3 {
                 if !(m.box_min[k].is_finite() && m.box_max[k].is_finite() && m.box_max[k] > m.box_min[k]) {
@@ -195,6 +199,15 @@ impl SlamConfig {
             return Err(bad("mapping.smoothness_points", format!("{} must be at least 2", mp.smoothness_points)));
         }
         positive("mapping.smoothness_spacing_m", mp.smoothness_spacing_m)?;
+        positive_usize("motion.window", self.motion.window)?;
+        positive_usize("motion.min_windows", self.motion.min_windows)?;
+        self.motion.depth.validate().map_err(|err| bad("motion.depth", err.to_string()))?;
+        let e = &self.edge;
+        e.canny.validate().map_err(|err| bad("edge.canny", err.to_string()))?;
+        positive("edge.lr_rotation", e.lr_rotation)?;
+        positive("edge.lr_translation", e.lr_translation)?;
+        positive("edge.huber_delta_px", e.huber_delta_px)?;
+        positive("edge.max_residual_px", e.max_residual_px)?;
         positive("mesh.voxel_m", self.mesh.voxel_m)?;
         positive("mesh.skip_abs_sdf", self.mesh.skip_abs_sdf)?;
         // The map engine's own checks, with its field names.
@@ -315,6 +328,10 @@ fn beta(field: &str, v: f64) -> Result<(), SlamError> {
 pub struct PreprocessConfig {
     /// Undistort the colour image (the code: colour only; depth is used as recorded).
     pub undistort: bool,
+    /// Undistort the depth image too (nearest neighbour), so colour and depth stay registered
+    /// and depth pixels get their true rays (the code: false; with fr1's k1 = 0.26 the
+    /// corners move by ~25 px).
+    pub undistort_depth: bool,
     /// Resize factor before cropping (0.8: 640x480 -> 512x384, the code).
     pub scale: f64,
     /// Pixels cropped from every side after resizing (8).
@@ -325,7 +342,7 @@ pub struct PreprocessConfig {
 
 impl Default for PreprocessConfig {
     fn default() -> Self {
-        Self { undistort: true, scale: 0.8, crop_px: 8, mask_dilation_px: 4 }
+        Self { undistort: true, undistort_depth: false, scale: 0.8, crop_px: 8, mask_dilation_px: 4 }
     }
 }
 
@@ -358,11 +375,11 @@ pub struct MapConfig {
     pub box_min: [f64; 3],
     /// Explicit box, upper corner.
     pub box_max: [f64; 3],
-    /// Automatic box: margin around the first frame's back-projected depth, metres (1.0).
+    /// Automatic box: margin around the first frame's back-projected depth, metres (0.5).
     pub box_margin_m: f64,
-    /// Automatic box: every side at least this long, centred on the first frame's points,
-    /// metres (the camera may turn towards what frame 0 did not see; 4.0).
-    pub box_min_extent_m: f64,
+    /// Automatic box: it reaches at least this far from the first camera centre along every
+    /// axis, metres (5: the far plane; the camera may turn towards anything it can measure).
+    pub box_reach_m: f64,
 }
 
 impl Default for MapConfig {
@@ -375,8 +392,8 @@ impl Default for MapConfig {
             scene_box: SceneBoxMode::Auto,
             box_min: [0.0; 3],
             box_max: [0.0; 3],
-            box_margin_m: 1.0,
-            box_min_extent_m: 4.0,
+            box_margin_m: 0.5,
+            box_reach_m: 5.0,
         }
     }
 }
@@ -510,6 +527,10 @@ pub struct TrackingConfig {
     pub mask_margin_px: usize,
     /// Start of the optimisation.
     pub start: PoseStart,
+    /// The outlier test of iteration k > 0 uses the rays' render of iteration k - 1 (the same
+    /// rays, a pose one step away) instead of a render of its own: no probe pass, ~40% less
+    /// work per iteration. The code renders anew (false).
+    pub reuse_outlier_ratios: bool,
 }
 
 impl Default for TrackingConfig {
@@ -524,6 +545,82 @@ impl Default for TrackingConfig {
             border_px: 20,
             mask_margin_px: 6,
             start: PoseStart::Previous,
+            reuse_outlier_ratios: false,
+        }
+    }
+}
+
+/// Edge-warp tracking (SPEC 4; RoDyn-SLAM's `edge_iter`, `lr_*_edge`, `cannyThreshold*`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EdgeConfig {
+    /// Run it (the code: true; `--no-edge` turns it off).
+    pub enabled: bool,
+    /// Canny thresholds on the processed grey image (TUM 70/90, BONN 100/150).
+    pub canny: rodyn_vision::CannyConfig,
+    /// Adam iterations (TUM 30, BONN 20).
+    pub iterations: usize,
+    /// Learning rate of the rotation, rad (TUM 0.01, BONN 0.005).
+    pub lr_rotation: f64,
+    /// Learning rate of the translation, m (0.001).
+    pub lr_translation: f64,
+    /// Huber threshold of the residual, pixels (0.3).
+    pub huber_delta_px: f64,
+    /// Residuals at or beyond this are dropped, pixels (10).
+    pub max_residual_px: f64,
+    /// Edge pixels this close to a moving pixel (in either frame) are dropped, pixels (6).
+    pub mask_margin_px: usize,
+}
+
+impl Default for EdgeConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            canny: rodyn_vision::CannyConfig::tum(),
+            iterations: 30,
+            lr_rotation: 0.01,
+            lr_translation: 0.001,
+            huber_delta_px: 0.3,
+            max_residual_px: 10.0,
+            mask_margin_px: 6,
+        }
+    }
+}
+
+/// Motion masks (SPEC 6; see [`crate::motion`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MotionConfig {
+    /// Use each frame's own mask (segmentation, precomputed labels); `--no-seg` turns it off.
+    pub semantic: bool,
+    /// Flow-warp mask on keyframes (the paper; the released TUM config has `motion_mask: False`);
+    /// `--no-flow` turns it off.
+    pub flow: bool,
+    /// Depth-consistency check on keyframes (beyond the paper); `--no-depth-check`.
+    pub depth_check: bool,
+    /// Keyframe windows N (4).
+    pub window: usize,
+    /// Moving if flagged in at least this many windows (the code: all, 4).
+    pub min_windows: usize,
+    /// DIS preset of the flow (fast: 0.76x OpenCV medium's error at ~8 ms per 496x368 pair).
+    pub flow_preset: rodyn_vision::DisPreset,
+    /// Fundamental matrix, Sampson threshold (the code's 85th percentile per window).
+    pub epipolar: rodyn_vision::EpipolarMaskConfig,
+    /// Thresholds of the depth-consistency check.
+    pub depth: rodyn_vision::DepthCheckConfig,
+}
+
+impl Default for MotionConfig {
+    fn default() -> Self {
+        Self {
+            semantic: true,
+            flow: true,
+            depth_check: true,
+            window: 4,
+            min_windows: 4,
+            flow_preset: rodyn_vision::DisPreset::Fast,
+            epipolar: rodyn_vision::EpipolarMaskConfig::default(),
+            depth: rodyn_vision::DepthCheckConfig::default(),
         }
     }
 }

@@ -5,7 +5,7 @@
 use crate::config::SlamConfig;
 use crate::SlamError;
 use rodyn_geom::{Image, PinholeCamera, Rgb8, UndistortMap};
-use rodyn_vision::{dilate, distance_to_mask, resize_bilinear_rgb, resize_nearest, Mask, Structuring};
+use rodyn_vision::{dilate, distance_to_mask, luma, resize_bilinear_rgb, resize_nearest, Mask, Structuring};
 
 /// An RGB-D frame as recorded (the camera's own images).
 #[derive(Clone, Debug)]
@@ -25,6 +25,8 @@ pub struct Frame {
 pub struct Prepared {
     /// Colour in [0, 1].
     pub rgb: Image<[f32; 3]>,
+    /// Grey levels (BT.601 luma) of the processed colour image, for edges.
+    pub gray: Image<u8>,
     /// Depth in metres, 0 = none (and 0 beyond the far plane).
     pub depth_m: Image<f32>,
     /// Moving pixels after dilation.
@@ -40,6 +42,7 @@ pub struct Preprocessor {
     input: PinholeCamera,
     processed: PinholeCamera,
     undistort: Option<UndistortMap>,
+    undistort_depth: bool,
     resized: (usize, usize),
     crop: usize,
     dilation: usize,
@@ -81,6 +84,7 @@ impl Preprocessor {
             input: *camera,
             processed,
             undistort,
+            undistort_depth: p.undistort_depth,
             resized: (w, h),
             crop: p.crop_px,
             dilation: p.mask_dilation_px,
@@ -123,16 +127,29 @@ impl Preprocessor {
             Some(map) => map.apply_rgb(&frame.rgb).ok_or_else(|| size_err("colour image", iw, ih))?,
             None => frame.rgb.clone(),
         };
+        let (depth, mask) = match (&self.undistort, self.undistort_depth) {
+            (Some(map), true) => {
+                let depth = map.apply_depth(&frame.depth_m).ok_or_else(|| size_err("depth image", iw, ih))?;
+                // The mask follows the depth (labels are nearest-neighbour like depth).
+                let mask = frame.motion_mask.as_ref().map(|m| {
+                    let as_depth = Image::from_fn(iw, ih, |x, y| if m[(x, y)] { 1.0f32 } else { 0.0 });
+                    map.apply_depth(&as_depth).map(|d| Image::from_fn(iw, ih, |x, y| d[(x, y)] > 0.5))
+                });
+                (depth, mask.flatten())
+            }
+            _ => (frame.depth_m.clone(), frame.motion_mask.clone()),
+        };
         let (w, h) = self.resized;
         let rgb = resize_bilinear_rgb(&rgb, w, h)?;
-        let depth = resize_nearest(&frame.depth_m, w, h)?;
-        let moving = match &frame.motion_mask {
+        let depth = resize_nearest(&depth, w, h)?;
+        let moving = match &mask {
             Some(m) => resize_nearest(m, w, h)?,
             None => Image::filled(w, h, false),
         };
         let (cw, ch) = (self.processed.width, self.processed.height);
         let c = self.crop;
         let far = self.far_m as f32;
+        let gray = Image::from_fn(cw, ch, |x, y| luma(rgb[(x + c, y + c)]));
         let rgb = Image::from_fn(cw, ch, |x, y| rgb[(x + c, y + c)].map(|v| v as f32 / 255.0));
         let depth_m = Image::from_fn(cw, ch, |x, y| {
             let d = depth[(x + c, y + c)];
@@ -143,18 +160,46 @@ impl Preprocessor {
             }
         });
         let raw_moving = Image::from_fn(cw, ch, |x, y| moving[(x + c, y + c)]);
-        let any_moving = raw_moving.data().iter().any(|&m| m);
-        let moving = if any_moving && self.dilation > 0 {
-            dilate(&raw_moving, Structuring::Disk { radius_px: self.dilation })
-        } else {
-            raw_moving
+        let mut prepared = Prepared {
+            rgb,
+            gray,
+            depth_m,
+            moving: Image::filled(cw, ch, false),
+            map_pixels: Vec::new(),
+            track_pixels: Vec::new(),
         };
-        let near_mask = any_moving.then(|| distance_to_mask(&moving));
+        self.add_moving(&mut prepared, &raw_moving)?;
+        Ok(prepared)
+    }
+
+    /// Marks `extra` (processed size) as moving too: dilated, ORed into `prepared.moving`, and the
+    /// usable pixel sets recomputed.
+    pub fn add_moving(&self, prepared: &mut Prepared, extra: &Mask) -> Result<(), SlamError> {
+        let (cw, ch) = (self.processed.width, self.processed.height);
+        if (extra.width(), extra.height()) != (cw, ch) {
+            return Err(SlamError::Config {
+                field: "motion mask".into(),
+                message: format!("{}x{}, the processed images are {cw}x{ch}", extra.width(), extra.height()),
+            });
+        }
+        if extra.data().iter().any(|&m| m) {
+            let grown = if self.dilation > 0 {
+                dilate(extra, Structuring::Disk { radius_px: self.dilation })
+            } else {
+                extra.clone()
+            };
+            for (m, g) in prepared.moving.data_mut().iter_mut().zip(grown.data()) {
+                *m |= *g;
+            }
+        }
+        let moving = &prepared.moving;
+        let any_moving = moving.data().iter().any(|&m| m);
+        let near_mask = any_moving.then(|| distance_to_mask(moving));
         let (mut map_pixels, mut track_pixels) = (Vec::new(), Vec::new());
         let b = self.border;
         for y in 0..ch {
             for x in 0..cw {
-                if depth_m[(x, y)] <= 0.0 || moving[(x, y)] {
+                if prepared.depth_m[(x, y)] <= 0.0 || moving[(x, y)] {
                     continue;
                 }
                 let i = (x + cw * y) as u32;
@@ -166,7 +211,9 @@ impl Preprocessor {
                 }
             }
         }
-        Ok(Prepared { rgb, depth_m, moving, map_pixels, track_pixels })
+        prepared.map_pixels = map_pixels;
+        prepared.track_pixels = track_pixels;
+        Ok(())
     }
 }
 

@@ -1,10 +1,12 @@
 //! The map box (SPEC 1): explicit, or automatic from the first frame.
 //!
-//! Automatic: the first frame's depth back-projected at its pose, with the camera centre, gives
-//! a bounding box; it grows by `box_margin_m` on every side and, where a side is shorter than
-//! `box_min_extent_m`, symmetrically to that length (the camera may turn towards what frame 0
-//! did not see). What lies outside stays outside: rays whose measured depth ends beyond the
-//! box are dropped from the loss (the released code's filter), counted per frame in
+//! Automatic: the first frame's depth back-projected at its pose gives a bounding box, grown by
+//! `box_margin_m` on every side, and joined with the cube of half side `box_reach_m` around the
+//! first camera centre: a hand-held camera turns towards what frame 0 did not see, and nothing
+//! beyond the far plane is ever measured (on the TUM fr1/rpy slice a box around frame 0's points
+//! alone lost up to 98% of the tracking rays while the camera looked away, and the ATE spiked to
+//! 20 cm there). What lies outside stays outside: rays whose measured depth ends beyond the box
+//! are dropped from the loss (the released code's filter), counted per frame in
 //! `FrameReport::rays_outside_box`.
 
 use crate::config::{SceneBoxMode, SlamConfig};
@@ -44,13 +46,8 @@ pub fn scene_box(
         }
     }
     for k in 0..3 {
-        lo[k] -= m.box_margin_m;
-        hi[k] += m.box_margin_m;
-        let short = m.box_min_extent_m - (hi[k] - lo[k]);
-        if short > 0.0 {
-            lo[k] -= short / 2.0;
-            hi[k] += short / 2.0;
-        }
+        lo[k] = (lo[k] - m.box_margin_m).min(c[k] - m.box_reach_m);
+        hi[k] = (hi[k] + m.box_margin_m).max(c[k] + m.box_reach_m);
     }
     Ok(SceneBox { min: lo, max: hi })
 }

@@ -1,8 +1,10 @@
 //! The per-frame loop.
 
 use crate::config::{PoseStart, SlamConfig};
+use crate::edge::{edge_track, keyframe_edges, EdgeOutcome, EdgePoints, EdgeTarget};
 use crate::keyframes::KeyframeDb;
 use crate::mapper::{bundle_adjust, first_frame, frame_rays, Map, MapOutcome};
+use crate::motion::MotionMasker;
 use crate::preprocess::{Frame, Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
 use crate::scene_box::scene_box;
@@ -27,8 +29,12 @@ pub struct FrameReport {
     pub world_from_cam: Se3,
     /// It became a keyframe.
     pub keyframe: bool,
-    /// Time spent tracking, ms.
+    /// Time spent tracking (edge and render), ms.
     pub tracking_ms: f64,
+    /// Of which edge tracking, ms.
+    pub edge_ms: f64,
+    /// Edge tracking details, if it ran.
+    pub edge: Option<EdgeOutcome>,
     /// Time spent mapping (first frame or bundle adjustment), ms.
     pub mapping_ms: f64,
     /// Tracking details (none for the first frame and frames without usable depth).
@@ -62,6 +68,9 @@ pub struct Slam {
     keyframes: KeyframeDb,
     frames: Vec<FrameRecord>,
     first_pose: Se3,
+    /// The last keyframe's edge points in its camera frame (edge tracking's reference).
+    keyframe_edges: Option<EdgePoints>,
+    motion: MotionMasker,
 }
 
 impl Slam {
@@ -71,6 +80,7 @@ impl Slam {
         config.validate()?;
         let pre = Preprocessor::new(&config, &camera)?;
         Ok(Self {
+            motion: MotionMasker::new(&config.motion),
             engine: Engine::new(config.threads),
             cfg: config,
             pre,
@@ -78,6 +88,7 @@ impl Slam {
             keyframes: KeyframeDb::default(),
             frames: Vec::new(),
             first_pose: Se3::identity(),
+            keyframe_edges: None,
         })
     }
 
@@ -94,20 +105,47 @@ impl Slam {
     /// keyframe every `mapping.keyframe_every` frames.
     pub fn process(&mut self, frame: &Frame) -> Result<FrameReport, SlamError> {
         let index = self.frames.len();
-        // SPEC 7/10: undistort, resize, crop; the motion mask decides which pixels count.
-        let prepared = self.pre.prepare(frame, index)?;
+        // SPEC 7/10: undistort, resize, crop; the semantic mask removes moving pixels.
+        let semantic_frame;
+        let frame = if self.cfg.motion.semantic || frame.motion_mask.is_none() {
+            frame
+        } else {
+            semantic_frame = Frame { motion_mask: None, ..frame.clone() };
+            &semantic_frame
+        };
+        let mut prepared = self.pre.prepare(frame, index)?;
+        // SPEC 6: on keyframes, the flow-warp mask against the last keyframes too.
+        let keyframe_due = index.is_multiple_of(self.cfg.mapping.keyframe_every);
+        let motion =
+            if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
+        if let Some(m) = &motion {
+            self.pre.add_moving(&mut prepared, &m.flow_mask)?;
+        }
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         if index == 0 {
             return self.initialise(frame, &prepared, moving_fraction);
         }
         let usable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
-        // SPEC 4: track from the previous pose (or constant velocity).
+        // SPEC 4: edge-warp tracking from the previous pose (or constant velocity), then render
+        // tracking from the edge pose.
         let start = self.pose_start();
         let t_track = Instant::now();
+        let edge = if usable && self.cfg.edge.enabled { self.edge_track(&prepared, start)? } else { None };
+        let edge_ms = ms(t_track);
+        let start = edge.map_or(start, |e| e.world_from_cam);
         let tracking = if usable { Some(self.track(&prepared, start, index)?) } else { None };
         let world_from_cam = tracking.map_or(self.constant_velocity(), |t| t.world_from_cam);
         let tracking_ms = ms(t_track);
+        // Beyond the paper: the depth-consistency check with the tracked pose, before the
+        // keyframe's pixels reach the map.
+        if let (Some(m), true) = (&motion, usable) {
+            if let Some(d) = self.motion.depth_mask(m, &prepared.depth_m, &world_from_cam, self.pre.camera())? {
+                self.pre.add_moving(&mut prepared, &d)?;
+            }
+        }
+        let moving_fraction =
+            fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         // SPEC 5: global bundle adjustment every `every` frames, then the keyframe.
         let t_map = Instant::now();
         let mapping = if usable && index.is_multiple_of(self.cfg.mapping.every) {
@@ -115,9 +153,13 @@ impl Slam {
         } else {
             None
         };
-        let keyframe = usable && index.is_multiple_of(self.cfg.mapping.keyframe_every);
+        if mapping.is_some() {
+            let newest_first = self.keyframes.keyframes().iter().rev().map(|k| k.world_from_cam);
+            self.motion.set_poses(newest_first);
+        }
+        let keyframe = usable && keyframe_due;
         if keyframe {
-            self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared);
+            self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
         }
         let mapping_ms = ms(t_map);
         self.record(frame.timestamp_s, world_from_cam, keyframe);
@@ -127,6 +169,8 @@ impl Slam {
             world_from_cam,
             keyframe,
             tracking_ms,
+            edge_ms,
+            edge,
             mapping_ms,
             tracking,
             mapping,
@@ -150,7 +194,7 @@ impl Slam {
         let mut map = Map { field, adam };
         let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
         self.map = Some(map);
-        self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared);
+        self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
         self.record(frame.timestamp_s, self.first_pose, true);
         Ok(FrameReport {
             index: 0,
@@ -158,6 +202,8 @@ impl Slam {
             world_from_cam: self.first_pose,
             keyframe: true,
             tracking_ms: 0.0,
+            edge_ms: 0.0,
+            edge: None,
             mapping_ms: ms(t),
             tracking: None,
             mapping: Some(outcome),
@@ -165,6 +211,18 @@ impl Slam {
             rays_outside_box: 0.0,
             moving_fraction,
         })
+    }
+
+    /// Edge tracking against the last keyframe (None if it has no usable edge point).
+    fn edge_track(&self, prepared: &Prepared, start: Se3) -> Result<Option<EdgeOutcome>, SlamError> {
+        let (Some(points), Some(kf)) = (&self.keyframe_edges, self.keyframes.last()) else { return Ok(None) };
+        if points.points.is_empty() {
+            return Ok(None);
+        }
+        let target = EdgeTarget::new(prepared, &self.cfg.edge)?;
+        let world = points.transformed(&kf.world_from_cam);
+        let out = edge_track(&world, &target, self.pre.camera(), start, &self.cfg.edge);
+        Ok(out.best_loss.is_finite().then_some(out))
     }
 
     /// Render tracking on `tracking.rays` usable pixels drawn once for the frame.
@@ -193,10 +251,21 @@ impl Slam {
         )
     }
 
-    fn add_keyframe(&mut self, index: usize, timestamp_s: f64, world_from_cam: Se3, prepared: &Prepared) {
+    fn add_keyframe(
+        &mut self,
+        index: usize,
+        timestamp_s: f64,
+        world_from_cam: Se3,
+        prepared: &Prepared,
+    ) -> Result<(), SlamError> {
+        self.motion.push_keyframe(&prepared.gray, &prepared.depth_m, world_from_cam);
+        if self.cfg.edge.enabled {
+            self.keyframe_edges = Some(keyframe_edges(prepared, &self.pre, &self.cfg.edge)?);
+        }
         let mut rng = Rng::for_(self.cfg.seed, Purpose::Keyframe, index, 0);
         let n = self.cfg.mapping.keyframe_rays;
         self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, &self.pre), n, &mut rng);
+        Ok(())
     }
 
     /// Stores the frame's pose relative to the newest keyframe (itself if it is one).

@@ -55,11 +55,18 @@ pub fn render_track(
         samples_per_ray: 0.0,
     };
     batch.world_from_cam.resize(1, start);
+    let mut ratios: Option<Vec<f32>> = None;
     for it in 0..t.iterations {
         let pose = param.pose();
         batch.world_from_cam[0] = pose;
         let render = cfg.render_config(Rng::for_(cfg.seed, Purpose::TrackJitter, frame, it).next_u64());
-        let stats = engine.run(field, batch, &render, &loss_cfg, Mode::Track)?;
+        let stats = match &ratios {
+            Some(r) => engine.run_with_ratios(field, batch, &render, &loss_cfg, Mode::Track, r)?,
+            None => engine.run(field, batch, &render, &loss_cfg, Mode::Track)?,
+        };
+        if t.reuse_outlier_ratios {
+            ratios = Some(engine.last_ratios(batch));
+        }
         out.iterations += 1;
         out.outside_box = stats.dropped_rays;
         out.samples_per_ray = (stats.samples + stats.probe_samples) as f64 / batch.rays.len().max(1) as f64;

@@ -189,6 +189,42 @@ impl Engine {
         loss: &LossConfig,
         mode: Mode,
     ) -> Result<PassStats, FieldError> {
+        self.run_pass(field, batch, render, loss, mode, None)
+    }
+
+    /// [`Engine::run`] with the outlier test on given ratios (`|D - D^| / sqrt(V + 1e-10)` per
+    /// ray, e.g. [`Engine::last_ratios`] of the previous pass over the same rays) instead of
+    /// the probe's render: the probe then only assigns roles and counts bands, no forward.
+    pub fn run_with_ratios(
+        &mut self,
+        field: &Field,
+        batch: &RayBatch,
+        render: &RenderConfig,
+        loss: &LossConfig,
+        mode: Mode,
+        ratios: &[f32],
+    ) -> Result<PassStats, FieldError> {
+        if ratios.len() != batch.rays.len() {
+            return Err(FieldError::Batch(format!("{} outlier ratios for {} rays", ratios.len(), batch.rays.len())));
+        }
+        self.run_pass(field, batch, render, loss, mode, Some(ratios))
+    }
+
+    /// The outlier-test ratio `|D - D^| / sqrt(V + 1e-10)` of every ray of the last pass (over
+    /// `batch`, the batch it ran on), from its renders.
+    pub fn last_ratios(&self, batch: &RayBatch) -> Vec<f32> {
+        self.renders.iter().zip(&batch.rays).map(|(r, ray)| outlier_ratio(ray.depth_m, r[3], r[4])).collect()
+    }
+
+    fn run_pass(
+        &mut self,
+        field: &Field,
+        batch: &RayBatch,
+        render: &RenderConfig,
+        loss: &LossConfig,
+        mode: Mode,
+        given: Option<&[f32]>,
+    ) -> Result<PassStats, FieldError> {
         batch.validate()?;
         render.validate()?;
         loss.validate()?;
@@ -231,9 +267,14 @@ impl Engine {
                 let role = pre_role(ray, pose, (&b.min, &b.max), render, loss);
                 let mut ratio = 0.0;
                 if role != RayRole::Dropped && probe {
-                    let (depth, var, n) = probe_one(isa, &ctx, ray, ri, &mut worker.scratch);
-                    worker.stats.probe_samples += n;
-                    ratio = outlier_ratio(ray.depth_m, depth, var);
+                    ratio = match given {
+                        Some(r) => r[ri],
+                        None => {
+                            let (depth, var, n) = probe_one(isa, &ctx, ray, ri, &mut worker.scratch);
+                            worker.stats.probe_samples += n;
+                            outlier_ratio(ray.depth_m, depth, var)
+                        }
+                    };
                 }
                 let mut counts = BandCounts::default();
                 if role == RayRole::Valid {

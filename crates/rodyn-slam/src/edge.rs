@@ -1,0 +1,268 @@
+//! Edge-warp tracking (SPEC 4, RoDyn-SLAM's first stage for every frame).
+//!
+//! The last keyframe's Canny edges, back-projected with its depth (zero depth skipped) and pose,
+//! are projected into the current frame; each edge point's residual is the Euclidean distance
+//! transform of the current frame's edge map at its projection (bilinear), `r = D(pi(K, T_cw X))`,
+//! robustified by Huber (`delta` px) and dropped when `r >= max_residual_px` or when the point is
+//! within `mask_margin_px` of a moving pixel in either frame. The loss is the mean Huber cost of
+//! the kept points; Adam on the pose ([`crate::pose`]) for `iterations` steps, the lowest-loss
+//! pose evaluated is kept.
+//!
+//! Gradient: with `p = T_wc^{-1} X` (camera frame), `g_c = dL/dp`, `g_w = R g_c`, a left
+//! perturbation `exp(xi) T_wc` gives `dL/drho = -g_w`, `dL/dphi = g_w x X`;
+//! `dL/dp = huber'(r) [dD/du, dD/dv] dpi/dp`, `dpi/dp = [fx/z, 0, -fx x/z^2; 0, fy/z, -fy y/z^2]`.
+
+use crate::config::EdgeConfig;
+use crate::pose::{PoseAdam, PoseParam};
+use crate::preprocess::{Prepared, Preprocessor};
+use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
+use rodyn_vision::{canny, distance_to_mask, DistanceField, Mask};
+
+/// Edge points (world frame).
+#[derive(Clone, Debug, Default)]
+pub struct EdgePoints {
+    /// World positions of the usable edge pixels.
+    pub points: Vec<Vec3>,
+}
+
+impl EdgePoints {
+    /// These points (camera frame of a keyframe) seen from the world at `world_from_cam`.
+    pub fn transformed(&self, world_from_cam: &Se3) -> Self {
+        Self { points: self.points.iter().map(|p| world_from_cam.transform_point(p)).collect() }
+    }
+}
+
+/// A frame's edge distance field and how far each pixel is from a moving one.
+pub struct EdgeTarget {
+    field: DistanceField,
+    near_moving: Option<Image<f32>>,
+}
+
+/// What edge tracking did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeOutcome {
+    /// The pose kept (lowest loss evaluated).
+    pub world_from_cam: Se3,
+    /// Its loss (mean Huber cost, pixels).
+    pub best_loss: f64,
+    /// Loss at the start.
+    pub start_loss: f64,
+    /// Edge points with a residual at the kept pose.
+    pub points_used: usize,
+    /// Edge points of the keyframe.
+    pub points: usize,
+}
+
+/// The Canny edge map of a prepared frame.
+pub fn edges(prepared: &Prepared, cfg: &EdgeConfig) -> Result<Mask, crate::SlamError> {
+    Ok(canny(&prepared.gray, &cfg.canny)?)
+}
+
+/// `prepared`'s edge pixels with depth, away from moving pixels, back-projected in its camera
+/// frame.
+pub fn keyframe_edges(
+    prepared: &Prepared,
+    pre: &Preprocessor,
+    cfg: &EdgeConfig,
+) -> Result<EdgePoints, crate::SlamError> {
+    let e = edges(prepared, cfg)?;
+    let w = e.width();
+    let near = prepared.moving.data().iter().any(|&m| m).then(|| distance_to_mask(&prepared.moving));
+    let mut points = Vec::new();
+    for (i, &edge) in e.data().iter().enumerate() {
+        if !edge {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        let d = prepared.depth_m[(x, y)] as f64;
+        if d <= 0.0 || near.as_ref().is_some_and(|n| n[(x, y)] <= cfg.mask_margin_px as f32) {
+            continue;
+        }
+        let dir = pre.dir(i as u32);
+        points.push(Vec3::new(dir[0] as f64 * d, dir[1] as f64 * d, d));
+    }
+    Ok(EdgePoints { points })
+}
+
+impl EdgeTarget {
+    /// The distance field of `prepared`'s edges.
+    pub fn new(prepared: &Prepared, cfg: &EdgeConfig) -> Result<Self, crate::SlamError> {
+        let e = edges(prepared, cfg)?;
+        let near_moving = prepared.moving.data().iter().any(|&m| m).then(|| distance_to_mask(&prepared.moving));
+        Ok(Self { field: DistanceField::new(&e), near_moving })
+    }
+}
+
+/// Loss and left-perturbation gradient of `points` seen at `world_from_cam` (see the module
+/// docs); returns (loss, gradient, points used).
+pub fn edge_loss(
+    points: &EdgePoints,
+    target: &EdgeTarget,
+    camera: &PinholeCamera,
+    world_from_cam: &Se3,
+    cfg: &EdgeConfig,
+) -> (f64, [f64; 6], usize) {
+    let cam_from_world = world_from_cam.inverse();
+    let r_wc = world_from_cam.rotation;
+    let (mut sum, mut g, mut n) = (0.0f64, [0.0f64; 6], 0usize);
+    let delta = cfg.huber_delta_px;
+    for x_w in &points.points {
+        let p = cam_from_world.transform_point(x_w);
+        if p.z <= 1e-6 {
+            continue;
+        }
+        let (u, v) = (camera.fx * p.x / p.z + camera.cx, camera.fy * p.y / p.z + camera.cy);
+        let Some(s) = target.field.sample(u, v) else { continue };
+        let r = s.value as f64;
+        if r >= cfg.max_residual_px {
+            continue;
+        }
+        if let Some(near) = &target.near_moving {
+            let (ui, vi) = (u.round() as usize, v.round() as usize);
+            if near.get(ui, vi).is_some_and(|&d| d <= cfg.mask_margin_px as f32) {
+                continue;
+            }
+        }
+        n += 1;
+        let (cost, dcost) = if r <= delta { (0.5 * r * r, r) } else { (delta * (r - 0.5 * delta), delta) };
+        sum += cost;
+        let (du, dv) = (dcost * s.d_du as f64, dcost * s.d_dv as f64);
+        let iz = 1.0 / p.z;
+        let g_c = Vec3::new(
+            du * camera.fx * iz,
+            dv * camera.fy * iz,
+            -(du * camera.fx * p.x + dv * camera.fy * p.y) * iz * iz,
+        );
+        let g_w = r_wc.rotate(&g_c);
+        let t = g_w.cross(x_w);
+        g[0] -= g_w.x;
+        g[1] -= g_w.y;
+        g[2] -= g_w.z;
+        g[3] += t.x;
+        g[4] += t.y;
+        g[5] += t.z;
+    }
+    if n == 0 {
+        return (f64::INFINITY, [0.0; 6], 0);
+    }
+    let k = 1.0 / n as f64;
+    (sum * k, g.map(|v| v * k), n)
+}
+
+/// Edge tracking of the frame whose distance field is `target` against `points`, from `start`.
+pub fn edge_track(
+    points: &EdgePoints,
+    target: &EdgeTarget,
+    camera: &PinholeCamera,
+    start: Se3,
+    cfg: &EdgeConfig,
+) -> EdgeOutcome {
+    let mut param = PoseParam::new(start);
+    let mut adam = PoseAdam::new(cfg.lr_translation, cfg.lr_rotation, 0.9, 0.999);
+    let mut out = EdgeOutcome {
+        world_from_cam: start,
+        best_loss: f64::INFINITY,
+        start_loss: f64::NAN,
+        points_used: 0,
+        points: points.points.len(),
+    };
+    for it in 0..cfg.iterations {
+        let pose = param.pose();
+        let (loss, g, n) = edge_loss(points, target, camera, &pose, cfg);
+        if it == 0 {
+            out.start_loss = loss;
+        }
+        if !loss.is_finite() {
+            break;
+        }
+        if loss < out.best_loss {
+            out.best_loss = loss;
+            out.world_from_cam = pose;
+            out.points_used = n;
+        }
+        let g = param.gradient(&g);
+        if !adam.step(&mut param, &g) {
+            break;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use rodyn_geom::{Distortion, Vec6};
+
+    fn camera() -> PinholeCamera {
+        PinholeCamera::new(200, 150, 180.0, 180.0, 99.5, 74.5, Distortion::none()).unwrap()
+    }
+
+    /// A target whose edges are the projections of `points` at `pose` (1-pixel dots).
+    fn target_of(points: &EdgePoints, pose: &Se3, cam: &PinholeCamera) -> EdgeTarget {
+        let mut m = Image::filled(cam.width, cam.height, false);
+        let inv = pose.inverse();
+        for x in &points.points {
+            let p = inv.transform_point(x);
+            let (u, v) = cam.project(&p).unwrap();
+            if cam.contains(u, v) {
+                m[(u.round() as usize, v.round() as usize)] = true;
+            }
+        }
+        EdgeTarget { field: DistanceField::new(&m), near_moving: None }
+    }
+
+    /// Contours at 1.2 to 4 m in front of the camera (parallax between near and far edges makes
+    /// translation and rotation separable).
+    fn scene() -> EdgePoints {
+        let mut points = Vec::new();
+        for k in 0..400 {
+            let s = k as f64 / 400.0;
+            let t = s * std::f64::consts::TAU;
+            points.push(Vec3::new(0.6 * t.cos(), 0.4 * t.sin(), 2.5 + 0.3 * (2.0 * t).sin()));
+            points.push(Vec3::new(-0.5 + s, 0.3, 1.2));
+            points.push(Vec3::new(-0.35, -0.3 + 0.6 * s, 1.3));
+            points.push(Vec3::new(-2.0 + 4.0 * s, -1.2, 4.0));
+            points.push(Vec3::new(1.8, -1.5 + 3.0 * s, 4.0));
+        }
+        EdgePoints { points }
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let cam = camera();
+        let pts = scene();
+        let truth = Se3::identity();
+        let target = target_of(&pts, &truth, &cam);
+        let cfg = EdgeConfig { huber_delta_px: 0.3, ..EdgeConfig::default() };
+        let pose = Se3::exp(&Vec6::new(0.01, -0.008, 0.02, 0.004, -0.006, 0.003));
+        let (_, g, n) = edge_loss(&pts, &target, &cam, &pose, &cfg);
+        assert!(n > 500);
+        let h = 1e-6;
+        for k in 0..6 {
+            let mut d = Vec6::zeros();
+            d[k] = h;
+            let lp = edge_loss(&pts, &target, &cam, &(Se3::exp(&d) * pose), &cfg).0;
+            let lm = edge_loss(&pts, &target, &cam, &(Se3::exp(&(-d)) * pose), &cfg).0;
+            let numeric = (lp - lm) / (2.0 * h);
+            // The distance transform is piecewise bilinear: kinks between cells make central
+            // differences noisy at a few points, hence the loose relative bound.
+            assert!((g[k] - numeric).abs() < 0.05 * numeric.abs().max(0.05), "dof {k}: {} vs {numeric}", g[k]);
+        }
+    }
+
+    #[test]
+    fn recovers_a_perturbed_pose() {
+        let cam = camera();
+        let pts = scene();
+        let truth = Se3::exp(&Vec6::new(0.05, 0.02, -0.03, 0.01, 0.02, -0.01));
+        let target = target_of(&pts, &truth, &cam);
+        let start = Se3::exp(&Vec6::new(0.015, -0.01, 0.01, 0.01, -0.012, 0.008)) * truth;
+        let cfg = EdgeConfig { iterations: 100, lr_translation: 0.002, lr_rotation: 0.002, ..EdgeConfig::default() };
+        let out = edge_track(&pts, &target, &cam, start, &cfg);
+        let (dt0, dr0) = start.distance_to(&truth);
+        let (dt, dr) = out.world_from_cam.distance_to(&truth);
+        assert!(out.best_loss < out.start_loss);
+        assert!(dt < 0.3 * dt0 && dr < 0.3 * dr0, "{dt0} {dr0} -> {dt} {dr}");
+    }
+}
