@@ -29,7 +29,7 @@ enum Command {
     /// Describe an RGB-D sequence (TUM layout): frames, timing, camera, depth and
     /// ground-truth coverage, association gaps.
     Info(info::InfoArgs),
-    /// Evaluate a trajectory against ground truth.
+    /// Evaluate a trajectory (ATE, RPE) or a reconstruction (mesh metrics) against ground truth.
     #[command(subcommand)]
     Eval(eval_cmd::EvalCommand),
     /// Run the demo on data rodyn makes itself: writes a small synthetic dynamic RGB-D sequence

@@ -13,6 +13,12 @@
 //! the culling script of the BONN/Co-SLAM protocol, which marks vertices and then keeps faces
 //! whose vertices are all marked; the cameras may differ between vertices).
 //!
+//! That decides visibility at the resolution of the vertices: fine for a marching-cubes mesh
+//! (edges below a voxel), but a coarse mesh would lose every face with a corner out of view (the
+//! synthetic rooms' ground truth has walls of two triangles). So [`cull_mesh`] first splits every
+//! face whose longest edge exceeds [`CullOptions::max_edge_m`] into `n^2` similar triangles,
+//! `n = ceil(longest edge / max_edge_m)` ([`subdivide`]); meshes with short edges are unchanged.
+//!
 //! The mesh being culled is the one rendered for the occlusion test: the question is which of
 //! its parts the cameras could have seen, and that depends on its own surfaces (a spurious blob
 //! hides what is behind it in the estimate whatever the ground truth holds). The protocol culls
@@ -41,13 +47,28 @@ pub struct CullOptions {
     /// protocol culls only the estimate; turn it on when the ground truth has surfaces no
     /// camera faced (a whole room seen from one side), which would otherwise count as missing.
     pub cull_ground_truth: bool,
+    /// Faces with a longer edge are subdivided before culling, metres (see the module docs).
+    /// 10 cm: above the longest edge of a marching-cubes mesh with voxels up to 5.7 cm (its
+    /// triangles span at most a voxel's diagonal, sqrt(3) voxels), which stays as it is; a
+    /// coarse mesh is culled to within about 10 cm of the view's borders. Infinite: never.
+    pub max_edge_m: f64,
 }
 
 impl Default for CullOptions {
     fn default() -> Self {
-        Self { occlusion: true, occlusion_tolerance_m: 0.03, max_depth_m: f64::INFINITY, cull_ground_truth: false }
+        Self {
+            occlusion: true,
+            occlusion_tolerance_m: 0.03,
+            max_depth_m: f64::INFINITY,
+            cull_ground_truth: false,
+            max_edge_m: 0.1,
+        }
     }
 }
+
+/// Most faces [`subdivide`] makes: 20 million (about 0.7 GB with their vertices); beyond it the
+/// edge length is too small for the mesh, and the error says so instead of running out of memory.
+pub const MAX_SUBDIVIDED_FACES: usize = 20_000_000;
 
 impl CullOptions {
     /// Checks every field; the error names it.
@@ -64,6 +85,13 @@ impl CullOptions {
             return Err(EvalError::InvalidOption {
                 field: "max_depth_m",
                 message: format!("{d} must be a depth in metres beyond the near plane ({NEAR_PLANE_M} m)"),
+            });
+        }
+        let e = self.max_edge_m;
+        if e.is_nan() || e <= 0.0 {
+            return Err(EvalError::InvalidOption {
+                field: "max_edge_m",
+                message: format!("{e} is not a positive length in metres (infinite: no subdivision)"),
             });
         }
         Ok(())
@@ -129,11 +157,94 @@ pub fn visible_faces(
     Ok(kept)
 }
 
-/// `mesh` with only the faces of [`visible_faces`] (vertices and their attributes unchanged).
+/// `mesh`, subdivided to `options.max_edge_m` ([`subdivide`]), with only the faces of
+/// [`visible_faces`]. Vertices are kept as they are (unreferenced ones too).
 pub fn cull_mesh(mesh: &PlyMesh, views: &Views, options: &CullOptions, role: MeshRole) -> Result<PlyMesh, EvalError> {
-    let kept = visible_faces(mesh, views, options, role)?;
-    let faces = mesh.faces.iter().zip(&kept).filter(|(_, &k)| k).map(|(f, _)| *f).collect();
-    Ok(PlyMesh { faces, ..mesh.clone() })
+    options.validate()?;
+    check_mesh(mesh, role)?;
+    let fine = subdivide(mesh, options.max_edge_m, role)?;
+    // An error names the faces the caller gave, not the subdivided ones.
+    let kept = visible_faces(&fine, views, options, role).map_err(|e| match e {
+        EvalError::NothingSeen { role, poses, .. } => EvalError::NothingSeen { role, faces: mesh.faces.len(), poses },
+        e => e,
+    })?;
+    let faces = fine.faces.iter().zip(&kept).filter(|(_, &k)| k).map(|(f, _)| *f).collect();
+    Ok(PlyMesh { faces, ..fine })
+}
+
+/// Splits every face of `mesh` whose longest edge exceeds `max_edge_m` into `n^2` similar
+/// triangles (a barycentric grid with `n = ceil(longest / max_edge_m)` steps per edge); other
+/// faces are kept. New vertices are appended per face (neighbouring faces do not share them, so
+/// a rendering may show cracks of a pixel, which can only make a hidden vertex count as seen).
+/// Normals and colours are dropped if any face is split. Fails on a bad mesh or when more than
+/// [`MAX_SUBDIVIDED_FACES`] faces would result.
+pub fn subdivide(mesh: &PlyMesh, max_edge_m: f64, role: MeshRole) -> Result<PlyMesh, EvalError> {
+    check_mesh(mesh, role)?;
+    let corner = |i: u32| {
+        let v = mesh.vertices[i as usize];
+        Vec3::new(v[0] as f64, v[1] as f64, v[2] as f64)
+    };
+    let steps: Vec<usize> = mesh
+        .faces
+        .iter()
+        .map(|f| {
+            let [a, b, c] = f.map(corner);
+            let longest = (b - a).norm().max((c - b).norm()).max((a - c).norm());
+            // At least 1; the cast saturates for absurd ratios, caught by the count below.
+            (longest / max_edge_m).ceil().max(1.0) as usize
+        })
+        .collect();
+    let total = steps.iter().try_fold(0usize, |acc, &n| acc.checked_add(n.checked_mul(n)?));
+    match total {
+        Some(t) if t == mesh.faces.len() => return Ok(mesh.clone()),
+        Some(t) if t <= MAX_SUBDIVIDED_FACES => {}
+        _ => {
+            return Err(EvalError::InvalidOption {
+                field: "max_edge_m",
+                message: format!(
+                    "{max_edge_m} m would split {role} into more than {MAX_SUBDIVIDED_FACES} faces; use a longer edge"
+                ),
+            })
+        }
+    }
+    let mut out = PlyMesh { vertices: mesh.vertices.clone(), faces: Vec::new(), ..Default::default() };
+    for (f, &n) in mesh.faces.iter().zip(&steps) {
+        if n == 1 {
+            out.faces.push(*f);
+            continue;
+        }
+        let [a, b, c] = f.map(corner);
+        // Grid vertex (i, j), i + j <= n: a + (b - a) i / n + (c - a) j / n; corners reuse theirs.
+        let mut index = vec![0u32; (n + 1) * (n + 2) / 2];
+        let row_start = |j: usize| j * (n + 1) - j * (j.saturating_sub(1)) / 2;
+        let mut next = out.vertices.len() as u32;
+        for j in 0..=n {
+            for i in 0..=(n - j) {
+                let id = match (i, j) {
+                    (0, 0) => f[0],
+                    (i, 0) if i == n => f[1],
+                    (0, j) if j == n => f[2],
+                    _ => {
+                        let p = a + (b - a) * (i as f64 / n as f64) + (c - a) * (j as f64 / n as f64);
+                        out.vertices.push([p.x as f32, p.y as f32, p.z as f32]);
+                        next += 1;
+                        next - 1
+                    }
+                };
+                index[row_start(j) + i] = id;
+            }
+        }
+        let at = |i: usize, j: usize| index[row_start(j) + i];
+        for j in 0..n {
+            for i in 0..(n - j) {
+                out.faces.push([at(i, j), at(i + 1, j), at(i, j + 1)]);
+                if i + j + 1 < n {
+                    out.faces.push([at(i + 1, j), at(i + 1, j + 1), at(i, j + 1)]);
+                }
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// Marks the vertices one camera sees.
@@ -169,4 +280,44 @@ fn unoccluded(depth: &Image<f32>, u: f64, v: f64, min_depth: f64) -> bool {
         let d = depth[(x, y)];
         d == 0.0 || d as f64 >= min_depth
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::{triangle_area, triangles};
+
+    fn normal(t: &[[f64; 3]; 3]) -> Vec3 {
+        let p = t.map(|v| Vec3::new(v[0], v[1], v[2]));
+        (p[1] - p[0]).cross(&(p[2] - p[0]))
+    }
+
+    #[test]
+    fn subdivision_keeps_the_surface_and_orientation_and_bounds_edges() {
+        let mesh = PlyMesh {
+            vertices: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.02, 0.0, 0.5], [0.0, 0.0, 0.52]],
+            faces: vec![[0, 1, 2], [3, 4, 0]],
+            ..Default::default()
+        };
+        let fine = subdivide(&mesh, 0.1, MeshRole::Mesh).unwrap();
+        // Longest edges sqrt(2) and 0.52: n = 15 and 6.
+        assert_eq!(fine.faces.len(), 15 * 15 + 6 * 6);
+        let (before, after) = (triangles(&mesh, MeshRole::Mesh).unwrap(), triangles(&fine, MeshRole::Mesh).unwrap());
+        let area = |t: &[[[f64; 3]; 3]]| t.iter().map(triangle_area).sum::<f64>();
+        // f32 vertices: relative rounding 6e-8 per coordinate.
+        assert!((area(&before) - area(&after)).abs() < 1e-6, "{} {}", area(&before), area(&after));
+        let n0 = normal(&before[0]).normalize();
+        for t in &after[..225] {
+            assert!(normal(t).normalize().dot(&n0) > 1.0 - 1e-9 && t.iter().all(|v| v[2] == 0.0));
+            for k in 0..3 {
+                let e = Vec3::from(t[k]) - Vec3::from(t[(k + 1) % 3]);
+                assert!(e.norm() <= 0.1 + 1e-6);
+            }
+        }
+        // Short edges only: unchanged (attributes too).
+        assert_eq!(subdivide(&mesh, 2.0, MeshRole::Mesh).unwrap(), mesh);
+        assert_eq!(subdivide(&mesh, f64::INFINITY, MeshRole::Mesh).unwrap(), mesh);
+        let e = subdivide(&mesh, 1e-9, MeshRole::Estimate).unwrap_err();
+        assert!(e.to_string().contains("`max_edge_m`") && e.to_string().contains("the estimated mesh"), "{e}");
+    }
 }

@@ -74,7 +74,7 @@ mod stats;
 
 pub use ate::{ate, rpe, Alignment, AteOptions, AteResult, RpeResult};
 pub use closest::{closest_point_on_triangle, distances_to_mesh};
-pub use cull::{cull_mesh, visible_faces, CullOptions, Views};
+pub use cull::{cull_mesh, subdivide, visible_faces, CullOptions, Views, MAX_SUBDIVIDED_FACES};
 pub use error::{EvalError, MeshRole};
 pub use kdtree::{nearest_brute_force, KdTree, Neighbour, LEAF_SIZE};
 pub use raster::{render_depth, render_depth_ray_cast, NEAR_PLANE_M};

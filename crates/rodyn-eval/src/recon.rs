@@ -1,8 +1,8 @@
 //! Reconstruction metrics: the estimated mesh against the ground-truth mesh (see the crate docs).
 
-use crate::cull::{visible_faces, CullOptions, Views};
+use crate::cull::{cull_mesh, CullOptions, Views};
 use crate::kdtree::{check_finite, KdTree};
-use crate::sampling::{sample_surface, triangles, SplitMix64, Triangle};
+use crate::sampling::{sample_surface, triangles, SplitMix64};
 use crate::{EvalError, MeshRole};
 use rayon::prelude::*;
 use rodyn_io::PlyMesh;
@@ -128,7 +128,7 @@ pub struct ReconResult {
     pub seed: u64,
     /// Faces of the estimated mesh.
     pub est_faces: usize,
-    /// Faces of the estimate evaluated (after culling).
+    /// Faces of the estimate evaluated (after culling, which may subdivide large faces first).
     pub est_faces_evaluated: usize,
     /// Faces of the ground-truth mesh.
     pub gt_faces: usize,
@@ -174,9 +174,9 @@ pub fn reconstruction_metrics(
     let cameras = match (views, &options.cull) {
         (None, None) => 0,
         (Some(v), Some(c)) => {
-            est_tris = kept(est_tris, &visible_faces(est, v, c, MeshRole::Estimate)?);
+            est_tris = triangles(&cull_mesh(est, v, c, MeshRole::Estimate)?, MeshRole::Estimate)?;
             if c.cull_ground_truth {
-                gt_tris = kept(gt_tris, &visible_faces(gt, v, c, MeshRole::GroundTruth)?);
+                gt_tris = triangles(&cull_mesh(gt, v, c, MeshRole::GroundTruth)?, MeshRole::GroundTruth)?;
             }
             v.trajectory.len()
         }
@@ -217,8 +217,4 @@ pub fn reconstruction_metrics(
         cull: options.cull,
         cameras,
     })
-}
-
-fn kept(tris: Vec<Triangle>, keep: &[bool]) -> Vec<Triangle> {
-    tris.into_iter().zip(keep).filter(|(_, &k)| k).map(|(t, _)| t).collect()
 }

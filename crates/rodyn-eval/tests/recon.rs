@@ -4,8 +4,8 @@
 #![allow(clippy::unwrap_used)]
 
 use rodyn_eval::{
-    distances_to_mesh, reconstruction_metrics, triangle_area, triangles, visible_faces, CullOptions, EvalError,
-    MeshRole, ReconOptions, ReconResult, Views, MAX_SAMPLES, NEAR_PLANE_M,
+    cull_mesh, distances_to_mesh, reconstruction_metrics, triangle_area, triangles, visible_faces, CullOptions,
+    EvalError, MeshRole, ReconOptions, ReconResult, Views, MAX_SAMPLES, NEAR_PLANE_M,
 };
 use rodyn_geom::{Distortion, Mat3, PinholeCamera, Se3, So3, Vec3};
 use rodyn_io::{PlyMesh, StampedPose, Trajectory};
@@ -204,6 +204,7 @@ fn a_camera_that_sees_part_of_a_wall_keeps_exactly_the_faces_whose_corners_it_se
     let traj = trajectory(&[looking_along_x(position)]);
     let views = Views { camera: &cam, trajectory: &traj };
     let frustum = CullOptions { occlusion: false, ..Default::default() };
+    let footprint = 2.56 * 1.92;
     for opts in [frustum, CullOptions::default()] {
         let keep = visible_faces(&w, &views, &opts, MeshRole::Estimate).unwrap();
         // Independently: every corner projects into the image (PinholeCamera::project).
@@ -216,7 +217,6 @@ fn a_camera_that_sees_part_of_a_wall_keeps_exactly_the_faces_whose_corners_it_se
         let expected: Vec<bool> = w.faces.iter().map(|f| f.iter().all(|&i| sees(i))).collect();
         assert_eq!(keep, expected, "occlusion {}", opts.occlusion);
         let kept = area(&w, &keep);
-        let footprint = 2.56 * 1.92;
         // Kept: the footprint less at most one cell (4 cm) along its border.
         println!("occlusion {}: kept {kept:.4} m^2 of the {footprint:.4} m^2 footprint", opts.occlusion);
         assert!(kept <= footprint && kept > (2.56 - 0.08) * (1.92 - 0.08), "{kept}");
@@ -228,6 +228,16 @@ fn a_camera_that_sees_part_of_a_wall_keeps_exactly_the_faces_whose_corners_it_se
     let kept = area(&w, &keep);
     println!("two cameras: kept {kept:.4} m^2 of the {union:.4} m^2 union");
     assert!(kept <= union && kept > (4.56 - 0.08) * (1.92 - 0.08), "{kept}");
+    // The same wall as two triangles: every corner is out of view, so it is culled whole
+    // unless subdivided (default: to 10 cm edges), which keeps the footprint less a 10 cm band.
+    let coarse = wall(3.0, 2.0, 0.5, 8.0, 1);
+    let whole = CullOptions { max_edge_m: f64::INFINITY, ..frustum };
+    let e = cull_mesh(&coarse, &views, &whole, MeshRole::GroundTruth).unwrap_err();
+    assert!(matches!(e, EvalError::NothingSeen { faces: 2, .. }), "{e}");
+    let culled = cull_mesh(&coarse, &views, &frustum, MeshRole::GroundTruth).unwrap();
+    let kept = area(&culled, &vec![true; culled.faces.len()]);
+    println!("two-triangle wall subdivided to 10 cm: kept {kept:.4} m^2 in {} faces", culled.faces.len());
+    assert!(kept <= footprint && kept > (2.56 - 0.2) * (1.92 - 0.2), "{kept}");
     // Beyond the range: nothing seen is an error, not an empty mesh.
     let short = CullOptions { max_depth_m: 1.5, ..frustum };
     let e = visible_faces(&w, &views, &short, MeshRole::Estimate).unwrap_err();
@@ -381,6 +391,10 @@ fn bad_input_is_a_clear_error() {
     }
     for d in [f64::NAN, 0.0, NEAR_PLANE_M] {
         assert_invalid(culled(cull(CullOptions { max_depth_m: d, ..Default::default() })), "max_depth_m");
+    }
+    // Edge length: not positive, or so short the mesh would explode.
+    for d in [f64::NAN, 0.0, -1.0, 1e-7] {
+        assert_invalid(culled(cull(CullOptions { max_edge_m: d, ..Default::default() })), "max_edge_m");
     }
     assert_invalid(with(cull(CullOptions::default())), "cull");
     assert_invalid(culled(opts), "cull");
