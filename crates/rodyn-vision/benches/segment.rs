@@ -66,6 +66,27 @@ fn main() {
             let (m, lo) = time_ms(30, || net.run(input.clone(), Kernels::Fast));
             let (w, h) = seg.input_size();
             println!("{:<40} {m:>10.2} {lo:>10.2}", format!("{label} ({w}x{h})"));
+            let (m, lo) = time_ms(30, || net.run(input.clone(), Kernels::Portable));
+            println!("{:<40} {m:>10.2} {lo:>10.2}", format!("{label}, portable kernels"));
+        }
+        let label = format!("{name} network by step kind");
+        if want(&label) {
+            let input = seg.input_tensor(&frame);
+            let mut total: Vec<(String, Vec<f64>)> = Vec::new();
+            for _ in 0..20 {
+                let Ok((_, times)) = seg.network().run_profiled(input.clone()) else { break };
+                for (k, t) in times {
+                    match total.iter_mut().find(|(n, _)| *n == k) {
+                        Some((_, v)) => v.push(t),
+                        None => total.push((k, vec![t])),
+                    }
+                }
+            }
+            println!("{label} (median ms of 20 runs):");
+            for (k, mut v) in total {
+                v.sort_by(f64::total_cmp);
+                println!("    {k:<36} {:>10.2}", v[v.len() / 2]);
+            }
         }
         let label = format!("{name} resample 640x480");
         if want(&label) {

@@ -10,7 +10,7 @@
 use super::kernels::{
     binary, broadcast_shape, conv, conv_reference, conv_transpose, conv_transpose_reference, global_average_pool,
     resize, resize_reference, softmax_channels, Activation, BinaryOp, ConvGeometry, ConvTransposeGeometry,
-    CoordinateMode, ResizeMode, Tensor,
+    CoordinateMode, Isa, ResizeMode, Tensor,
 };
 use super::onnx::{dtype, Attribute, ModelProto, NodeProto, TensorData, TensorProto};
 use crate::{Result, VisionError};
@@ -44,9 +44,11 @@ pub const SUPPORTED_OPS: &[&str] = &[
 /// Which implementation of each kernel a network runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
-    /// The fast kernels (the default).
+    /// The fast kernels (the default), AVX2+FMA where the CPU has them.
     Fast,
-    /// The plain twins (tests compare the two on whole networks).
+    /// The fast kernels' portable instances (no run-time dispatch).
+    Portable,
+    /// The plain twins (tests compare them with the fast kernels on whole networks).
     Reference,
 }
 
@@ -632,6 +634,25 @@ impl Network {
 
     /// Runs the network on `input` (which must have [`Self::input_shape`]).
     pub fn run(&self, input: Tensor, kernels: Kernels) -> Result<Tensor> {
+        self.run_timed(input, kernels, &mut |_, _| {})
+    }
+
+    /// As [`Self::run`], also returning the time per step kind (e.g. `conv 1x1`,
+    /// `conv 3x3 depthwise`), in ms, for the benchmark's breakdown.
+    pub fn run_profiled(&self, input: Tensor) -> Result<(Tensor, Vec<(String, f64)>)> {
+        let mut times: Vec<(String, f64)> = Vec::new();
+        let out = self.run_timed(input, Kernels::Fast, &mut |step, ms| {
+            let kind = step_kind(step);
+            match times.iter_mut().find(|(k, _)| *k == kind) {
+                Some((_, t)) => *t += ms,
+                None => times.push((kind, ms)),
+            }
+        })?;
+        times.sort_by(|a, b| b.1.total_cmp(&a.1));
+        Ok((out, times))
+    }
+
+    fn run_timed(&self, input: Tensor, kernels: Kernels, on_step: &mut dyn FnMut(&Step, f64)) -> Result<Tensor> {
         if input.shape() != self.input_shape || input.data.len() != input.c * input.h * input.w {
             let (c, h, w) = self.input_shape;
             return Err(VisionError::SizeMismatch {
@@ -645,7 +666,9 @@ impl Network {
         let mut values: Vec<Option<Tensor>> = vec![None; self.n_values];
         values[self.input] = Some(input);
         for (si, (step, out)) in self.steps.iter().enumerate() {
+            let start = std::time::Instant::now();
             let y = eval(step, &values, kernels);
+            on_step(step, start.elapsed().as_secs_f64() * 1e3);
             values[*out] = Some(y);
             for &v in &self.drops[si] {
                 values[v] = None;
@@ -654,6 +677,23 @@ impl Network {
         values[self.output]
             .take()
             .ok_or(VisionError::BadModel { path: PathBuf::from(&self.name), reason: "output was not computed".into() })
+    }
+}
+
+/// A short name of what a step computes, for profiles.
+fn step_kind(step: &Step) -> String {
+    match step {
+        Step::Conv { g, .. } => {
+            let kind = if g.group > 1 && g.in_per_group == 1 { " depthwise" } else { "" };
+            format!("conv {}x{} s{}{kind}", g.kernel[0], g.kernel[1], g.stride[0])
+        }
+        Step::ConvTranspose { .. } => "conv transpose".into(),
+        Step::Unary { .. } => "activation".into(),
+        Step::Binary { op, .. } => format!("{op:?}").to_lowercase(),
+        Step::GlobalAveragePool { .. } => "global average pool".into(),
+        Step::Resize { .. } => "resize".into(),
+        Step::Softmax { .. } => "softmax".into(),
+        Step::Concat { .. } => "concat".into(),
     }
 }
 
@@ -680,11 +720,12 @@ fn step_inputs(step: &Step) -> Vec<usize> {
 fn eval(step: &Step, values: &[Option<Tensor>], kernels: Kernels) -> Tensor {
     static EMPTY: Tensor = Tensor { c: 0, h: 0, w: 0, data: Vec::new() };
     let get = |id: usize| values[id].as_ref().unwrap_or(&EMPTY);
-    let fast = kernels == Kernels::Fast;
+    let fast = kernels != Kernels::Reference;
+    let isa = if kernels == Kernels::Fast { Isa::Best } else { Isa::Portable };
     match step {
         Step::Conv { x, w, b, g, act } => {
             if fast {
-                conv(get(*x), w, b, g, *act)
+                conv(get(*x), w, b, g, *act, isa)
             } else {
                 conv_reference(get(*x), w, b, g, *act)
             }

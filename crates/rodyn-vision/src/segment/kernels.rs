@@ -3,8 +3,9 @@
 //!
 //! | op | fast | twin |
 //! |---|---|---|
-//! | 1x1 convolution (`out[o] = b[o] + sum_i w[o,i] x[i]`) | [`conv`] -> `pointwise`: 4 output channels x 8 pixels held in registers per step over the inputs, output-channel blocks in parallel | [`conv_reference`] |
-//! | any other convolution (strided, grouped, depthwise, dilated) | [`conv`] -> `direct`: per output channel and row, each tap a contiguous (stride 1) or strided multiply-add over the valid columns, channels in parallel | [`conv_reference`] |
+//! | 1x1 convolution (`out[o] = b[o] + sum_i w[o,i] x[i]`, a matrix product) | [`conv`] -> `pointwise`: 4 output channels x 16 pixels in AVX2 registers with FMA (run-time detected; 8 pixels portable), output-channel blocks in parallel | [`conv_reference`] |
+//! | other dense convolutions (group 1, e.g. the 3x3 stride-2 stem) | [`conv`] -> `im2col_conv`: patches of a band of rows unrolled, then the 1x1 product | [`conv_reference`] |
+//! | grouped and depthwise convolutions (any stride, dilation) | [`conv`] -> `direct`: per output channel and row, each tap a contiguous (stride 1) or strided multiply-add over the valid columns, channels in parallel | [`conv_reference`] |
 //! | transposed convolution | [`conv_transpose`]: scatter form, output channels in parallel | [`conv_transpose_reference`] (gather form) |
 //! | bilinear/nearest resize | [`resize`]: per-axis tables | [`resize_reference`]: the coordinate formula per pixel |
 //!
@@ -179,82 +180,254 @@ pub fn conv_reference(x: &Tensor, w: &[f32], b: &[f32], g: &ConvGeometry, act: A
     y
 }
 
-/// Fast convolution: the 1x1 kernel for pointwise layers, the direct kernel otherwise.
-pub fn conv(x: &Tensor, w: &[f32], b: &[f32], g: &ConvGeometry, act: Activation) -> Tensor {
+/// Fast convolution: 1x1 layers as a matrix product ([`pointwise`]), other dense layers
+/// (group 1) as unrolled patches times the weights, grouped and depthwise layers by the direct
+/// kernel. `isa` picks the instruction set of the matrix product.
+pub fn conv(x: &Tensor, w: &[f32], b: &[f32], g: &ConvGeometry, act: Activation, isa: Isa) -> Tensor {
     let Some((oh, ow)) = g.output_size(x.h, x.w) else { return Tensor::zeros(g.out_c, 0, 0) };
     let mut y = Tensor::zeros(g.out_c, oh, ow);
     if g.is_pointwise() {
-        pointwise(&x.data, w, b, g.in_per_group, x.h * x.w, &mut y.data, act);
+        pointwise(&x.data, w, b, g.in_per_group, x.h * x.w, &mut y.data, act, isa);
+    } else if g.group == 1 {
+        im2col_conv(x, w, b, g, act, &mut y, isa);
     } else {
         direct(x, w, b, g, act, &mut y);
     }
     y
 }
 
-/// Output channels per register block and pixels per vector step of [`pointwise`].
-const PW_OC: usize = 4;
-const PW_PX: usize = 8;
-/// Pixels per cache tile: `in_c` rows of this many floats stay in L1/L2 while a block runs.
-const PW_TILE: usize = 512;
+/// Proof that this CPU supports AVX2 and FMA: only [`Avx2Fma::detect`] makes one, so code
+/// entered with it may use `#[target_feature(enable = "avx2,fma")]` functions.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Avx2Fma {
+    _proof: (),
+}
 
-/// `out[o, p] = act(b[o] + sum_i w[o, i] x[i, p])` over `p < n_px`. Blocks of [`PW_OC`] output
-/// channels run in parallel; within one, each tile of pixels is swept [`PW_PX`] at a time with
-/// the `PW_OC x PW_PX` accumulators in registers, one pass over the inputs.
-fn pointwise(x: &[f32], w: &[f32], b: &[f32], in_c: usize, n_px: usize, out: &mut [f32], act: Activation) {
+#[cfg(target_arch = "x86_64")]
+impl Avx2Fma {
+    fn detect() -> Option<Self> {
+        (std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")).then_some(Self { _proof: () })
+    }
+}
+
+/// Which kernel instance [`conv`] runs; `Portable` forces the portable one (tests check both).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Isa {
+    /// AVX2+FMA where the CPU has them (detected at run time), else portable.
+    Best,
+    /// The portable instance everywhere.
+    Portable,
+}
+
+/// Output channels per register block of [`pointwise`].
+const PW_OC: usize = 4;
+
+/// `out[o, p] = act(b[o] + sum_i w[o, i] x[i, p])` over `p < n_px`: a matrix product of the
+/// `out_c x in_c` weights with the `in_c x n_px` input. Blocks of [`PW_OC`] output channels
+/// run in parallel; within one, the pixels are swept a vector step at a time with the
+/// `PW_OC x step` accumulators in registers, one pass over the inputs.
+#[allow(clippy::too_many_arguments)]
+fn pointwise(x: &[f32], w: &[f32], b: &[f32], in_c: usize, n_px: usize, out: &mut [f32], act: Activation, isa: Isa) {
     if n_px == 0 {
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    let token = if isa == Isa::Best { Avx2Fma::detect() } else { None };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = isa;
     out.par_chunks_mut(PW_OC * n_px).enumerate().for_each(|(blk, ys)| {
-        let o0 = blk * PW_OC;
-        let nb = ys.len() / n_px;
-        // The block's weights, input-major, padded to PW_OC channels with zeros.
-        let mut wb = vec![0.0f32; in_c * PW_OC];
-        for k in 0..nb {
-            for i in 0..in_c {
-                wb[i * PW_OC + k] = w[(o0 + k) * in_c + i];
+        let block = PwBlock::new(x, w, b, in_c, n_px, blk * PW_OC, ys.len() / n_px, act);
+        #[cfg(target_arch = "x86_64")]
+        if let Some(token) = token {
+            return block.run_avx2(token, ys);
+        }
+        block.run_portable(ys);
+    });
+}
+
+/// One block of at most [`PW_OC`] output channels of [`pointwise`], its weights input-major
+/// (`wb[i][k]`, padded with zeros to [`PW_OC`] channels).
+struct PwBlock<'a> {
+    x: &'a [f32],
+    wb: Vec<[f32; PW_OC]>,
+    bias: [f32; PW_OC],
+    n_px: usize,
+    nb: usize,
+    act: Activation,
+}
+
+/// Pixels per step of the portable instance (two SSE registers per channel).
+const PW_PX: usize = 8;
+
+impl<'a> PwBlock<'a> {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        x: &'a [f32],
+        w: &[f32],
+        b: &[f32],
+        in_c: usize,
+        n_px: usize,
+        o0: usize,
+        nb: usize,
+        act: Activation,
+    ) -> Self {
+        let mut wb = vec![[0.0f32; PW_OC]; in_c];
+        for (i, row) in wb.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate().take(nb) {
+                *v = w[(o0 + k) * in_c + i];
             }
         }
         let mut bias = [0.0f32; PW_OC];
         bias[..nb].copy_from_slice(&b[o0..o0 + nb]);
-        let mut t0 = 0;
-        while t0 < n_px {
-            let t1 = (t0 + PW_TILE).min(n_px);
-            let mut p = t0;
-            while p + PW_PX <= t1 {
-                let mut acc = [[0.0f32; PW_PX]; PW_OC];
-                for (k, a) in acc.iter_mut().enumerate() {
-                    *a = [bias[k]; PW_PX];
+        Self { x, wb, bias, n_px, nb, act }
+    }
+
+    /// The pixels `p..n_px` one at a time (the tail of a vector sweep).
+    fn run_scalar(&self, ys: &mut [f32], p: usize) {
+        for p in p..self.n_px {
+            for k in 0..self.nb {
+                let mut acc = self.bias[k];
+                for (i, ws) in self.wb.iter().enumerate() {
+                    acc += ws[k] * self.x[i * self.n_px + p];
                 }
-                for i in 0..in_c {
-                    let xs: &[f32; PW_PX] = x[i * n_px + p..i * n_px + p + PW_PX].try_into().unwrap_or(&[0.0; PW_PX]);
-                    let ws = &wb[i * PW_OC..i * PW_OC + PW_OC];
-                    for k in 0..PW_OC {
-                        for l in 0..PW_PX {
-                            acc[k][l] += ws[k] * xs[l];
+                ys[k * self.n_px + p] = self.act.apply(acc);
+            }
+        }
+    }
+
+    /// Portable instance: [`PW_PX`] pixels per step in fixed-size arrays (no bounds checks in
+    /// the lanes, so the compiler keeps the accumulators in vector registers).
+    fn run_portable(&self, ys: &mut [f32]) {
+        let n_px = self.n_px;
+        let mut p = 0;
+        while p + PW_PX <= n_px {
+            let mut acc = [[0.0f32; PW_PX]; PW_OC];
+            for (a, &b) in acc.iter_mut().zip(&self.bias) {
+                *a = [b; PW_PX];
+            }
+            for (i, ws) in self.wb.iter().enumerate() {
+                let xs: &[f32; PW_PX] = self.x[i * n_px + p..i * n_px + p + PW_PX].try_into().unwrap_or(&[0.0; PW_PX]);
+                for k in 0..PW_OC {
+                    for l in 0..PW_PX {
+                        acc[k][l] += ws[k] * xs[l];
+                    }
+                }
+            }
+            for (k, a) in acc.iter().enumerate().take(self.nb) {
+                let dst = &mut ys[k * n_px + p..k * n_px + p + PW_PX];
+                for l in 0..PW_PX {
+                    dst[l] = self.act.apply(a[l]);
+                }
+            }
+            p += PW_PX;
+        }
+        self.run_scalar(ys, p);
+    }
+
+    /// AVX2+FMA instance: 16 pixels per step, two 8-lane registers per output channel (eight
+    /// independent accumulators to cover the FMA latency), explicit intrinsics.
+    #[cfg(target_arch = "x86_64")]
+    fn run_avx2(&self, token: Avx2Fma, ys: &mut [f32]) {
+        let _ = token;
+        // SAFETY: `token` exists only if `Avx2Fma::detect` found AVX2 and FMA on this CPU, the
+        // only requirement of calling a `#[target_feature(enable = "avx2,fma")]` function.
+        unsafe { self.run_avx2_unchecked(ys) }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn run_avx2_unchecked(&self, ys: &mut [f32]) {
+        use std::arch::x86_64::{__m256, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps};
+        const STEP: usize = 16;
+        let n_px = self.n_px;
+        let mut p = 0;
+        while p + STEP <= n_px {
+            let mut acc: [[__m256; 2]; PW_OC] = [[_mm256_set1_ps(0.0); 2]; PW_OC];
+            for (a, &b) in acc.iter_mut().zip(&self.bias) {
+                *a = [_mm256_set1_ps(b); 2];
+            }
+            for (i, ws) in self.wb.iter().enumerate() {
+                let row: &[f32; STEP] = self.x[i * n_px + p..i * n_px + p + STEP].try_into().unwrap_or(&[0.0; STEP]);
+                // SAFETY: `row` is 16 contiguous floats; the loads are unaligned loads of
+                // lanes 0..8 and 8..16 inside it.
+                let (x0, x1) = unsafe { (_mm256_loadu_ps(row.as_ptr()), _mm256_loadu_ps(row.as_ptr().add(8))) };
+                for (a, &wk) in acc.iter_mut().zip(ws) {
+                    let wv = _mm256_set1_ps(wk);
+                    a[0] = _mm256_fmadd_ps(wv, x0, a[0]);
+                    a[1] = _mm256_fmadd_ps(wv, x1, a[1]);
+                }
+            }
+            for (k, a) in acc.iter().enumerate().take(self.nb) {
+                let dst: &mut [f32; STEP] = match (&mut ys[k * n_px + p..k * n_px + p + STEP]).try_into() {
+                    Ok(d) => d,
+                    Err(_) => continue,
+                };
+                // SAFETY: `dst` is 16 contiguous writable floats; unaligned stores of lanes
+                // 0..8 and 8..16 inside it.
+                unsafe {
+                    _mm256_storeu_ps(dst.as_mut_ptr(), a[0]);
+                    _mm256_storeu_ps(dst.as_mut_ptr().add(8), a[1]);
+                }
+                self.act.apply_slice(dst);
+            }
+            p += STEP;
+        }
+        self.run_scalar(ys, p);
+    }
+}
+
+/// At most this many floats of unrolled patches per band of [`im2col_conv`] (16 MB).
+const IM2COL_MAX: usize = 1 << 22;
+
+/// A dense (group 1) convolution as a matrix product: the patches of a band of output rows
+/// unrolled into a `(in_c kh kw) x band_px` matrix, multiplied by the weights with
+/// [`pointwise`], copied into the output planes.
+fn im2col_conv(x: &Tensor, w: &[f32], b: &[f32], g: &ConvGeometry, act: Activation, y: &mut Tensor, isa: Isa) {
+    let (oh, ow) = (y.h, y.w);
+    let [kh, kw] = g.kernel;
+    let k_len = x.c * kh * kw;
+    let band_rows = (IM2COL_MAX / (k_len * ow).max(1)).clamp(1, oh.max(1));
+    let cols: Vec<std::ops::Range<usize>> = (0..kw)
+        .map(|kx| valid_cols((kx * g.dilation[1]) as isize - g.pads[1] as isize, g.stride[1], x.w, ow))
+        .collect();
+    let mut patches = vec![0.0f32; k_len * band_rows * ow];
+    let mut prod = vec![0.0f32; g.out_c * band_rows * ow];
+    let mut y0 = 0;
+    while y0 < oh {
+        let rows = band_rows.min(oh - y0);
+        let n_px = rows * ow;
+        let patches = &mut patches[..k_len * n_px];
+        patches.fill(0.0);
+        for ic in 0..x.c {
+            let xp = x.plane(ic);
+            for ky in 0..kh {
+                for (kx, r) in cols.iter().enumerate() {
+                    let row_k = (ic * kh + ky) * kw + kx;
+                    let dst = &mut patches[row_k * n_px..(row_k + 1) * n_px];
+                    for oy in 0..rows {
+                        let iy = ((y0 + oy) * g.stride[0] + ky * g.dilation[0]) as isize - g.pads[0] as isize;
+                        if iy < 0 || iy >= x.h as isize || r.is_empty() {
+                            continue;
+                        }
+                        let xr = &xp[iy as usize * x.w..(iy as usize + 1) * x.w];
+                        let first = r.start * g.stride[1] + kx * g.dilation[1] - g.pads[1];
+                        let d = &mut dst[oy * ow..(oy + 1) * ow];
+                        for (j, v) in d[r.clone()].iter_mut().enumerate() {
+                            *v = xr[first + j * g.stride[1]];
                         }
                     }
                 }
-                for (k, a) in acc.iter().enumerate().take(nb) {
-                    let dst = &mut ys[k * n_px + p..k * n_px + p + PW_PX];
-                    for l in 0..PW_PX {
-                        dst[l] = act.apply(a[l]);
-                    }
-                }
-                p += PW_PX;
             }
-            // Tail pixels of the tile, one at a time.
-            for p in p..t1 {
-                for k in 0..nb {
-                    let mut acc = bias[k];
-                    for i in 0..in_c {
-                        acc += wb[i * PW_OC + k] * x[i * n_px + p];
-                    }
-                    ys[k * n_px + p] = act.apply(acc);
-                }
-            }
-            t0 = t1;
         }
-    });
+        let prod = &mut prod[..g.out_c * n_px];
+        pointwise(patches, w, b, k_len, n_px, prod, act, isa);
+        for o in 0..g.out_c {
+            y.data[o * oh * ow + y0 * ow..o * oh * ow + (y0 + rows) * ow]
+                .copy_from_slice(&prod[o * n_px..(o + 1) * n_px]);
+        }
+        y0 += rows;
+    }
 }
 
 /// The output columns `ox` whose input column `ox * s + off` lies in `[0, n)`, as a range.
@@ -745,10 +918,12 @@ mod tests {
             let wt = noise(geo.weight_len(), 100 + n as u64);
             let b = noise(oc, 200 + n as u64);
             for act in acts {
-                let fast = conv(&x, &wt, &b, &geo, act);
                 let twin = conv_reference(&x, &wt, &b, &geo, act);
-                let diff = max_diff(&fast, &twin);
-                assert!(diff < SUM_TOL, "case {n} {act:?}: max diff {diff}");
+                for isa in [Isa::Best, Isa::Portable] {
+                    let fast = conv(&x, &wt, &b, &geo, act, isa);
+                    let diff = max_diff(&fast, &twin);
+                    assert!(diff < SUM_TOL, "case {n} {act:?} {isa:?}: max diff {diff}");
+                }
             }
         }
     }

@@ -524,11 +524,13 @@ mod tests {
                     [60 + t, 70, 80 + t]
                 }
             });
-            let fast = seg.probability_with(&img, Kernels::Fast).unwrap();
             let twin = seg.probability_with(&img, Kernels::Reference).unwrap();
-            let d = fast.data().iter().zip(twin.data()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
-            // Whole network in f32 (fast) vs per-output f64 sums (twin): ~1e-5 observed.
-            assert!(d < 1e-3, "{}: max difference {d}", seg.model_name());
+            for kernels in [Kernels::Fast, Kernels::Portable] {
+                let fast = seg.probability_with(&img, kernels).unwrap();
+                let d = fast.data().iter().zip(twin.data()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+                // Whole network in f32 (fast) vs per-output f64 sums (twin): ~1e-5 observed.
+                assert!(d < 1e-3, "{} {kernels:?}: max difference {d}", seg.model_name());
+            }
         }
     }
 }
