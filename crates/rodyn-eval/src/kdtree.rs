@@ -70,6 +70,12 @@ impl KdTree {
         Ok(Self { points, original, nodes })
     }
 
+    /// The points in the tree's order (leaf by leaf, so neighbours in space are mostly
+    /// neighbours here): queries in this order reuse the cache.
+    pub fn points_in_tree_order(&self) -> &[[f64; 3]] {
+        &self.points
+    }
+
     /// Number of points.
     pub fn len(&self) -> usize {
         self.points.len()

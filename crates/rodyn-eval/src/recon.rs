@@ -82,8 +82,13 @@ pub fn point_metrics(est: &[[f64; 3]], gt: &[[f64; 3]], threshold_m: f64) -> Res
     check_threshold(threshold_m)?;
     let est_tree = KdTree::new(est, "estimated points")?;
     let gt_tree = KdTree::new(gt, "ground-truth points")?;
-    let (accuracy_m, precision) = mean_and_fraction_within(&gt_tree, est, threshold_m, "estimated points")?;
-    let (completion_m, recall) = mean_and_fraction_within(&est_tree, gt, threshold_m, "ground-truth points")?;
+    // Each set queried in the order of its own tree: spatially coherent, so the searches reuse
+    // the cache (benches/recon.rs: 190 ms for both ways against 350-390 ms in sampling order).
+    // The mean and the fraction do not depend on the order.
+    let (accuracy_m, precision) =
+        mean_and_fraction_within(&gt_tree, est_tree.points_in_tree_order(), threshold_m, "estimated points")?;
+    let (completion_m, recall) =
+        mean_and_fraction_within(&est_tree, gt_tree.points_in_tree_order(), threshold_m, "ground-truth points")?;
     let f_score = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
     Ok(PointMetrics { accuracy_m, completion_m, precision, recall, f_score })
 }

@@ -130,6 +130,9 @@ fn a_mesh_against_itself_is_zero_within_the_sampling_resolution() {
     assert_eq!(a, reconstruction_metrics(&cube, &cube, None, &opts).unwrap());
     let b = reconstruction_metrics(&cube, &cube, None, &ReconOptions { seed: 8, ..opts }).unwrap();
     assert_ne!(a.accuracy_cm, b.accuracy_cm);
+    // ... whatever the thread count (the searches run in parallel, the sums in order).
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    assert_eq!(a, one.install(|| reconstruction_metrics(&cube, &cube, None, &opts).unwrap()));
 }
 
 #[test]
