@@ -10,6 +10,7 @@ mod outputs;
 mod plot;
 mod progress;
 mod run_cmd;
+mod segment_cmd;
 mod synth;
 
 use anyhow::Result;
@@ -45,6 +46,8 @@ enum Command {
     Synth(synth::SynthArgs),
     /// Dense optical flow (DIS) between two images, written as a Middlebury .flo file.
     Flow(flow_cmd::FlowArgs),
+    /// Person segmentation of an image (or a folder of images) into mask PNGs (255 = person).
+    Segment(segment_cmd::SegmentArgs),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -56,6 +59,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Run(a) => run_cmd::run(&a),
         Command::Mesh(a) => map_file::run_mesh(&a),
         Command::Flow(a) => flow_cmd::run(&a),
+        Command::Segment(a) => segment_cmd::run(&a),
     }
 }
 
