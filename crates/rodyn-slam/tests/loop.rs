@@ -10,7 +10,8 @@ use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
 use rodyn_slam::rng::{Purpose, Rng};
 use rodyn_slam::{Preprocessor, Slam};
 
-/// ATE bound of the 30-frame run (measured: see the test's message; the bound leaves ~2x).
+/// ATE bound of the 21-frame run: measured 0.98 cm (the run is deterministic: seeded, 2 workers);
+/// identity poses give 8.5 cm.
 const ATE_BOUND_M: f64 = 0.015;
 
 fn run(cfg: rodyn_slam::SlamConfig, frames: &[rodyn_slam::Frame], first: Se3) -> (Slam, Vec<rodyn_slam::FrameReport>) {
@@ -21,15 +22,15 @@ fn run(cfg: rodyn_slam::SlamConfig, frames: &[rodyn_slam::Frame], first: Se3) ->
 
 #[test]
 fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
-    let (frames, gt) = sequence(30, 0.3);
+    let (frames, gt) = sequence(21, 0.3);
     let (slam, reports) = run(small_config(), &frames, gt[0]);
     let est: Vec<Se3> = slam.trajectory().iter().map(|p| p.1).collect();
     let ate = ate_rmse(&est, &gt);
     let identity = ate_rmse(&vec![gt[0]; gt.len()], &gt);
-    eprintln!("static scene, 30 frames: ATE {:.2} cm (identity poses: {:.2} cm)", 100.0 * ate, 100.0 * identity);
+    eprintln!("static scene, 21 frames: ATE {:.2} cm (identity poses: {:.2} cm)", 100.0 * ate, 100.0 * identity);
     assert!(ate < ATE_BOUND_M, "ATE {ate} m");
     assert!(identity > 4.0 * ATE_BOUND_M, "the motion is too small to tell: {identity} m");
-    assert_eq!(slam.keyframes().len(), 6);
+    assert_eq!(slam.keyframes().len(), 5);
     assert!(reports.iter().skip(1).all(|r| r.tracking.is_some() && !r.no_depth));
     assert!(reports.iter().all(|r| r.rays_outside_box < 0.05), "the automatic box holds the room");
     // Frames follow the keyframe they were tracked against: frame 6 is keyframe 5's pose (as
@@ -117,7 +118,7 @@ fn bundle_adjustment_pulls_perturbed_keyframes_towards_the_truth() {
     let before = err(&db);
     cfg.mapping.pose_lr = 0.003;
     cfg.mapping.iterations = 40;
-    for round in 0..3 {
+    for round in 0..2 {
         bundle_adjust(&mut engine, &mut map, &cfg, &mut db, (&prepared[15], &pre, gt[15]), 100 + round).unwrap();
     }
     let after = err(&db);

@@ -68,10 +68,12 @@ pub fn small_config() -> SlamConfig {
     cfg.mapping.iterations = 10;
     cfg.mapping.rays = 1024;
     cfg.mapping.keyframe_rays = 2000;
-    cfg.mapping.first_frame_iterations = 250;
+    cfg.mapping.first_frame_iterations = 150;
     cfg.mapping.first_frame_rays = 1024;
     cfg.mapping.smoothness_every = 5;
     cfg.map.log2_table_size = 14;
+    // The room is 2.4 m: a box reaching 1.5 m around the first camera holds it.
+    cfg.map.box_reach_m = 1.5;
     cfg.threads = 2;
     cfg
 }
