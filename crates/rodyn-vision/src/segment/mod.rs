@@ -12,10 +12,10 @@
 //! # Models ([`SegModel`])
 //! * `selfie_general` (default): MediaPipe Selfie Segmentation, general model, 256x256 input,
 //!   converted from the `mediapipe==0.10.21` PyPI wheel (Apache-2.0) by
-//!   `models/tflite_to_onnx.py` and embedded in the library. It segments every person in view,
-//!   whole bodies included (walking people at 1-5 m in the BONN crowd frames and the synthetic
-//!   walking scenes), better than the landscape variant and than MediaPipe's pose model
-//!   (single person); figures in `SEGMENT.md`.
+//!   `models/tflite_to_onnx.py` and embedded in the library. Although made for selfies, it
+//!   segments every person in view, whole bodies included (the people walking through the
+//!   BONN crowd frames and the synthetic walking scenes), better than the landscape variant and
+//!   than MediaPipe's pose model (one person); figures in `SEGMENT.md`.
 //! * `selfie_landscape`: the 144x256 variant (fewer FLOPs, cuts people near the frame edges).
 //! * `onnx`: any ONNX file with one float input `[1, 3, H, W]` and one per-pixel score output
 //!   `[1, C, h, w]`, the movable classes named by their channel ids in
@@ -68,8 +68,9 @@ pub struct SegmentConfig {
     /// Which network. Default `selfie_general` (embedded; see the module docs for why).
     pub model: SegModel,
     /// A pixel is moving when its probability is above this (in `[0, 1]`). Default 0.5, the
-    /// midpoint of the sigmoid the selfie models end in (their masks are sharp: on the test
-    /// frames fewer than 3% of pixels lie between 0.1 and 0.9).
+    /// midpoint of the sigmoid the selfie models end in. Their maps are soft along the edges
+    /// (6-7% of the pixels of the walking_xyz and BONN crowd frames lie between 0.1 and 0.9),
+    /// so lowering it grows the mask by a few pixels; the IoU figures in SEGMENT.md use 0.5.
     pub threshold: f32,
 }
 
