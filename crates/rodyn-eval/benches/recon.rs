@@ -6,7 +6,8 @@
 //! - `sample`: 200,000 area-weighted points on one mesh;
 //! - `tree`: the k-d tree over 200,000 points;
 //! - `nearest both ways`: 200,000 + 200,000 queries (the metrics' search), on all threads and
-//!   on one;
+//!   on one; `half far`: the same with every other ground-truth point moved 1-7 m out of the
+//!   room (what an unseen part of a ground truth costs);
 //! - `metrics`: `reconstruction_metrics` without culling (both samplings, trees, searches);
 //! - `render_depth`: one 640x480 depth image of the mesh from the middle of the room;
 //! - `cull`: frustum + occlusion culling of the mesh by 30 cameras (30 depth images).
@@ -101,6 +102,10 @@ fn main() {
     println!("  sample               {:8.1} ms", time_ms(iters, || sample_surface(&tris, SAMPLES, 1, MeshRole::Mesh)));
     println!("  tree                 {:8.1} ms", time_ms(iters, || KdTree::new(&points, "points")));
     println!("  nearest both ways    {:8.1} ms", time_ms(iters, || point_metrics(&points, &others, 0.05)));
+    // Half the ground truth 1-2 m from the estimate (an unseen part of a room): far queries.
+    let far: Vec<[f64; 3]> =
+        others.iter().enumerate().map(|(i, p)| if i % 2 == 0 { *p } else { [p[0] + 7.0, p[1], p[2] + 0.5] }).collect();
+    println!("  nearest, half far    {:8.1} ms", time_ms(iters, || point_metrics(&points, &far, 0.05)));
     if let Ok(one) = rayon::ThreadPoolBuilder::new().num_threads(1).build() {
         let ms = one.install(|| time_ms(iters, || point_metrics(&points, &others, 0.05)));
         println!("    (one thread)       {ms:8.1} ms");

@@ -15,7 +15,8 @@
 //! - it built in 14 s and brings ten crates the workspace did not have (among them
 //!   `generator`, stackful coroutines in assembly); kiddo 6 needs Rust 1.89 (the workspace says
 //!   1.87);
-//! - this tree is as fast here: build 36-48 ms, queries 134-153 ms (kiddo 36-54 ms, 132-154 ms).
+//! - this tree was as fast here: build 36-48 ms, queries 134-153 ms (kiddo 36-54 ms, 132-154 ms),
+//!   before it pruned by the distance to a cell's box (see `search`), which kiddo also does.
 
 use crate::EvalError;
 
@@ -47,6 +48,9 @@ pub struct KdTree {
     /// `original[i]` is the input index of `points[i]`.
     original: Vec<u32>,
     nodes: Vec<Node>,
+    /// Bounding box of the points.
+    lo: [f64; 3],
+    hi: [f64; 3],
 }
 
 impl KdTree {
@@ -66,8 +70,15 @@ impl KdTree {
         let mut items: Vec<([f64; 3], u32)> = points.iter().enumerate().map(|(i, p)| (*p, i as u32)).collect();
         let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
         build(&mut items, 0, &mut nodes);
-        let (points, original) = items.into_iter().unzip();
-        Ok(Self { points, original, nodes })
+        let (points, original): (Vec<[f64; 3]>, Vec<u32>) = items.into_iter().unzip();
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for p in &points {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        Ok(Self { points, original, nodes, lo, hi })
     }
 
     /// The points in the tree's order (leaf by leaf, so neighbours in space are mostly
@@ -92,13 +103,24 @@ impl KdTree {
             return None;
         }
         let mut best = (f64::INFINITY, 0usize);
-        self.search(0, query, &mut best);
+        // Offsets from the query to the root cell (the points' bounding box), per axis.
+        let off = [0, 1, 2].map(|k| (self.lo[k] - query[k]).max(query[k] - self.hi[k]).max(0.0));
+        self.search(0, query, &mut best, off[0] * off[0] + off[1] * off[1] + off[2] * off[2], off);
         let index = *self.original.get(best.1)? as usize;
         Some(Neighbour { index, distance: best.0.sqrt() })
     }
 
     /// Depth-first search below `node`; `best` is (squared distance, position in `points`).
-    fn search(&self, node: usize, q: &[f64; 3], best: &mut (f64, usize)) {
+    ///
+    /// `off[k]` is the distance along axis k from the query to the node's cell (the box its
+    /// ancestors' splits and the points' bounding box cut out) and `rd = |off|^2` the squared
+    /// distance to the cell, a lower bound on the distance to any point in it (the incremental
+    /// distance of Arya and Mount): the near child's cell keeps the parent's offsets, the far
+    /// child's is `|q[axis] - value|` away along `axis`. A cell no nearer than the best so far
+    /// is skipped. Comparing the full box distance instead of the splitting plane's alone is
+    /// what keeps queries far from every point (an unseen part of a ground truth) fast:
+    /// benches/recon.rs `half far` 0.27-0.32 s against 6.2-7.5 s.
+    fn search(&self, node: usize, q: &[f64; 3], best: &mut (f64, usize), rd: f64, off: [f64; 3]) {
         match self.nodes[node] {
             Node::Leaf { start, end } => {
                 for i in start as usize..end as usize {
@@ -109,12 +131,15 @@ impl KdTree {
                 }
             }
             Node::Split { axis, value, right } => {
-                let diff = q[axis as usize] - value;
+                let a = axis as usize;
+                let diff = q[a] - value;
                 let (near, far) = if diff < 0.0 { (node + 1, right as usize) } else { (right as usize, node + 1) };
-                self.search(near, q, best);
-                // Every point on the far side is at least |diff| away along `axis`.
-                if diff * diff < best.0 {
-                    self.search(far, q, best);
+                self.search(near, q, best, rd, off);
+                let mut far_off = off;
+                far_off[a] = diff.abs();
+                let far_rd = rd - off[a] * off[a] + diff * diff;
+                if far_rd < best.0 {
+                    self.search(far, q, best, far_rd, far_off);
                 }
             }
         }
@@ -221,6 +246,18 @@ mod tests {
         check_against_brute_force(&line, &queries);
         let plane: Vec<[f64; 3]> = random_points(800, 7, None).iter().map(|p| [p[0], p[1], 2.0]).collect();
         check_against_brute_force(&plane, &queries);
+    }
+
+    #[test]
+    fn far_queries_equal_brute_force() {
+        // Queries far outside the points' box and beside a dense cluster: the box pruning.
+        let points = random_points(3000, 21, None);
+        let far: Vec<[f64; 3]> =
+            random_points(300, 22, None).iter().map(|p| [p[0] * 40.0, p[1] - 9.0, p[2] + 30.0]).collect();
+        check_against_brute_force(&points, &far);
+        let mut clustered = points.clone();
+        clustered.extend(vec![[0.25, 0.25, 1.5]; 500]);
+        check_against_brute_force(&clustered, &far);
     }
 
     #[test]
