@@ -9,14 +9,15 @@
 //! Why not a crate (measured with kiddo 5.3.3, `default-features = false`, in a scratch project,
 //! 200,000 points and queries, one thread, load ~4 on 2 cores):
 //! - kiddo gave a wrong nearest neighbour for 1 of 3,000 queries on points sampled on a cube's
-//!   faces (brute force agreed with this tree on all): its buckets cannot keep apart points that
-//!   share a coordinate on the split axis, which axis-aligned surfaces (the synthetic rooms'
-//!   ground truth) are full of;
+//!   faces (brute force agreed with this tree on all), likely because of points sharing a
+//!   coordinate on a split axis (its issue tracker, sdd-org/kiddo#40 and #78, discusses such
+//!   points overflowing a bucket or going to the wrong side of a split), which axis-aligned
+//!   surfaces (the synthetic rooms' ground truth) are full of;
 //! - it built in 14 s and brings ten crates the workspace did not have (among them
 //!   `generator`, stackful coroutines in assembly); kiddo 6 needs Rust 1.89 (the workspace says
 //!   1.87);
 //! - this tree was as fast here: build 36-48 ms, queries 134-153 ms (kiddo 36-54 ms, 132-154 ms),
-//!   before it pruned by the distance to a cell's box (see `search`), which kiddo also does.
+//!   measured before it pruned by the distance to a cell's box (see `search`).
 
 use crate::EvalError;
 
