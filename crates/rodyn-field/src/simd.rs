@@ -42,6 +42,13 @@ pub(crate) trait Isa: Copy + Send + Sync {
         grid.encode_portable::<Self>(x, out, dout)
     }
 
+    /// Grid features at `x` without their derivatives (`dout` of [`Isa::encode_grid`] is not
+    /// computed): the forward-only passes.
+    #[inline(always)]
+    fn encode_grid_values(self, grid: &GridRef, x: &[f32; 3], out: &mut [f32; crate::GRID_DIM]) {
+        grid.encode_portable_values::<Self>(x, out)
+    }
+
     /// Features of level `level` at the first positions of `xs` into `out[p][2 level..]`, as
     /// many as this variant does in bulk; returns how many (the caller does the rest).
     #[inline(always)]
@@ -113,6 +120,12 @@ impl Isa for Avx2Fma {
         // whose entries lie inside its table (checked when it was built), and the encoding
         // clamps `x` and every dense index itself, so any float input stays in bounds.
         unsafe { crate::fast::grid_avx2::encode(grid, x, out, dout) }
+    }
+
+    #[inline(always)]
+    fn encode_grid_values(self, grid: &GridRef, x: &[f32; 3], out: &mut [f32; crate::GRID_DIM]) {
+        // SAFETY: as `encode_grid`.
+        unsafe { crate::fast::grid_avx2::encode_values(grid, x, out) }
     }
 
     #[inline(always)]

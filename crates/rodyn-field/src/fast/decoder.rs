@@ -161,9 +161,10 @@ fn normalise(ctx: &Ctx, p: &[f32; 3]) -> ([f32; 3], [bool; 3]) {
     (x, inside)
 }
 
-/// Forward of one sample up to the SDF (encodings, grid with derivatives, geometry decoder).
+/// Forward of one sample up to the SDF (encodings, grid, geometry decoder), with the grid
+/// features' spatial derivatives only if `derivs` (they feed the backward alone).
 #[inline(always)]
-pub(super) fn forward_geometry<I: Isa>(isa: I, ctx: &Ctx, p: [f32; 3], s: &mut Sample) {
+pub(super) fn forward_geometry_with<I: Isa>(isa: I, ctx: &Ctx, p: [f32; 3], s: &mut Sample, derivs: bool) {
     s.p = p;
     let (x, inside) = normalise(ctx, &p);
     s.inside = inside;
@@ -187,8 +188,12 @@ pub(super) fn forward_geometry<I: Isa>(isa: I, ctx: &Ctx, p: [f32; 3], s: &mut S
             }
         }
     }
-    // Hash grid with spatial derivatives, all levels at once.
-    isa.encode_grid(&ctx.grid, &x, &mut s.grid, &mut s.dgrid);
+    // Hash grid (with spatial derivatives for the backward), all levels at once.
+    if derivs {
+        isa.encode_grid(&ctx.grid, &x, &mut s.grid, &mut s.dgrid);
+    } else {
+        isa.encode_grid_values(&ctx.grid, &x, &mut s.grid);
+    }
     decode_geometry::<I>(ctx, s)
 }
 

@@ -141,6 +141,23 @@ impl<'a> GridRef<'a> {
         out: &mut [f32; crate::GRID_DIM],
         dout: &mut [[f32; crate::GRID_DIM]; 3],
     ) {
+        self.encode_portable_impl::<I, true>(x, out, dout)
+    }
+
+    /// [`GridRef::encode_portable`] without the derivatives.
+    #[inline(always)]
+    pub(crate) fn encode_portable_values<I: Isa>(&self, x: &[f32; 3], out: &mut [f32; crate::GRID_DIM]) {
+        let mut unused = [[0.0f32; crate::GRID_DIM]; 3];
+        self.encode_portable_impl::<I, false>(x, out, &mut unused)
+    }
+
+    #[inline(always)]
+    fn encode_portable_impl<I: Isa, const DERIVS: bool>(
+        &self,
+        x: &[f32; 3],
+        out: &mut [f32; crate::GRID_DIM],
+        dout: &mut [[f32; crate::GRID_DIM]; 3],
+    ) {
         let lv = self.lanes;
         let grid = self.table;
         let x = x.map(clamp01);
@@ -160,19 +177,23 @@ impl<'a> GridRef<'a> {
                 v0[l] = I::madd(w[l], g0[l], v0[l]);
                 v1[l] = I::madd(w[l], g1[l], v1[l]);
             }
-            for k in 0..3 {
-                for l in 0..LEVELS {
-                    d0[k][l] = I::madd(dw[k][l], g0[l], d0[k][l]);
-                    d1[k][l] = I::madd(dw[k][l], g1[l], d1[k][l]);
+            if DERIVS {
+                for k in 0..3 {
+                    for l in 0..LEVELS {
+                        d0[k][l] = I::madd(dw[k][l], g0[l], d0[k][l]);
+                        d1[k][l] = I::madd(dw[k][l], g1[l], d1[k][l]);
+                    }
                 }
             }
         }
         for l in 0..LEVELS {
             out[2 * l] = v0[l];
             out[2 * l + 1] = v1[l];
-            for k in 0..3 {
-                dout[k][2 * l] = d0[k][l];
-                dout[k][2 * l + 1] = d1[k][l];
+            if DERIVS {
+                for k in 0..3 {
+                    dout[k][2 * l] = d0[k][l];
+                    dout[k][2 * l + 1] = d1[k][l];
+                }
             }
         }
     }

@@ -151,7 +151,31 @@ unsafe fn store_interleaved(out: &mut [f32; GRID_DIM], b: usize, f0: __m256, f1:
 /// AVX2 and FMA available (see the module contract).
 #[target_feature(enable = "avx2,fma")]
 pub(crate) unsafe fn encode(grid: &GridRef, x: &[f32; 3], out: &mut [f32; GRID_DIM], dout: &mut [[f32; GRID_DIM]; 3]) {
-    // SAFETY: AVX2/FMA per this function's contract; indices from `entries` are < size of
+    // SAFETY: AVX2/FMA per this function's contract.
+    unsafe { encode_impl::<true>(grid, x, out, dout) }
+}
+
+/// Features of every level at `x`, without derivatives (the probe's and Render mode's
+/// forward: ~40% of the arithmetic of [`encode`] for the same gathers). `dout` is untouched.
+///
+/// # Safety
+/// AVX2 and FMA available (see the module contract).
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn encode_values(grid: &GridRef, x: &[f32; 3], out: &mut [f32; GRID_DIM]) {
+    let mut unused = [[0.0f32; GRID_DIM]; 3];
+    // SAFETY: AVX2/FMA per this function's contract.
+    unsafe { encode_impl::<false>(grid, x, out, &mut unused) }
+}
+
+/// [`encode`] (`DERIVS`) or [`encode_values`].
+#[inline(always)]
+unsafe fn encode_impl<const DERIVS: bool>(
+    grid: &GridRef,
+    x: &[f32; 3],
+    out: &mut [f32; GRID_DIM],
+    dout: &mut [[f32; GRID_DIM]; 3],
+) {
+    // SAFETY: AVX2/FMA per the callers' contract; indices from `entries` are < size of
     // their level and `GridRef` guarantees every level lies inside its table.
     unsafe {
         let one = _mm256_set1_ps(1.0);
@@ -177,14 +201,18 @@ pub(crate) unsafe fn encode(grid: &GridRef, x: &[f32; 3], out: &mut [f32; GRID_D
                 ];
                 v0 = _mm256_fmadd_ps(w, g0, v0);
                 v1 = _mm256_fmadd_ps(w, g1, v1);
-                for k in 0..3 {
-                    d0[k] = _mm256_fmadd_ps(dw[k], g0, d0[k]);
-                    d1[k] = _mm256_fmadd_ps(dw[k], g1, d1[k]);
+                if DERIVS {
+                    for k in 0..3 {
+                        d0[k] = _mm256_fmadd_ps(dw[k], g0, d0[k]);
+                        d1[k] = _mm256_fmadd_ps(dw[k], g1, d1[k]);
+                    }
                 }
             }
             store_interleaved(out, b, v0, v1);
-            for k in 0..3 {
-                store_interleaved(&mut dout[k], b, d0[k], d1[k]);
+            if DERIVS {
+                for k in 0..3 {
+                    store_interleaved(&mut dout[k], b, d0[k], d1[k]);
+                }
             }
         }
     }

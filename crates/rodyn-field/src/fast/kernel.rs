@@ -3,7 +3,7 @@
 //! the ray's loss and its derivatives, and the backward through every sample into the weights,
 //! the table log and the pose.
 
-use super::decoder::{backward_sample, forward_colour, forward_geometry, Sample, Sinks, Transposed};
+use super::decoder::{backward_sample, forward_colour, forward_geometry_with, Sample, Sinks, Transposed};
 use super::grid::GridRef;
 use super::{PassStats, Worker};
 use crate::config::*;
@@ -83,7 +83,9 @@ pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: s
     for ri in range {
         let ray = &ctx.batch.rays[ri];
         let active = ctx.roles.get(ri) == Some(&RayRole::Valid);
-        let (n, cross) = forward_ray(isa, ctx, ray, ri, active, scratch);
+        // Derivatives only where a backward will run.
+        let derivs = active && ctx.mode != Mode::Render;
+        let (n, cross) = forward_ray(isa, ctx, ray, ri, active, derivs, scratch);
         stats.samples += n;
         let r = render_ray::<I>(ctx, scratch, n, cross, stats);
         renders.push([r.col[0], r.col[1], r.col[2], r.depth, r.var]);
@@ -106,7 +108,7 @@ pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: s
 /// only: the colour decoder does not change them), and the samples evaluated.
 #[inline(always)]
 pub(super) fn probe_ray<I: Isa>(isa: I, ctx: &Ctx, ray: &Ray, index: usize, sc: &mut RayScratch) -> (f32, f32, usize) {
-    let (n, cross) = forward_ray(isa, ctx, ray, index, false, sc);
+    let (n, cross) = forward_ray(isa, ctx, ray, index, false, false, sc);
     let inv_total = weights(ctx, sc, n, cross);
     let mut depth = 0.0f32;
     for i in 0..n {
@@ -139,6 +141,7 @@ fn forward_ray<I: Isa>(
     ray: &Ray,
     index: usize,
     active: bool,
+    derivs: bool,
     sc: &mut RayScratch,
 ) -> (usize, Option<f64>) {
     let ns = ctx.render.samples_per_ray();
@@ -166,7 +169,7 @@ fn forward_ray<I: Isa>(
         if behind_bands && cross.is_some_and(|zc| z[i] >= zc + tr) {
             return (i, cross);
         }
-        forward_geometry(isa, ctx, sc.points[i], &mut sc.samples[i]);
+        forward_geometry_with(isa, ctx, sc.points[i], &mut sc.samples[i], derivs);
         if cross.is_none() && i > 0 && sc.samples[i - 1].out[0] * sc.samples[i].out[0] < 0.0 {
             cross = Some(z[i - 1]);
         }

@@ -1,6 +1,6 @@
 //! The field at arbitrary points (mesh extraction, previews): SDF and colour, no loss.
 
-use super::decoder::{forward_colour, forward_geometry, Sample};
+use super::decoder::{forward_colour, forward_geometry_with, Sample};
 use super::kernel::Ctx;
 use crate::simd::Isa;
 
@@ -10,7 +10,7 @@ use crate::simd::Isa;
 pub(super) fn query_points<I: Isa>(isa: I, ctx: &Ctx, points: &[[f32; 3]], colour: bool, out: &mut [[f32; 4]]) {
     let mut s = Sample::default();
     for (p, o) in points.iter().zip(out.iter_mut()) {
-        forward_geometry(isa, ctx, *p, &mut s);
+        forward_geometry_with(isa, ctx, *p, &mut s, false);
         let mut v = [s.out[0], 0.0, 0.0, 0.0];
         if colour {
             forward_colour::<I>(ctx, &mut s);
