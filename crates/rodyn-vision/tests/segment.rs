@@ -1,6 +1,8 @@
 //! Person segmentation on a real photograph (scikit-image's `astronaut`, public domain, see
 //! tests/data/README.md): the default model against a hand-drawn outline of the person, and
-//! against MediaPipe's own runtime on the same image (golden made by tests/data/make_golden.py).
+//! against MediaPipe's own runtime on the same image (golden made by tests/data/make_golden.py);
+//! and on three frames of the BONN crowd slice (people walking through a room) against
+//! hand-drawn boxes around each person.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use rodyn_geom::Image;
@@ -27,6 +29,20 @@ fn read_png(name: &str) -> (usize, usize, usize, Vec<u16>) {
         _ => buf[..info.buffer_size()].iter().map(|&b| b as u16).collect(),
     };
     (info.width as usize, info.height as usize, ch, samples)
+}
+
+fn rgb_image(path: &Path) -> Image<[u8; 3]> {
+    let file = std::fs::File::open(path).unwrap();
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = dec.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let (w, ch) = (info.width as usize, info.color_type.samples());
+    Image::from_fn(w, info.height as usize, |x, y| {
+        let i = (y * w + x) * ch;
+        [buf[i], buf[i + 1], buf[i + 2]]
+    })
 }
 
 fn astronaut() -> Image<[u8; 3]> {
@@ -176,4 +192,59 @@ fn the_config_reads_from_toml_and_refuses_unknown_fields() {
     // The embedded model round-trips through the config writer.
     let text = toml::to_string(&SegmentConfig::default()).unwrap();
     assert_eq!(toml::from_str::<SegmentConfig>(&text).unwrap(), SegmentConfig::default());
+}
+
+/// A box `(x0, y0, x1, y1)` in pixels, exclusive ends.
+type PixelBox = (usize, usize, usize, usize);
+
+/// Hand-drawn person boxes `(x0, y0, x1, y1)` (pixels, exclusive ends) on three BONN crowd
+/// frames, read off a 40-pixel grid drawn over each frame: one walker; one person close to the
+/// camera; three people.
+const BONN_BOXES: &[(&str, &[PixelBox])] = &[
+    ("1548339827.91871.png", &[(105, 25, 300, 480)]),
+    ("1548339829.25984.png", &[(320, 0, 535, 480)]),
+    ("1548339830.26523.png", &[(140, 30, 280, 480), (320, 0, 600, 480), (520, 25, 640, 480)]),
+];
+/// Share of the masked pixels inside the boxes: measured 0.970, 1.000, 0.997 (the misses: a
+/// patch on the cart beside the walker, a wall marker beside a head).
+const MIN_MASK_IN_BOXES: f64 = 0.93;
+/// Share of the pixels outside the boxes that are masked: measured 0.0056, 0, 0.0049.
+const MAX_MASKED_OUTSIDE: f64 = 0.02;
+/// Share of each box masked (a person fills its box only partly): measured 0.44 to 0.81.
+const MIN_BOX_FILL: f64 = 0.3;
+
+#[test]
+fn bonn_crowd_people_are_masked_inside_their_boxes() {
+    let Some(slice) = rodyn_testdata::bonn_slice() else { return };
+    let seg = Segmenter::new(&SegmentConfig::default()).unwrap();
+    for (name, boxes) in BONN_BOXES {
+        let img = rgb_image(&slice.join("rgb").join(name));
+        let mask = seg.mask(&img).unwrap();
+        let in_box = |x: usize, y: usize| boxes.iter().any(|&(x0, y0, x1, y1)| x >= x0 && x < x1 && y >= y0 && y < y1);
+        let (mut masked, mut masked_in, mut outside, mut masked_out) = (0usize, 0usize, 0usize, 0usize);
+        for y in 0..img.height() {
+            for x in 0..img.width() {
+                let (m, b) = (mask[(x, y)], in_box(x, y));
+                masked += m as usize;
+                masked_in += (m && b) as usize;
+                outside += !b as usize;
+                masked_out += (m && !b) as usize;
+            }
+        }
+        let inside = masked_in as f64 / masked.max(1) as f64;
+        let stray = masked_out as f64 / outside.max(1) as f64;
+        let fills: Vec<f64> = boxes
+            .iter()
+            .map(|&(x0, y0, x1, y1)| {
+                let n = (y0..y1).flat_map(|y| (x0..x1).map(move |x| (x, y))).filter(|&(x, y)| mask[(x, y)]).count();
+                n as f64 / ((x1 - x0) * (y1 - y0)) as f64
+            })
+            .collect();
+        eprintln!(
+            "{name}: {inside:.3} of the mask inside the boxes, {stray:.4} of the rest masked, box fill {fills:.2?}"
+        );
+        assert!(inside >= MIN_MASK_IN_BOXES, "{name}: {inside:.3} inside");
+        assert!(stray <= MAX_MASKED_OUTSIDE, "{name}: {stray:.4} outside");
+        assert!(fills.iter().all(|&f| f >= MIN_BOX_FILL), "{name}: box fill {fills:?}");
+    }
 }
