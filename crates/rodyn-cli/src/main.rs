@@ -6,6 +6,7 @@ mod flow_cmd;
 mod info;
 mod map_file;
 mod masks;
+mod mesh_preview;
 mod outputs;
 mod plot;
 mod progress;

@@ -28,27 +28,22 @@ pub fn map_toml(slam: &Slam) -> String {
     s
 }
 
-/// The mesh as a PLY file.
-fn write_ply(mesh: &Mesh, path: &Path) -> Result<()> {
-    let ply = PlyMesh {
-        vertices: mesh.vertices.clone(),
-        normals: mesh.normals.clone(),
-        colors: mesh.colours.clone(),
-        faces: mesh.triangles.clone(),
-    };
-    ply.write(path).with_context(|| format!("writing {}", path.display()))
+/// The mesh as a PLY file; returns it as written.
+fn write_ply(mesh: Mesh, path: &Path) -> Result<PlyMesh> {
+    let ply = PlyMesh { vertices: mesh.vertices, normals: mesh.normals, colors: mesh.colours, faces: mesh.triangles };
+    ply.write(path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(ply)
 }
 
-/// Writes the run's mesh (from its keyframes' views) to `path`; returns (vertices, triangles).
-pub fn write_slam_mesh(slam: &mut Slam, path: &Path) -> Result<(usize, usize)> {
+/// Writes the run's mesh (from its keyframes' views) to `path`.
+pub fn write_slam_mesh(slam: &mut Slam, path: &Path) -> Result<PlyMesh> {
     let poses: Vec<Se3> = slam.keyframes().keyframes().iter().map(|k| k.world_from_cam).collect();
     let camera = *slam.camera();
     let cfg = slam.config().clone();
     let Some(field) = slam.field().cloned() else { bail!("no map to mesh (no frame was processed)") };
     let views = Views { camera: &camera, poses: &poses, far_m: cfg.render.far_m };
     let mesh = extract_mesh(slam.engine_mut(), &field, &views, &cfg.mesh)?;
-    write_ply(&mesh, path)?;
-    Ok((mesh.vertices.len(), mesh.triangles.len()))
+    write_ply(mesh, path)
 }
 
 /// A saved map: the field and what map.toml says.
@@ -128,6 +123,9 @@ pub struct MeshArgs {
     /// Output PLY file.
     #[arg(long)]
     pub out: PathBuf,
+    /// Also write a preview picture (PNG) of the mesh.
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
 }
 
 /// `rodyn mesh MAP --voxel V --out M.ply`.
@@ -144,11 +142,14 @@ pub fn run_mesh(args: &MeshArgs) -> Result<()> {
     let views = Views { camera: &map.camera, poses: &poses, far_m: args.far };
     let t = std::time::Instant::now();
     let mesh = extract_mesh(&mut Engine::new(0), &map.field, &views, &cfg)?;
-    write_ply(&mesh, &args.out)?;
+    let mesh = write_ply(mesh, &args.out)?;
+    if let (Some(p), Some(first)) = (&args.preview, poses.first()) {
+        crate::mesh_preview::write_mesh_preview(&mesh, first, p)?;
+    }
     eprintln!(
         "rodyn mesh: {} vertices, {} triangles at {} m in {:.1} s -> {}",
         mesh.vertices.len(),
-        mesh.triangles.len(),
+        mesh.faces.len(),
         cfg.voxel_m,
         t.elapsed().as_secs_f64(),
         args.out.display()

@@ -120,9 +120,14 @@ impl RunOutputs {
         write_text(&dir.join("map.toml"), &crate::map_file::map_toml(slam))
     }
 
-    /// OUT/mesh.ply from the map; returns (vertices, triangles).
+    /// OUT/mesh.ply from the map and its preview OUT/mesh_preview.png; returns (vertices,
+    /// triangles).
     pub fn write_mesh(&self, slam: &mut Slam) -> Result<(usize, usize)> {
-        crate::map_file::write_slam_mesh(slam, &self.dir.join("mesh.ply"))
+        let mesh = crate::map_file::write_slam_mesh(slam, &self.dir.join("mesh.ply"))?;
+        if let Some(first) = slam.keyframes().keyframes().first() {
+            crate::mesh_preview::write_mesh_preview(&mesh, &first.world_from_cam, &self.dir.join("mesh_preview.png"))?;
+        }
+        Ok((mesh.vertices.len(), mesh.faces.len()))
     }
 
     /// OUT/metrics.json: ATE against `gt` and the run's speed.
