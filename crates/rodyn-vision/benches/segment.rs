@@ -69,12 +69,15 @@ fn main() {
             let (m, lo) = time_ms(30, || net.run(input.clone(), Kernels::Portable));
             println!("{:<40} {m:>10.2} {lo:>10.2}", format!("{label}, portable kernels"));
         }
-        let label = format!("{name} network by step kind");
-        if want(&label) {
+        for (kernels, tag) in [(Kernels::Fast, ""), (Kernels::Portable, ", portable")] {
+            let label = format!("{name} network by step kind{tag}");
+            if !want(&label) {
+                continue;
+            }
             let input = seg.input_tensor(&frame);
             let mut total: Vec<(String, Vec<f64>)> = Vec::new();
             for _ in 0..20 {
-                let Ok((_, times)) = seg.network().run_profiled(input.clone()) else { break };
+                let Ok((_, times)) = seg.network().run_profiled(input.clone(), kernels) else { break };
                 for (k, t) in times {
                     match total.iter_mut().find(|(n, _)| *n == k) {
                         Some((_, v)) => v.push(t),

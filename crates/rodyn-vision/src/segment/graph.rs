@@ -639,9 +639,9 @@ impl Network {
 
     /// As [`Self::run`], also returning the time per step kind (e.g. `conv 1x1`,
     /// `conv 3x3 depthwise`), in ms, for the benchmark's breakdown.
-    pub fn run_profiled(&self, input: Tensor) -> Result<(Tensor, Vec<(String, f64)>)> {
+    pub fn run_profiled(&self, input: Tensor, kernels: Kernels) -> Result<(Tensor, Vec<(String, f64)>)> {
         let mut times: Vec<(String, f64)> = Vec::new();
-        let out = self.run_timed(input, Kernels::Fast, &mut |step, ms| {
+        let out = self.run_timed(input, kernels, &mut |step, ms| {
             let kind = step_kind(step);
             match times.iter_mut().find(|(k, _)| *k == kind) {
                 Some((_, t)) => *t += ms,

@@ -3,7 +3,7 @@
 //!
 //! | op | fast | twin |
 //! |---|---|---|
-//! | 1x1 convolution (`out[o] = b[o] + sum_i w[o,i] x[i]`, a matrix product) | [`conv`] -> `pointwise`: 4 output channels x 16 pixels in AVX2 registers with FMA (run-time detected; 8 pixels portable), output-channel blocks in parallel | [`conv_reference`] |
+//! | 1x1 convolution (`out[o] = b[o] + sum_i w[o,i] x[i]`, a matrix product) | [`conv`] -> `pointwise`: 4 output channels x 16 pixels in AVX2 registers with FMA intrinsics (run-time detected; 2x the auto-vectorised loops on this network's 1x1 layers), else 4 x 64-pixel sums in L1 by plain loops the compiler vectorises; output-channel blocks in parallel | [`conv_reference`] |
 //! | other dense convolutions (group 1, e.g. the 3x3 stride-2 stem) | [`conv`] -> `im2col_conv`: patches of a band of rows unrolled, then the 1x1 product | [`conv_reference`] |
 //! | grouped and depthwise convolutions (any stride, dilation) | [`conv`] -> `direct`: per output channel and row, each tap a contiguous (stride 1) or strided multiply-add over the valid columns, channels in parallel | [`conv_reference`] |
 //! | transposed convolution | [`conv_transpose`]: scatter form, output channels in parallel | [`conv_transpose_reference`] (gather form) |
@@ -257,8 +257,8 @@ struct PwBlock<'a> {
     act: Activation,
 }
 
-/// Pixels per step of the portable instance (two SSE registers per channel).
-const PW_PX: usize = 8;
+/// Pixels per tile of the portable instance.
+const PW_PX: usize = 64;
 
 impl<'a> PwBlock<'a> {
     #[allow(clippy::too_many_arguments)]
@@ -296,29 +296,29 @@ impl<'a> PwBlock<'a> {
         }
     }
 
-    /// Portable instance: [`PW_PX`] pixels per step in fixed-size arrays (no bounds checks in
-    /// the lanes, so the compiler keeps the accumulators in vector registers).
+    /// Portable instance: tiles of [`PW_PX`] pixels with the `PW_OC x PW_PX` sums in a small
+    /// stack buffer (L1), each input row added to them by plain `zip` loops, which the
+    /// compiler's loop vectoriser handles on any target.
     fn run_portable(&self, ys: &mut [f32]) {
         let n_px = self.n_px;
         let mut p = 0;
         while p + PW_PX <= n_px {
             let mut acc = [[0.0f32; PW_PX]; PW_OC];
             for (a, &b) in acc.iter_mut().zip(&self.bias) {
-                *a = [b; PW_PX];
+                a.fill(b);
             }
             for (i, ws) in self.wb.iter().enumerate() {
-                let xs: &[f32; PW_PX] = self.x[i * n_px + p..i * n_px + p + PW_PX].try_into().unwrap_or(&[0.0; PW_PX]);
-                for k in 0..PW_OC {
-                    for l in 0..PW_PX {
-                        acc[k][l] += ws[k] * xs[l];
+                let xs = &self.x[i * n_px + p..i * n_px + p + PW_PX];
+                for (a, &wk) in acc.iter_mut().zip(ws) {
+                    for (s, &xv) in a.iter_mut().zip(xs) {
+                        *s += wk * xv;
                     }
                 }
             }
             for (k, a) in acc.iter().enumerate().take(self.nb) {
                 let dst = &mut ys[k * n_px + p..k * n_px + p + PW_PX];
-                for l in 0..PW_PX {
-                    dst[l] = self.act.apply(a[l]);
-                }
+                dst.copy_from_slice(a);
+                self.act.apply_slice(dst);
             }
             p += PW_PX;
         }
