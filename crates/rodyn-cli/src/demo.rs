@@ -91,6 +91,11 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         no_mesh: false,
         force: true,
         threads: None,
+        no_seg: false,
+        no_flow: false,
+        no_depth_check: false,
+        no_edge: false,
+        no_mask_output: false,
     })?;
     let plot = out.join("ate.png");
     println!("\n== rodyn eval ate --gt groundtruth.txt --est run/trajectory.txt --plot ate.png");

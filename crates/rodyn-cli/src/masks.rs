@@ -87,7 +87,8 @@ impl MaskSource {
             }
             None => {
                 let stem = entry.rgb_path.file_stem().unwrap_or_default();
-                let png = self.dir.join(Path::new(stem).with_extension("png"));
+                // (Stems may hold dots, as TUM's timestamps: append the extension.)
+                let png = self.dir.join(format!("{}.png", stem.to_string_lossy()));
                 if png.is_file() {
                     Ok(png)
                 } else {

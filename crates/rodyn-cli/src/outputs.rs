@@ -27,6 +27,8 @@ pub struct FrameTiming {
     rays_outside_box: f64,
     moving_fraction: f64,
     samples_per_ray: f64,
+    edge_ms: f64,
+    mask_ms: f64,
 }
 
 impl FrameTiming {
@@ -48,6 +50,8 @@ impl FrameTiming {
             rays_outside_box: r.rays_outside_box,
             moving_fraction: r.moving_fraction,
             samples_per_ray: t.map_or(f64::NAN, |t| t.samples_per_ray),
+            edge_ms: r.edge_ms,
+            mask_ms: r.mask_ms,
         }
     }
 
@@ -58,6 +62,8 @@ impl FrameTiming {
             "timestamp_s": self.timestamp_s,
             "keyframe": self.keyframe,
             "tracking_ms": num(self.tracking_ms),
+            "edge_ms": num(self.edge_ms),
+            "mask_ms": num(self.mask_ms),
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,
             "tracking_loss": num(self.tracking_loss),
@@ -96,6 +102,17 @@ impl RunOutputs {
     /// Adds a frame's timing.
     pub fn record(&mut self, t: FrameTiming) {
         self.timings.push(t);
+    }
+
+    /// OUT/masks/NAME.png for the frame whose colour image is `rgb_path`: 255 = moving.
+    pub fn write_mask(&self, rgb_path: &Path, mask: &rodyn_vision::Mask) -> Result<()> {
+        let dir = self.dir.join("masks");
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        // The colour image's name with a .png extension (stems may hold dots: 1305031229.528748).
+        let name = format!("{}.png", rgb_path.file_stem().unwrap_or_default().to_string_lossy());
+        let path = dir.join(name);
+        let img = rodyn_geom::Image::from_fn(mask.width(), mask.height(), |x, y| if mask[(x, y)] { 255u8 } else { 0 });
+        rodyn_io::image_io::write_gray8_png(&path, &img).with_context(|| format!("writing {}", path.display()))
     }
 
     /// OUT/trajectory.txt (TUM format: what evo reads).
@@ -150,8 +167,10 @@ impl RunOutputs {
             "ate_max_m": r.stats.max,
             "pairs": r.stats.count,
             "frames": self.timings.len(),
-            "seconds_per_frame": mean(&|t| (t.tracking_ms + t.mapping_ms) / 1e3),
+            "seconds_per_frame": mean(&|t| (t.tracking_ms + t.mapping_ms + t.mask_ms) / 1e3),
             "tracking_ms_mean": mean(&|t| t.tracking_ms),
+            "edge_ms_mean": mean(&|t| t.edge_ms),
+            "mask_ms_mean": mean(&|t| t.mask_ms),
             "mapping_ms_mean": mean(&|t| t.mapping_ms),
             "first_frame_s": first_s,
             "wall_s": wall_s,

@@ -70,6 +70,21 @@ pub struct RunArgs {
     /// Map-engine worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Ablation: no semantic masks (neither --masks nor the segmentation network).
+    #[arg(long)]
+    pub no_seg: bool,
+    /// Ablation: no flow-warp masks on keyframes.
+    #[arg(long)]
+    pub no_flow: bool,
+    /// Ablation: no depth-consistency check on keyframes.
+    #[arg(long)]
+    pub no_depth_check: bool,
+    /// Ablation: no edge-warp tracking.
+    #[arg(long)]
+    pub no_edge: bool,
+    /// Do not write OUT/masks/*.png.
+    #[arg(long)]
+    pub no_mask_output: bool,
 }
 
 /// Parses `A..B` / `A..` into a clamped half-open range of `0..len`.
@@ -148,6 +163,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if let Some(t) = args.threads {
         cfg.threads = t;
     }
+    cfg.motion.semantic &= !args.no_seg;
+    cfg.motion.flow &= !args.no_flow;
+    cfg.motion.depth_check &= !args.no_depth_check;
+    cfg.edge.enabled &= !args.no_edge;
     let masks = match &args.masks {
         Some(dir) => Some(MaskSource::open(dir, &args.mask_labels)?),
         None => None,
@@ -198,6 +217,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         let frame = Frame { timestamp_s: rec.timestamp_s, rgb: rec.rgb, depth_m: rec.depth_m, motion_mask };
         let report = slam.process(&frame).with_context(|| format!("frame {i} ({:.6})", rec.timestamp_s))?;
         outputs.record(FrameTiming::of(i, &report));
+        if !args.no_mask_output {
+            outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.moving))?;
+        }
         let trajectory = stamped(&slam);
         if report.keyframe || k + 1 == indices.len() {
             outputs.write_trajectory(&trajectory)?;

@@ -114,6 +114,26 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         mesh.faces.len() > 100 && mesh.normals.len() == mesh.vertices.len() && mesh.colors.len() == mesh.vertices.len()
     );
     assert!(out.join("map/field.rfld").is_file() && out.join("map/map.toml").is_file());
+    // Motion masks at the input size, named as the colour images; the gt masks' people are in.
+    let masks_out: Vec<_> = std::fs::read_dir(out.join("masks")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(masks_out.len(), 12);
+    let mut moving = 0;
+    for p in &masks_out {
+        let m = rodyn_io::image_io::read_gray8(p).unwrap();
+        assert_eq!((m.width(), m.height()), (160, 120));
+        moving += m.data().iter().filter(|&&v| v != 0).count();
+    }
+    assert!(moving > 12 * 100, "{moving} moving pixels");
+    assert!(out.join("mesh_preview.png").is_file());
+    // A run's masks are named as the colour images: they serve as --masks of another run.
+    let reuse = dir.join("reuse");
+    let mut args = run_args(seq, reuse.to_str().unwrap(), cfg.to_str().unwrap());
+    let own = out.join("masks");
+    args.extend(["--masks", own.to_str().unwrap(), "--frames", "0..3", "--no-mesh"]);
+    let o = rodyn(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let first = std::fs::read_dir(reuse.join("masks")).unwrap().count();
+    assert_eq!(first, 3);
     // The resolved config repeats the run: the same trajectory, byte for byte.
     let again = dir.join("again");
     let resolved = out.join("config.toml");

@@ -591,8 +591,13 @@ impl Default for EdgeConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MotionConfig {
-    /// Use each frame's own mask (segmentation, precomputed labels); `--no-seg` turns it off.
+    /// Semantic masks: each frame's own mask (precomputed labels) if it has one, else the
+    /// segmentation network's; `--no-seg` turns both off.
     pub semantic: bool,
+    /// Run the segmentation network on frames that come without a mask.
+    pub segment: bool,
+    /// The network (default: MediaPipe selfie segmentation, embedded) and its threshold.
+    pub segmenter: rodyn_vision::SegmentConfig,
     /// Flow-warp mask on keyframes (the paper; the released TUM config has `motion_mask: False`);
     /// `--no-flow` turns it off.
     pub flow: bool,
@@ -614,6 +619,8 @@ impl Default for MotionConfig {
     fn default() -> Self {
         Self {
             semantic: true,
+            segment: true,
+            segmenter: rodyn_vision::SegmentConfig::default(),
             flow: true,
             depth_check: true,
             window: 4,

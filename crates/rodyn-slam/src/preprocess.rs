@@ -100,6 +100,21 @@ impl Preprocessor {
         &self.processed
     }
 
+    /// A processed-image mask at the input images' size (nearest neighbour; the cropped border
+    /// and anything outside are `false`). Undistortion is not undone (masks of undistorted frames
+    /// stay registered with the undistorted colour).
+    pub fn to_input_size(&self, mask: &Mask) -> Mask {
+        let (iw, ih) = (self.input.width, self.input.height);
+        let (w, h) = self.resized;
+        let (sx, sy) = (w as f64 / iw as f64, h as f64 / ih as f64);
+        let c = self.crop as f64;
+        Image::from_fn(iw, ih, |u, v| {
+            let x = ((u as f64 + 0.5) * sx - 0.5 - c).round();
+            let y = ((v as f64 + 0.5) * sy - 0.5 - c).round();
+            x >= 0.0 && y >= 0.0 && mask.get(x as usize, y as usize).copied().unwrap_or(false)
+        })
+    }
+
     /// Camera-frame ray direction (z = 1) of processed pixel index `i` (`x + width y`).
     pub fn dir(&self, i: u32) -> [f32; 3] {
         self.dirs[i as usize]

@@ -11,7 +11,8 @@ use crate::scene_box::scene_box;
 use crate::tracker::{render_track, TrackOutcome};
 use crate::SlamError;
 use rodyn_field::{Adam, Engine, Field, RayBatch};
-use rodyn_geom::{PinholeCamera, Se3};
+use rodyn_geom::{Image, PinholeCamera, Se3};
+use rodyn_vision::Segmenter;
 use std::time::Instant;
 
 /// Fewer usable pixels than this and a frame is not tracked against the map (its pose comes
@@ -37,6 +38,8 @@ pub struct FrameReport {
     pub edge: Option<EdgeOutcome>,
     /// Time spent mapping (first frame or bundle adjustment), ms.
     pub mapping_ms: f64,
+    /// Time spent on motion masks (segmentation, flow-warp mask), ms.
+    pub mask_ms: f64,
     /// Tracking details (none for the first frame and frames without usable depth).
     pub tracking: Option<TrackOutcome>,
     /// Mapping details, if the frame was mapped.
@@ -47,6 +50,8 @@ pub struct FrameReport {
     pub rays_outside_box: f64,
     /// Share of the processed image marked as moving.
     pub moving_fraction: f64,
+    /// The motion mask used (processed image; see [`Slam::mask_at_input_size`]).
+    pub moving: rodyn_vision::Mask,
 }
 
 /// Where a frame's pose lives: relative to the keyframe it was tracked against, so that when
@@ -71,6 +76,8 @@ pub struct Slam {
     /// The last keyframe's edge points in its camera frame (edge tracking's reference).
     keyframe_edges: Option<EdgePoints>,
     motion: MotionMasker,
+    /// The segmentation network, if semantic masks come from it.
+    segmenter: Option<Segmenter>,
 }
 
 impl Slam {
@@ -79,7 +86,11 @@ impl Slam {
     pub fn new(config: SlamConfig, camera: PinholeCamera) -> Result<Self, SlamError> {
         config.validate()?;
         let pre = Preprocessor::new(&config, &camera)?;
+        let segmenter = (config.motion.semantic && config.motion.segment)
+            .then(|| Segmenter::new(&config.motion.segmenter))
+            .transpose()?;
         Ok(Self {
+            segmenter,
             motion: MotionMasker::new(&config.motion),
             engine: Engine::new(config.threads),
             cfg: config,
@@ -114,6 +125,16 @@ impl Slam {
             &semantic_frame
         };
         let mut prepared = self.pre.prepare(frame, index)?;
+        // SPEC 6: a frame without its own mask gets the segmentation network's (on the
+        // processed colour image, so it is registered with it).
+        let t_seg = Instant::now();
+        if let (Some(seg), None) = (&self.segmenter, &frame.motion_mask) {
+            let rgb8 = Image::from_fn(prepared.rgb.width(), prepared.rgb.height(), |x, y| {
+                prepared.rgb[(x, y)].map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+            });
+            let people = seg.mask(&rgb8)?;
+            self.pre.add_moving(&mut prepared, &people)?;
+        }
         // SPEC 6: on keyframes, the flow-warp mask against the last keyframes too.
         let keyframe_due = index.is_multiple_of(self.cfg.mapping.keyframe_every);
         let motion =
@@ -121,6 +142,7 @@ impl Slam {
         if let Some(m) = &motion {
             self.pre.add_moving(&mut prepared, &m.flow_mask)?;
         }
+        let mask_ms = ms(t_seg);
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         if index == 0 {
@@ -172,11 +194,13 @@ impl Slam {
             edge_ms,
             edge,
             mapping_ms,
+            mask_ms,
             tracking,
             mapping,
             no_depth: !usable,
             rays_outside_box: tracking.map_or(0.0, |t| fraction(t.outside_box, t.rays)),
             moving_fraction,
+            moving: prepared.moving,
         })
     }
 
@@ -205,11 +229,13 @@ impl Slam {
             edge_ms: 0.0,
             edge: None,
             mapping_ms: ms(t),
+            mask_ms: 0.0,
             tracking: None,
             mapping: Some(outcome),
             no_depth: false,
             rays_outside_box: 0.0,
             moving_fraction,
+            moving: prepared.moving.clone(),
         })
     }
 
@@ -316,6 +342,11 @@ impl Slam {
     /// The keyframes.
     pub fn keyframes(&self) -> &KeyframeDb {
         &self.keyframes
+    }
+
+    /// A processed-image mask (e.g. [`FrameReport::moving`]) at the input frames' size.
+    pub fn mask_at_input_size(&self, mask: &rodyn_vision::Mask) -> rodyn_vision::Mask {
+        self.pre.to_input_size(mask)
     }
 
     /// The camera of the processed images (what the keyframe poses see through).
