@@ -137,18 +137,23 @@ impl RunOutputs {
         write_text(&dir.join("map.toml"), &crate::map_file::map_toml(slam))
     }
 
-    /// OUT/mesh.ply from the map and its preview OUT/mesh_preview.png; returns (vertices,
-    /// triangles).
-    pub fn write_mesh(&self, slam: &mut Slam) -> Result<(usize, usize)> {
+    /// OUT/mesh.ply from the map and its preview OUT/mesh_preview.png.
+    pub fn write_mesh(&self, slam: &mut Slam) -> Result<rodyn_io::PlyMesh> {
         let mesh = crate::map_file::write_slam_mesh(slam, &self.dir.join("mesh.ply"))?;
         if let Some(first) = slam.keyframes().keyframes().first() {
             crate::mesh_preview::write_mesh_preview(&mesh, &first.world_from_cam, &self.dir.join("mesh_preview.png"))?;
         }
-        Ok((mesh.vertices.len(), mesh.faces.len()))
+        Ok(mesh)
     }
 
-    /// OUT/metrics.json: ATE against `gt` and the run's speed.
-    pub fn write_metrics(&self, gt: &Trajectory, est: &[StampedPose], wall_s: f64) -> Result<Value> {
+    /// OUT/metrics.json: ATE against `gt`, the reconstruction metrics if given, the run's speed.
+    pub fn write_metrics(
+        &self,
+        gt: &Trajectory,
+        est: &[StampedPose],
+        wall_s: f64,
+        recon: Option<&rodyn_eval::ReconResult>,
+    ) -> Result<Value> {
         let r = ate(gt, &Trajectory::new(est.to_vec()), &AteOptions::default()).context("ATE of the run")?;
         let later: Vec<&FrameTiming> = self.timings.iter().skip(1).collect();
         let mean = |f: &dyn Fn(&FrameTiming) -> f64| {
@@ -178,16 +183,74 @@ impl RunOutputs {
             "frames_without_depth": self.timings.iter().filter(|t| t.no_depth).count(),
             "rejected_iterations": self.timings.iter().map(|t| t.rejected_iterations).sum::<usize>(),
         });
+        let mut m = m;
+        if let Some(r) = recon {
+            for (k, v) in [
+                ("recon_accuracy_cm", r.accuracy_cm),
+                ("recon_completion_cm", r.completion_cm),
+                ("recon_completion_ratio_pct", r.completion_ratio_pct),
+                ("recon_precision_pct", r.precision_pct),
+                ("recon_recall_pct", r.recall_pct),
+                ("recon_f_score_pct", r.f_score_pct),
+            ] {
+                m[k] = json!(v);
+            }
+        }
         write_text(&self.dir.join("metrics.json"), &(serde_json::to_string_pretty(&m)? + "\n"))?;
         Ok(m)
     }
 }
 
+/// Accuracy, completion and ratio (BONN protocol, rodyn-eval) of the run's mesh `mesh` (world of
+/// the run) against the ground-truth mesh at `gt_path`: the estimate moved into the ground
+/// truth's frame by `gt_from_world`, both culled to what the ground-truth poses `views` (with
+/// `camera`) saw, occlusion included.
+pub fn recon_metrics(
+    mesh: &rodyn_io::PlyMesh,
+    gt_from_world: &rodyn_geom::Se3,
+    gt_path: &Path,
+    camera: &rodyn_geom::PinholeCamera,
+    views: &[StampedPose],
+) -> Result<rodyn_eval::ReconResult> {
+    let gt = rodyn_io::PlyMesh::read(gt_path)?;
+    let moved = rodyn_io::PlyMesh {
+        vertices: mesh
+            .vertices
+            .iter()
+            .map(|v| {
+                let p = gt_from_world.transform_point(&rodyn_geom::Vec3::new(v[0] as f64, v[1] as f64, v[2] as f64));
+                [p.x as f32, p.y as f32, p.z as f32]
+            })
+            .collect(),
+        normals: Vec::new(),
+        colors: Vec::new(),
+        faces: mesh.faces.clone(),
+    };
+    let trajectory = Trajectory::new(views.to_vec());
+    let views = rodyn_eval::Views { camera, trajectory: &trajectory };
+    let options = rodyn_eval::ReconOptions {
+        cull: Some(rodyn_eval::CullOptions { cull_ground_truth: true, ..Default::default() }),
+        ..Default::default()
+    };
+    rodyn_eval::reconstruction_metrics(&moved, &gt, Some(&views), &options).context("reconstruction metrics")
+}
+
 /// The metrics as a few lines of text.
 pub fn metrics_text(m: &Value) -> String {
     let f = |k: &str| m[k].as_f64().unwrap_or(f64::NAN);
+    let recon = if m["recon_accuracy_cm"].is_number() {
+        format!(
+            "\nmesh: accuracy {:.2} cm, completion {:.2} cm, completion ratio {:.1}% (< 5 cm), F-score {:.1}%",
+            f("recon_accuracy_cm"),
+            f("recon_completion_cm"),
+            f("recon_completion_ratio_pct"),
+            f("recon_f_score_pct")
+        )
+    } else {
+        String::new()
+    };
     format!(
-        "ATE RMSE {:.2} cm (mean {:.2}, median {:.2}, max {:.2} cm; {} pairs)\n{:.3} s per frame after frame 0 (tracking {:.0} ms, mapping {:.0} ms), frame 0 {:.1} s, peak memory {:.0} MB",
+        "ATE RMSE {:.2} cm (mean {:.2}, median {:.2}, max {:.2} cm; {} pairs)\n{:.3} s per frame after frame 0 (tracking {:.0} ms, mapping {:.0} ms), frame 0 {:.1} s, peak memory {:.0} MB{recon}",
         100.0 * f("ate_rmse_m"),
         100.0 * f("ate_mean_m"),
         100.0 * f("ate_median_m"),

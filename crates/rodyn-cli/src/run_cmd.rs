@@ -232,20 +232,49 @@ pub fn run(args: &RunArgs) -> Result<()> {
     outputs.write_trajectory(&trajectory)?;
     outputs.write_timing()?;
     outputs.write_map(&slam)?;
+    let mut mesh = None;
     if !args.no_mesh && !interrupted {
         let t = Instant::now();
-        let (v, f) = outputs.write_mesh(&mut slam)?;
+        let m = outputs.write_mesh(&mut slam)?;
         eprintln!(
-            "rodyn run: mesh {v} vertices, {f} triangles in {:.1} s -> {}",
+            "rodyn run: mesh {} vertices, {} triangles in {:.1} s -> {}",
+            m.vertices.len(),
+            m.faces.len(),
             t.elapsed().as_secs_f64(),
             out.join("mesh.ply").display()
         );
+        mesh = Some(m);
     }
     if args.eval {
         if gt.is_empty() {
             eprintln!("rodyn run: --eval: {} has no ground truth; no metrics", seq.dir().display());
         } else {
-            let m = outputs.write_metrics(&gt, &trajectory, wall_s)?;
+            // Reconstruction metrics where the sequence has a ground-truth mesh (rodyn synth):
+            // the estimate moved into the ground truth's frame by frame 0's ground-truth pose
+            // (the estimate's world is frame 0 unless --first-pose gt).
+            let gt_mesh = seq.dir().join("gt/static_mesh.ply");
+            let recon = match (&mesh, gt_mesh.is_file()) {
+                (Some(m), true) => {
+                    let gt_from_world = match args.first_pose {
+                        FirstPose::Identity => first.world_from_cam_gt.unwrap_or_else(rodyn_geom::Se3::identity),
+                        FirstPose::Gt => rodyn_geom::Se3::identity(),
+                    };
+                    let views: Vec<StampedPose> = indices
+                        .iter()
+                        .step_by(cfg.mapping.keyframe_every.max(1))
+                        .filter_map(|&i| {
+                            let e = &seq.entries()[i];
+                            e.world_from_cam_gt.map(|p| StampedPose { timestamp_s: e.timestamp_s, world_from_cam: p })
+                        })
+                        .collect();
+                    let t = Instant::now();
+                    let r = outputs::recon_metrics(m, &gt_from_world, &gt_mesh, seq.camera(), &views)?;
+                    eprintln!("rodyn run: reconstruction metrics in {:.1} s", t.elapsed().as_secs_f64());
+                    Some(r)
+                }
+                _ => None,
+            };
+            let m = outputs.write_metrics(&gt, &trajectory, wall_s, recon.as_ref())?;
             println!("{}", outputs::metrics_text(&m));
         }
     }

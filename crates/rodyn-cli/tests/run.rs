@@ -109,6 +109,10 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         assert!(metrics[k].as_f64().is_some(), "metrics.json lacks {k}: {metrics}");
     }
     assert_eq!(metrics["pairs"].as_f64(), Some(12.0));
+    // The synthetic sequence has its static mesh: reconstruction metrics are in too.
+    let accuracy = metrics["recon_accuracy_cm"].as_f64().unwrap();
+    let ratio = metrics["recon_completion_ratio_pct"].as_f64().unwrap();
+    assert!(accuracy > 0.0 && accuracy < 20.0 && ratio > 10.0 && ratio <= 100.0, "{metrics}");
     let mesh = rodyn_io::PlyMesh::read(&out.join("mesh.ply")).unwrap();
     assert!(
         mesh.faces.len() > 100 && mesh.normals.len() == mesh.vertices.len() && mesh.colors.len() == mesh.vertices.len()
