@@ -23,6 +23,8 @@ pub enum EvalCommand {
     /// surfaces, report accuracy and completion (cm), completion ratio, precision, recall and
     /// F-score (%, within a threshold).
     Recon(ReconArgs),
+    /// Motion-mask quality: IoU of estimated against ground-truth masks, per frame.
+    Masks(crate::eval_masks::MaskArgs),
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -134,6 +136,7 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
         EvalCommand::Ate(a) => run_ate(a),
         EvalCommand::Rpe(a) => run_rpe(a),
         EvalCommand::Recon(a) => run_recon(a),
+        EvalCommand::Masks(a) => crate::eval_masks::run(a),
     }
 }
 

@@ -2,6 +2,7 @@
 
 mod demo;
 mod eval_cmd;
+mod eval_masks;
 mod flow_cmd;
 mod info;
 mod map_file;

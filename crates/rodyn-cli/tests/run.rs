@@ -128,6 +128,22 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         moving += m.data().iter().filter(|&&v| v != 0).count();
     }
     assert!(moving > 12 * 100, "{moving} moving pixels");
+    // Scored against the ground truth they came from (dilated by 4 px, so below 1).
+    let o = rodyn(&[
+        "eval",
+        "masks",
+        "--est",
+        out.join("masks").to_str().unwrap(),
+        "--gt",
+        masks.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    let iou = j["iou_mean"].as_f64().unwrap();
+    assert!(iou > 0.5 && iou < 1.0 && j["frames"].as_u64().unwrap() >= 6, "{j}");
+    let o = rodyn(&["eval", "masks", "--est", dir.to_str().unwrap(), "--gt", masks.to_str().unwrap()]);
+    assert_clean_failure(&o, &["no PNG masks"]);
     assert!(out.join("mesh_preview.png").is_file());
     // A run's masks are named as the colour images: they serve as --masks of another run.
     let reuse = dir.join("reuse");
