@@ -73,7 +73,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         slam_cfg = SlamConfig::overlay(&slam_cfg, &text, &extra.display().to_string())?;
     }
     let config = out.join("demo.toml");
-    std::fs::write(&config, slam_cfg.to_toml()).with_context(|| format!("writing {}", config.display()))?;
+    std::fs::write(&config, slam_cfg.to_toml()?).with_context(|| format!("writing {}", config.display()))?;
     let run_dir = out.join("run");
     eprintln!("\n== rodyn run {} --out {} --fast --masks gt/masks --eval", seq.display(), run_dir.display());
     crate::run_cmd::run(&RunArgs {

@@ -14,8 +14,9 @@ use std::path::{Path, PathBuf};
 /// map.toml of a run.
 pub fn map_toml(slam: &Slam) -> String {
     let c = slam.camera();
+    let parameters = slam.field().map_or(0, |f| f.params().len());
     let mut s = format!(
-        "# rodyn map (rodyn run): the field is field.rfld; keyframe poses are world_from_cam, TUM order tx ty tz qx qy qz qw\nversion = {MAP_VERSION}\n\n[camera]\nwidth = {}\nheight = {}\nfx = {:?}\nfy = {:?}\ncx = {:?}\ncy = {:?}\n",
+        "# rodyn map (rodyn run): the field is field.rfld; keyframe poses are world_from_cam, TUM order tx ty tz qx qy qz qw\nversion = {MAP_VERSION}\nfield_parameters = {parameters}\n\n[camera]\nwidth = {}\nheight = {}\nfx = {:?}\nfy = {:?}\ncx = {:?}\ncy = {:?}\n",
         c.width, c.height, c.fx, c.fy, c.cx, c.cy
     );
     for kf in slam.keyframes().keyframes() {
@@ -91,7 +92,7 @@ pub fn read_map(path: &Path) -> Result<SavedMap> {
         let pose: Vec<f64> = kf
             .get("pose")
             .and_then(toml::Value::as_array)
-            .map(|a| a.iter().filter_map(toml::Value::as_float).collect())
+            .map(|a| a.iter().filter_map(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64))).collect())
             .unwrap_or_default();
         let p = (pose.len() == 7)
             .then(|| Se3::from_tum([pose[0], pose[1], pose[2]], [pose[3], pose[4], pose[5], pose[6]]))
@@ -99,10 +100,23 @@ pub fn read_map(path: &Path) -> Result<SavedMap> {
             .with_context(|| {
                 format!("{}: keyframe {i}: `pose` must be 7 numbers tx ty tz qx qy qz qw", toml_path.display())
             })?;
-        keyframes.push((num(kf, "frame")? as usize, num(kf, "timestamp_s")?, p));
+        let frame = num(kf, "frame")?;
+        if !(frame >= 0.0 && frame.fract() == 0.0) {
+            bail!("{}: keyframe {i}: `frame` {frame} is not a frame index", toml_path.display());
+        }
+        keyframes.push((frame as usize, num(kf, "timestamp_s")?, p));
     }
     let field_path = dir.join("field.rfld");
     let field = Field::load(&field_path)?;
+    let expected = num(&doc, "field_parameters")?;
+    if expected != field.params().len() as f64 {
+        bail!(
+            "{} has {} parameters, {} says {expected}: the two files are not from the same run",
+            field_path.display(),
+            field.params().len(),
+            toml_path.display()
+        );
+    }
     Ok(SavedMap { field, camera, keyframes })
 }
 

@@ -34,6 +34,7 @@ impl MaskSource {
         }
         let listed = match find_list(dir) {
             Some(list) => {
+                eprintln!("rodyn run: masks of {} as listed in {}", dir.display(), list.display());
                 let text = std::fs::read_to_string(&list).with_context(|| format!("reading {}", list.display()))?;
                 let mut rows = Vec::new();
                 for (n, line) in text.lines().enumerate() {

@@ -95,7 +95,7 @@ impl RunOutputs {
             preset.name(),
             if fast { " + fast profile" } else { "" }
         );
-        write_text(&dir.join("config.toml"), &(header + &cfg.to_toml()))?;
+        write_text(&dir.join("config.toml"), &(header + &cfg.to_toml()?))?;
         Ok(Self { dir: dir.to_path_buf(), timings: Vec::new() })
     }
 

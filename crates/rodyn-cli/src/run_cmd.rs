@@ -121,18 +121,36 @@ fn guess_preset(seq: &TumSequence) -> Preset {
     }
 }
 
-/// Refuses an OUT that holds something other than an earlier run (unless forced), then marks it.
+/// What a run writes into OUT (removed from an earlier run's folder before a new run, so no
+/// stale output sits beside the new ones).
+const OUTPUTS: [&str; 8] =
+    ["config.toml", "trajectory.txt", "timing.json", "metrics.json", "mesh.ply", "mesh_preview.png", "map", "masks"];
+
+/// Refuses an OUT that holds something other than an earlier run (unless forced), clears an
+/// earlier run's outputs, then marks it.
 fn prepare_out(out: &Path, force: bool) -> Result<()> {
     if out.exists() {
         if !out.is_dir() {
             bail!("--out {}: exists and is not a folder", out.display());
         }
         let mut entries = std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))?;
-        if entries.next().is_some() && !out.join(MARKER).exists() && !force {
+        let earlier_run = out.join(MARKER).exists();
+        if entries.next().is_some() && !earlier_run && !force {
             bail!(
                 "--out {}: the folder is not empty and not an earlier rodyn run; choose another or pass --force",
                 out.display()
             );
+        }
+        if earlier_run {
+            for name in OUTPUTS {
+                let p = out.join(name);
+                let removed = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+                if let Err(e) = removed {
+                    if e.kind() != std::io::ErrorKind::NotFound {
+                        return Err(e).with_context(|| format!("removing the earlier run's {}", p.display()));
+                    }
+                }
+            }
         }
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -181,9 +199,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     let gt = seq.ground_truth();
     let out = &args.out;
+    // The run is set up (config, camera, segmentation network) before OUT is touched.
+    let mut slam = Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose);
+    // The resolved worker count, so OUT/config.toml repeats the run on another machine too.
+    cfg.threads = slam.workers();
     prepare_out(out, args.force)?;
     let mut outputs = RunOutputs::new(out, &cfg, preset, args.fast)?;
-    let mut slam = Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose);
     eprintln!(
         "rodyn run: {} frames of {} ({} preset{}), {}x{} -> {}x{}, into {}",
         indices.len(),
@@ -203,11 +224,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut progress = Progress::new(indices.len(), !gt.is_empty());
     let started = Instant::now();
     let mut interrupted = false;
-    for (k, &i) in indices.iter().enumerate() {
-        if stop.load(Ordering::Relaxed) {
-            interrupted = true;
-            break;
-        }
+    let mut step = |k: usize, i: usize, slam: &mut Slam, outputs: &mut RunOutputs| -> Result<()> {
         let entry = &seq.entries()[i];
         let rec = seq.frame(i)?;
         let motion_mask = match &masks {
@@ -220,11 +237,26 @@ pub fn run(args: &RunArgs) -> Result<()> {
         if !args.no_mask_output {
             outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.moving))?;
         }
-        let trajectory = stamped(&slam);
+        let trajectory = stamped(slam);
         if report.keyframe || k + 1 == indices.len() {
             outputs.write_trajectory(&trajectory)?;
         }
         progress.update(k + 1, &report, &gt, &trajectory);
+        Ok(())
+    };
+    for (k, &i) in indices.iter().enumerate() {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        if let Err(e) = step(k, i, &mut slam, &mut outputs) {
+            // Keep what was done: the trajectory, timing and map so far, then the error.
+            let _ = outputs.write_trajectory(&stamped(&slam));
+            let _ = outputs.write_timing();
+            let _ = outputs.write_map(&slam);
+            eprintln!();
+            return Err(e.context(format!("trajectory, timing and map of the frames before are in {}", out.display())));
+        }
     }
     progress.finish();
     let wall_s = started.elapsed().as_secs_f64();

@@ -217,9 +217,45 @@ fn bad_input_is_a_clear_error() {
     std::fs::remove_file(masks.join(Path::new(victim).file_name().unwrap())).unwrap();
     let o = rodyn(&[&base[..], &["--masks", masks.to_str().unwrap(), "--no-mesh"]].concat());
     assert_clean_failure(&o, &["mask of frame 3"]);
-    // Unknown preset, --first-pose gt without ground truth.
+    // The frames before the failing one are kept.
+    assert_eq!(rodyn_io::Trajectory::read_tum(out.join("trajectory.txt")).unwrap().len(), 3);
+    assert!(out.join("timing.json").is_file() && out.join("map/field.rfld").is_file());
+    // Unknown preset.
     let o = rodyn(&[&base[..], &["--preset", "kitti"]].concat());
     assert_clean_failure(&o, &["kitti", "tum, bonn, synthetic"]);
+    // --first-pose gt on a sequence without ground truth.
+    let no_gt = dir.join("no_gt");
+    copy_dir(sequence(), &no_gt);
+    std::fs::remove_file(no_gt.join("groundtruth.txt")).unwrap();
+    let fresh = dir.join("fresh");
+    let o = rodyn(
+        &[
+            &run_args(no_gt.to_str().unwrap(), fresh.to_str().unwrap(), cfg.to_str().unwrap())[..],
+            &["--first-pose", "gt"],
+        ]
+        .concat(),
+    );
+    assert_clean_failure(&o, &["--first-pose gt", "no ground-truth pose"]);
+    assert!(!fresh.exists(), "nothing written before the run could start");
+    // rodyn mesh: a missing map, a corrupt map.toml, a corrupt field, a bad voxel.
+    let ply = dir.join("m.ply");
+    let mesh = |map: &Path, voxel: &str| {
+        rodyn(&["mesh", map.to_str().unwrap(), "--voxel", voxel, "--out", ply.to_str().unwrap()])
+    };
+    assert_clean_failure(&mesh(&dir.join("nowhere"), "0.05"), &["map.toml"]);
+    let map = dir.join("map");
+    std::fs::create_dir_all(&map).unwrap();
+    std::fs::write(map.join("map.toml"), "version = 1\n[camera]\nwidth = 10\n").unwrap();
+    assert_clean_failure(&mesh(&map, "0.05"), &["map.toml", "height"]);
+    std::fs::write(
+        map.join("map.toml"),
+        "version = 1\n[camera]\nwidth = 16\nheight = 12\nfx = 10.0\nfy = 10.0\ncx = 8.0\ncy = 6.0\n",
+    )
+    .unwrap();
+    std::fs::write(map.join("field.rfld"), b"RODYNFLD garbage").unwrap();
+    assert_clean_failure(&mesh(&map, "0.05"), &["field.rfld"]);
+    assert_clean_failure(&mesh(&map, "0"), &["--voxel"]);
+    assert!(!ply.exists());
 }
 
 #[test]

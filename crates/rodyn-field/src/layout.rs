@@ -37,7 +37,8 @@ impl GridLayout {
     pub fn new(config: &FieldConfig, bound: &SceneBox) -> Self {
         let t = 1usize << config.log2_table_size;
         let n_min = config.base_resolution;
-        let n_max = (bound.max_extent() / config.finest_voxel_m).max(n_min);
+        // int(max extent / voxel), as the released code.
+        let n_max = (bound.max_extent() / config.finest_voxel_m).floor().max(n_min);
         let b = ((n_max / n_min).ln() / (LEVELS as f64 - 1.0)).exp();
         let mut offset = 0;
         let levels = (0..LEVELS)

@@ -119,13 +119,13 @@ impl Isa for Avx2Fma {
         // SAFETY: `self` exists only after AVX2 and FMA were detected. `GridRef` holds levels
         // whose entries lie inside its table (checked when it was built), and the encoding
         // clamps `x` and every dense index itself, so any float input stays in bounds.
-        unsafe { crate::fast::grid_avx2::encode(grid, x, out, dout) }
+        unsafe { crate::fast::grid_avx2::encode(self, grid, x, out, dout) }
     }
 
     #[inline(always)]
     fn encode_grid_values(self, grid: &GridRef, x: &[f32; 3], out: &mut [f32; crate::GRID_DIM]) {
         // SAFETY: as `encode_grid`.
-        unsafe { crate::fast::grid_avx2::encode_values(grid, x, out) }
+        unsafe { crate::fast::grid_avx2::encode_values(self, grid, x, out) }
     }
 
     #[inline(always)]
@@ -139,14 +139,14 @@ impl Isa for Avx2Fma {
     ) -> usize {
         // SAFETY: AVX2 and FMA detected (`self`); `encode_level` checks `grid` against `k`'s
         // level size and clamps positions and indices itself.
-        unsafe { crate::fast::grid_avx2::encode_level(k, grid, xs, level, out) }
+        unsafe { crate::fast::grid_avx2::encode_level(self, k, grid, xs, level, out) }
     }
 
     #[inline(always)]
     fn scatter_level_bulk(self, k: &LevelParams, xs: &[[f32; 3]], gs: &[[f32; 2]], grad: &mut [f32]) -> usize {
         // SAFETY: AVX2 and FMA detected (`self`); `scatter_level` checks `grad` against `k`'s
         // level size and clamps positions and indices itself.
-        unsafe { crate::fast::grid_avx2::scatter_level(k, xs, gs, grad) }
+        unsafe { crate::fast::grid_avx2::scatter_level(self, k, xs, gs, grad) }
     }
 }
 

@@ -120,15 +120,27 @@ impl SlamConfig {
     }
 
     /// The resolved configuration as TOML (what `--config` reads back).
-    pub fn to_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_default()
+    pub fn to_toml(&self) -> Result<String, SlamError> {
+        toml::to_string(self).map_err(|e| SlamError::Config { field: "configuration".into(), message: e.to_string() })
     }
 
     /// Checks every value; the error names the field (`section.key`) and what was expected.
     pub fn validate(&self) -> Result<(), SlamError> {
+        if self.threads > 1024 {
+            return Err(bad("threads", format!("{} workers: at most 1024 (0 = all cores)", self.threads)));
+        }
+        if self.seed > i64::MAX as u64 {
+            return Err(bad("seed", format!("{} does not fit TOML's integers (at most {})", self.seed, i64::MAX)));
+        }
         let p = &self.preprocess;
         if !(p.scale.is_finite() && p.scale > 0.0 && p.scale <= 4.0) {
             return Err(bad("preprocess.scale", format!("{} must be in (0, 4]", p.scale)));
+        }
+        if p.crop_px > 4096 || p.mask_dilation_px > 256 {
+            return Err(bad(
+                "preprocess.crop_px/mask_dilation_px",
+                format!("{} / {} px: too large", p.crop_px, p.mask_dilation_px),
+            ));
         }
         let m = &self.map;
         if !(4..=24).contains(&m.log2_table_size) {
@@ -195,8 +207,8 @@ impl SlamConfig {
         positive("mapping.lr", mp.lr)?;
         non_negative("mapping.pose_lr", mp.pose_lr)?;
         non_negative("mapping.smoothness_weight", mp.smoothness_weight)?;
-        if mp.smoothness_points < 2 {
-            return Err(bad("mapping.smoothness_points", format!("{} must be at least 2", mp.smoothness_points)));
+        if !(2..=1024).contains(&mp.smoothness_points) {
+            return Err(bad("mapping.smoothness_points", format!("{} must be in 2..=1024", mp.smoothness_points)));
         }
         positive("mapping.smoothness_spacing_m", mp.smoothness_spacing_m)?;
         positive_usize("motion.window", self.motion.window)?;
@@ -208,7 +220,9 @@ impl SlamConfig {
         positive("edge.lr_translation", e.lr_translation)?;
         positive("edge.huber_delta_px", e.huber_delta_px)?;
         positive("edge.max_residual_px", e.max_residual_px)?;
-        positive("mesh.voxel_m", self.mesh.voxel_m)?;
+        if !(self.mesh.voxel_m.is_finite() && self.mesh.voxel_m >= 1e-3) {
+            return Err(bad("mesh.voxel_m", format!("{} must be at least 0.001 m", self.mesh.voxel_m)));
+        }
         positive("mesh.skip_abs_sdf", self.mesh.skip_abs_sdf)?;
         // The map engine's own checks, with its field names.
         self.render_config(0).validate().map_err(SlamError::Field)?;
@@ -717,7 +731,7 @@ mod tests {
     fn presets_parse_and_round_trip() {
         for p in Preset::ALL {
             let cfg = SlamConfig::preset(p).unwrap();
-            let again = SlamConfig::from_toml(&cfg.to_toml(), "round trip").unwrap();
+            let again = SlamConfig::from_toml(&cfg.to_toml().unwrap(), "round trip").unwrap();
             assert_eq!(cfg, again, "{}", p.name());
         }
         let bonn = SlamConfig::preset(Preset::Bonn).unwrap();

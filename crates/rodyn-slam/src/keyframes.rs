@@ -61,7 +61,8 @@ pub fn sample_distinct(len: usize, n: usize, rng: &mut Rng) -> Vec<usize> {
         all.truncate(n);
         return all;
     }
-    // Sparse: rejection against what was drawn (sorted insertion keeps it deterministic).
+    // Sparse: rejection against what was drawn (the set is only asked for membership; the
+    // order is the draw order, so the result is deterministic).
     let mut seen = std::collections::HashSet::with_capacity(2 * n);
     let mut out = Vec::with_capacity(n);
     while out.len() < n {

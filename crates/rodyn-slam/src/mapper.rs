@@ -81,7 +81,8 @@ fn map_step(
         out.first_loss = stats.loss.total;
     }
     out.last_loss = stats.loss.total;
-    if !loss.is_finite() || !engine.grad.iter().all(|g| g.is_finite()) {
+    let enough = stats.valid_rays as f64 >= crate::tracker::MIN_VALID_SHARE * batch.rays.len() as f64;
+    if !loss.is_finite() || !enough || !engine.grad.iter().all(|g| g.is_finite()) {
         out.rejected += 1;
         return Ok(None);
     }
@@ -90,7 +91,9 @@ fn map_step(
 }
 
 /// The first frame (SPEC 10): `first_frame_iterations` Map passes of `first_frame_rays` rays
-/// from the frame at `world_from_cam`, no smoothness.
+/// from the frame at `world_from_cam`, no smoothness. (The code draws from the whole image; its
+/// rays without depth add only to the colour term's denominator. Here they come from the static
+/// pixels with depth, as every other mapping ray.)
 pub fn first_frame(
     engine: &mut Engine,
     map: &mut Map,
@@ -162,15 +165,18 @@ pub fn bundle_adjust(
             .map(|l| (l, smooth_cfg.weight));
         let seed = Rng::for_(cfg.seed, Purpose::MapJitter, frame, it).next_u64();
         let stepped = map_step(engine, map, cfg, &batch, seed, smoothness, &mut out)?;
-        if !optimise_poses || stepped.is_none() {
+        if !optimise_poses {
             continue;
         }
-        for k in 1..n_kf {
-            let g = params[k].gradient(&engine.pose_grad[k]);
-            for (s, v) in summed[k].iter_mut().zip(g) {
-                *s += v;
+        if stepped.is_some() {
+            for k in 1..n_kf {
+                let g = params[k].gradient(&engine.pose_grad[k]);
+                for (s, v) in summed[k].iter_mut().zip(g) {
+                    *s += v;
+                }
             }
         }
+        // On schedule whether or not this iteration was rejected (its gradient is left out).
         if (it + 1) % mp.pose_step_every == 0 {
             for k in 1..n_kf {
                 adams[k].step(&mut params[k], &summed[k]);

@@ -43,6 +43,10 @@ impl Views<'_> {
     }
 }
 
+/// Largest grid: 120M samples (~1 GB of values, visibility and indices at the peak; 0.03 m over
+/// a 14 m cube).
+const MAX_SAMPLES: usize = 120_000_000;
+
 /// Samples per query batch: bounds the memory of the points being evaluated.
 const QUERY_BATCH: usize = 1 << 20;
 
@@ -50,14 +54,20 @@ const QUERY_BATCH: usize = 1 << 20;
 pub fn extract_mesh(engine: &mut Engine, field: &Field, views: &Views, cfg: &MeshConfig) -> Result<Mesh, SlamError> {
     let b = field.bound();
     let v = cfg.voxel_m;
-    let dims = [0, 1, 2].map(|k| ((b.max[k] - b.min[k]) / v).ceil() as usize + 1);
-    let n = dims[0] * dims[1] * dims[2];
-    if n > 400_000_000 {
+    // Sizes in f64 first: a tiny voxel must be an error, not an overflow.
+    let sides = [0, 1, 2].map(|k| ((b.max[k] - b.min[k]) / v).ceil() + 1.0);
+    let samples = sides[0] * sides[1] * sides[2];
+    if !(samples.is_finite() && samples <= MAX_SAMPLES as f64) {
         return Err(SlamError::Config {
             field: "mesh.voxel_m".into(),
-            message: format!("{v} m gives a {}x{}x{} grid: too many samples", dims[0], dims[1], dims[2]),
+            message: format!(
+                "{v} m gives a {:.0}x{:.0}x{:.0} grid over the box: more than {MAX_SAMPLES} samples",
+                sides[0], sides[1], sides[2]
+            ),
         });
     }
+    let dims = sides.map(|s| s as usize);
+    let n = dims[0] * dims[1] * dims[2];
     let at = |i: usize| {
         let (x, y, z) = (i % dims[0], (i / dims[0]) % dims[1], i / (dims[0] * dims[1]));
         Vec3::new(b.min[0] + x as f64 * v, b.min[1] + y as f64 * v, b.min[2] + z as f64 * v)
@@ -66,12 +76,14 @@ pub fn extract_mesh(engine: &mut Engine, field: &Field, views: &Views, cfg: &Mes
     let cams: Vec<Se3> = views.poses.iter().map(Se3::inverse).collect();
     let seen: Vec<bool> = (0..n).into_par_iter().map(|i| views.sees(&cams, &at(i))).collect();
     let mut values = vec![f32::NAN; n];
-    let visible: Vec<usize> = (0..n).filter(|&i| seen[i]).collect();
+    let visible: Vec<u32> = (0..n as u32).filter(|&i| seen[i as usize]).collect();
+    drop(seen);
     for batch in visible.chunks(QUERY_BATCH) {
-        let pts: Vec<[f32; 3]> = batch.iter().map(|&i| at(i)).map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+        let pts: Vec<[f32; 3]> =
+            batch.iter().map(|&i| at(i as usize)).map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
         let q = engine.query(field, &pts, false)?;
         for (&i, r) in batch.iter().zip(&q) {
-            values[i] = r[0];
+            values[i as usize] = r[0];
         }
     }
     // Marching cubes in z-slabs, in parallel, welded on merge.

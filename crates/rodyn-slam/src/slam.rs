@@ -85,6 +85,14 @@ impl Slam {
     /// first frame defines the world at the identity ([`Slam::with_first_pose`] to change it).
     pub fn new(config: SlamConfig, camera: PinholeCamera) -> Result<Self, SlamError> {
         config.validate()?;
+        if config.edge.enabled && !config.preprocess.undistort && !camera.distortion.is_none() {
+            return Err(SlamError::Config {
+                field: "edge.enabled".into(),
+                message: "edge tracking projects with the pinhole model: it needs undistorted images \
+                          (preprocess.undistort = true) for a camera with lens distortion"
+                    .into(),
+            });
+        }
         let pre = Preprocessor::new(&config, &camera)?;
         let segmenter = (config.motion.semantic && config.motion.segment)
             .then(|| Segmenter::new(&config.motion.segmenter))
@@ -146,7 +154,7 @@ impl Slam {
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         if index == 0 {
-            return self.initialise(frame, &prepared, moving_fraction);
+            return self.initialise(frame, &prepared, moving_fraction, mask_ms);
         }
         let usable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
         // SPEC 4: edge-warp tracking from the previous pose (or constant velocity), then render
@@ -210,6 +218,7 @@ impl Slam {
         frame: &Frame,
         prepared: &Prepared,
         moving_fraction: f64,
+        mask_ms: f64,
     ) -> Result<FrameReport, SlamError> {
         let t = Instant::now();
         let bound = scene_box(&self.cfg, prepared, &self.pre, &self.first_pose)?;
@@ -229,10 +238,10 @@ impl Slam {
             edge_ms: 0.0,
             edge: None,
             mapping_ms: ms(t),
-            mask_ms: 0.0,
+            mask_ms,
             tracking: None,
             mapping: Some(outcome),
-            no_depth: false,
+            no_depth: prepared.map_pixels.len() < MIN_USABLE_PIXELS,
             rays_outside_box: 0.0,
             moving_fraction,
             moving: prepared.moving.clone(),
@@ -362,6 +371,11 @@ impl Slam {
     /// The engine (for renders and mesh queries on the map).
     pub fn engine_mut(&mut self) -> &mut Engine {
         &mut self.engine
+    }
+
+    /// Worker threads of the map engine (what `threads = 0` resolved to).
+    pub fn workers(&self) -> usize {
+        self.engine.workers()
     }
 
     /// Frames processed.

@@ -28,7 +28,15 @@ pub struct TrackOutcome {
     pub rays: usize,
     /// Samples evaluated in the last iteration (probe and main pass), per ray.
     pub samples_per_ray: f64,
+    /// Rays with every loss term at the kept pose.
+    pub valid_rays: usize,
 }
+
+/// A pass whose valid rays are fewer than this share of its rays is rejected: its loss is a
+/// mean over too few rays to compare with the others (with none it is exactly 0, which would
+/// win every comparison; e.g. every ray outside the box, or a diverged map whose renders are all
+/// outliers).
+pub const MIN_VALID_SHARE: f64 = 0.1;
 
 /// Tracks the frame whose rays are `batch` (pose index 0) from `start`: `iterations` Adam
 /// steps, each on a new jitter draw; returns the best pose evaluated.
@@ -53,6 +61,7 @@ pub fn render_track(
         outside_box: 0,
         rays: batch.rays.len(),
         samples_per_ray: 0.0,
+        valid_rays: 0,
     };
     batch.world_from_cam.resize(1, start);
     let mut ratios: Option<Vec<f32>> = None;
@@ -74,13 +83,15 @@ pub fn render_track(
         if it == 0 {
             out.start_loss = loss;
         }
-        if !loss.is_finite() {
+        let enough = stats.valid_rays as f64 >= MIN_VALID_SHARE * batch.rays.len() as f64;
+        if !loss.is_finite() || !enough {
             out.rejected += 1;
             continue;
         }
         if loss < out.best_loss {
             out.best_loss = loss;
             out.world_from_cam = pose;
+            out.valid_rays = stats.valid_rays;
         }
         let g = param.gradient(&engine.pose_grad[0]);
         if !adam.step(&mut param, &g) {

@@ -130,3 +130,43 @@ fn bundle_adjustment_pulls_perturbed_keyframes_towards_the_truth() {
     assert!(after < 0.5 * before, "{before} -> {after}");
     assert_eq!(db.keyframes()[0].world_from_cam, gt[0], "the first keyframe is fixed");
 }
+
+#[test]
+fn no_masked_pixel_reaches_the_map() {
+    // The left 40% of every frame is marked moving: no keyframe ray, no map pixel and no
+    // tracking pixel of a prepared frame may come from it (or its dilation).
+    let (mut frames, gt) = sequence(11, 0.3);
+    for f in &mut frames {
+        let (w, h) = (f.rgb.width(), f.rgb.height());
+        f.motion_mask = Some(Image::from_fn(w, h, |x, _| x < w * 2 / 5));
+    }
+    let mut cfg = small_config();
+    cfg.mapping.first_frame_iterations = 40;
+    cfg.tracking.iterations = 4;
+    cfg.mapping.iterations = 4;
+    let (slam, reports) = run(cfg.clone(), &frames, gt[0]);
+    let cam = *slam.camera();
+    // Processed pixels left of this are masked (scale 1, crop 8, dilation `mask_dilation_px`).
+    let edge = (camera().width * 2 / 5) as f64 - cam_crop(&cfg) + cfg.preprocess.mask_dilation_px as f64;
+    let mut rays = 0;
+    for kf in slam.keyframes().keyframes() {
+        for r in &kf.rays {
+            let u = cam.fx * r.dir_cam[0] as f64 + cam.cx;
+            assert!(u > edge - 0.5, "keyframe {} ray at u = {u} (mask ends at {edge})", kf.frame);
+            rays += 1;
+        }
+    }
+    assert!(rays > 1000);
+    assert!(reports.iter().all(|r| r.moving_fraction > 0.35));
+    let pre = rodyn_slam::Preprocessor::new(&cfg, &camera()).unwrap();
+    let p = pre.prepare(&frames[3], 3).unwrap();
+    let w = cam.width;
+    for &i in p.map_pixels.iter().chain(&p.track_pixels) {
+        let (x, y) = (i as usize % w, i as usize / w);
+        assert!(!p.moving[(x, y)] && (x as f64) > edge - 0.5, "pixel {x},{y}");
+    }
+}
+
+fn cam_crop(cfg: &rodyn_slam::SlamConfig) -> f64 {
+    cfg.preprocess.crop_px as f64
+}

@@ -14,7 +14,10 @@
 //! `res^3 + res^2 + res < 2 size`); positions are clamped to [0, 1] with a NaN-proof clamp.
 
 use super::Worker;
-use crate::config::LEVELS;
+use crate::config::{GRID_DIM, LEVELS};
+
+// The AVX2 code runs the levels 8 per register and the features 2 per level.
+const _: () = assert!(LEVELS.is_multiple_of(8) && GRID_DIM == 2 * LEVELS);
 use crate::field::Field;
 use crate::simd::{Isa, IsaChoice};
 use crate::FieldError;
@@ -27,14 +30,23 @@ pub(crate) fn clamp01(v: f32) -> f32 {
     v.max(0.0).min(1.0)
 }
 
-/// One level's parameters (from a validated [`LevelLanes`]).
+/// One level's parameters. Only [`LevelLanes::level`] makes one (from validated levels), so
+/// `size >= 1` holds: the AVX2 code's `size - 1` mask relies on it.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct LevelParams {
-    pub(crate) scale: f32,
+    scale: f32,
     /// Entries in the level (>= 1).
-    pub(crate) size: u32,
-    pub(crate) dense: bool,
-    pub(crate) res: u32,
+    size: u32,
+    dense: bool,
+    res: u32,
+}
+
+impl LevelParams {
+    /// `(scale, size, dense, resolution)`.
+    #[inline(always)]
+    pub(crate) fn parts(&self) -> (f32, u32, bool, u32) {
+        (self.scale, self.size, self.dense, self.res)
+    }
 }
 
 /// Level parameters as arrays over levels (struct of arrays), so the encoding's arithmetic
@@ -294,19 +306,20 @@ pub(crate) fn entry_index(c: [u32; 3], size: u32, res: u32, dense_mask: u32) -> 
 /// per-level code: the portable path, and the bulk paths' last few positions.
 #[inline(always)]
 pub(crate) fn level_corners<I: Isa>(k: &LevelParams, x: &[f32; 3]) -> [(usize, f32); 8] {
+    let (scale, size, dense, res) = k.parts();
     let mut p0 = [0u32; 3];
     let mut fr = [0.0f32; 3];
     for a in 0..3 {
-        let pos = I::madd(clamp01(x[a]), k.scale, 0.5);
+        let pos = I::madd(clamp01(x[a]), scale, 0.5);
         let f = pos.floor();
         p0[a] = f as i32 as u32;
         fr[a] = pos - f;
     }
-    let dense = if k.dense { u32::MAX } else { 0 };
+    let dense = if dense { u32::MAX } else { 0 };
     std::array::from_fn(|c| {
         let b = [c as u32 & 1, (c as u32 >> 1) & 1, (c as u32 >> 2) & 1];
         let corner = [p0[0].wrapping_add(b[0]), p0[1].wrapping_add(b[1]), p0[2].wrapping_add(b[2])];
-        let e = entry_index(corner, k.size, k.res, dense);
+        let e = entry_index(corner, size, res, dense);
         let f = |a: usize| if b[a] == 1 { fr[a] } else { 1.0 - fr[a] };
         (e as usize, f(0) * (f(1) * f(2)))
     })
@@ -426,6 +439,13 @@ mod tests {
         f
     }
 
+    /// A test that needs AVX2 says so on the real stderr (libtest captures `eprintln!`).
+    #[allow(dead_code)]
+    fn skipped(name: &str) {
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr(), "SKIPPED: {name}: this CPU has no AVX2+FMA (the portable twin ran)");
+    }
+
     /// Positions no safe caller should produce, which must still index inside the table.
     const WILD: [f32; 7] = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e30, -1e30, 1.0 + 1e-7, -0.0];
 
@@ -482,8 +502,9 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn wild_positions_stay_in_bounds_avx2() {
-        if let Some(t) = crate::simd::Avx2Fma::detect() {
-            wild_positions_stay_in_bounds(t);
+        match crate::simd::Avx2Fma::detect() {
+            Some(t) => wild_positions_stay_in_bounds(t),
+            None => skipped("wild_positions_stay_in_bounds_avx2"),
         }
     }
 
@@ -504,8 +525,12 @@ mod tests {
     #[test]
     fn misaligned_table_views_read_the_same_values() {
         // The AVX2 gathers load two f32 at a time with unaligned loads: a table starting 4 bytes
-        // past an 8-byte boundary gives the same features as an aligned copy.
-        let Some(t) = crate::simd::Avx2Fma::detect() else { return };
+        // past an 8-byte boundary gives the same features as an aligned copy. (x86 hardware
+        // tolerates the misalignment either way: this checks the values, not the absence of the
+        // alignment requirement the old `_mm_load_sd` on an f32 pointer had in Rust's rules.)
+        let Some(t) = crate::simd::Avx2Fma::detect() else {
+            return skipped("misaligned_table_views_read_the_same_values");
+        };
         let f = field();
         let lanes = LevelLanes::of(&f).unwrap();
         let table = &f.params()[f.layout().grid.clone()];

@@ -1,6 +1,7 @@
 //! AVX2+FMA hash-grid encoding: 8 levels per register, each corner's index from per-axis terms
-//! computed once per block, the entries' feature pairs loaded as 64-bit scalars. The portable twin is the lane-array code in
-//! `fast.rs` (`LevelLanes`); both are checked against the f64 reference in tests/fast_twin.rs.
+//! computed once per block, the entries' feature pairs loaded as 64-bit scalars. The portable
+//! twin is the lane-array code in `fast/grid.rs` (`LevelLanes`); both are checked against the
+//! f64 reference in tests/fast_twin.rs.
 //!
 //! Safety contract of every public function here: the CPU supports AVX2 and FMA (callers hold
 //! an `Avx2Fma` token). Nothing else: positions are clamped to [0, 1] (NaN-proof), every dense
@@ -135,6 +136,7 @@ unsafe fn gather_pairs(table: &[f32], idx2: __m256i) -> (__m256, __m256) {
 /// (`[level0 f0, level0 f1, level1 f0, ...]`).
 #[inline(always)]
 unsafe fn store_interleaved(out: &mut [f32; GRID_DIM], b: usize, f0: __m256, f1: __m256) {
+    debug_assert!(b < LEVELS / 8, "level block {b}");
     unsafe {
         let lo = _mm256_unpacklo_ps(f0, f1); // l0 l0' l1 l1' | l4 l4' l5 l5'
         let hi = _mm256_unpackhi_ps(f0, f1); // l2 l2' l3 l3' | l6 l6' l7 l7'
@@ -150,7 +152,13 @@ unsafe fn store_interleaved(out: &mut [f32; GRID_DIM], b: usize, f0: __m256, f1:
 /// # Safety
 /// AVX2 and FMA available (see the module contract).
 #[target_feature(enable = "avx2,fma")]
-pub(crate) unsafe fn encode(grid: &GridRef, x: &[f32; 3], out: &mut [f32; GRID_DIM], dout: &mut [[f32; GRID_DIM]; 3]) {
+pub(crate) unsafe fn encode(
+    _: crate::simd::Avx2Fma,
+    grid: &GridRef,
+    x: &[f32; 3],
+    out: &mut [f32; GRID_DIM],
+    dout: &mut [[f32; GRID_DIM]; 3],
+) {
     // SAFETY: AVX2/FMA per this function's contract.
     unsafe { encode_impl::<true>(grid, x, out, dout) }
 }
@@ -161,7 +169,7 @@ pub(crate) unsafe fn encode(grid: &GridRef, x: &[f32; 3], out: &mut [f32; GRID_D
 /// # Safety
 /// AVX2 and FMA available (see the module contract).
 #[target_feature(enable = "avx2,fma")]
-pub(crate) unsafe fn encode_values(grid: &GridRef, x: &[f32; 3], out: &mut [f32; GRID_DIM]) {
+pub(crate) unsafe fn encode_values(_: crate::simd::Avx2Fma, grid: &GridRef, x: &[f32; 3], out: &mut [f32; GRID_DIM]) {
     let mut unused = [[0.0f32; GRID_DIM]; 3];
     // SAFETY: AVX2/FMA per this function's contract.
     unsafe { encode_impl::<false>(grid, x, out, &mut unused) }
@@ -241,7 +249,7 @@ impl LevelConsts {
     /// AVX2 available.
     #[inline(always)]
     unsafe fn new(level: &LevelParams) -> Self {
-        let LevelParams { scale, size, dense, res } = *level;
+        let (scale, size, dense, res) = level.parts();
         unsafe {
             let one_i = _mm256_set1_epi32(1);
             let res_v = _mm256_set1_epi32(res as i32);
@@ -309,13 +317,15 @@ impl LevelConsts {
 /// AVX2 and FMA available.
 #[target_feature(enable = "avx2,fma")]
 pub(crate) unsafe fn encode_level(
+    _: crate::simd::Avx2Fma,
     level_params: &LevelParams,
     grid: &[f32],
     xs: &[[f32; 3]],
     level: usize,
     out: &mut [[f32; GRID_DIM]],
 ) -> usize {
-    if grid.len() < 2 * level_params.size as usize || level >= LEVELS {
+    let size = level_params.parts().1;
+    if size == 0 || grid.len() < 2 * size as usize || level >= LEVELS {
         return 0;
     }
     // SAFETY: AVX2/FMA per the contract; corner indices are < size (`corner8`), so 2 index + 1
@@ -355,12 +365,14 @@ pub(crate) unsafe fn encode_level(
 /// AVX2 and FMA available.
 #[target_feature(enable = "avx2,fma")]
 pub(crate) unsafe fn scatter_level(
+    _: crate::simd::Avx2Fma,
     level_params: &LevelParams,
     xs: &[[f32; 3]],
     gs: &[[f32; 2]],
     grad: &mut [f32],
 ) -> usize {
-    if grad.len() < 2 * level_params.size as usize {
+    let size = level_params.parts().1;
+    if size == 0 || grad.len() < 2 * size as usize {
         return 0;
     }
     // SAFETY: AVX2/FMA per the contract; corner indices are < size (`corner8`), so 2 index + 1
