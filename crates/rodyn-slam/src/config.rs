@@ -762,6 +762,6 @@ mod tests {
         assert_eq!((cfg.seed, cfg.tracking.iterations, cfg.loss.rgb), (7, 3, 20.0));
         assert!(SlamConfig::overlay(&base, "[tracking]\nnope = 1\n", "user").is_err());
         let fast = SlamConfig::resolve(Preset::Bonn, true, Some(("seed = 2", "user"))).unwrap();
-        assert_eq!((fast.seed, fast.tracking.iterations, fast.loss.rgb), (2, 10, 20.0));
+        assert_eq!((fast.seed, fast.tracking.iterations, fast.loss.rgb), (2, 8, 20.0));
     }
 }
