@@ -11,6 +11,7 @@ mod mesh_preview;
 mod outputs;
 mod plot;
 mod progress;
+mod render_cmd;
 mod run_cmd;
 mod segment_cmd;
 mod synth;
@@ -43,6 +44,9 @@ enum Command {
     Run(run_cmd::RunArgs),
     /// Extract a mesh from a saved map (OUT/map of `rodyn run`).
     Mesh(map_file::MeshArgs),
+    /// Render colour and depth from a run's map at its poses (or others), with sheets beside
+    /// the input frames.
+    Render(render_cmd::RenderArgs),
     /// Make a synthetic dynamic RGB-D sequence with complete ground truth (TUM layout, label
     /// masks, static mesh), or insert moving people into a real sequence (--composite).
     Synth(synth::SynthArgs),
@@ -60,6 +64,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Synth(a) => synth::run(&a),
         Command::Run(a) => run_cmd::run(&a),
         Command::Mesh(a) => map_file::run_mesh(&a),
+        Command::Render(a) => render_cmd::run(&a),
         Command::Flow(a) => flow_cmd::run(&a),
         Command::Segment(a) => segment_cmd::run(&a),
     }

@@ -108,8 +108,9 @@ pub fn read_map(path: &Path) -> Result<SavedMap> {
     }
     let field_path = dir.join("field.rfld");
     let field = Field::load(&field_path)?;
-    let expected = num(&doc, "field_parameters")?;
-    if expected != field.params().len() as f64 {
+    // (Maps written before the count was recorded have none to compare.)
+    let expected = doc.get("field_parameters").map(|_| num(&doc, "field_parameters")).transpose()?;
+    if let Some(expected) = expected.filter(|&e| e != field.params().len() as f64) {
         bail!(
             "{} has {} parameters, {} says {expected}: the two files are not from the same run",
             field_path.display(),

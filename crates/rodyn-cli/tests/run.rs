@@ -165,6 +165,16 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         std::fs::read(out.join("trajectory.txt")).unwrap(),
         std::fs::read(again.join("trajectory.txt")).unwrap()
     );
+    // rodyn render: colour, depth and a sheet beside the input frame, from the saved map.
+    let o = rodyn(&["render", out.to_str().unwrap(), "--seq", seq, "--frames", "3..5", "--size", "80x60"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for name in ["000003_rgb.png", "000004_depth.png", "000004_sheet.png"] {
+        assert!(out.join("render").join(name).is_file(), "{name}");
+    }
+    let depth = rodyn_io::image_io::read_depth_raw(&out.join("render/000003_depth.png")).unwrap();
+    assert_eq!((depth.width(), depth.height()), (80, 60));
+    assert!(depth.data().iter().filter(|&&d| d > 0).count() > 80 * 60 / 2, "the map renders depth over the view");
+    assert_clean_failure(&rodyn(&["render", out.to_str().unwrap(), "--size", "3x3"]), &["--size 3x3"]);
     // rodyn mesh re-extracts from the saved map.
     let m2 = dir.join("m2.ply");
     let o = rodyn(&["mesh", out.join("map").to_str().unwrap(), "--voxel", "0.08", "--out", m2.to_str().unwrap()]);

@@ -1,0 +1,158 @@
+//! `rodyn render OUT`: colour and depth images rendered from a run's saved map at given poses
+//! (by default the run's own trajectory), and, with the sequence, side-by-side sheets with the
+//! input frames (the paper's Fig. 3: the map fills holes and holds no people).
+
+use crate::map_file::read_map;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use rodyn_field::{Engine, LossConfig, Mode, Ray, RayBatch, RenderConfig};
+use rodyn_geom::{Image, PinholeCamera, Rgb8, Se3};
+use rodyn_io::Trajectory;
+use std::path::PathBuf;
+
+/// Arguments of `rodyn render`.
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// A run folder (its map/ and trajectory.txt).
+    pub run: PathBuf,
+    /// Poses to render from (TUM trajectory; default the run's trajectory.txt).
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
+    /// Poses A..B of the trajectory (half-open; default: 6 spread over it).
+    #[arg(long)]
+    pub frames: Option<String>,
+    /// Image size WxH (default the run's processed camera; intrinsics scaled).
+    #[arg(long)]
+    pub size: Option<String>,
+    /// The sequence the run read: sheets put its colour frames beside the renders.
+    #[arg(long)]
+    pub seq: Option<PathBuf>,
+    /// Output folder (default RUN/render).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Renders `camera`'s image at `world_from_cam`: colour and depth (metres, 0 where nothing).
+pub fn render_view(
+    engine: &mut Engine,
+    field: &rodyn_field::Field,
+    camera: &PinholeCamera,
+    world_from_cam: &Se3,
+) -> Result<(Image<Rgb8>, Image<f32>)> {
+    let (w, h) = (camera.width, camera.height);
+    let rays: Vec<Ray> = (0..w * h)
+        .map(|i| {
+            let (u, v) = ((i % w) as f64, (i / w) as f64);
+            let (x, y) = ((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy);
+            Ray { dir_cam: [x as f32, y as f32, 1.0], pose: 0, rgb: [0.0; 3], depth_m: 0.0, weight: 0.0 }
+        })
+        .collect();
+    let batch = RayBatch { rays, world_from_cam: vec![*world_from_cam] };
+    // No depth to place samples around: a dense comb instead (2 cm apart over 5 m), so every
+    // ray has a sample within 1 cm of its surface, where the weight bell (~+-4 mm wide at the
+    // code's sharpness) still has mass; the training sampler's 8 cm comb would leave stripes.
+    let render = RenderConfig { n_uniform: 256, n_surface: 0, ..RenderConfig::default() };
+    engine.run(field, &batch, &render, &LossConfig::default(), Mode::Render)?;
+    let r = &engine.renders;
+    let rgb = Image::from_fn(w, h, |x, y| {
+        let c = &r[x + w * y];
+        [c[0], c[1], c[2]].map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+    });
+    let depth = Image::from_fn(w, h, |x, y| r[x + w * y][3].max(0.0));
+    Ok((rgb, depth))
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let (w, h) = s.split_once('x').with_context(|| format!("--size {s}: expected WxH"))?;
+    let (w, h): (usize, usize) =
+        (w.parse().with_context(|| format!("--size {s}"))?, h.parse().with_context(|| format!("--size {s}"))?);
+    if w < 8 || h < 8 || w > 4096 || h > 4096 {
+        bail!("--size {s}: each side must be in 8..=4096");
+    }
+    Ok((w, h))
+}
+
+/// Depth as grey levels, near bright, 0..5 m.
+fn depth_picture(d: &Image<f32>) -> Image<Rgb8> {
+    Image::from_fn(d.width(), d.height(), |x, y| {
+        let v = d[(x, y)];
+        if v <= 0.0 {
+            [0, 0, 0]
+        } else {
+            let g = (255.0 * (1.0 - (v / 5.0).clamp(0.0, 1.0))) as u8;
+            [g, g, g]
+        }
+    })
+}
+
+pub fn run(args: &RenderArgs) -> Result<()> {
+    let map = read_map(&args.run)?;
+    let traj_path = args.poses.clone().unwrap_or_else(|| args.run.join("trajectory.txt"));
+    let traj = Trajectory::read_tum(&traj_path).with_context(|| format!("reading poses {}", traj_path.display()))?;
+    if traj.is_empty() {
+        bail!("{}: no poses", traj_path.display());
+    }
+    let picks: Vec<usize> = match &args.frames {
+        Some(f) => crate::run_cmd::parse_frames(Some(f), traj.len())?.collect(),
+        None => {
+            (0..6).map(|k| k * (traj.len() - 1) / 5).collect::<std::collections::BTreeSet<_>>().into_iter().collect()
+        }
+    };
+    let camera = match &args.size {
+        Some(s) => {
+            let (w, h) = parse_size(s)?;
+            map.camera.scaled(w, h)?
+        }
+        None => map.camera,
+    };
+    let seq = match &args.seq {
+        Some(dir) => Some(
+            rodyn_io::TumSequence::open(dir, &rodyn_io::TumOptions::default())
+                .with_context(|| format!("opening {}", dir.display()))?,
+        ),
+        None => None,
+    };
+    let out = args.out.clone().unwrap_or_else(|| args.run.join("render"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let mut engine = Engine::new(0);
+    for &k in &picks {
+        let p = &traj.poses[k];
+        let t = std::time::Instant::now();
+        let (rgb, depth) = render_view(&mut engine, &map.field, &camera, &p.world_from_cam)?;
+        let name = format!("{:06}", k);
+        rodyn_io::image_io::write_rgb_png(&out.join(format!("{name}_rgb.png")), &rgb)?;
+        let mm = Image::from_fn(depth.width(), depth.height(), |x, y| {
+            (depth[(x, y)] * 5000.0).round().clamp(0.0, 65535.0) as u16
+        });
+        rodyn_io::image_io::write_gray16_png(&out.join(format!("{name}_depth.png")), &mm)?;
+        // The sheet: input colour (nearest frame in time, resized) | render | rendered depth.
+        let input = match &seq {
+            Some(s) => s
+                .entries()
+                .iter()
+                .enumerate()
+                .min_by(|a, b| {
+                    (a.1.timestamp_s - p.timestamp_s).abs().total_cmp(&(b.1.timestamp_s - p.timestamp_s).abs())
+                })
+                .map(|(i, _)| s.frame(i))
+                .transpose()?
+                .map(|f| rodyn_vision::resize_bilinear_rgb(&f.rgb, camera.width, camera.height))
+                .transpose()?,
+            None => None,
+        };
+        let panels: Vec<Image<Rgb8>> = input.into_iter().chain([rgb, depth_picture(&depth)]).collect();
+        let (w, h) = (camera.width, camera.height);
+        let sheet = Image::from_fn(panels.len() * (w + 4) - 4, h, |x, y| {
+            let (i, xx) = (x / (w + 4), x % (w + 4));
+            if xx >= w {
+                [255, 255, 255]
+            } else {
+                panels[i][(xx, y)]
+            }
+        });
+        rodyn_io::image_io::write_rgb_png(&out.join(format!("{name}_sheet.png")), &sheet)?;
+        eprintln!("rodyn render: pose {k} ({:.6}) in {:.1} s", p.timestamp_s, t.elapsed().as_secs_f64());
+    }
+    eprintln!("rodyn render: {} views in {}", picks.len(), out.display());
+    Ok(())
+}
