@@ -96,6 +96,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         no_depth_check: false,
         no_edge: false,
         no_mask_output: false,
+        report: true,
     })?;
     let plot = out.join("ate.png");
     println!("\n== rodyn eval ate --gt groundtruth.txt --est run/trajectory.txt --plot ate.png");
@@ -113,5 +114,6 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     println!("trajectory: {} (TUM format)", run_dir.join("trajectory.txt").display());
     println!("mesh: {} (PLY: MeshLab, Open3D, Blender)", run_dir.join("mesh.ply").display());
     println!("ATE plot: {}", plot.display());
+    println!("report: {} (open it in a browser)", run_dir.join("report.html").display());
     Ok(())
 }

@@ -35,7 +35,8 @@ fn iou(a: &[u8], b: &[u8]) -> Option<f64> {
     (union > 0).then(|| inter as f64 / union as f64)
 }
 
-fn png_names(dir: &Path) -> Result<Vec<String>> {
+/// The PNG file names in `dir`, sorted.
+pub fn png_names(dir: &Path) -> Result<Vec<String>> {
     let mut names: Vec<String> = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(|e| e.ok())
@@ -46,28 +47,43 @@ fn png_names(dir: &Path) -> Result<Vec<String>> {
     Ok(names)
 }
 
-pub fn run(args: &MaskArgs) -> Result<()> {
-    if !(args.min_cover.is_finite() && (0.0..=1.0).contains(&args.min_cover)) {
-        bail!("--min-cover {}: must be a share in [0, 1]", args.min_cover);
+/// IoU of estimated masks against the ground truth, matched by file name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MaskScore {
+    pub iou_mean: f64,
+    pub iou_min: f64,
+    /// Frames scored.
+    pub frames: usize,
+    /// Frames whose ground truth covers less than the minimum.
+    pub skipped: usize,
+    /// Estimated masks without a ground-truth mask of the same name.
+    pub missing: usize,
+}
+
+/// Scores the PNG masks of `est` against those of `gt` over the frames where the ground truth
+/// covers at least `min_cover` of the image.
+pub fn score(est_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<MaskScore> {
+    if !(min_cover.is_finite() && (0.0..=1.0).contains(&min_cover)) {
+        bail!("--min-cover {min_cover}: must be a share in [0, 1]");
     }
-    let names = png_names(&args.est)?;
+    let names = png_names(est_dir)?;
     if names.is_empty() {
-        bail!("--est {}: no PNG masks", args.est.display());
+        bail!("--est {}: no PNG masks", est_dir.display());
     }
     let (mut scores, mut skipped, mut missing) = (Vec::new(), 0usize, 0usize);
     for name in &names {
-        let gt_path = args.gt.join(name);
+        let gt_path = gt_dir.join(name);
         if !gt_path.is_file() {
             missing += 1;
             continue;
         }
-        let est = rodyn_io::image_io::read_gray8(&args.est.join(name))?;
+        let est = rodyn_io::image_io::read_gray8(&est_dir.join(name))?;
         let gt = rodyn_io::image_io::read_gray8(&gt_path)?;
         if (est.width(), est.height()) != (gt.width(), gt.height()) {
             bail!("{name}: estimate is {}x{}, ground truth {}x{}", est.width(), est.height(), gt.width(), gt.height());
         }
         let cover = gt.data().iter().filter(|&&v| v != 0).count() as f64 / gt.data().len() as f64;
-        if cover < args.min_cover {
+        if cover < min_cover {
             skipped += 1;
             continue;
         }
@@ -76,17 +92,23 @@ pub fn run(args: &MaskArgs) -> Result<()> {
     if scores.is_empty() {
         bail!("no frame to score: {} masks, {missing} without ground truth, {skipped} below --min-cover", names.len());
     }
-    let mean = scores.iter().sum::<f64>() / scores.len() as f64;
-    let min = scores.iter().copied().fold(f64::INFINITY, f64::min);
+    let iou_mean = scores.iter().sum::<f64>() / scores.len() as f64;
+    let iou_min = scores.iter().copied().fold(f64::INFINITY, f64::min);
+    Ok(MaskScore { iou_mean, iou_min, frames: scores.len(), skipped, missing })
+}
+
+pub fn run(args: &MaskArgs) -> Result<()> {
+    let MaskScore { iou_mean: mean, iou_min: min, frames, skipped, missing } =
+        score(&args.est, &args.gt, args.min_cover)?;
     if args.json {
         println!(
             "{}",
-            serde_json::json!({ "iou_mean": mean, "iou_min": min, "frames": scores.len(), "skipped": skipped, "missing": missing })
+            serde_json::json!({ "iou_mean": mean, "iou_min": min, "frames": frames, "skipped": skipped, "missing": missing })
         );
     } else {
         println!(
             "mask IoU mean {mean:.3}, min {min:.3} over {} frames ({skipped} with < {:.1}% moving, {missing} without ground truth)",
-            scores.len(),
+            frames,
             100.0 * args.min_cover
         );
     }

@@ -12,6 +12,7 @@ mod outputs;
 mod plot;
 mod progress;
 mod render_cmd;
+mod report;
 mod run_cmd;
 mod segment_cmd;
 mod synth;
@@ -47,6 +48,9 @@ enum Command {
     /// Render colour and depth from a run's map at its poses (or others), with sheets beside
     /// the input frames.
     Render(render_cmd::RenderArgs),
+    /// One self-contained HTML page of one or more runs (figures embedded; several runs side by
+    /// side).
+    Report(report::ReportArgs),
     /// Make a synthetic dynamic RGB-D sequence with complete ground truth (TUM layout, label
     /// masks, static mesh), or insert moving people into a real sequence (--composite).
     Synth(synth::SynthArgs),
@@ -65,6 +69,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Run(a) => run_cmd::run(&a),
         Command::Mesh(a) => map_file::run_mesh(&a),
         Command::Render(a) => render_cmd::run(&a),
+        Command::Report(a) => report::run(&a),
         Command::Flow(a) => flow_cmd::run(&a),
         Command::Segment(a) => segment_cmd::run(&a),
     }

@@ -26,6 +26,7 @@ pub struct FrameTiming {
     no_depth: bool,
     rays_outside_box: f64,
     moving_fraction: f64,
+    vetoed_fraction: f64,
     samples_per_ray: f64,
     edge_ms: f64,
     mask_ms: f64,
@@ -49,6 +50,7 @@ impl FrameTiming {
             no_depth: r.no_depth,
             rays_outside_box: r.rays_outside_box,
             moving_fraction: r.moving_fraction,
+            vetoed_fraction: r.vetoed_fraction,
             samples_per_ray: t.map_or(f64::NAN, |t| t.samples_per_ray),
             edge_ms: r.edge_ms,
             mask_ms: r.mask_ms,
@@ -72,6 +74,7 @@ impl FrameTiming {
             "no_depth": self.no_depth,
             "rays_outside_box": num(self.rays_outside_box),
             "moving_fraction": num(self.moving_fraction),
+            "vetoed_fraction": num(self.vetoed_fraction),
             "tracking_samples_per_ray": num(self.samples_per_ray),
         })
     }
@@ -97,6 +100,12 @@ impl RunOutputs {
         );
         write_text(&dir.join("config.toml"), &(header + &cfg.to_toml()?))?;
         Ok(Self { dir: dir.to_path_buf(), timings: Vec::new() })
+    }
+
+    /// OUT/run.json: what was run (the sequence, preset, profile, frames, the rodyn version),
+    /// for reports and for the record.
+    pub fn write_run_info(&self, info: &Value) -> Result<()> {
+        write_text(&self.dir.join("run.json"), &(serde_json::to_string_pretty(info)? + "\n"))
     }
 
     /// Adds a frame's timing.
@@ -153,6 +162,7 @@ impl RunOutputs {
         est: &[StampedPose],
         wall_s: f64,
         recon: Option<&rodyn_eval::ReconResult>,
+        masks: Option<&crate::eval_masks::MaskScore>,
     ) -> Result<Value> {
         let r = ate(gt, &Trajectory::new(est.to_vec()), &AteOptions::default()).context("ATE of the run")?;
         let later: Vec<&FrameTiming> = self.timings.iter().skip(1).collect();
@@ -195,6 +205,11 @@ impl RunOutputs {
             ] {
                 m[k] = json!(v);
             }
+        }
+        if let Some(s) = masks {
+            m["mask_iou_mean"] = json!(s.iou_mean);
+            m["mask_iou_min"] = json!(s.iou_min);
+            m["mask_iou_frames"] = json!(s.frames);
         }
         write_text(&self.dir.join("metrics.json"), &(serde_json::to_string_pretty(&m)? + "\n"))?;
         Ok(m)
@@ -249,8 +264,18 @@ pub fn metrics_text(m: &Value) -> String {
     } else {
         String::new()
     };
+    let masks = if m["mask_iou_mean"].is_number() {
+        format!(
+            "\nmotion masks: IoU {:.3} (mean over {} frames with >= 1% moving; min {:.3})",
+            f("mask_iou_mean"),
+            m["mask_iou_frames"],
+            f("mask_iou_min")
+        )
+    } else {
+        String::new()
+    };
     format!(
-        "ATE RMSE {:.2} cm (mean {:.2}, median {:.2}, max {:.2} cm; {} pairs)\n{:.3} s per frame after frame 0 (tracking {:.0} ms, mapping {:.0} ms), frame 0 {:.1} s, peak memory {:.0} MB{recon}",
+        "ATE RMSE {:.2} cm (mean {:.2}, median {:.2}, max {:.2} cm; {} pairs)\n{:.3} s per frame after frame 0 (tracking {:.0} ms, mapping {:.0} ms), frame 0 {:.1} s, peak memory {:.0} MB{recon}{masks}",
         100.0 * f("ate_rmse_m"),
         100.0 * f("ate_mean_m"),
         100.0 * f("ate_median_m"),

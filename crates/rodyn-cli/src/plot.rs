@@ -141,3 +141,110 @@ pub fn ate_plot(path: &Path, r: &AteResult) -> Result<()> {
     rodyn_io::image_io::write_rgb_png(path, &img)?;
     Ok(())
 }
+
+/// Draws `series` (name, colour, points) on one chart of `area` with axis labels.
+fn line_chart<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    caption: &str,
+    (x_desc, y_desc): (&str, &str),
+    series: &[(&str, RGBColor, Vec<(f64, f64)>)],
+) -> Result<()> {
+    let plot_err = |e: &dyn std::fmt::Display| anyhow!("drawing failed: {e}");
+    let text = fonts_available();
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for (_, _, pts) in series {
+        for &(x, y) in pts {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+    }
+    if !(x0.is_finite() && y0.is_finite()) {
+        return Ok(());
+    }
+    let pad = 0.05 * (y1 - y0).max(1e-6);
+    let mut cb = ChartBuilder::on(area);
+    cb.margin(12);
+    if text {
+        cb.caption(caption, ("sans-serif", 18)).x_label_area_size(32).y_label_area_size(55);
+    }
+    let mut chart = cb.build_cartesian_2d(x0..x1.max(x0 + 1e-6), (y0 - pad)..(y1 + pad)).map_err(|e| plot_err(&e))?;
+    if text {
+        chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).draw().map_err(|e| plot_err(&e))?;
+    }
+    for (name, colour, pts) in series {
+        let c = *colour;
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+            .map_err(|e| plot_err(&e))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    if text && series.len() > 1 {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| plot_err(&e))?;
+    }
+    Ok(())
+}
+
+/// Renders `draw` into a `w x h` PNG at `path`.
+fn png(
+    path: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("drawing failed: {e}"))?;
+        draw(&root)?;
+        root.present().map_err(|e| anyhow!("drawing failed: {e}"))?;
+    }
+    let px = buf.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let img = Image::from_vec(w as usize, h as usize, px)?;
+    rodyn_io::image_io::write_rgb_png(path, &img)?;
+    Ok(())
+}
+
+/// Each axis of the aligned estimate and the ground truth against time (three charts).
+pub fn axes_plot(path: &Path, r: &AteResult) -> Result<()> {
+    let t0 = r.timestamps_s.first().copied().unwrap_or(0.0);
+    png(path, (1400, 420), |root| {
+        let parts = root.split_evenly((1, 3));
+        for (k, area) in parts.iter().enumerate() {
+            let name = ["x", "y", "z"][k];
+            let gt: Vec<(f64, f64)> = r.timestamps_s.iter().zip(&r.gt_positions).map(|(t, p)| (t - t0, p[k])).collect();
+            let est: Vec<(f64, f64)> =
+                r.timestamps_s.iter().zip(&r.est_positions_aligned).map(|(t, p)| (t - t0, p[k])).collect();
+            line_chart(
+                area,
+                &format!("{name} over time"),
+                ("time [s]", &format!("{name} [m]")),
+                &[("ground truth", BLACK, gt), ("estimate (aligned)", RGBColor(30, 100, 220), est)],
+            )?;
+        }
+        Ok(())
+    })
+}
+
+/// Tracking and mapping time per frame (frame 0's long initialisation left out of the scale).
+pub fn timing_plot(path: &Path, frames: &[(f64, f64, f64)]) -> Result<()> {
+    let later: Vec<&(f64, f64, f64)> = frames.iter().skip(1).collect();
+    png(path, (1400, 380), |root| {
+        line_chart(
+            root,
+            "time per frame (frame 0 not shown)",
+            ("frame", "ms"),
+            &[
+                ("tracking", RGBColor(30, 100, 220), later.iter().map(|f| (f.0, f.1)).collect()),
+                ("mapping", RGBColor(200, 90, 30), later.iter().map(|f| (f.0, f.2)).collect()),
+            ],
+        )
+    })
+}

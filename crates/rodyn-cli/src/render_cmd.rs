@@ -24,7 +24,8 @@ pub struct RenderArgs {
     /// Image size WxH (default the run's processed camera; intrinsics scaled).
     #[arg(long)]
     pub size: Option<String>,
-    /// The sequence the run read: sheets put its colour frames beside the renders.
+    /// The sequence the run read (default: the one in RUN/run.json): sheets put its colour
+    /// frames beside the renders.
     #[arg(long)]
     pub seq: Option<PathBuf>,
     /// Output folder (default RUN/render).
@@ -105,7 +106,13 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         }
         None => map.camera,
     };
-    let seq = match &args.seq {
+    // The sequence: as given, else the one the run's run.json names (if it is still there).
+    let recorded = std::fs::read_to_string(args.run.join("run.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["sequence"].as_str().map(PathBuf::from))
+        .filter(|p| p.join("rgb.txt").is_file());
+    let seq = match args.seq.as_ref().or(recorded.as_ref()) {
         Some(dir) => Some(
             rodyn_io::TumSequence::open(dir, &rodyn_io::TumOptions::default())
                 .with_context(|| format!("opening {}", dir.display()))?,

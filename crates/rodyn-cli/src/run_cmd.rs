@@ -85,6 +85,9 @@ pub struct RunArgs {
     /// Do not write OUT/masks/*.png.
     #[arg(long)]
     pub no_mask_output: bool,
+    /// Write OUT/report.html at the end (see `rodyn report`).
+    #[arg(long)]
+    pub report: bool,
 }
 
 /// Parses `A..B` / `A..` into a clamped half-open range of `0..len`.
@@ -123,8 +126,20 @@ fn guess_preset(seq: &TumSequence) -> Preset {
 
 /// What a run writes into OUT (removed from an earlier run's folder before a new run, so no
 /// stale output sits beside the new ones).
-const OUTPUTS: [&str; 8] =
-    ["config.toml", "trajectory.txt", "timing.json", "metrics.json", "mesh.ply", "mesh_preview.png", "map", "masks"];
+const OUTPUTS: [&str; 12] = [
+    "config.toml",
+    "run.json",
+    "trajectory.txt",
+    "timing.json",
+    "metrics.json",
+    "mesh.ply",
+    "mesh_preview.png",
+    "map",
+    "masks",
+    "render",
+    "report",
+    "report.html",
+];
 
 /// Refuses an OUT that holds something other than an earlier run (unless forced), clears an
 /// earlier run's outputs, then marks it.
@@ -205,6 +220,17 @@ pub fn run(args: &RunArgs) -> Result<()> {
     cfg.threads = slam.workers();
     prepare_out(out, args.force)?;
     let mut outputs = RunOutputs::new(out, &cfg, preset, args.fast)?;
+    let seq_dir = std::fs::canonicalize(seq.dir()).unwrap_or_else(|_| seq.dir().to_path_buf());
+    outputs.write_run_info(&serde_json::json!({
+        "sequence": seq_dir.display().to_string(),
+        "preset": preset.name(),
+        "fast": args.fast,
+        "frames": [range.start, range.end],
+        "stride": args.stride,
+        "masks": args.masks.as_ref().map(|m| m.display().to_string()),
+        "first_pose": format!("{:?}", args.first_pose).to_lowercase(),
+        "rodyn": env!("CARGO_PKG_VERSION"),
+    }))?;
     eprintln!(
         "rodyn run: {} frames of {} ({} preset{}), {}x{} -> {}x{}, into {}",
         indices.len(),
@@ -306,8 +332,29 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 }
                 _ => None,
             };
-            let m = outputs.write_metrics(&gt, &trajectory, wall_s, recon.as_ref())?;
+            // Mask quality where the sequence has ground-truth masks and the run wrote its own.
+            let gt_masks = seq.dir().join("gt/masks");
+            let masks = if gt_masks.is_dir() && out.join("masks").is_dir() && args.masks.is_none() {
+                match crate::eval_masks::score(&out.join("masks"), &gt_masks, 0.01) {
+                    Ok(s) => Some(s),
+                    Err(e) => {
+                        eprintln!("rodyn run: --eval: no mask IoU ({e:#})");
+                        None
+                    }
+                }
+            } else {
+                None
+            };
+            let m = outputs.write_metrics(&gt, &trajectory, wall_s, recon.as_ref(), masks.as_ref())?;
             println!("{}", outputs::metrics_text(&m));
+        }
+    }
+    if args.report && !interrupted {
+        let report =
+            crate::report::ReportArgs { runs: vec![out.clone()], out: None, views: 3, mask_frames: 4, seq: None };
+        if let Err(e) = crate::report::run(&report) {
+            // The run itself is complete and written: the report is extra.
+            eprintln!("rodyn run: warning: no report ({e:#}); `rodyn report {}` to retry", out.display());
         }
     }
     if interrupted {

@@ -334,3 +334,105 @@ fn ctrl_c_keeps_the_trajectory_so_far() {
     assert_eq!(timing["frames"].as_array().unwrap().len(), traj.len());
     assert!(out.join("map/field.rfld").is_file());
 }
+
+/// Loads `page` in headless Chromium (Debian's `chromium`) with a check appended: how many
+/// images there are and how many failed to decode, how many tables. Also writes a screenshot
+/// beside the page. `None` when Chromium is missing (an error under RODYN_REQUIRE_CHROMIUM=1).
+fn chromium_check(page: &Path) -> Option<String> {
+    let found = ["chromium", "chromium-browser"]
+        .into_iter()
+        .find(|c| Command::new(c).arg("--version").output().is_ok_and(|o| o.status.success()));
+    let Some(chromium) = found else {
+        assert!(
+            std::env::var("RODYN_REQUIRE_CHROMIUM").as_deref() != Ok("1"),
+            "RODYN_REQUIRE_CHROMIUM=1 but no chromium on PATH (scripts/test.sh installs Debian's)"
+        );
+        eprintln!("SKIPPED: no chromium on PATH; the report page is not loaded in a browser");
+        return None;
+    };
+    let check = page.with_file_name("check.html");
+    let mut html = std::fs::read_to_string(page).unwrap();
+    html.push_str(
+        "<script>window.addEventListener('load',()=>{const i=[...document.images];\
+         const bad=i.filter(x=>!(x.complete&&x.naturalWidth>0)).length;const p=document.createElement('pre');\
+         p.id='rodyn-check';p.textContent='images '+i.length+' broken '+bad+' tables '+document.querySelectorAll('table').length;\
+         document.body.appendChild(p);});</script>",
+    );
+    std::fs::write(&check, html).unwrap();
+    let url = format!("file://{}", check.canonicalize().unwrap().display());
+    let flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--hide-scrollbars",
+        "--virtual-time-budget=10000",
+    ];
+    let o = Command::new(chromium).args(flags).arg("--dump-dom").arg(&url).output().unwrap();
+    assert!(o.status.success(), "chromium failed: {}", stderr(&o));
+    let dom = String::from_utf8_lossy(&o.stdout).into_owned();
+    let shot = page.with_file_name("report_screenshot.png");
+    let o = Command::new(chromium)
+        .args(flags)
+        .arg("--window-size=1450,3000")
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(format!("file://{}", page.canonicalize().unwrap().display()))
+        .output()
+        .unwrap();
+    assert!(o.status.success() && shot.is_file(), "chromium screenshot failed: {}", stderr(&o));
+    eprintln!("report screenshot: {}", shot.display());
+    let start = dom.find("<pre id=\"rodyn-check\">").expect("the check ran in the page") + 22;
+    Some(dom[start..].split('<').next().unwrap().to_string())
+}
+
+#[test]
+fn the_report_shows_the_run_in_a_browser() {
+    let dir = temp_dir("report");
+    let cfg = small_config(&dir);
+    let seq = sequence().to_str().unwrap();
+    // Its own masks (no --masks): the report overlays them, --eval scores them.
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    let mut args = run_args(seq, a.to_str().unwrap(), cfg.to_str().unwrap());
+    args.extend(["--frames", "0..8", "--eval", "--report"]);
+    let o = rodyn(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("metrics.json")).unwrap()).unwrap();
+    let iou = metrics["mask_iou_mean"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&iou) && metrics["mask_iou_frames"].as_u64().unwrap() >= 1, "{metrics}");
+    let page = std::fs::read_to_string(a.join("report.html")).unwrap();
+    for heading in ["Trajectory and error", "Time per frame", "Motion masks", "The map rendered", "Mesh"] {
+        assert!(page.contains(heading), "the page lacks `{heading}`");
+    }
+    assert!(!page.contains("src=\"http") && !page.contains("src=\"file"), "everything is embedded");
+    let images = page.matches("src=\"data:image/png;base64,").count();
+    // ate, axes, timing, 4 mask overlays, 3 views, the mesh preview.
+    assert_eq!(images, 11, "images in the page");
+    if let Some(check) = chromium_check(&a.join("report.html")) {
+        assert_eq!(check, "images 11 broken 0 tables 1", "{check}");
+    }
+    // Two runs side by side: the table of runs first.
+    let mut args = run_args(seq, b.to_str().unwrap(), cfg.to_str().unwrap());
+    args.extend(["--frames", "0..8", "--eval", "--no-edge", "--no-mesh"]);
+    assert!(rodyn(&args).status.success());
+    let both = dir.join("both.html");
+    let o =
+        rodyn(&["report", a.to_str().unwrap(), b.to_str().unwrap(), "--views", "1", "--out", both.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let page = std::fs::read_to_string(&both).unwrap();
+    assert!(page.contains("Runs side by side"), "side-by-side table");
+    assert_eq!(page.matches("<section>").count(), 2, "a section per run");
+    if let Some(check) = chromium_check(&both) {
+        assert!(check.ends_with("broken 0 tables 3"), "{check}");
+    }
+    // Not a run folder: a clear error, no page.
+    let o = rodyn(&["report", dir.to_str().unwrap(), "--out", dir.join("x.html").to_str().unwrap()]);
+    assert_clean_failure(&o, &["not a rodyn run folder"]);
+    assert!(!dir.join("x.html").exists());
+    // A run whose sequence has moved: the page still comes, without the sequence's figures.
+    std::fs::write(b.join("run.json"), "{\"sequence\": \"/nowhere/seq\"}").unwrap();
+    let o = rodyn(&["report", b.to_str().unwrap(), "--views", "0"]);
+    assert!(o.status.success() && stderr(&o).contains("/nowhere/seq"), "{}", stderr(&o));
+    let page = std::fs::read_to_string(b.join("report.html")).unwrap();
+    assert!(page.contains("Time per frame") && !page.contains("Trajectory and error"));
+}

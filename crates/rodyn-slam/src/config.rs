@@ -214,6 +214,17 @@ impl SlamConfig {
         positive_usize("motion.window", self.motion.window)?;
         positive_usize("motion.min_windows", self.motion.min_windows)?;
         self.motion.depth.validate().map_err(|err| bad("motion.depth", err.to_string()))?;
+        let mc = &self.motion.map_check;
+        if !(mc.sdf_tolerance > 0.0 && mc.sdf_tolerance < 1.0) {
+            return Err(bad(
+                "motion.map_check.sdf_tolerance",
+                format!("{} must be in (0, 1) (units of the truncation; free space is 1)", mc.sdf_tolerance),
+            ));
+        }
+        if !(mc.static_share > 0.0 && mc.static_share <= 1.0) {
+            return Err(bad("motion.map_check.static_share", format!("{} must be in (0, 1]", mc.static_share)));
+        }
+        positive_usize("motion.map_check.stride_px", mc.stride_px)?;
         let e = &self.edge;
         e.canny.validate().map_err(|err| bad("edge.canny", err.to_string()))?;
         positive("edge.lr_rotation", e.lr_rotation)?;
@@ -629,6 +640,42 @@ pub struct MotionConfig {
     pub epipolar: rodyn_vision::EpipolarMaskConfig,
     /// Thresholds of the depth-consistency check.
     pub depth: rodyn_vision::DepthCheckConfig,
+    /// Map-consistency veto (beyond the paper): a region the network, the flow mask or the
+    /// depth check marks as moving, whose measured points lie on the static map's surface, is
+    /// static after all (a hallucinating network, flow errors under motion blur, a person who
+    /// sat still long enough to be mapped). See [`MapCheckConfig`].
+    pub map_check: MapCheckConfig,
+}
+
+/// The map-consistency veto: each connected region of a motion mask part (semantic, flow,
+/// depth check) is tested against the map at the frame's pose estimate (before tracking: the
+/// start pose; the depth check: the tracked pose). Regions whose points mostly lie within
+/// `sdf_tolerance` of the map's surface are dropped. Measured on the TUM slice (static): the
+/// selfie network marks 16% of the pixels as person on average (desks, monitors), the depth
+/// check 11-58% of each keyframe during the fast rotation; without the veto the full method
+/// gives 17.1 cm ATE there.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MapCheckConfig {
+    /// On (true).
+    pub enabled: bool,
+    /// A point is on the map's surface where |SDF| is below this, in units of the truncation
+    /// (0.5: within half of `map.truncation_m`; free space is trained to 1), and the map holds
+    /// free space in front of it.
+    pub sdf_tolerance: f64,
+    /// A region is static where at least this share of its checked points is on the surface
+    /// (0.5).
+    pub static_share: f64,
+    /// Check every this many pixels in x and y (4).
+    pub stride_px: usize,
+    /// Regions with fewer checked points keep their label (8).
+    pub min_points: usize,
+}
+
+impl Default for MapCheckConfig {
+    fn default() -> Self {
+        Self { enabled: true, sdf_tolerance: 0.5, static_share: 0.5, stride_px: 4, min_points: 8 }
+    }
 }
 
 impl Default for MotionConfig {
@@ -644,6 +691,7 @@ impl Default for MotionConfig {
             flow_preset: rodyn_vision::DisPreset::Fast,
             epipolar: rodyn_vision::EpipolarMaskConfig::default(),
             depth: rodyn_vision::DepthCheckConfig::default(),
+            map_check: MapCheckConfig::default(),
         }
     }
 }

@@ -12,11 +12,15 @@
 //!   other keyframe's depth) disagrees, the pixel moves. This catches motion along epipolar lines
 //!   and objects that fill the view, which the Sampson test cannot see.
 //!
+//! - Map-consistency veto (beyond the paper, [`map_veto`]): a region of any part whose measured
+//!   points lie on the static map's surface is static after all.
+//!
 //! The final mask is the OR of the parts, dilated ([`crate::config::PreprocessConfig`]).
 
-use crate::config::MotionConfig;
+use crate::config::{MapCheckConfig, MotionConfig};
 use crate::SlamError;
-use rodyn_geom::{Image, PinholeCamera, Se3};
+use rodyn_field::{Engine, Field};
+use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
 use rodyn_vision::{
     depth_consistency, dis_flow, epipolar_motion_mask, fuse_windows, gray_to_f32, or_masks, DisConfig, FlowField, Mask,
 };
@@ -124,4 +128,154 @@ pub fn or_opt(a: Option<&Mask>, b: Option<&Mask>) -> Result<Option<Mask>, SlamEr
         (Some(m), None) | (None, Some(m)) => Some(m.clone()),
         (None, None) => None,
     })
+}
+
+/// Connected regions (4-neighbour) of `mask`: a label per pixel (0 = not in the mask, regions
+/// from 1) and the number of regions.
+fn regions(mask: &Mask) -> (Vec<u32>, usize) {
+    let (w, h) = (mask.width(), mask.height());
+    let mut label = vec![0u32; w * h];
+    let mut count = 0usize;
+    let mut stack = Vec::new();
+    for start in 0..w * h {
+        if !mask.data()[start] || label[start] != 0 {
+            continue;
+        }
+        count += 1;
+        label[start] = count as u32;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            let (x, y) = (i % w, i / w);
+            let mut visit = |j: usize| {
+                if mask.data()[j] && label[j] == 0 {
+                    label[j] = count as u32;
+                    stack.push(j);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+    }
+    (label, count)
+}
+
+/// What the map-consistency veto did to a mask.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct VetoStats {
+    /// Regions of the mask.
+    pub regions: usize,
+    /// Of which found on the map's surface and dropped.
+    pub dropped: usize,
+    /// Pixels dropped.
+    pub dropped_pixels: usize,
+}
+
+/// The map-consistency veto ([`crate::config::MapCheckConfig`]): `mask` without its regions
+/// whose measured points (depth `depth_m`, ray directions `dir(i)` of pixel `i` with z = 1,
+/// camera at `world_from_cam`) mostly lie on the surface of `field`. A point is on the surface
+/// where |SDF| < `sdf_tolerance` there and the map holds free space in front of it (SDF above
+/// 0.5 at 1.5 truncations `truncation_m` towards the camera): space the map never saw (SDF near
+/// its initial 0 everywhere) is not taken for surface. Points outside the map's box, and pixels
+/// without depth, are not checked; a region with fewer than `min_points` checked points keeps
+/// its label.
+#[allow(clippy::too_many_arguments)]
+pub fn map_veto(
+    engine: &mut Engine,
+    field: &Field,
+    mask: &Mask,
+    depth_m: &Image<f32>,
+    dir: impl Fn(u32) -> [f32; 3],
+    world_from_cam: &Se3,
+    truncation_m: f64,
+    cfg: &MapCheckConfig,
+) -> Result<(Mask, VetoStats), SlamError> {
+    if (depth_m.width(), depth_m.height()) != (mask.width(), mask.height()) {
+        return Err(SlamError::Config {
+            field: "motion mask".into(),
+            message: format!(
+                "map check: mask {}x{}, depth {}x{}",
+                mask.width(),
+                mask.height(),
+                depth_m.width(),
+                depth_m.height()
+            ),
+        });
+    }
+    let (label, count) = regions(mask);
+    let mut stats = VetoStats { regions: count, ..VetoStats::default() };
+    if count == 0 {
+        return Ok((mask.clone(), stats));
+    }
+    let (w, h) = (mask.width(), mask.height());
+    let b = field.bound();
+    let inside = |p: &Vec3| (0..3).all(|k| p[k] > b.min[k] && p[k] < b.max[k]);
+    let stride = cfg.stride_px.max(1);
+    let centre = world_from_cam.translation;
+    let (mut points, mut owner) = (Vec::new(), Vec::new());
+    for y in (0..h).step_by(stride) {
+        for x in (0..w).step_by(stride) {
+            let i = x + w * y;
+            let d = depth_m.data()[i];
+            if label[i] == 0 || !(d > 0.0 && d.is_finite()) {
+                continue;
+            }
+            let r = dir(i as u32);
+            let p = world_from_cam.transform_point(&Vec3::new((r[0] * d) as f64, (r[1] * d) as f64, (r[2] * d) as f64));
+            let towards_camera = centre - p;
+            let front = p + towards_camera * (1.5 * truncation_m / towards_camera.norm().max(1e-9));
+            if inside(&p) && inside(&front) {
+                points.push([p.x as f32, p.y as f32, p.z as f32]);
+                points.push([front.x as f32, front.y as f32, front.z as f32]);
+                owner.push(label[i]);
+            }
+        }
+    }
+    let values = engine.query(field, &points, false)?;
+    let (mut checked, mut on_surface) = (vec![0usize; count + 1], vec![0usize; count + 1]);
+    for (v, &r) in values.chunks_exact(2).zip(&owner) {
+        checked[r as usize] += 1;
+        let on = (v[0][0] as f64).abs() < cfg.sdf_tolerance && v[1][0] > 0.5;
+        on_surface[r as usize] += usize::from(on);
+    }
+    let is_static: Vec<bool> = (0..=count)
+        .map(|r| {
+            r > 0 && checked[r] >= cfg.min_points.max(1) && on_surface[r] as f64 >= cfg.static_share * checked[r] as f64
+        })
+        .collect();
+    stats.dropped = is_static.iter().filter(|&&s| s).count();
+    let mut out = mask.clone();
+    for (m, &l) in out.data_mut().iter_mut().zip(&label) {
+        if l > 0 && is_static[l as usize] {
+            *m = false;
+            stats.dropped_pixels += 1;
+        }
+    }
+    Ok((out, stats))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn regions_are_4_connected() {
+        // Two blocks touching only at a corner are two regions; a column is one.
+        let m = Image::from_fn(6, 4, |x, y| (x < 2 && y < 2) || (x == 2 && y == 2) || (x == 5));
+        let (label, n) = regions(&m);
+        assert_eq!(n, 3);
+        assert_eq!(label[0], label[1 + 6]);
+        assert_ne!(label[0], label[2 + 2 * 6]);
+        assert!((0..4).all(|y| label[5 + 6 * y] == label[5]));
+        assert!(label.iter().zip(m.data()).all(|(&l, &v)| (l > 0) == v));
+    }
 }

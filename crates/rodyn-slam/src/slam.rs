@@ -4,7 +4,7 @@ use crate::config::{PoseStart, SlamConfig};
 use crate::edge::{edge_track, keyframe_edges, EdgeOutcome, EdgePoints, EdgeTarget};
 use crate::keyframes::KeyframeDb;
 use crate::mapper::{bundle_adjust, first_frame, frame_rays, Map, MapOutcome};
-use crate::motion::MotionMasker;
+use crate::motion::{map_veto, MotionMasker};
 use crate::preprocess::{Frame, Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
 use crate::scene_box::scene_box;
@@ -12,7 +12,7 @@ use crate::tracker::{render_track, TrackOutcome};
 use crate::SlamError;
 use rodyn_field::{Adam, Engine, Field, RayBatch};
 use rodyn_geom::{Image, PinholeCamera, Se3};
-use rodyn_vision::Segmenter;
+use rodyn_vision::{Mask, Segmenter};
 use std::time::Instant;
 
 /// Fewer usable pixels than this and a frame is not tracked against the map (its pose comes
@@ -50,6 +50,9 @@ pub struct FrameReport {
     pub rays_outside_box: f64,
     /// Share of the processed image marked as moving.
     pub moving_fraction: f64,
+    /// Share of the processed image a mask part marked as moving and the map-consistency veto
+    /// found on the static map (before dilation; parts may overlap).
+    pub vetoed_fraction: f64,
     /// The motion mask used (processed image; see [`Slam::mask_at_input_size`]).
     pub moving: rodyn_vision::Mask,
 }
@@ -136,11 +139,14 @@ impl Slam {
         // SPEC 6: a frame without its own mask gets the segmentation network's (on the
         // processed colour image, so it is registered with it).
         let t_seg = Instant::now();
+        let mut vetoed = 0usize;
         if let (Some(seg), None) = (&self.segmenter, &frame.motion_mask) {
             let rgb8 = Image::from_fn(prepared.rgb.width(), prepared.rgb.height(), |x, y| {
                 prepared.rgb[(x, y)].map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
             });
             let people = seg.mask(&rgb8)?;
+            let predicted = self.predicted_pose();
+            let people = self.veto(people, &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &people)?;
         }
         // SPEC 6: on keyframes, the flow-warp mask against the last keyframes too.
@@ -148,7 +154,9 @@ impl Slam {
         let motion =
             if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
         if let Some(m) = &motion {
-            self.pre.add_moving(&mut prepared, &m.flow_mask)?;
+            let predicted = self.predicted_pose();
+            let flow_mask = self.veto(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
+            self.pre.add_moving(&mut prepared, &flow_mask)?;
         }
         let mask_ms = ms(t_seg);
         let moving_fraction =
@@ -171,6 +179,7 @@ impl Slam {
         // keyframe's pixels reach the map.
         if let (Some(m), true) = (&motion, usable) {
             if let Some(d) = self.motion.depth_mask(m, &prepared.depth_m, &world_from_cam, self.pre.camera())? {
+                let d = self.veto(d, &prepared, world_from_cam, &mut vetoed)?;
                 self.pre.add_moving(&mut prepared, &d)?;
             }
         }
@@ -208,8 +217,27 @@ impl Slam {
             no_depth: !usable,
             rays_outside_box: tracking.map_or(0.0, |t| fraction(t.outside_box, t.rays)),
             moving_fraction,
+            vetoed_fraction: fraction(vetoed, prepared.moving.data().len()),
             moving: prepared.moving,
         })
+    }
+
+    /// The pose the frame is expected at before tracking (constant velocity), for the veto.
+    fn predicted_pose(&self) -> Se3 {
+        self.constant_velocity()
+    }
+
+    /// The map-consistency veto on one mask part (none before the map exists or when off);
+    /// adds the pixels it dropped to `vetoed`.
+    fn veto(&mut self, mask: Mask, prepared: &Prepared, pose: Se3, vetoed: &mut usize) -> Result<Mask, SlamError> {
+        let cfg = &self.cfg.motion.map_check;
+        let Some(map) = self.map.as_ref().filter(|_| cfg.enabled) else { return Ok(mask) };
+        let pre = &self.pre;
+        let truncation_m = self.cfg.map.truncation_m;
+        let (kept, stats) =
+            map_veto(&mut self.engine, &map.field, &mask, &prepared.depth_m, |i| pre.dir(i), &pose, truncation_m, cfg)?;
+        *vetoed += stats.dropped_pixels;
+        Ok(kept)
     }
 
     /// Frame 0 (SPEC 5): the map box, the map, `first_frame_iterations` of mapping, keyframe 0.
@@ -244,6 +272,7 @@ impl Slam {
             no_depth: prepared.map_pixels.len() < MIN_USABLE_PIXELS,
             rays_outside_box: 0.0,
             moving_fraction,
+            vetoed_fraction: 0.0,
             moving: prepared.moving.clone(),
         })
     }

@@ -7,6 +7,7 @@ use rodyn_field::{Adam, Engine, Field};
 use rodyn_geom::{Image, Se3, Vec6};
 use rodyn_slam::keyframes::KeyframeDb;
 use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
+use rodyn_slam::motion::map_veto;
 use rodyn_slam::rng::{Purpose, Rng};
 use rodyn_slam::{Preprocessor, Slam};
 
@@ -169,4 +170,43 @@ fn no_masked_pixel_reaches_the_map() {
 
 fn cam_crop(cfg: &rodyn_slam::SlamConfig) -> f64 {
     cfg.preprocess.crop_px as f64
+}
+
+#[test]
+fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
+    let (frames, gt) = sequence(6, 0.3);
+    let mut cfg = small_config();
+    cfg.mapping.first_frame_iterations = 100;
+    cfg.tracking.iterations = 4;
+    cfg.mapping.iterations = 4;
+    let (slam, _) = run(cfg.clone(), &frames, gt[0]);
+    let pre = Preprocessor::new(&cfg, &camera()).unwrap();
+    let p = pre.prepare(&frames[5], 5).unwrap();
+    let pose = slam.trajectory()[5].1;
+    let (w, h) = (p.depth_m.width(), p.depth_m.height());
+    // Two blocks marked moving: the left one at the measured depth (the static room, which the
+    // map holds), the right one pulled 30% towards the camera (free space in front of the map,
+    // as a person walking in front of a wall).
+    let left = |x: usize| x > w / 8 && x < 3 * w / 8;
+    let right = |x: usize| x > 5 * w / 8 && x < 7 * w / 8;
+    let rows = |y: usize| y > h / 3 && y < 2 * h / 3;
+    let mask = Image::from_fn(w, h, |x, y| rows(y) && (left(x) || right(x)));
+    let depth =
+        Image::from_fn(w, h, |x, y| if rows(y) && right(x) { 0.7 * p.depth_m[(x, y)] } else { p.depth_m[(x, y)] });
+    let field = slam.field().unwrap().clone();
+    let mut engine = Engine::new(2);
+    let check = &cfg.motion.map_check;
+    let tr = cfg.map.truncation_m;
+    let (kept, stats) = map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
+    assert_eq!((stats.regions, stats.dropped), (2, 1), "{stats:?}");
+    for y in 0..h {
+        for x in 0..w {
+            assert_eq!(kept[(x, y)], rows(y) && right(x), "pixel {x},{y}");
+        }
+    }
+    // A region with too few points to check keeps its label.
+    let dot = Image::from_fn(w, h, |x, y| x == w / 4 && y == h / 2);
+    let (kept, stats) = map_veto(&mut engine, &field, &dot, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
+    assert_eq!((stats.regions, stats.dropped), (1, 0));
+    assert_eq!(kept, dot);
 }
