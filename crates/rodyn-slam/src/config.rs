@@ -652,8 +652,8 @@ pub struct MotionConfig {
 /// start pose; the depth check: the tracked pose). Regions whose points mostly lie within
 /// `sdf_tolerance` of the map's surface are dropped. Measured on the TUM slice (static): the
 /// selfie network marks 16% of the pixels as person on average (desks, monitors), the depth
-/// check 11-58% of each keyframe during the fast rotation; without the veto the full method
-/// gives 17.1 cm ATE there.
+/// check 11-58% of each keyframe during the fast rotation; the full method gives 17.08 cm ATE
+/// there without the veto, 2.56 cm with it (2.57 cm with every mask part off).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MapCheckConfig {
