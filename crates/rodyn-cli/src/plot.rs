@@ -142,12 +142,15 @@ pub fn ate_plot(path: &Path, r: &AteResult) -> Result<()> {
     Ok(())
 }
 
-/// Draws `series` (name, colour, points) on one chart of `area` with axis labels.
+/// One line of a chart: its name, colour and points.
+type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
+/// Draws `series` on one chart of `area` with axis labels.
 fn line_chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     caption: &str,
     (x_desc, y_desc): (&str, &str),
-    series: &[(&str, RGBColor, Vec<(f64, f64)>)],
+    series: &[Series],
 ) -> Result<()> {
     let plot_err = |e: &dyn std::fmt::Display| anyhow!("drawing failed: {e}");
     let text = fonts_available();

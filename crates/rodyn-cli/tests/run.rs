@@ -1,7 +1,7 @@
 //! `rodyn run` and `rodyn mesh` end to end on a small synthetic sequence: every output, a rerun
 //! from OUT/config.toml giving the same trajectory, masks, and bad input (clear error, non-zero
 //! exit, no panic, nothing half-written).
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
