@@ -73,8 +73,21 @@ fn parse_size(s: &str) -> Result<(usize, usize)> {
     Ok((w, h))
 }
 
+/// Images of one size side by side, 4 white pixels apart.
+pub fn side_by_side(panels: &[Image<Rgb8>]) -> Image<Rgb8> {
+    let (w, h) = panels.first().map_or((0, 0), |p| (p.width(), p.height()));
+    Image::from_fn((panels.len() * (w + 4)).saturating_sub(4), h, |x, y| {
+        let (i, xx) = (x / (w + 4), x % (w + 4));
+        if xx >= w {
+            [255, 255, 255]
+        } else {
+            panels[i][(xx, y)]
+        }
+    })
+}
+
 /// Depth as grey levels, near bright, 0..5 m.
-fn depth_picture(d: &Image<f32>) -> Image<Rgb8> {
+pub fn depth_picture(d: &Image<f32>) -> Image<Rgb8> {
     Image::from_fn(d.width(), d.height(), |x, y| {
         let v = d[(x, y)];
         if v <= 0.0 {
@@ -148,15 +161,7 @@ pub fn run(args: &RenderArgs) -> Result<()> {
             None => None,
         };
         let panels: Vec<Image<Rgb8>> = input.into_iter().chain([rgb, depth_picture(&depth)]).collect();
-        let (w, h) = (camera.width, camera.height);
-        let sheet = Image::from_fn(panels.len() * (w + 4) - 4, h, |x, y| {
-            let (i, xx) = (x / (w + 4), x % (w + 4));
-            if xx >= w {
-                [255, 255, 255]
-            } else {
-                panels[i][(xx, y)]
-            }
-        });
+        let sheet = side_by_side(&panels);
         rodyn_io::image_io::write_rgb_png(&out.join(format!("{name}_sheet.png")), &sheet)?;
         eprintln!("rodyn render: pose {k} ({:.6}) in {:.1} s", p.timestamp_s, t.elapsed().as_secs_f64());
     }

@@ -4,7 +4,7 @@
 //! rendered views of the map beside the input frames, and the mesh preview; with several runs,
 //! a table of them side by side first (the ablation table).
 
-use crate::render_cmd::render_view;
+use crate::render_cmd::{depth_picture, render_view, side_by_side};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use rodyn_eval::{ate, AteOptions};
@@ -232,20 +232,8 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
                     .transpose()?,
                 None => None,
             };
-            let grey = Image::from_fn(w, h, |x, y| {
-                let v = depth[(x, y)];
-                let g = if v > 0.0 { (255.0 * (1.0 - (v / 5.0).clamp(0.0, 1.0))) as u8 } else { 0 };
-                [g, g, g]
-            });
-            let panels: Vec<Image<Rgb8>> = input.into_iter().chain([rgb, grey]).collect();
-            let sheet = Image::from_fn(panels.len() * (w + 4) - 4, h, |x, y| {
-                let (i, xx) = (x / (w + 4), x % (w + 4));
-                if xx >= w {
-                    [255, 255, 255]
-                } else {
-                    panels[i][(xx, y)]
-                }
-            });
+            let panels: Vec<Image<Rgb8>> = input.into_iter().chain([rgb, depth_picture(&depth)]).collect();
+            let sheet = side_by_side(&panels);
             let p = dir.join(format!("view_{j}.png"));
             rodyn_io::image_io::write_rgb_png(&p, &sheet)?;
             tiles += &img_tag(&p, &format!("input, rendered colour and depth at pose {k}"))?;
