@@ -205,7 +205,7 @@ fn demo_runs_and_refuses_to_overwrite_foreign_folders() {
     assert!(out.join("walking_xyz/preview.png").exists() && out.join("walking_xyz/gt/static_mesh.ply").exists());
     let traj = rodyn_io::Trajectory::read_tum(out.join("run/trajectory.txt")).unwrap();
     assert_eq!(traj.len(), 12);
-    assert!(out.join("run/mesh.ply").exists());
+    assert!(out.join("run/mesh.ply").exists() && out.join("run/report.html").exists());
     // Rerun into its own output is fine.
     assert!(demo("5").status.success());
     let foreign = dir.join("foreign");
