@@ -169,13 +169,15 @@ impl DistanceField {
     /// `[0, w-1] x [0, h-1]`, for a non-finite position, or if the image had no edges.
     /// On a cell border the gradient is that of the cell to the lower right (the last row and
     /// column use the cell to their upper left).
+    #[inline]
     pub fn sample(&self, u: f64, v: f64) -> Option<DistanceSample> {
         let (w, h) = (self.distances.width(), self.distances.height());
         if !(u >= 0.0 && v >= 0.0 && u <= (w as f64 - 1.0) && v <= (h as f64 - 1.0)) || w < 2 || h < 2 {
             return None;
         }
-        let x0 = (u.floor() as usize).min(w - 2);
-        let y0 = (v.floor() as usize).min(h - 2);
+        // u, v >= 0 here, so truncation is the floor (and needs no libm call without SSE4.1).
+        let x0 = (u as usize).min(w - 2);
+        let y0 = (v as usize).min(h - 2);
         let (fx, fy) = (u - x0 as f64, v - y0 as f64);
         let d = self.distances.data();
         let p = |dx: usize, dy: usize| d[(y0 + dy) * w + x0 + dx] as f64;

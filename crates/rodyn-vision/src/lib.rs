@@ -83,7 +83,8 @@ pub use fundamental::{
 };
 pub use mask::{
     depth_consistency, dilate, dilate_reference, distance_to_mask, epipolar_motion_mask, flow_correspondences,
-    fuse_windows, or_masks, percentile, rigid_flow, sampson_image, threshold, DepthCheck, DepthCheckConfig,
-    EpipolarMask, EpipolarMaskConfig, RigidFlow, Structuring, ThresholdRule,
+    fuse_windows, or_masks, percentile, rigid_flow, sampson_image, threshold, trim_mask_by_depth,
+    trim_mask_by_depth_reference, DepthCheck, DepthCheckConfig, EpipolarMask, EpipolarMaskConfig, RigidFlow,
+    Structuring, ThresholdRule,
 };
 pub use segment::{ChannelOrder, OnnxModel, ScoreKind, SegModel, SegmentConfig, Segmenter};

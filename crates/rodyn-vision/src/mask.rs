@@ -274,6 +274,115 @@ pub fn distance_to_mask(mask: &Mask) -> Image<f32> {
     distance_transform(mask)
 }
 
+/// Depth-guided trimming of a segmentation mask (beyond the paper). A network's person mask is
+/// blobby: it spills over the background around the silhouette. A mask pixel with depth is
+/// dropped when it lies more than `tolerance_m` behind the nearest mask depth within a square
+/// window of radius `radius_px` (the local foreground: the person in front of that background).
+/// Mask pixels without depth (`<= 0` or not finite) are kept; so is every pixel of a mask on a
+/// single surface (a false detection on a wall keeps its extent, for the map check to judge).
+pub fn trim_mask_by_depth(mask: &Mask, depth_m: &Image<f32>, radius_px: usize, tolerance_m: f32) -> Result<Mask> {
+    let (w, h) = (mask.width(), mask.height());
+    check_size("depth image", w, h, depth_m.width(), depth_m.height())?;
+    check_config("trim tolerance_m", tolerance_m as f64, "> 0", tolerance_m > 0.0)?;
+    let valid = |d: f32| d > 0.0 && d.is_finite();
+    let near: Vec<f32> =
+        mask.data().iter().zip(depth_m.data()).map(|(&m, &d)| if m && valid(d) { d } else { f32::INFINITY }).collect();
+    let front = min_filter(&near, w, h, radius_px);
+    let kept = mask
+        .data()
+        .iter()
+        .zip(depth_m.data())
+        .zip(&front)
+        .map(|((&m, &d), &f)| m && (!valid(d) || d <= f + tolerance_m))
+        .collect();
+    Ok(image_from(w, h, kept))
+}
+
+/// The plain twin of [`trim_mask_by_depth`]: the window minimum by brute force. For tests.
+pub fn trim_mask_by_depth_reference(
+    mask: &Mask,
+    depth_m: &Image<f32>,
+    radius_px: usize,
+    tolerance_m: f32,
+) -> Result<Mask> {
+    let (w, h) = (mask.width(), mask.height());
+    check_size("depth image", w, h, depth_m.width(), depth_m.height())?;
+    let valid = |d: f32| d > 0.0 && d.is_finite();
+    let r = radius_px as isize;
+    Ok(Image::from_fn(w, h, |x, y| {
+        let d = depth_m[(x, y)];
+        if !mask[(x, y)] || !valid(d) {
+            return mask[(x, y)];
+        }
+        let mut front = f32::INFINITY;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (nx, ny) = (x as isize + dx, y as isize + dy);
+                if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
+                    let (nx, ny) = (nx as usize, ny as usize);
+                    if mask[(nx, ny)] && valid(depth_m[(nx, ny)]) {
+                        front = front.min(depth_m[(nx, ny)]);
+                    }
+                }
+            }
+        }
+        d <= front + tolerance_m
+    }))
+}
+
+/// Minimum over the square window of radius `r` (clipped at the image border), separable: rows
+/// then columns, each by van Herk / Gil-Werman (block prefix and suffix minima, O(1) per pixel).
+fn min_filter(values: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    if r == 0 || w == 0 || h == 0 {
+        return values.to_vec();
+    }
+    let mut rows = vec![0.0f32; w * h];
+    rows.par_chunks_mut(w)
+        .zip(values.par_chunks(w))
+        .for_each_init(|| (Vec::new(), Vec::new()), |(pre, suf), (out, row)| min_filter_1d(row, out, r, pre, suf));
+    // Columns: transpose, filter rows, transpose back (contiguous work either way).
+    let t = transpose(&rows, w, h);
+    let mut cols = vec![0.0f32; w * h];
+    cols.par_chunks_mut(h)
+        .zip(t.par_chunks(h))
+        .for_each_init(|| (Vec::new(), Vec::new()), |(pre, suf), (out, col)| min_filter_1d(col, out, r, pre, suf));
+    transpose(&cols, h, w)
+}
+
+fn transpose(v: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            out[x * h + y] = v[y * w + x];
+        }
+    }
+    out
+}
+
+/// `out[i] = min(f[i - r ..= i + r])` (clipped): with `k = 2r + 1`, the signal padded by `r`
+/// infinities on each side and cut into blocks of `k`, the window starting at padded index `a`
+/// is `min(suffix[a], prefix[a + k - 1])`.
+fn min_filter_1d(f: &[f32], out: &mut [f32], r: usize, pre: &mut Vec<f32>, suf: &mut Vec<f32>) {
+    let n = f.len();
+    let k = 2 * r + 1;
+    let m = n + 2 * r;
+    let at = |i: usize| if i >= r && i - r < n { f[i - r] } else { f32::INFINITY };
+    pre.clear();
+    pre.resize(m, f32::INFINITY);
+    suf.clear();
+    suf.resize(m, f32::INFINITY);
+    for i in 0..m {
+        pre[i] = if i % k == 0 { at(i) } else { pre[i - 1].min(at(i)) };
+    }
+    for i in (0..m).rev() {
+        suf[i] = if i % k == k - 1 || i + 1 == m { at(i) } else { suf[i + 1].min(at(i)) };
+    }
+    for (i, o) in out.iter_mut().enumerate() {
+        // The window of output i covers padded indices i ..= i + k - 1.
+        *o = suf[i].min(pre[i + k - 1]);
+    }
+}
+
 /// The flow a static scene point would have, from depth and camera motion.
 #[derive(Clone, Debug)]
 pub struct RigidFlow {
@@ -441,6 +550,34 @@ mod tests {
     fn random_mask(w: usize, h: usize, seed: u64, per_mille: usize) -> Mask {
         let mut rng = SplitMix64::new(seed, 0);
         Image::from_fn(w, h, |_, _| rng.below(1000) < per_mille)
+    }
+
+    #[test]
+    fn depth_trim_matches_its_twin_and_cuts_the_halo() {
+        let mut rng = SplitMix64::new(5, 1);
+        for (w, h, r) in [(23usize, 17usize, 3usize), (40, 9, 0), (9, 31, 7), (1, 12, 2), (15, 1, 4)] {
+            let m = random_mask(w, h, r as u64 + 11, 400);
+            let d = Image::from_fn(w, h, |_, _| match rng.below(10) {
+                0 => 0.0,
+                k => 0.5 + 0.3 * k as f32,
+            });
+            let fast = trim_mask_by_depth(&m, &d, r, 0.4).unwrap();
+            assert_eq!(fast, trim_mask_by_depth_reference(&m, &d, r, 0.4).unwrap(), "{w}x{h} r {r}");
+        }
+        // A person at 1.5 m in front of a wall at 3 m; the mask spills 5 px over the wall.
+        let (w, h) = (60, 40);
+        let person = |x: usize, y: usize| (20..35).contains(&x) && y >= 8;
+        let depth = Image::from_fn(w, h, |x, y| if person(x, y) { 1.5 } else { 3.0 });
+        let mask = Image::from_fn(w, h, |x, y| (15..40).contains(&x) && y >= 3);
+        let trimmed = trim_mask_by_depth(&mask, &depth, 8, 0.4).unwrap();
+        assert_eq!(trimmed, Image::from_fn(w, h, person), "exactly the person is left");
+        // Mask pixels without depth stay; a mask on one surface stays whole.
+        let holes = Image::from_fn(w, h, |x, y| if x == 16 { 0.0 } else { depth[(x, y)] });
+        assert!(trim_mask_by_depth(&mask, &holes, 8, 0.4).unwrap()[(16, 20)]);
+        let wall = Image::filled(w, h, 3.0f32);
+        assert_eq!(trim_mask_by_depth(&mask, &wall, 8, 0.4).unwrap(), mask);
+        assert!(trim_mask_by_depth(&mask, &Image::filled(5, 5, 1.0), 8, 0.4).is_err());
+        assert!(trim_mask_by_depth(&mask, &depth, 8, 0.0).is_err());
     }
 
     #[test]
