@@ -225,6 +225,13 @@ impl SlamConfig {
             return Err(bad("motion.map_check.static_share", format!("{} must be in (0, 1]", mc.static_share)));
         }
         positive_usize("motion.map_check.stride_px", mc.stride_px)?;
+        positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
+        if self.motion.trim.radius_px > 256 {
+            return Err(bad(
+                "motion.trim.radius_px",
+                format!("{} px: too large (at most 256)", self.motion.trim.radius_px),
+            ));
+        }
         let e = &self.edge;
         e.canny.validate().map_err(|err| bad("edge.canny", err.to_string()))?;
         positive("edge.lr_rotation", e.lr_rotation)?;
@@ -530,6 +537,19 @@ pub enum PoseStart {
     ConstantVelocity,
 }
 
+/// The pose a non-keyframe keeps (SPEC 4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum NonKeyframePose {
+    /// Render tracking from the edge pose; the lowest render loss evaluated is kept, the edge
+    /// pose included (the code's).
+    #[default]
+    RenderRefined,
+    /// The edge pose alone, no render tracking (the paper's); frames without an edge pose are
+    /// render-tracked.
+    Edge,
+}
+
 /// Per-frame render tracking (SPEC 4 and 10).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -558,6 +578,8 @@ pub struct TrackingConfig {
     /// both faster and no less accurate: tracking 458 ms instead of 1100 ms per frame, ATE
     /// 2.57 cm instead of 2.96 cm. Default true.
     pub reuse_outlier_ratios: bool,
+    /// What non-keyframes keep (keyframes are always render-tracked from the edge pose).
+    pub non_keyframe_pose: NonKeyframePose,
 }
 
 impl Default for TrackingConfig {
@@ -573,6 +595,7 @@ impl Default for TrackingConfig {
             mask_margin_px: 6,
             start: PoseStart::Previous,
             reuse_outlier_ratios: true,
+            non_keyframe_pose: NonKeyframePose::RenderRefined,
         }
     }
 }
@@ -597,6 +620,9 @@ pub struct EdgeConfig {
     pub max_residual_px: f64,
     /// Edge pixels this close to a moving pixel (in either frame) are dropped, pixels (6).
     pub mask_margin_px: usize,
+    /// At most this many of a keyframe's edge points are used, evenly spread over them in
+    /// raster order (0: all, the code's).
+    pub max_points: usize,
 }
 
 impl Default for EdgeConfig {
@@ -610,6 +636,7 @@ impl Default for EdgeConfig {
             huber_delta_px: 0.3,
             max_residual_px: 10.0,
             mask_margin_px: 6,
+            max_points: 0,
         }
     }
 }
@@ -645,6 +672,28 @@ pub struct MotionConfig {
     /// static after all (a hallucinating network, flow errors under motion blur, a person who
     /// sat still long enough to be mapped). See [`MapCheckConfig`].
     pub map_check: MapCheckConfig,
+    /// Depth trimming of the network's mask (beyond the paper); see [`TrimConfig`].
+    pub trim: TrimConfig,
+}
+
+/// Depth trimming of the segmentation network's mask ([`rodyn_vision::trim_mask_by_depth`]):
+/// the network's person mask spills over the background around the silhouette; pixels more
+/// than `tolerance_m` behind the nearest mask depth within `radius_px` are dropped.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrimConfig {
+    /// On (true).
+    pub enabled: bool,
+    /// Window radius, processed pixels (24: wider than the spill seen on people).
+    pub radius_px: usize,
+    /// Depth behind the local foreground still kept, metres (0.4: a body's depth relief).
+    pub tolerance_m: f64,
+}
+
+impl Default for TrimConfig {
+    fn default() -> Self {
+        Self { enabled: true, radius_px: 24, tolerance_m: 0.4 }
+    }
 }
 
 /// The map-consistency veto: each connected region of a motion mask part (semantic, flow,
@@ -692,6 +741,7 @@ impl Default for MotionConfig {
             epipolar: rodyn_vision::EpipolarMaskConfig::default(),
             depth: rodyn_vision::DepthCheckConfig::default(),
             map_check: MapCheckConfig::default(),
+            trim: TrimConfig::default(),
         }
     }
 }

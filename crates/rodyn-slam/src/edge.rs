@@ -15,6 +15,7 @@
 use crate::config::EdgeConfig;
 use crate::pose::{PoseAdam, PoseParam};
 use crate::preprocess::{Prepared, Preprocessor};
+use rayon::prelude::*;
 use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
 use rodyn_vision::{canny, distance_to_mask, DistanceField, Mask};
 
@@ -81,7 +82,17 @@ pub fn keyframe_edges(
         let dir = pre.dir(i as u32);
         points.push(Vec3::new(dir[0] as f64 * d, dir[1] as f64 * d, d));
     }
-    Ok(EdgePoints { points })
+    Ok(EdgePoints { points: spread(points, cfg.max_points) })
+}
+
+/// At most `max` of `points` (all if `max` is 0), evenly spaced: point `floor(k n / max)` for
+/// `k < max`.
+fn spread(points: Vec<Vec3>, max: usize) -> Vec<Vec3> {
+    let n = points.len();
+    if max == 0 || n <= max {
+        return points;
+    }
+    (0..max).map(|k| points[k * n / max]).collect()
 }
 
 impl EdgeTarget {
@@ -93,8 +104,25 @@ impl EdgeTarget {
     }
 }
 
+/// Points per work item of [`edge_loss`]: fixed, so the sums (and the trajectory) do not depend
+/// on the thread count.
+const CHUNK: usize = 1024;
+
+/// One chunk's share of [`edge_loss`]: cost sum, `sum g_c`, `sum g_c x p_c` (camera frame), count.
+#[derive(Clone, Copy, Default)]
+struct Partial {
+    cost: f64,
+    g: [f64; 3],
+    m: [f64; 3],
+    n: usize,
+}
+
 /// Loss and left-perturbation gradient of `points` seen at `world_from_cam` (see the module
 /// docs); returns (loss, gradient, points used).
+///
+/// Per point only camera-frame sums are kept: with `X = R_wc p + t_wc` and `g_w = R_wc g_c`,
+/// `sum g_w x X = R_wc sum (g_c x p) + (R_wc sum g_c) x t_wc`, so the world-frame gradient is
+/// two rotations per call instead of per point. Chunks run in parallel.
 pub fn edge_loss(
     points: &EdgePoints,
     target: &EdgeTarget,
@@ -103,50 +131,66 @@ pub fn edge_loss(
     cfg: &EdgeConfig,
 ) -> (f64, [f64; 6], usize) {
     let cam_from_world = world_from_cam.inverse();
-    let r_wc = world_from_cam.rotation;
-    let (mut sum, mut g, mut n) = (0.0f64, [0.0f64; 6], 0usize);
+    let r = cam_from_world.rotation.matrix();
+    let t = cam_from_world.translation;
+    let (fx, fy, cx, cy) = (camera.fx, camera.fy, camera.cx, camera.cy);
     let delta = cfg.huber_delta_px;
-    for x_w in &points.points {
-        let p = cam_from_world.transform_point(x_w);
-        if p.z <= 1e-6 {
-            continue;
-        }
-        let (u, v) = (camera.fx * p.x / p.z + camera.cx, camera.fy * p.y / p.z + camera.cy);
-        let Some(s) = target.field.sample(u, v) else { continue };
-        let r = s.value as f64;
-        if r >= cfg.max_residual_px {
-            continue;
-        }
-        if let Some(near) = &target.near_moving {
-            let (ui, vi) = (u.round() as usize, v.round() as usize);
-            if near.get(ui, vi).is_some_and(|&d| d <= cfg.mask_margin_px as f32) {
+    let margin = cfg.mask_margin_px as f32;
+    let chunk = |pts: &[Vec3]| {
+        let mut acc = Partial::default();
+        for x_w in pts {
+            let px = r[(0, 0)] * x_w.x + r[(0, 1)] * x_w.y + r[(0, 2)] * x_w.z + t.x;
+            let py = r[(1, 0)] * x_w.x + r[(1, 1)] * x_w.y + r[(1, 2)] * x_w.z + t.y;
+            let pz = r[(2, 0)] * x_w.x + r[(2, 1)] * x_w.y + r[(2, 2)] * x_w.z + t.z;
+            if pz <= 1e-6 {
                 continue;
             }
+            let iz = 1.0 / pz;
+            let (u, v) = (fx * px * iz + cx, fy * py * iz + cy);
+            let Some(s) = target.field.sample(u, v) else { continue };
+            let res = s.value as f64;
+            if res >= cfg.max_residual_px {
+                continue;
+            }
+            if let Some(near) = &target.near_moving {
+                let (ui, vi) = (u.round() as usize, v.round() as usize);
+                if near.get(ui, vi).is_some_and(|&d| d <= margin) {
+                    continue;
+                }
+            }
+            acc.n += 1;
+            let (cost, dcost) =
+                if res <= delta { (0.5 * res * res, res) } else { (delta * (res - 0.5 * delta), delta) };
+            acc.cost += cost;
+            let (du, dv) = (dcost * s.d_du as f64 * fx * iz, dcost * s.d_dv as f64 * fy * iz);
+            let g = [du, dv, -(du * px + dv * py) * iz];
+            acc.g[0] += g[0];
+            acc.g[1] += g[1];
+            acc.g[2] += g[2];
+            acc.m[0] += g[1] * pz - g[2] * py;
+            acc.m[1] += g[2] * px - g[0] * pz;
+            acc.m[2] += g[0] * py - g[1] * px;
         }
-        n += 1;
-        let (cost, dcost) = if r <= delta { (0.5 * r * r, r) } else { (delta * (r - 0.5 * delta), delta) };
-        sum += cost;
-        let (du, dv) = (dcost * s.d_du as f64, dcost * s.d_dv as f64);
-        let iz = 1.0 / p.z;
-        let g_c = Vec3::new(
-            du * camera.fx * iz,
-            dv * camera.fy * iz,
-            -(du * camera.fx * p.x + dv * camera.fy * p.y) * iz * iz,
-        );
-        let g_w = r_wc.rotate(&g_c);
-        let t = g_w.cross(x_w);
-        g[0] -= g_w.x;
-        g[1] -= g_w.y;
-        g[2] -= g_w.z;
-        g[3] += t.x;
-        g[4] += t.y;
-        g[5] += t.z;
+        acc
+    };
+    let parts: Vec<Partial> = points.points.par_chunks(CHUNK).map(chunk).collect();
+    let mut total = Partial::default();
+    for p in &parts {
+        total.cost += p.cost;
+        total.n += p.n;
+        for k in 0..3 {
+            total.g[k] += p.g[k];
+            total.m[k] += p.m[k];
+        }
     }
-    if n == 0 {
+    if total.n == 0 {
         return (f64::INFINITY, [0.0; 6], 0);
     }
-    let k = 1.0 / n as f64;
-    (sum * k, g.map(|v| v * k), n)
+    let rot = &world_from_cam.rotation;
+    let g_w = rot.rotate(&Vec3::from(total.g));
+    let m_w = rot.rotate(&Vec3::from(total.m)) + g_w.cross(&world_from_cam.translation);
+    let k = 1.0 / total.n as f64;
+    (total.cost * k, [-g_w.x * k, -g_w.y * k, -g_w.z * k, m_w.x * k, m_w.y * k, m_w.z * k], total.n)
 }
 
 /// Edge tracking of the frame whose distance field is `target` against `points`, from `start`.
@@ -226,6 +270,16 @@ mod tests {
             points.push(Vec3::new(1.8, -1.5 + 3.0 * s, 4.0));
         }
         EdgePoints { points }
+    }
+
+    #[test]
+    fn spread_keeps_at_most_max_points_evenly() {
+        let pts: Vec<Vec3> = (0..10).map(|i| Vec3::new(i as f64, 0.0, 1.0)).collect();
+        let xs = |v: Vec<Vec3>| v.iter().map(|p| p.x as usize).collect::<Vec<_>>();
+        assert_eq!(xs(spread(pts.clone(), 0)), (0..10).collect::<Vec<_>>());
+        assert_eq!(xs(spread(pts.clone(), 12)), (0..10).collect::<Vec<_>>());
+        assert_eq!(xs(spread(pts.clone(), 4)), vec![0, 2, 5, 7]);
+        assert_eq!(xs(spread(pts, 1)), vec![0]);
     }
 
     #[test]

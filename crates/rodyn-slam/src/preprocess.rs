@@ -101,17 +101,22 @@ impl Preprocessor {
     }
 
     /// A processed-image mask at the input images' size (nearest neighbour; the cropped border
-    /// and anything outside are `false`). Undistortion is not undone (masks of undistorted frames
-    /// stay registered with the undistorted colour).
+    /// repeats the nearest processed pixel, so a person crossing the image edge stays masked up
+    /// to it). Undistortion is not undone (masks of undistorted frames stay registered with the
+    /// undistorted colour).
     pub fn to_input_size(&self, mask: &Mask) -> Mask {
         let (iw, ih) = (self.input.width, self.input.height);
         let (w, h) = self.resized;
         let (sx, sy) = (w as f64 / iw as f64, h as f64 / ih as f64);
         let c = self.crop as f64;
+        let (mw, mh) = (mask.width(), mask.height());
+        if mw == 0 || mh == 0 {
+            return Image::filled(iw, ih, false);
+        }
         Image::from_fn(iw, ih, |u, v| {
-            let x = ((u as f64 + 0.5) * sx - 0.5 - c).round();
-            let y = ((v as f64 + 0.5) * sy - 0.5 - c).round();
-            x >= 0.0 && y >= 0.0 && mask.get(x as usize, y as usize).copied().unwrap_or(false)
+            let x = ((u as f64 + 0.5) * sx - 0.5 - c).round().clamp(0.0, (mw - 1) as f64);
+            let y = ((v as f64 + 0.5) * sy - 0.5 - c).round().clamp(0.0, (mh - 1) as f64);
+            mask[(x as usize, y as usize)]
         })
     }
 

@@ -1,6 +1,6 @@
 //! The per-frame loop.
 
-use crate::config::{PoseStart, SlamConfig};
+use crate::config::{NonKeyframePose, PoseStart, SlamConfig};
 use crate::edge::{edge_track, keyframe_edges, EdgeOutcome, EdgePoints, EdgeTarget};
 use crate::keyframes::KeyframeDb;
 use crate::mapper::{bundle_adjust, first_frame, frame_rays, Map, MapOutcome};
@@ -12,7 +12,7 @@ use crate::tracker::{render_track, TrackOutcome};
 use crate::SlamError;
 use rodyn_field::{Adam, Engine, Field, RayBatch};
 use rodyn_geom::{Image, PinholeCamera, Se3};
-use rodyn_vision::{Mask, Segmenter};
+use rodyn_vision::{trim_mask_by_depth, Mask, Segmenter};
 use std::time::Instant;
 
 /// Fewer usable pixels than this and a frame is not tracked against the map (its pose comes
@@ -144,7 +144,11 @@ impl Slam {
             let rgb8 = Image::from_fn(prepared.rgb.width(), prepared.rgb.height(), |x, y| {
                 prepared.rgb[(x, y)].map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
             });
-            let people = seg.mask(&rgb8)?;
+            let mut people = seg.mask(&rgb8)?;
+            let trim = &self.cfg.motion.trim;
+            if trim.enabled {
+                people = trim_mask_by_depth(&people, &prepared.depth_m, trim.radius_px, trim.tolerance_m as f32)?;
+            }
             let predicted = self.predicted_pose();
             let people = self.veto(people, &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &people)?;
@@ -172,8 +176,14 @@ impl Slam {
         let edge = if usable && self.cfg.edge.enabled { self.edge_track(&prepared, start)? } else { None };
         let edge_ms = ms(t_track);
         let start = edge.map_or(start, |e| e.world_from_cam);
-        let tracking = if usable { Some(self.track(&prepared, start, index)?) } else { None };
-        let world_from_cam = tracking.map_or(self.constant_velocity(), |t| t.world_from_cam);
+        // SPEC 4: a non-keyframe may keep the edge pose alone (the paper) instead of refining it.
+        let edge_only = edge.is_some() && !keyframe_due && self.cfg.tracking.non_keyframe_pose == NonKeyframePose::Edge;
+        let tracking = if usable && !edge_only { Some(self.track(&prepared, start, index)?) } else { None };
+        let world_from_cam = match tracking {
+            Some(t) => t.world_from_cam,
+            None if edge_only => start,
+            None => self.constant_velocity(),
+        };
         let tracking_ms = ms(t_track);
         // Beyond the paper: the depth-consistency check with the tracked pose, before the
         // keyframe's pixels reach the map.

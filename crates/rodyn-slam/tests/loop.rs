@@ -5,6 +5,7 @@ mod common;
 use common::*;
 use rodyn_field::{Adam, Engine, Field};
 use rodyn_geom::{Image, Se3, Vec6};
+use rodyn_slam::config::NonKeyframePose;
 use rodyn_slam::keyframes::KeyframeDb;
 use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
 use rodyn_slam::motion::map_veto;
@@ -47,6 +48,32 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     // Bundle adjustment did move keyframes after they were added.
     let moved = kfs.iter().skip(1).any(|k| k.world_from_cam.distance_to(&reports[k.frame].world_from_cam).0 > 1e-6);
     assert!(moved);
+}
+
+/// The paper's rule: non-keyframes keep the edge pose, without render tracking.
+#[test]
+fn non_keyframes_can_keep_the_edge_pose_alone() {
+    let (frames, gt) = sequence(11, 0.3);
+    let mut cfg = small_config();
+    cfg.tracking.non_keyframe_pose = NonKeyframePose::Edge;
+    let (slam, reports) = run(cfg, &frames, gt[0]);
+    for r in reports.iter().skip(1) {
+        let edge = r.edge.unwrap_or_else(|| panic!("frame {}: no edge pose", r.index));
+        if r.keyframe {
+            assert!(r.tracking.is_some(), "keyframe {} is render-tracked", r.index);
+        } else {
+            assert!(r.tracking.is_none(), "frame {}", r.index);
+            assert_eq!(r.world_from_cam, edge.world_from_cam, "frame {}", r.index);
+        }
+    }
+    let est: Vec<Se3> = slam.trajectory().iter().map(|p| p.1).collect();
+    let ate = ate_rmse(&est, &gt);
+    let identity = ate_rmse(&vec![gt[0]; gt.len()], &gt);
+    // Measured 2.33 cm (identity poses 4.95 cm) against 0.98 cm with render refinement over 21
+    // frames: this scene's smooth textures give few edges. The bound asks for tracking clearly
+    // better than standing still, not for the refined accuracy.
+    eprintln!("edge-only non-keyframes, 11 frames: ATE {:.2} cm (identity {:.2} cm)", 100.0 * ate, 100.0 * identity);
+    assert!(ate < 0.6 * identity, "ATE {ate} m, identity poses {identity} m");
 }
 
 #[test]
