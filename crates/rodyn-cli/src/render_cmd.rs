@@ -7,8 +7,8 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use rodyn_field::{Engine, LossConfig, Mode, Ray, RayBatch, RenderConfig};
 use rodyn_geom::{Image, PinholeCamera, Rgb8, Se3};
-use rodyn_io::Trajectory;
-use std::path::PathBuf;
+use rodyn_io::{Trajectory, TumOptions, TumSequence};
+use std::path::{Path, PathBuf};
 
 /// Arguments of `rodyn render`.
 #[derive(Args, Debug)]
@@ -31,6 +31,49 @@ pub struct RenderArgs {
     /// Output folder (default RUN/render).
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// The sequence a run read: `given`, else the one its run.json names if it is still there (a
+/// note on stderr, from `tool`, if it is gone); None if neither.
+pub fn recorded_sequence(run: &Path, given: Option<&Path>, tool: &str) -> Result<Option<TumSequence>> {
+    let recorded = std::fs::read_to_string(run.join("run.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["sequence"].as_str().map(PathBuf::from));
+    let dir = match (given, recorded) {
+        (Some(s), _) => s.to_path_buf(),
+        (None, Some(r)) if r.join("rgb.txt").is_file() => r,
+        (None, Some(r)) => {
+            eprintln!("rodyn {tool}: {}: its sequence {} is gone (--seq to give it)", run.display(), r.display());
+            return Ok(None);
+        }
+        (None, None) => return Ok(None),
+    };
+    TumSequence::open(&dir, &TumOptions::default())
+        .map(Some)
+        .with_context(|| format!("opening the sequence {} of {}", dir.display(), run.display()))
+}
+
+/// The colour frame of `seq` nearest in time to `timestamp_s`, if within `tolerance_s`, resized
+/// to `width` x `height`.
+pub fn input_frame(
+    seq: &TumSequence,
+    timestamp_s: f64,
+    tolerance_s: f64,
+    width: usize,
+    height: usize,
+) -> Result<Option<Image<Rgb8>>> {
+    let gap = |t: f64| (t - timestamp_s).abs();
+    let nearest = seq
+        .entries()
+        .iter()
+        .enumerate()
+        .min_by(|a, b| gap(a.1.timestamp_s).total_cmp(&gap(b.1.timestamp_s)))
+        .filter(|(_, e)| gap(e.timestamp_s) <= tolerance_s);
+    match nearest {
+        Some((i, _)) => Ok(Some(rodyn_vision::resize_bilinear_rgb(&seq.frame(i)?.rgb, width, height)?)),
+        None => Ok(None),
+    }
 }
 
 /// Renders `camera`'s image at `world_from_cam`: colour and depth (metres, 0 where nothing).
@@ -119,19 +162,7 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         }
         None => map.camera,
     };
-    // The sequence: as given, else the one the run's run.json names (if it is still there).
-    let recorded = std::fs::read_to_string(args.run.join("run.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["sequence"].as_str().map(PathBuf::from))
-        .filter(|p| p.join("rgb.txt").is_file());
-    let seq = match args.seq.as_ref().or(recorded.as_ref()) {
-        Some(dir) => Some(
-            rodyn_io::TumSequence::open(dir, &rodyn_io::TumOptions::default())
-                .with_context(|| format!("opening {}", dir.display()))?,
-        ),
-        None => None,
-    };
+    let seq = recorded_sequence(&args.run, args.seq.as_deref(), "render")?;
     let out = args.out.clone().unwrap_or_else(|| args.run.join("render"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let mut engine = Engine::new(0);
@@ -147,17 +178,7 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         rodyn_io::image_io::write_gray16_png(&out.join(format!("{name}_depth.png")), &mm)?;
         // The sheet: input colour (nearest frame in time, resized) | render | rendered depth.
         let input = match &seq {
-            Some(s) => s
-                .entries()
-                .iter()
-                .enumerate()
-                .min_by(|a, b| {
-                    (a.1.timestamp_s - p.timestamp_s).abs().total_cmp(&(b.1.timestamp_s - p.timestamp_s).abs())
-                })
-                .map(|(i, _)| s.frame(i))
-                .transpose()?
-                .map(|f| rodyn_vision::resize_bilinear_rgb(&f.rgb, camera.width, camera.height))
-                .transpose()?,
+            Some(s) => input_frame(s, p.timestamp_s, f64::INFINITY, camera.width, camera.height)?,
             None => None,
         };
         let panels: Vec<Image<Rgb8>> = input.into_iter().chain([rgb, depth_picture(&depth)]).collect();

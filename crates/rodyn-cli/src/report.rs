@@ -4,12 +4,12 @@
 //! rendered views of the map beside the input frames, and the mesh preview; with several runs,
 //! a table of them side by side first (the ablation table).
 
-use crate::render_cmd::{depth_picture, render_view, side_by_side};
+use crate::render_cmd::{depth_picture, input_frame, recorded_sequence, render_view, side_by_side};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use rodyn_eval::{ate, AteOptions};
 use rodyn_geom::{Image, Rgb8};
-use rodyn_io::{Trajectory, TumOptions, TumSequence};
+use rodyn_io::{Trajectory, TumSequence};
 use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -105,22 +105,7 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
     let info = read_json(&run.join("run.json"));
     let traj_path = run.join("trajectory.txt");
     let est = Trajectory::read_tum(&traj_path).with_context(|| format!("reading the run's {}", traj_path.display()))?;
-    // The sequence: --seq, else the one run.json names if it is still there.
-    let recorded = info.as_ref().and_then(|i| i["sequence"].as_str()).map(PathBuf::from);
-    let seq_dir = match (&args.seq, recorded) {
-        (Some(s), _) => Some(s.clone()),
-        (None, Some(r)) if r.join("rgb.txt").is_file() => Some(r),
-        (None, Some(r)) => {
-            eprintln!("rodyn report: {}: its sequence {} is gone (--seq to give it)", run.display(), r.display());
-            None
-        }
-        (None, None) => None,
-    };
-    let seq = seq_dir
-        .as_ref()
-        .map(|s| TumSequence::open(s, &TumOptions::default()))
-        .transpose()
-        .with_context(|| format!("opening the sequence of {}", run.display()))?;
+    let seq = recorded_sequence(run, args.seq.as_deref(), "report")?;
     let mut html = String::new();
     let name = run.display().to_string();
     let _ = write!(html, "<section><h2>{}</h2>", escape(&name));
@@ -222,14 +207,8 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
             let (rgb, depth) = render_view(&mut engine, &map.field, &map.camera, &pose.world_from_cam)?;
             let (w, h) = (rgb.width(), rgb.height());
             let input = match &seq {
-                Some(s) => s
-                    .entries()
-                    .iter()
-                    .position(|e| (e.timestamp_s - pose.timestamp_s).abs() < 1e-4)
-                    .map(|i| s.frame(i))
-                    .transpose()?
-                    .map(|f| rodyn_vision::resize_bilinear_rgb(&f.rgb, w, h))
-                    .transpose()?,
+                // The trajectory's times are the frames' own.
+                Some(s) => input_frame(s, pose.timestamp_s, 1e-4, w, h)?,
                 None => None,
             };
             let panels: Vec<Image<Rgb8>> = input.into_iter().chain([rgb, depth_picture(&depth)]).collect();

@@ -149,7 +149,7 @@ impl Slam {
             if trim.enabled {
                 people = trim_mask_by_depth(&people, &prepared.depth_m, trim.radius_px, trim.tolerance_m as f32)?;
             }
-            let predicted = self.predicted_pose();
+            let predicted = self.constant_velocity();
             let people = self.veto(people, &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &people)?;
         }
@@ -158,7 +158,7 @@ impl Slam {
         let motion =
             if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
         if let Some(m) = &motion {
-            let predicted = self.predicted_pose();
+            let predicted = self.constant_velocity();
             let flow_mask = self.veto(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &flow_mask)?;
         }
@@ -230,11 +230,6 @@ impl Slam {
             vetoed_fraction: fraction(vetoed, prepared.moving.data().len()),
             moving: prepared.moving,
         })
-    }
-
-    /// The pose the frame is expected at before tracking (constant velocity), for the veto.
-    fn predicted_pose(&self) -> Se3 {
-        self.constant_velocity()
     }
 
     /// The map-consistency veto on one mask part (none before the map exists or when off);

@@ -236,4 +236,9 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let (kept, stats) = map_veto(&mut engine, &field, &dot, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
     assert_eq!((stats.regions, stats.dropped), (1, 0));
     assert_eq!(kept, dot);
+    // A mask that does not match the depth image is an error naming both sizes.
+    let small = Image::filled(w / 2, h, false);
+    let err = map_veto(&mut engine, &field, &small, &depth, |i| pre.dir(i), &pose, tr, check).unwrap_err();
+    let msg = err.to_string();
+    assert!(msg.contains(&format!("mask {}x{h}", w / 2)) && msg.contains(&format!("depth {w}x{h}")), "{msg}");
 }
