@@ -1,4 +1,4 @@
-//! `cargo bench -p rodyn-slam --bench edge [-- SEQ]`: milliseconds per non-keyframe of edge
+//! `cargo bench -p rodyn-slam --bench edge [-- SEQ] [--only PART]`: milliseconds per non-keyframe of edge
 //! tracking (SPEC 4) on two real frames of a TUM-format sequence (default: the TUM fr1/rpy slice
 //! in ../shared/data), processed as `rodyn run` does (TUM preset: 496x368, Canny 70/90, 30
 //! iterations), split into its parts: the frame's Canny edges, their distance transform, the
@@ -29,10 +29,15 @@ fn time_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, f64) {
 }
 
 fn main() {
-    let seq_dir = std::env::args()
-        .skip(1)
-        .find(|a| !a.starts_with('-'))
-        .map(PathBuf::from)
+    // `-- [SEQ] [--only PART]`: PART is a substring of the rows to run (e.g. `loss`, to profile).
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let only = args.iter().position(|a| a == "--only").and_then(|i| args.get(i + 1)).cloned();
+    let want = |name: &str| only.as_ref().is_none_or(|o| name.contains(o.as_str()));
+    let seq_dir = args
+        .iter()
+        .enumerate()
+        .find(|(i, a)| !a.starts_with('-') && (*i == 0 || args[i - 1] != "--only"))
+        .map(|(_, a)| PathBuf::from(a))
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/tum_fr1_rpy_250"));
     let seq = match TumSequence::open(&seq_dir, &TumOptions::default()) {
         Ok(s) if s.len() > 3 => s,
@@ -65,29 +70,32 @@ fn main() {
             if masked { "motion mask on a sixth of the image" } else { "no motion mask" }
         );
         println!("  {:<28} {:>10} {:>10}", "part", "median ms", "min ms");
-        let row = |name: &str, (m, lo): (f64, f64)| println!("  {name:<28} {m:>10.2} {lo:>10.2}");
+        let row = |name: &str, f: &mut dyn FnMut() -> (f64, f64)| {
+            if want(name) {
+                let (m, lo) = f();
+                println!("  {name:<28} {m:>10.2} {lo:>10.2}");
+            }
+        };
         let e = edges(&cur, &cfg.edge).unwrap_or_else(|e| panic!("canny: {e}"));
-        row("canny", time_ms(15, || edges(&cur, &cfg.edge)));
-        row("distance transform", time_ms(15, || DistanceField::new(&e)));
+        row("canny", &mut || time_ms(15, || edges(&cur, &cfg.edge)));
+        row("distance transform", &mut || time_ms(15, || DistanceField::new(&e)));
         if masked {
-            row("distance to the mask", time_ms(15, || distance_to_mask(&cur.moving)));
+            row("distance to the mask", &mut || time_ms(15, || distance_to_mask(&cur.moving)));
         }
         let target = EdgeTarget::new(&cur, &cfg.edge).unwrap_or_else(|e| panic!("target: {e}"));
-        row("target (all three)", time_ms(15, || EdgeTarget::new(&cur, &cfg.edge)));
+        row("target (all three)", &mut || time_ms(15, || EdgeTarget::new(&cur, &cfg.edge)));
         let start = Se3::identity();
         let its = cfg.edge.iterations;
-        row(
-            &format!("{its} loss+gradient evals"),
+        row(&format!("{its} loss+gradient evals"), &mut || {
             time_ms(15, || {
                 (0..its).map(|_| edge_loss(&points, &target, pre.camera(), &start, &cfg.edge).0).sum::<f64>()
-            }),
-        );
-        row(
-            "whole step (target + track)",
+            })
+        });
+        row("whole step (target + track)", &mut || {
             time_ms(15, || {
                 let t = EdgeTarget::new(&cur, &cfg.edge).unwrap_or_else(|e| panic!("target: {e}"));
                 edge_track(&points, &t, pre.camera(), start, &cfg.edge)
-            }),
-        );
+            })
+        });
     }
 }

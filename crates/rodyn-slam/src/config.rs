@@ -226,6 +226,10 @@ impl SlamConfig {
         }
         positive_usize("motion.map_check.stride_px", mc.stride_px)?;
         positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
+        let share = self.motion.min_region_share;
+        if !(share.is_finite() && (0.0..1.0).contains(&share)) {
+            return Err(bad("motion.min_region_share", format!("{share} must be in [0, 1)")));
+        }
         if self.motion.trim.radius_px > 256 {
             return Err(bad(
                 "motion.trim.radius_px",
@@ -674,6 +678,10 @@ pub struct MotionConfig {
     pub map_check: MapCheckConfig,
     /// Depth trimming of the network's mask (beyond the paper); see [`TrimConfig`].
     pub trim: TrimConfig,
+    /// Regions of the flow mask and of the depth check smaller than this share of the image
+    /// are dropped before the map check (0: keep all). 0.002: ~370 px of the 496x368 TUM image,
+    /// a person across the room covers ~2%.
+    pub min_region_share: f64,
 }
 
 /// Depth trimming of the segmentation network's mask ([`rodyn_vision::trim_mask_by_depth`]):
@@ -742,6 +750,7 @@ impl Default for MotionConfig {
             depth: rodyn_vision::DepthCheckConfig::default(),
             map_check: MapCheckConfig::default(),
             trim: TrimConfig::default(),
+            min_region_share: 0.002,
         }
     }
 }

@@ -130,6 +130,23 @@ pub fn or_opt(a: Option<&Mask>, b: Option<&Mask>) -> Result<Option<Mask>, SlamEr
     })
 }
 
+/// `mask` without its connected regions (4-neighbour) of fewer than `min_px` pixels, and the
+/// number of pixels dropped. The flow and depth parts flag specks where the flow is wrong
+/// (texture, occlusion borders); a moving object covers far more pixels.
+pub fn drop_small_regions(mask: &Mask, min_px: usize) -> (Mask, usize) {
+    if min_px <= 1 {
+        return (mask.clone(), 0);
+    }
+    let (label, count) = regions(mask);
+    let mut size = vec![0usize; count + 1];
+    for &l in &label {
+        size[l as usize] += 1;
+    }
+    let kept: Vec<bool> = label.iter().map(|&l| l != 0 && size[l as usize] >= min_px).collect();
+    let dropped = label.iter().zip(&kept).filter(|(&l, &k)| l != 0 && !k).count();
+    (Image::from_vec(mask.width(), mask.height(), kept).unwrap_or_else(|_| mask.clone()), dropped)
+}
+
 /// Connected regions (4-neighbour) of `mask`: a label per pixel (0 = not in the mask, regions
 /// from 1) and the number of regions.
 fn regions(mask: &Mask) -> (Vec<u32>, usize) {
@@ -266,6 +283,17 @@ pub fn map_veto(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn small_regions_are_dropped_and_large_ones_kept() {
+        // A 3x3 block (9 px), a single pixel, and a 2x5 bar (10 px).
+        let m = Image::from_fn(12, 8, |x, y| (x < 3 && y < 3) || (x == 6 && y == 6) || (x >= 9 && x < 11 && y < 5));
+        let (kept, dropped) = drop_small_regions(&m, 10);
+        assert_eq!(dropped, 10);
+        assert_eq!(kept, Image::from_fn(12, 8, |x, y| x >= 9 && x < 11 && y < 5));
+        assert_eq!(drop_small_regions(&m, 0), (m.clone(), 0));
+        assert_eq!(drop_small_regions(&m, 2).1, 1);
+    }
 
     #[test]
     fn regions_are_4_connected() {

@@ -4,7 +4,7 @@ use crate::config::{NonKeyframePose, PoseStart, SlamConfig};
 use crate::edge::{edge_track, keyframe_edges, EdgeOutcome, EdgePoints, EdgeTarget};
 use crate::keyframes::KeyframeDb;
 use crate::mapper::{bundle_adjust, first_frame, frame_rays, Map, MapOutcome};
-use crate::motion::{map_veto, MotionMasker};
+use crate::motion::{drop_small_regions, map_veto, MotionMasker};
 use crate::preprocess::{Frame, Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
 use crate::scene_box::scene_box;
@@ -159,7 +159,8 @@ impl Slam {
             if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
         if let Some(m) = &motion {
             let predicted = self.constant_velocity();
-            let flow_mask = self.veto(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
+            let (flow_mask, _) = drop_small_regions(&m.flow_mask, self.min_region_px(&prepared));
+            let flow_mask = self.veto(flow_mask, &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &flow_mask)?;
         }
         let mask_ms = ms(t_seg);
@@ -189,6 +190,7 @@ impl Slam {
         // keyframe's pixels reach the map.
         if let (Some(m), true) = (&motion, usable) {
             if let Some(d) = self.motion.depth_mask(m, &prepared.depth_m, &world_from_cam, self.pre.camera())? {
+                let (d, _) = drop_small_regions(&d, self.min_region_px(&prepared));
                 let d = self.veto(d, &prepared, world_from_cam, &mut vetoed)?;
                 self.pre.add_moving(&mut prepared, &d)?;
             }
@@ -230,6 +232,11 @@ impl Slam {
             vetoed_fraction: fraction(vetoed, prepared.moving.data().len()),
             moving: prepared.moving,
         })
+    }
+
+    /// The smallest region of the flow and depth mask parts kept, pixels.
+    fn min_region_px(&self, prepared: &Prepared) -> usize {
+        (self.cfg.motion.min_region_share * prepared.moving.data().len() as f64).ceil() as usize
     }
 
     /// The map-consistency veto on one mask part (none before the map exists or when off);
