@@ -287,7 +287,7 @@ mod tests {
     #[test]
     fn small_regions_are_dropped_and_large_ones_kept() {
         // A 3x3 block (9 px), a single pixel, and a 2x5 bar (10 px).
-        let m = Image::from_fn(12, 8, |x, y| (x < 3 && y < 3) || (x == 6 && y == 6) || (x >= 9 && x < 11 && y < 5));
+        let m = Image::from_fn(12, 8, |x, y| (x < 3 && y < 3) || (x == 6 && y == 6) || ((9..11).contains(&x) && y < 5));
         let (kept, dropped) = drop_small_regions(&m, 10);
         assert_eq!(dropped, 10);
         assert_eq!(kept, Image::from_fn(12, 8, |x, y| x >= 9 && x < 11 && y < 5));
