@@ -290,7 +290,7 @@ mod tests {
         let m = Image::from_fn(12, 8, |x, y| (x < 3 && y < 3) || (x == 6 && y == 6) || ((9..11).contains(&x) && y < 5));
         let (kept, dropped) = drop_small_regions(&m, 10);
         assert_eq!(dropped, 10);
-        assert_eq!(kept, Image::from_fn(12, 8, |x, y| x >= 9 && x < 11 && y < 5));
+        assert_eq!(kept, Image::from_fn(12, 8, |x, y| (9..11).contains(&x) && y < 5));
         assert_eq!(drop_small_regions(&m, 0), (m.clone(), 0));
         assert_eq!(drop_small_regions(&m, 2).1, 1);
     }
