@@ -8,7 +8,7 @@
 
 use rodyn_geom::{Image, Se3};
 use rodyn_io::{TumOptions, TumSequence};
-use rodyn_slam::edge::{edge_loss, edge_track, edges, keyframe_edges, EdgeTarget};
+use rodyn_slam::edge::{edge_loss, edge_loss_reference, edge_track, edges, keyframe_edges, EdgeTarget};
 use rodyn_slam::{Frame, Preprocessor, Preset, SlamConfig};
 use rodyn_vision::{distance_to_mask, DistanceField};
 use std::hint::black_box;
@@ -89,6 +89,11 @@ fn main() {
         row(&format!("{its} loss+gradient evals"), &mut || {
             time_ms(15, || {
                 (0..its).map(|_| edge_loss(&points, &target, pre.camera(), &start, &cfg.edge).0).sum::<f64>()
+            })
+        });
+        row(&format!("{its} evals, plain f64 twin"), &mut || {
+            time_ms(15, || {
+                (0..its).map(|_| edge_loss_reference(&points, &target, pre.camera(), &start, &cfg.edge).0).sum::<f64>()
             })
         });
         row("whole step (target + track)", &mut || {

@@ -117,12 +117,13 @@ struct Partial {
     n: usize,
 }
 
+/// World points in f32 for the kernel (metres: rounding below a micrometre in a room).
+fn pack(points: &EdgePoints) -> Vec<[f32; 3]> {
+    points.points.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect()
+}
+
 /// Loss and left-perturbation gradient of `points` seen at `world_from_cam` (see the module
-/// docs); returns (loss, gradient, points used).
-///
-/// Per point only camera-frame sums are kept: with `X = R_wc p + t_wc` and `g_w = R_wc g_c`,
-/// `sum g_w x X = R_wc sum (g_c x p) + (R_wc sum g_c) x t_wc`, so the world-frame gradient is
-/// two rotations per call instead of per point. Chunks run in parallel.
+/// docs); returns (loss, gradient, points used). [`edge_loss_reference`] is its plain twin.
 pub fn edge_loss(
     points: &EdgePoints,
     target: &EdgeTarget,
@@ -130,50 +131,87 @@ pub fn edge_loss(
     world_from_cam: &Se3,
     cfg: &EdgeConfig,
 ) -> (f64, [f64; 6], usize) {
+    loss_packed(&pack(points), target, camera, world_from_cam, cfg)
+}
+
+/// The kernel of [`edge_loss`]. Per point it projects, samples the distance field bilinearly and
+/// takes the Huber cost in f32 (pixel positions and distances need no more), and keeps only
+/// camera-frame sums (in f64): with `X = R_wc p + t_wc` and `g_w = R_wc g_c`,
+/// `sum g_w x X = R_wc sum (g_c x p) + (R_wc sum g_c) x t_wc`, so the world-frame gradient costs
+/// two rotations per call instead of per point. Chunks of [`CHUNK`] points run in parallel.
+fn loss_packed(
+    points: &[[f32; 3]],
+    target: &EdgeTarget,
+    camera: &PinholeCamera,
+    world_from_cam: &Se3,
+    cfg: &EdgeConfig,
+) -> (f64, [f64; 6], usize) {
     let cam_from_world = world_from_cam.inverse();
-    let r = cam_from_world.rotation.matrix();
-    let t = cam_from_world.translation;
-    let (fx, fy, cx, cy) = (camera.fx, camera.fy, camera.cx, camera.cy);
-    let delta = cfg.huber_delta_px;
+    let rm = cam_from_world.rotation.matrix();
+    let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| rm[(i, j)] as f32));
+    let t = cam_from_world.translation.map(|v| v as f32);
+    let (fx, fy, cx, cy) = (camera.fx as f32, camera.fy as f32, camera.cx as f32, camera.cy as f32);
+    let delta = cfg.huber_delta_px as f32;
+    let max_residual = cfg.max_residual_px as f32;
     let margin = cfg.mask_margin_px as f32;
-    let chunk = |pts: &[Vec3]| {
+    let dist = target.field.distances();
+    let (w, h) = (dist.width(), dist.height());
+    if w < 2 || h < 2 {
+        return (f64::INFINITY, [0.0; 6], 0);
+    }
+    let (umax, vmax) = ((w - 1) as f32, (h - 1) as f32);
+    let d = dist.data();
+    let near = target.near_moving.as_ref().map(|n| n.data());
+    let chunk = |pts: &[[f32; 3]]| {
         let mut acc = Partial::default();
-        for x_w in pts {
-            let px = r[(0, 0)] * x_w.x + r[(0, 1)] * x_w.y + r[(0, 2)] * x_w.z + t.x;
-            let py = r[(1, 0)] * x_w.x + r[(1, 1)] * x_w.y + r[(1, 2)] * x_w.z + t.y;
-            let pz = r[(2, 0)] * x_w.x + r[(2, 1)] * x_w.y + r[(2, 2)] * x_w.z + t.z;
-            if pz <= 1e-6 {
+        for &[x, y, z] in pts {
+            let px = r[0][0] * x + r[0][1] * y + r[0][2] * z + t.x;
+            let py = r[1][0] * x + r[1][1] * y + r[1][2] * z + t.y;
+            let pz = r[2][0] * x + r[2][1] * y + r[2][2] * z + t.z;
+            if !(pz > 1e-6) {
                 continue;
             }
             let iz = 1.0 / pz;
             let (u, v) = (fx * px * iz + cx, fy * py * iz + cy);
-            let Some(s) = target.field.sample(u, v) else { continue };
-            let res = s.value as f64;
-            if res >= cfg.max_residual_px {
+            if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
                 continue;
             }
-            if let Some(near) = &target.near_moving {
-                let (ui, vi) = (u.round() as usize, v.round() as usize);
-                if near.get(ui, vi).is_some_and(|&d| d <= margin) {
+            // u, v >= 0: truncation is the floor.
+            let (x0, y0) = ((u as usize).min(w - 2), (v as usize).min(h - 2));
+            let (ax, ay) = (u - x0 as f32, v - y0 as f32);
+            let i = y0 * w + x0;
+            let (p00, p10, p01, p11) = (d[i], d[i + 1], d[i + w], d[i + w + 1]);
+            let top = p00 + (p10 - p00) * ax;
+            let bottom = p01 + (p11 - p01) * ax;
+            let res = top + (bottom - top) * ay;
+            // Also false for NaN and infinity (a frame without edges).
+            if !(res < max_residual) {
+                continue;
+            }
+            if let Some(near) = near {
+                // Nearest pixel (u, v >= 0: +0.5 and truncation round half up, as `round`).
+                if near[(v + 0.5) as usize * w + (u + 0.5) as usize] <= margin {
                     continue;
                 }
             }
             acc.n += 1;
             let (cost, dcost) =
                 if res <= delta { (0.5 * res * res, res) } else { (delta * (res - 0.5 * delta), delta) };
-            acc.cost += cost;
-            let (du, dv) = (dcost * s.d_du as f64 * fx * iz, dcost * s.d_dv as f64 * fy * iz);
+            acc.cost += cost as f64;
+            let d_du = (p10 - p00) * (1.0 - ay) + (p11 - p01) * ay;
+            let d_dv = bottom - top;
+            let (du, dv) = (dcost * d_du * fx * iz, dcost * d_dv * fy * iz);
             let g = [du, dv, -(du * px + dv * py) * iz];
-            acc.g[0] += g[0];
-            acc.g[1] += g[1];
-            acc.g[2] += g[2];
-            acc.m[0] += g[1] * pz - g[2] * py;
-            acc.m[1] += g[2] * px - g[0] * pz;
-            acc.m[2] += g[0] * py - g[1] * px;
+            acc.g[0] += g[0] as f64;
+            acc.g[1] += g[1] as f64;
+            acc.g[2] += g[2] as f64;
+            acc.m[0] += (g[1] * pz - g[2] * py) as f64;
+            acc.m[1] += (g[2] * px - g[0] * pz) as f64;
+            acc.m[2] += (g[0] * py - g[1] * px) as f64;
         }
         acc
     };
-    let parts: Vec<Partial> = points.points.par_chunks(CHUNK).map(chunk).collect();
+    let parts: Vec<Partial> = points.par_chunks(CHUNK).map(chunk).collect();
     let mut total = Partial::default();
     for p in &parts {
         total.cost += p.cost;
@@ -193,6 +231,62 @@ pub fn edge_loss(
     (total.cost * k, [-g_w.x * k, -g_w.y * k, -g_w.z * k, m_w.x * k, m_w.y * k, m_w.z * k], total.n)
 }
 
+/// The plain twin of [`edge_loss`]: f64 throughout, one point after the other, the gradient
+/// summed in the world frame per point. For tests.
+pub fn edge_loss_reference(
+    points: &EdgePoints,
+    target: &EdgeTarget,
+    camera: &PinholeCamera,
+    world_from_cam: &Se3,
+    cfg: &EdgeConfig,
+) -> (f64, [f64; 6], usize) {
+    let cam_from_world = world_from_cam.inverse();
+    let r_wc = world_from_cam.rotation;
+    let (mut sum, mut g, mut n) = (0.0f64, [0.0f64; 6], 0usize);
+    let delta = cfg.huber_delta_px;
+    for x_w in &points.points {
+        let p = cam_from_world.transform_point(x_w);
+        if p.z <= 1e-6 {
+            continue;
+        }
+        let (u, v) = (camera.fx * p.x / p.z + camera.cx, camera.fy * p.y / p.z + camera.cy);
+        let Some(s) = target.field.sample(u, v) else { continue };
+        let r = s.value as f64;
+        if r >= cfg.max_residual_px {
+            continue;
+        }
+        if let Some(near) = &target.near_moving {
+            let (ui, vi) = (u.round() as usize, v.round() as usize);
+            if near.get(ui, vi).is_some_and(|&d| d <= cfg.mask_margin_px as f32) {
+                continue;
+            }
+        }
+        n += 1;
+        let (cost, dcost) = if r <= delta { (0.5 * r * r, r) } else { (delta * (r - 0.5 * delta), delta) };
+        sum += cost;
+        let (du, dv) = (dcost * s.d_du as f64, dcost * s.d_dv as f64);
+        let iz = 1.0 / p.z;
+        let g_c = Vec3::new(
+            du * camera.fx * iz,
+            dv * camera.fy * iz,
+            -(du * camera.fx * p.x + dv * camera.fy * p.y) * iz * iz,
+        );
+        let g_w = r_wc.rotate(&g_c);
+        let t = g_w.cross(x_w);
+        g[0] -= g_w.x;
+        g[1] -= g_w.y;
+        g[2] -= g_w.z;
+        g[3] += t.x;
+        g[4] += t.y;
+        g[5] += t.z;
+    }
+    if n == 0 {
+        return (f64::INFINITY, [0.0; 6], 0);
+    }
+    let k = 1.0 / n as f64;
+    (sum * k, g.map(|v| v * k), n)
+}
+
 /// Edge tracking of the frame whose distance field is `target` against `points`, from `start`.
 pub fn edge_track(
     points: &EdgePoints,
@@ -210,9 +304,10 @@ pub fn edge_track(
         points_used: 0,
         points: points.points.len(),
     };
+    let packed = pack(points);
     for it in 0..cfg.iterations {
         let pose = param.pose();
-        let (loss, g, n) = edge_loss(points, target, camera, &pose, cfg);
+        let (loss, g, n) = loss_packed(&packed, target, camera, &pose, cfg);
         if it == 0 {
             out.start_loss = loss;
         }
@@ -290,18 +385,49 @@ mod tests {
         let target = target_of(&pts, &truth, &cam);
         let cfg = EdgeConfig { huber_delta_px: 0.3, ..EdgeConfig::default() };
         let pose = Se3::exp(&Vec6::new(0.01, -0.008, 0.02, 0.004, -0.006, 0.003));
-        let (_, g, n) = edge_loss(&pts, &target, &cam, &pose, &cfg);
+        let (_, g, n) = edge_loss_reference(&pts, &target, &cam, &pose, &cfg);
         assert!(n > 500);
         let h = 1e-6;
         for k in 0..6 {
             let mut d = Vec6::zeros();
             d[k] = h;
-            let lp = edge_loss(&pts, &target, &cam, &(Se3::exp(&d) * pose), &cfg).0;
-            let lm = edge_loss(&pts, &target, &cam, &(Se3::exp(&(-d)) * pose), &cfg).0;
+            let lp = edge_loss_reference(&pts, &target, &cam, &(Se3::exp(&d) * pose), &cfg).0;
+            let lm = edge_loss_reference(&pts, &target, &cam, &(Se3::exp(&(-d)) * pose), &cfg).0;
             let numeric = (lp - lm) / (2.0 * h);
             // The distance transform is piecewise bilinear: kinks between cells make central
             // differences noisy at a few points, hence the loose relative bound.
             assert!((g[k] - numeric).abs() < 0.05 * numeric.abs().max(0.05), "dof {k}: {} vs {numeric}", g[k]);
+        }
+    }
+
+    /// The f32 parallel kernel against its f64 twin, with and without a motion mask nearby.
+    #[test]
+    fn kernel_matches_its_twin() {
+        let cam = camera();
+        let pts = scene();
+        let truth = Se3::identity();
+        let mut target = target_of(&pts, &truth, &cam);
+        let cfg = EdgeConfig::default();
+        for masked in [false, true] {
+            if masked {
+                let m = Image::from_fn(cam.width, cam.height, |x, y| x > 120 && x < 150 && y > 40);
+                target.near_moving = Some(distance_to_mask(&m));
+            }
+            for xi in [
+                Vec6::zeros(),
+                Vec6::new(0.01, -0.008, 0.02, 0.004, -0.006, 0.003),
+                Vec6::new(-0.03, 0.02, 0.0, 0.0, 0.02, -0.01),
+            ] {
+                let pose = Se3::exp(&xi);
+                let (l, g, n) = edge_loss(&pts, &target, &cam, &pose, &cfg);
+                let (lr, gr, nr) = edge_loss_reference(&pts, &target, &cam, &pose, &cfg);
+                assert!(nr > 300 && n == nr, "masked {masked}: {n} vs {nr} points");
+                assert!((l - lr).abs() <= 1e-5 * lr.max(1e-3), "masked {masked}: loss {l} vs {lr}");
+                let scale = gr.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for k in 0..6 {
+                    assert!((g[k] - gr[k]).abs() <= 1e-4 * scale, "masked {masked}, dof {k}: {} vs {}", g[k], gr[k]);
+                }
+            }
         }
     }
 
