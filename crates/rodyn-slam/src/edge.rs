@@ -168,7 +168,7 @@ fn loss_packed(
             let px = r[0][0] * x + r[0][1] * y + r[0][2] * z + t.x;
             let py = r[1][0] * x + r[1][1] * y + r[1][2] * z + t.y;
             let pz = r[2][0] * x + r[2][1] * y + r[2][2] * z + t.z;
-            if !(pz > 1e-6) {
+            if pz <= 1e-6 {
                 continue;
             }
             let iz = 1.0 / pz;
@@ -184,8 +184,8 @@ fn loss_packed(
             let top = p00 + (p10 - p00) * ax;
             let bottom = p01 + (p11 - p01) * ax;
             let res = top + (bottom - top) * ay;
-            // Also false for NaN and infinity (a frame without edges).
-            if !(res < max_residual) {
+            // Infinite or NaN in a frame without edges.
+            if res >= max_residual || res.is_nan() {
                 continue;
             }
             if let Some(near) = near {
