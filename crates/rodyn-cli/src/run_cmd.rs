@@ -112,15 +112,24 @@ pub fn parse_frames(spec: Option<&str>, len: usize) -> Result<std::ops::Range<us
 }
 
 /// The dataset preset a sequence suggests: synthetic (written by `rodyn synth`), Bonn (its
-/// camera), else TUM.
+/// camera), else TUM. A composite (`rodyn synth --composite`: real frames, synthetic actors)
+/// takes the preset of the real sequence it was made from.
 fn guess_preset(seq: &TumSequence) -> Preset {
-    let dir = seq.dir();
-    if dir.join(rodyn_synth::MARKER).exists() || dir.join("gt/synth.toml").exists() {
-        Preset::Synthetic
-    } else if seq.camera_origin().contains("bonn") || dir.to_string_lossy().to_lowercase().contains("bonn") {
-        Preset::Bonn
-    } else {
-        Preset::Tum
+    preset_for(seq.dir(), seq.camera_origin())
+}
+
+fn preset_for(dir: &Path, camera_origin: &str) -> Preset {
+    let bonn = |s: &str| s.to_lowercase().contains("bonn");
+    let source = std::fs::read_to_string(dir.join("gt/composite.toml"))
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .and_then(|t| t.get("source").and_then(|v| v.as_str()).map(str::to_owned));
+    match source {
+        Some(src) if bonn(&src) || bonn(camera_origin) => Preset::Bonn,
+        Some(_) => Preset::Tum,
+        None if dir.join(rodyn_synth::MARKER).exists() || dir.join("gt/synth.toml").exists() => Preset::Synthetic,
+        None if bonn(camera_origin) || bonn(&dir.to_string_lossy()) => Preset::Bonn,
+        None => Preset::Tum,
     }
 }
 
@@ -389,5 +398,28 @@ mod tests {
             assert!(parse_frames(Some(bad), 10).is_err(), "{bad}");
         }
         assert!(parse_frames(Some("12..20"), 10).unwrap_err().to_string().contains("10 frames"));
+    }
+
+    #[test]
+    fn presets_from_the_folder() {
+        let root = std::env::temp_dir().join(format!("rodyn-preset-{}", std::process::id()));
+        let make = |name: &str, files: &[(&str, &str)]| {
+            let d = root.join(name);
+            std::fs::create_dir_all(d.join("gt")).unwrap();
+            for (f, text) in files {
+                std::fs::write(d.join(f), text).unwrap();
+            }
+            d
+        };
+        let synth = make("s", &[(rodyn_synth::MARKER, "written by rodyn synth\n")]);
+        assert_eq!(preset_for(&synth, "camera.toml"), Preset::Synthetic);
+        // A composite carries the marker too, but its frames are the real sequence's.
+        let comp = [(rodyn_synth::MARKER, "x\n"), ("gt/composite.toml", "source = \"/data/tum_fr1_rpy\"\n")];
+        assert_eq!(preset_for(&make("c", &comp), "camera.toml"), Preset::Tum);
+        let comp = [(rodyn_synth::MARKER, "x\n"), ("gt/composite.toml", "source = \"/data/Bonn_crowd\"\n")];
+        assert_eq!(preset_for(&make("cb", &comp), "camera.toml"), Preset::Bonn);
+        assert_eq!(preset_for(&make("bonn_crowd", &[]), "preset tum"), Preset::Bonn);
+        assert_eq!(preset_for(&make("fr1", &[]), "preset tum"), Preset::Tum);
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }
