@@ -676,7 +676,7 @@ pub struct MotionConfig {
     /// static after all (a hallucinating network, flow errors under motion blur, a person who
     /// sat still long enough to be mapped). See [`MapCheckConfig`].
     pub map_check: MapCheckConfig,
-    /// Depth trimming of the network's mask (beyond the paper); see [`TrimConfig`].
+    /// Depth trimming of every mask part (beyond the paper); see [`TrimConfig`].
     pub trim: TrimConfig,
     /// Regions of the flow mask and of the depth check smaller than this share of the image
     /// are dropped before the map check (0: keep all). 0.002: ~370 px of the 496x368 TUM image,
@@ -684,9 +684,14 @@ pub struct MotionConfig {
     pub min_region_share: f64,
 }
 
-/// Depth trimming of the segmentation network's mask ([`rodyn_vision::trim_mask_by_depth`]):
-/// the network's person mask spills over the background around the silhouette; pixels more
-/// than `tolerance_m` behind the nearest mask depth within `radius_px` are dropped.
+/// Depth trimming of each motion-mask part ([`rodyn_vision::trim_mask_by_depth`]): the
+/// network's person mask spills over the background around the silhouette, and the flow mask
+/// and the depth check flag the background a person uncovers; pixels more than `tolerance_m`
+/// behind the nearest mask depth within `radius_px` are dropped. Measured (fast profile): mask
+/// IoU on walking_xyz (300 frames) 0.591 without trimming and speck filter, 0.659 with the
+/// network's mask trimmed, 0.695 with every part trimmed; TUM fr1/rpy slice ATE 2.21 cm with
+/// both, 4.22 cm without (same build; the fast profile's ATE moves by ~1 cm between near-equal
+/// configs on that slice, so read the ATE as "no worse").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrimConfig {

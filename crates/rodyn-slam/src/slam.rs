@@ -144,11 +144,7 @@ impl Slam {
             let rgb8 = Image::from_fn(prepared.rgb.width(), prepared.rgb.height(), |x, y| {
                 prepared.rgb[(x, y)].map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
             });
-            let mut people = seg.mask(&rgb8)?;
-            let trim = &self.cfg.motion.trim;
-            if trim.enabled {
-                people = trim_mask_by_depth(&people, &prepared.depth_m, trim.radius_px, trim.tolerance_m as f32)?;
-            }
+            let people = self.trim(seg.mask(&rgb8)?, &prepared)?;
             let predicted = self.constant_velocity();
             let people = self.veto(people, &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &people)?;
@@ -159,7 +155,8 @@ impl Slam {
             if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
         if let Some(m) = &motion {
             let predicted = self.constant_velocity();
-            let (flow_mask, _) = drop_small_regions(&m.flow_mask, self.min_region_px(&prepared));
+            let flow_mask = self.trim(m.flow_mask.clone(), &prepared)?;
+            let (flow_mask, _) = drop_small_regions(&flow_mask, self.min_region_px(&prepared));
             let flow_mask = self.veto(flow_mask, &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &flow_mask)?;
         }
@@ -190,6 +187,7 @@ impl Slam {
         // keyframe's pixels reach the map.
         if let (Some(m), true) = (&motion, usable) {
             if let Some(d) = self.motion.depth_mask(m, &prepared.depth_m, &world_from_cam, self.pre.camera())? {
+                let d = self.trim(d, &prepared)?;
                 let (d, _) = drop_small_regions(&d, self.min_region_px(&prepared));
                 let d = self.veto(d, &prepared, world_from_cam, &mut vetoed)?;
                 self.pre.add_moving(&mut prepared, &d)?;
@@ -232,6 +230,16 @@ impl Slam {
             vetoed_fraction: fraction(vetoed, prepared.moving.data().len()),
             moving: prepared.moving,
         })
+    }
+
+    /// A mask part trimmed by depth (`motion.trim`): what spills from a person onto the
+    /// background behind it goes.
+    fn trim(&self, mask: Mask, prepared: &Prepared) -> Result<Mask, SlamError> {
+        let t = &self.cfg.motion.trim;
+        if !t.enabled || !mask.data().iter().any(|&m| m) {
+            return Ok(mask);
+        }
+        Ok(trim_mask_by_depth(&mask, &prepared.depth_m, t.radius_px, t.tolerance_m as f32)?)
     }
 
     /// The smallest region of the flow and depth mask parts kept, pixels.

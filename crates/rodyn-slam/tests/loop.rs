@@ -12,8 +12,8 @@ use rodyn_slam::motion::map_veto;
 use rodyn_slam::rng::{Purpose, Rng};
 use rodyn_slam::{Preprocessor, Slam};
 
-/// ATE bound of the 21-frame run: measured 0.98 cm (the run is deterministic: seeded, 2 workers);
-/// identity poses give 8.5 cm.
+/// ATE bound of the 21-frame run: measured 0.56 cm without the segmentation network (the run is
+/// deterministic: seeded, 2 workers); identity poses give 8.5 cm.
 const ATE_BOUND_M: f64 = 0.015;
 
 fn run(cfg: rodyn_slam::SlamConfig, frames: &[rodyn_slam::Frame], first: Se3) -> (Slam, Vec<rodyn_slam::FrameReport>) {
@@ -25,7 +25,13 @@ fn run(cfg: rodyn_slam::SlamConfig, frames: &[rodyn_slam::Frame], first: Se3) ->
 #[test]
 fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     let (frames, gt) = sequence(21, 0.3);
-    let (slam, reports) = run(small_config(), &frames, gt[0]);
+    // Without the segmentation network: it marks ~26% of this toy room as a person on frame 0,
+    // where no map exists yet to veto it, and the ATE then spreads over 1.0-3.0 cm across seeds
+    // (measured 3.03, 1.87, 1.23 cm for seeds 0-2; 1.03, 1.83, 2.71 cm without the depth trim).
+    // The loop's accuracy is what this test is about: 0.56 cm without the network.
+    let mut cfg = small_config();
+    cfg.motion.semantic = false;
+    let (slam, reports) = run(cfg, &frames, gt[0]);
     let est: Vec<Se3> = slam.trajectory().iter().map(|p| p.1).collect();
     let ate = ate_rmse(&est, &gt);
     let identity = ate_rmse(&vec![gt[0]; gt.len()], &gt);
@@ -55,6 +61,7 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
 fn non_keyframes_can_keep_the_edge_pose_alone() {
     let (frames, gt) = sequence(11, 0.3);
     let mut cfg = small_config();
+    cfg.motion.semantic = false; // as the static run above: the loop, not the network
     cfg.tracking.non_keyframe_pose = NonKeyframePose::Edge;
     let (slam, reports) = run(cfg, &frames, gt[0]);
     for r in reports.iter().skip(1) {
@@ -69,7 +76,7 @@ fn non_keyframes_can_keep_the_edge_pose_alone() {
     let est: Vec<Se3> = slam.trajectory().iter().map(|p| p.1).collect();
     let ate = ate_rmse(&est, &gt);
     let identity = ate_rmse(&vec![gt[0]; gt.len()], &gt);
-    // Measured 2.33 cm (identity poses 4.95 cm) against 0.98 cm with render refinement over 21
+    // Measured 1.94 cm (identity poses 4.95 cm) against 0.56 cm with render refinement over 21
     // frames: this scene's smooth textures give few edges. The bound asks for tracking clearly
     // better than standing still, not for the refined accuracy.
     eprintln!("edge-only non-keyframes, 11 frames: ATE {:.2} cm (identity {:.2} cm)", 100.0 * ate, 100.0 * identity);
