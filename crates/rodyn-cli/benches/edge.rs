@@ -1,10 +1,12 @@
-//! `cargo bench -p rodyn-slam --bench edge [-- SEQ] [--only PART]`: milliseconds per non-keyframe of edge
-//! tracking (SPEC 4) on two real frames of a TUM-format sequence (default: the TUM fr1/rpy slice
-//! in ../shared/data), processed as `rodyn run` does (TUM preset: 496x368, Canny 70/90, 30
-//! iterations), split into its parts: the frame's Canny edges, their distance transform, the
-//! distance to the motion mask, the 30 loss-and-gradient iterations, and the whole step.
-//! Each figure is the median and minimum of 15 calls after one warm-up, with and without a
-//! motion mask (a block of moving pixels, as the segmentation gives on most frames).
+//! `cargo bench -p rodyn-cli --bench edge [-- SEQ] [--only PART]`: milliseconds per
+//! non-keyframe of rodyn-slam's edge tracking (SPEC 4) on two real frames of a TUM-format
+//! sequence (default: the TUM fr1/rpy slice in ../shared/data), processed as `rodyn run` does
+//! (TUM preset: 496x368, Canny 70/90, 30 iterations), split into its parts: the frame's Canny
+//! edges, their distance transform, the distance to the motion mask, the 30 loss-and-gradient
+//! iterations (the f32 kernel and its plain f64 twin), and the whole step. Each figure is the
+//! median and minimum of 15 calls after one warm-up, with and without a motion mask (a block of
+//! moving pixels, as the segmentation gives on most frames). It lives here, not in rodyn-slam,
+//! because reading a sequence takes rodyn-io, which the core may not depend on.
 
 use rodyn_geom::{Image, Se3};
 use rodyn_io::{TumOptions, TumSequence};
@@ -48,9 +50,9 @@ fn main() {
     let pre = Preprocessor::new(&cfg, seq.camera()).unwrap_or_else(|e| panic!("preprocessor: {e}"));
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!(
-        "rodyn-slam edge bench on {}: {} rayon threads, load average {}",
+        "rodyn-slam edge bench on {}: {} threads (RAYON_NUM_THREADS), load average {}",
         seq_dir.display(),
-        rayon::current_num_threads(),
+        std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into()),
         load.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
     );
     for masked in [false, true] {
