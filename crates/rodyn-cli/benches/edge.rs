@@ -1,6 +1,7 @@
 //! `cargo bench -p rodyn-cli --bench edge [-- SEQ] [--only PART]`: milliseconds per
 //! non-keyframe of rodyn-slam's edge tracking (SPEC 4) on two real frames of a TUM-format
-//! sequence (default: the TUM fr1/rpy slice in ../shared/data), processed as `rodyn run` does
+//! sequence (default: the TUM fr1/rpy slice in `rodyn_testdata::data_dir()`: $RODYN_DATA, else
+//! ../shared/data), processed as `rodyn run` does
 //! (TUM preset: 496x368, Canny 70/90, 30 iterations), split into its parts: the frame's Canny
 //! edges, their distance transform, the distance to the motion mask, the 30 loss-and-gradient
 //! iterations (the f32 kernel and its plain f64 twin), and the whole step. Each figure is the
@@ -40,7 +41,7 @@ fn main() {
         .enumerate()
         .find(|(i, a)| !a.starts_with('-') && (*i == 0 || args[i - 1] != "--only"))
         .map(|(_, a)| PathBuf::from(a))
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/tum_fr1_rpy_250"));
+        .unwrap_or_else(|| rodyn_testdata::data_dir().join("tum_fr1_rpy_250"));
     let seq = match TumSequence::open(&seq_dir, &TumOptions::default()) {
         Ok(s) if s.len() > 3 => s,
         Ok(_) => return eprintln!("edge bench: {} has fewer than 4 frames", seq_dir.display()),

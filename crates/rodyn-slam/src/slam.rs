@@ -155,9 +155,7 @@ impl Slam {
             if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
         if let Some(m) = &motion {
             let predicted = self.constant_velocity();
-            let flow_mask = self.trim(m.flow_mask.clone(), &prepared)?;
-            let (flow_mask, _) = drop_small_regions(&flow_mask, self.min_region_px(&prepared));
-            let flow_mask = self.veto(flow_mask, &prepared, predicted, &mut vetoed)?;
+            let flow_mask = self.keyframe_part(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &flow_mask)?;
         }
         let mask_ms = ms(t_seg);
@@ -187,9 +185,7 @@ impl Slam {
         // keyframe's pixels reach the map.
         if let (Some(m), true) = (&motion, usable) {
             if let Some(d) = self.motion.depth_mask(m, &prepared.depth_m, &world_from_cam, self.pre.camera())? {
-                let d = self.trim(d, &prepared)?;
-                let (d, _) = drop_small_regions(&d, self.min_region_px(&prepared));
-                let d = self.veto(d, &prepared, world_from_cam, &mut vetoed)?;
+                let d = self.keyframe_part(d, &prepared, world_from_cam, &mut vetoed)?;
                 self.pre.add_moving(&mut prepared, &d)?;
             }
         }
@@ -242,9 +238,20 @@ impl Slam {
         Ok(trim_mask_by_depth(&mask, &prepared.depth_m, t.radius_px, t.tolerance_m as f32)?)
     }
 
-    /// The smallest region of the flow and depth mask parts kept, pixels.
-    fn min_region_px(&self, prepared: &Prepared) -> usize {
-        (self.cfg.motion.min_region_share * prepared.moving.data().len() as f64).ceil() as usize
+    /// A keyframe's flow-warp or depth-check mask as it joins the motion mask: trimmed by depth,
+    /// its specks (regions under `motion.min_region_share` of the image) dropped, then the map
+    /// check at `pose`.
+    fn keyframe_part(
+        &mut self,
+        mask: Mask,
+        prepared: &Prepared,
+        pose: Se3,
+        vetoed: &mut usize,
+    ) -> Result<Mask, SlamError> {
+        let mask = self.trim(mask, prepared)?;
+        let min_px = (self.cfg.motion.min_region_share * mask.data().len() as f64).ceil() as usize;
+        let (mask, _) = drop_small_regions(&mask, min_px);
+        self.veto(mask, prepared, pose, vetoed)
     }
 
     /// The map-consistency veto on one mask part (none before the map exists or when off);
