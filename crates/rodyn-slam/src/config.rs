@@ -864,6 +864,17 @@ mod tests {
         assert!(e.contains("map.box_min/box_max"), "{e}");
         let e = SlamConfig::from_toml("[render]\nfar_m = nan\n", "x").unwrap_err().to_string();
         assert!(e.contains("render.far_m"), "{e}");
+        // This session's fields: the depth trim, the speck filter, the non-keyframe rule.
+        for (toml, field) in [
+            ("[motion.trim]\ntolerance_m = 0.0\n", "motion.trim.tolerance_m"),
+            ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
+            ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
+            ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),
+            ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),
+        ] {
+            let e = SlamConfig::from_toml(toml, "x").unwrap_err().to_string();
+            assert!(e.contains(field), "{toml}: {e}");
+        }
         assert!(Preset::from_name("nope").unwrap_err().to_string().contains("tum, bonn"));
     }
 
