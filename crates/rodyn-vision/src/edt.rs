@@ -6,8 +6,8 @@
 //! `D^2(x, y) = min_x' [ (x - x')^2 + g(x', y)^2 ]` with `g(x', y)` the distance along column
 //! `x'` to the nearest feature. Pass 1 computes `g` by a forward and a backward scan per column
 //! (integers, exact); pass 2 takes, per row, the lower envelope of the parabolas
-//! `(x - x')^2 + g(x', y)^2` in one sweep (intersections in f64; all squared distances are
-//! integers below 2^24 for images up to 2896x2896, so the f32 result is exact). Rows run in
+//! `(x - x')^2 + g(x', y)^2` in one sweep (intersections as integer fractions; all squared
+//! distances are integers below 2^24 for images up to 2896x2896, so the f32 result is exact). Rows run in
 //! parallel. [`distance_transform_reference`] is the brute-force twin.
 //!
 //! Where `S` is empty every distance is `f32::INFINITY`.
@@ -34,9 +34,72 @@ pub fn distance_transform(features: &Mask) -> Image<f32> {
 
 fn transform(features: &Mask, take_sqrt: bool) -> Image<f32> {
     let (w, h) = (features.width(), features.height());
+    let g = column_distances(features);
+    // Pass 2: lower envelope of parabolas per row (rows in parallel), then the square root.
+    let mut out = vec![f32::INFINITY; w * h];
+    if w > 0 {
+        out.par_chunks_mut(w).zip(g.par_chunks(w)).for_each_init(
+            || (Vec::with_capacity(w), Vec::with_capacity(w + 1)),
+            |(v, z), (orow, grow)| lower_envelope(grow, orow, v, z, take_sqrt),
+        );
+    }
+    image_from(w, h, out)
+}
+
+/// Largest bound of [`truncated_distance_transform`] its 16-bit window pass can hold.
+pub const MAX_TRUNCATED_PX: usize = 125;
+
+/// The Euclidean distance to the nearest set pixel of `features` where it is at most `max_px`
+/// (exactly [`distance_transform`] there), `f32::INFINITY` beyond. Pass 2 is then a minimum
+/// over the `2 max_px + 1` columns around each pixel of `dx^2 + min(g, max_px + 1)^2` in 16-bit
+/// lanes, branch-free, so it vectorises even on the x86-64 baseline (SSE2 `pminsw`); about 5x
+/// faster than the envelope sweep at the edge tracker's bound (12 px). Bounds above
+/// [`MAX_TRUNCATED_PX`] take the exact transform and truncate it.
+pub fn truncated_distance_transform(features: &Mask, max_px: usize) -> Image<f32> {
+    let (w, h) = (features.width(), features.height());
+    if max_px > MAX_TRUNCATED_PX {
+        let mut d = distance_transform(features);
+        d.data_mut().iter_mut().filter(|v| **v > max_px as f32).for_each(|v| *v = f32::INFINITY);
+        return d;
+    }
+    let g = column_distances(features);
+    let c = max_px;
+    let cap = (c + 1) as u32;
+    // (c + 1)^2 + c^2 <= 31_501 for c <= 125: no 16-bit overflow, and the padding exceeds it.
+    const PAD: i16 = i16::MAX;
+    let limit = (c * c) as i16;
+    let mut out = vec![f32::INFINITY; w * h];
+    if w > 0 {
+        out.par_chunks_mut(w).zip(g.par_chunks(w)).for_each_init(
+            || (vec![PAD; w + 2 * c], vec![PAD; w]),
+            |(padded, best), (orow, grow)| {
+                for (p, &gq) in padded[c..c + w].iter_mut().zip(grow) {
+                    let q = gq.min(cap) as i16;
+                    *p = q * q;
+                }
+                best.fill(PAD);
+                for k in 0..=2 * c {
+                    let dx = k as i16 - c as i16;
+                    let dx2 = dx * dx;
+                    for (b, &p) in best.iter_mut().zip(&padded[k..k + w]) {
+                        *b = (*b).min(p.saturating_add(dx2));
+                    }
+                }
+                for (o, &b) in orow.iter_mut().zip(best.iter()) {
+                    *o = if b <= limit { (b as f32).sqrt() } else { f32::INFINITY };
+                }
+            },
+        );
+    }
+    image_from(w, h, out)
+}
+
+/// Pass 1: the distance along each column to the nearest feature (`NO_FEATURE` if none),
+/// scanned row by row so the inner loops run along contiguous memory and vectorise
+/// (`NO_FEATURE` saturates).
+fn column_distances(features: &Mask) -> Vec<u32> {
+    let (w, h) = (features.width(), features.height());
     let f = features.data();
-    // Pass 1: distance along each column, scanned row by row so the inner loops run along
-    // contiguous memory and vectorise (NO_FEATURE saturates).
     let mut g = vec![NO_FEATURE; w * h];
     for y in 0..h {
         let (done, rest) = g.split_at_mut(y * w);
@@ -60,48 +123,37 @@ fn transform(features: &Mask, take_sqrt: bool) -> Image<f32> {
             *gi = (*gi).min(b.saturating_add(1));
         }
     }
-    // Pass 2: lower envelope of parabolas per row (rows in parallel), then the square root.
-    let mut out = vec![f32::INFINITY; w * h];
-    if w > 0 {
-        out.par_chunks_mut(w).zip(g.par_chunks(w)).for_each_init(
-            || (Vec::with_capacity(w), Vec::with_capacity(w + 1)),
-            |(v, z), (orow, grow)| {
-                lower_envelope(grow, orow, v, z);
-                if take_sqrt {
-                    orow.iter_mut().for_each(|d| *d = (*d as f64).sqrt() as f32);
-                }
-            },
-        );
-    }
-    image_from(w, h, out)
+    g
 }
 
-/// One row of pass 2: `out[p] = min_q (p - q)^2 + g[q]^2` over columns `q` with a feature.
-/// `v` (parabola apexes) and `z` (envelope breakpoints) are scratch.
-fn lower_envelope(g: &[u32], out: &mut [f32], v: &mut Vec<usize>, z: &mut Vec<f64>) {
+/// One row of pass 2: `out[p] = min_q (p - q)^2 + g[q]^2` over columns `q` with a feature
+/// (its square root with `take_sqrt`). `v` (parabola apexes) and `z` (envelope breakpoints,
+/// as fractions `num / den` with `den > 0`) are scratch. Integer arithmetic throughout: the
+/// breakpoints are compared by cross-multiplication, so no division sits in the sweep's
+/// dependency chain, and the result is exact.
+fn lower_envelope(g: &[u32], out: &mut [f32], v: &mut Vec<usize>, z: &mut Vec<(i64, i64)>, take_sqrt: bool) {
     v.clear();
     z.clear();
-    let cost = |q: usize| {
-        let gq = g[q] as f64;
-        gq * gq
+    // f(q) = g(q)^2 + q^2: below 2^42 for any image that fits in memory, and the products of
+    // the comparisons below 2^63.
+    let f = |q: usize| {
+        let (gq, qi) = (g[q] as i64, q as i64);
+        gq * gq + qi * qi
     };
-    // Intersection abscissa of the parabolas rooted at q and r (q > r).
-    let meet = |q: usize, r: usize| {
-        let (qf, rf) = (q as f64, r as f64);
-        ((cost(q) + qf * qf) - (cost(r) + rf * rf)) / (2.0 * (qf - rf))
-    };
+    // Abscissa where the parabolas rooted at q and r (q > r) meet, as (num, den).
+    let meet = |q: usize, r: usize| (f(q) - f(r), 2 * (q as i64 - r as i64));
+    let below_or_at = |a: (i64, i64), b: (i64, i64)| a.0 * b.1 <= b.0 * a.1;
     for (q, &gq) in g.iter().enumerate() {
         if gq == NO_FEATURE {
             continue;
         }
         if v.is_empty() {
             v.push(q);
-            z.push(f64::NEG_INFINITY);
+            z.push((0, 1)); // z[0] is -inf; it is never compared
             continue;
         }
         let mut s = meet(q, v[v.len() - 1]);
-        // z[0] is -inf, so the loop always stops with one parabola left.
-        while v.len() > 1 && s <= z[z.len() - 1] {
+        while v.len() > 1 && below_or_at(s, z[z.len() - 1]) {
             v.pop();
             z.pop();
             s = meet(q, v[v.len() - 1]);
@@ -114,11 +166,16 @@ fn lower_envelope(g: &[u32], out: &mut [f32], v: &mut Vec<usize>, z: &mut Vec<f6
     }
     let mut k = 0;
     for (p, o) in out.iter_mut().enumerate() {
-        while k + 1 < v.len() && z[k + 1] < p as f64 {
+        // Next parabola while its breakpoint z[k + 1] < p.
+        while k + 1 < v.len() && z[k + 1].0 < p as i64 * z[k + 1].1 {
             k += 1;
         }
-        let d = p as f64 - v[k] as f64;
-        *o = (d * d + cost(v[k])) as f32;
+        let d = p.abs_diff(v[k]) as u64;
+        let gq = g[v[k]] as u64;
+        // Exact in f32 below 2^24; the f32 square root of an exact f32 equals the f64 one
+        // rounded to f32 (53 >= 2 * 24 + 2 bits: double rounding is innocuous for sqrt).
+        let d2 = (d * d + gq * gq) as f32;
+        *o = if take_sqrt { d2.sqrt() } else { d2 };
     }
 }
 
@@ -158,6 +215,29 @@ impl DistanceField {
     /// The exact distance transform of `edges`.
     pub fn new(edges: &Mask) -> Self {
         Self { distances: distance_transform(edges) }
+    }
+
+    /// The distance transform of `edges` where at most `max_px`, infinite beyond
+    /// ([`truncated_distance_transform`]): for a user that drops residuals above
+    /// `max_px - sqrt(2)`, the same samples as [`DistanceField::new`] (the transform changes by
+    /// at most sqrt(2) across a bilinear cell, so a cell with a corner beyond `max_px` has every
+    /// corner, and so its value, above `max_px - sqrt(2)`).
+    pub fn truncated(edges: &Mask, max_px: usize) -> Self {
+        Self { distances: truncated_distance_transform(edges, max_px) }
+    }
+
+    /// The field with the pixels where `excluded(x, y)` holds set to infinity: a look-up whose
+    /// bilinear cell touches one of them finds no distance ([`DistanceField::sample`] gives
+    /// None), so one load per corner both samples and tests exclusion (the edge tracker's
+    /// "within 6 px of a moving pixel").
+    pub fn excluding(mut self, excluded: impl Fn(usize, usize) -> bool) -> Self {
+        let w = self.distances.width();
+        for (i, d) in self.distances.data_mut().iter_mut().enumerate() {
+            if excluded(i % w, i / w) {
+                *d = f32::INFINITY;
+            }
+        }
+        self
     }
 
     /// The distance image (pixels; infinite everywhere if there were no edges).
@@ -212,6 +292,28 @@ mod tests {
         {
             let m = random_mask(w, h, seed, density);
             assert_eq!(distance_transform(&m), distance_transform_reference(&m), "seed {seed}");
+        }
+        // Larger images, sparse and dense: long envelopes with many pops and ties.
+        for (seed, density) in [(6, 3), (7, 60), (8, 400)] {
+            let m = random_mask(160, 120, seed, density);
+            assert_eq!(distance_transform(&m), distance_transform_reference(&m), "seed {seed}");
+        }
+        // The truncated transform: the exact one up to its bound, infinite beyond; also with
+        // bounds past the 16-bit window pass, and on images narrower than the window.
+        for (seed, (w, h), density, max_px) in [
+            (9, (160, 120), 3, 12),
+            (10, (160, 120), 60, 5),
+            (11, (7, 50), 20, 12),
+            (12, (90, 70), 2, 200),
+            (13, (50, 40), 10, 0),
+        ] {
+            let m = random_mask(w, h, seed, density);
+            let exact = distance_transform_reference(&m);
+            let t = truncated_distance_transform(&m, max_px);
+            for (i, (&a, &b)) in t.data().iter().zip(exact.data()).enumerate() {
+                let want = if b <= max_px as f32 { b } else { f32::INFINITY };
+                assert_eq!(a, want, "seed {seed}, pixel {i}");
+            }
         }
         // A single pixel in a corner: the largest distances.
         let mut m = Image::filled(64, 48, false);

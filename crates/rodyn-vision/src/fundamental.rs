@@ -156,6 +156,12 @@ pub struct FundamentalConfig {
     /// Least-squares re-fits on the inliers after the search (each followed by re-scoring).
     /// Default 2.
     pub refinements: usize,
+    /// Hypotheses are scored on at most this many correspondences, evenly strided through the
+    /// list (0: all); the re-fits use all. Default 1024: scoring is the search's whole cost, and
+    /// on a keyframe's older windows (inlier ratio near 0.5 at 1 px) it draws all 1000
+    /// hypotheses against ~11k correspondences (~25 ms a window here); 1024 keeps the inlier
+    /// ratio to about 1.5%.
+    pub score_points: usize,
 }
 
 impl Default for FundamentalConfig {
@@ -167,6 +173,7 @@ impl Default for FundamentalConfig {
             confidence: 0.999,
             seed: 0x5EED,
             refinements: 2,
+            score_points: 1024,
         }
     }
 }
@@ -257,6 +264,8 @@ pub fn estimate_fundamental(corrs: &[Correspondence], cfg: &FundamentalConfig) -
     if let Some(index) = corrs.iter().position(|c| !c.a.iter().chain(&c.b).all(|v| v.is_finite())) {
         return Err(VisionError::NonFiniteCorrespondence { index });
     }
+    let stride = if cfg.score_points == 0 { 1 } else { n.div_ceil(cfg.score_points).max(1) };
+    let scored: Vec<Correspondence> = corrs.iter().step_by(stride).copied().collect();
     let mut best: Option<(Score, usize, Mat3)> = None;
     let mut needed = cfg.max_iterations;
     let mut drawn = 0;
@@ -268,7 +277,7 @@ pub fn estimate_fundamental(corrs: &[Correspondence], cfg: &FundamentalConfig) -
                 let mut rng = SplitMix64::new(cfg.seed, it as u64);
                 let idx = sample8(&mut rng, n);
                 let f = eight_point_unchecked(idx.iter().map(|&i| &corrs[i])).ok()?;
-                Some((score(&f, corrs, cfg), it, f))
+                Some((score(&f, &scored, cfg), it, f))
             })
             .collect();
         drawn = end;
@@ -279,7 +288,7 @@ pub fn estimate_fundamental(corrs: &[Correspondence], cfg: &FundamentalConfig) -
             }
         }
         if let (RobustMethod::Ransac, Some((s, _, _))) = (cfg.method, &best) {
-            let ratio = s.primary / n as f64;
+            let ratio = s.primary / scored.len() as f64;
             let p_good = ratio.powi(8);
             needed = if p_good >= 1.0 {
                 drawn
@@ -451,6 +460,12 @@ mod tests {
             let again = estimate_fundamental(&corrs, &cfg).unwrap();
             assert_eq!(again.f, est.f);
             assert_eq!(again.inliers, est.inliers);
+        }
+        // Scoring on a strided subset (75 of 600) finds it too.
+        for method in [RobustMethod::Ransac, RobustMethod::Lmeds] {
+            let cfg = FundamentalConfig { method, score_points: 75, ..FundamentalConfig::default() };
+            let est = estimate_fundamental(&corrs, &cfg).unwrap();
+            assert_eq!(est.inliers, is_out.iter().map(|&o| !o).collect::<Vec<_>>(), "{method:?}, subset");
         }
         // Another seed finds the same inlier set on this easy problem.
         let other = estimate_fundamental(&corrs, &FundamentalConfig { seed: 77, ..Default::default() }).unwrap();

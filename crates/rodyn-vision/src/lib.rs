@@ -53,6 +53,7 @@
 //! kernel (convolutions, transposed convolution, resize). All randomness is seeded; the
 //! results do not depend on the thread count.
 mod canny;
+mod carry;
 mod dis;
 mod edt;
 mod error;
@@ -65,8 +66,10 @@ mod rng;
 pub mod segment;
 
 pub use canny::{canny, canny_reference, set_pixels, CannyConfig, GradientNorm};
+pub use carry::{carry_mask, CarryConfig};
 pub use edt::{
-    distance_transform, distance_transform_reference, squared_distance_transform, DistanceField, DistanceSample,
+    distance_transform, distance_transform_reference, squared_distance_transform, truncated_distance_transform,
+    DistanceField, DistanceSample, MAX_TRUNCATED_PX,
 };
 pub use error::{Result, VisionError};
 pub use imgproc::{
