@@ -3,15 +3,18 @@
 //! sequence (default: the TUM fr1/rpy slice in `rodyn_testdata::data_dir()`: $RODYN_DATA, else
 //! ../shared/data), processed as `rodyn run` does
 //! (TUM preset: 496x368, Canny 70/90, 30 iterations), split into its parts: the frame's Canny
-//! edges, their distance transform, the distance to the motion mask, the 30 loss-and-gradient
-//! iterations (the f32 kernel and its plain f64 twin), and the whole step. Each figure is the
+//! edges, their distance transform (truncated at 12 px as tracking uses it, and the exact one),
+//! the distance to the motion mask (computed once per frame by the preprocessing, which the
+//! target reuses), the 30 loss-and-gradient iterations (the f32 kernel as tracking runs it,
+//! AVX2 where the CPU has it; its portable instance; and the plain f64 twin),
+//! and the whole step. Each figure is the
 //! median and minimum of 15 calls after one warm-up, with and without a motion mask (a block of
 //! moving pixels, as the segmentation gives on most frames). It lives here, not in rodyn-slam,
 //! because reading a sequence takes rodyn-io, which the core may not depend on.
 
 use rodyn_geom::{Image, Se3};
 use rodyn_io::{TumOptions, TumSequence};
-use rodyn_slam::edge::{edge_loss, edge_loss_reference, edge_track, edges, keyframe_edges, EdgeTarget};
+use rodyn_slam::edge::{edge_loss, edge_loss_reference, edge_track, edges, keyframe_edges, EdgeTarget, Isa};
 use rodyn_slam::{Frame, Preprocessor, Preset, SlamConfig};
 use rodyn_vision::{distance_to_mask, DistanceField};
 use std::hint::black_box;
@@ -81,17 +84,26 @@ fn main() {
         };
         let e = edges(&cur, &cfg.edge).unwrap_or_else(|e| panic!("canny: {e}"));
         row("canny", &mut || time_ms(15, || edges(&cur, &cfg.edge)));
-        row("distance transform", &mut || time_ms(15, || DistanceField::new(&e)));
+        let bound = cfg.edge.max_residual_px.ceil() as usize + 2;
+        row(&format!("distance transform to {bound} px"), &mut || time_ms(15, || DistanceField::truncated(&e, bound)));
+        row("exact distance transform", &mut || time_ms(15, || DistanceField::new(&e)));
         if masked {
             row("distance to the mask", &mut || time_ms(15, || distance_to_mask(&cur.moving)));
         }
         let target = EdgeTarget::new(&cur, &cfg.edge).unwrap_or_else(|e| panic!("target: {e}"));
-        row("target (all three)", &mut || time_ms(15, || EdgeTarget::new(&cur, &cfg.edge)));
+        row("target (edges, field, mask)", &mut || time_ms(15, || EdgeTarget::new(&cur, &cfg.edge)));
         let start = Se3::identity();
         let its = cfg.edge.iterations;
         row(&format!("{its} loss+gradient evals"), &mut || {
             time_ms(15, || {
-                (0..its).map(|_| edge_loss(&points, &target, pre.camera(), &start, &cfg.edge).0).sum::<f64>()
+                (0..its).map(|_| edge_loss(&points, &target, pre.camera(), &start, &cfg.edge, Isa::Best).0).sum::<f64>()
+            })
+        });
+        row(&format!("{its} evals, portable kernel"), &mut || {
+            time_ms(15, || {
+                (0..its)
+                    .map(|_| edge_loss(&points, &target, pre.camera(), &start, &cfg.edge, Isa::Portable).0)
+                    .sum::<f64>()
             })
         });
         row(&format!("{its} evals, plain f64 twin"), &mut || {

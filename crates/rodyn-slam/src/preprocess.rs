@@ -31,6 +31,8 @@ pub struct Prepared {
     pub depth_m: Image<f32>,
     /// Moving pixels after dilation.
     pub moving: Mask,
+    /// Distance (pixels) from each pixel to the nearest moving one; None when nothing moves.
+    pub moving_distance: Option<Image<f32>>,
     /// Pixels the map may learn from (keyframe database, bundle adjustment): static, with depth.
     pub map_pixels: Vec<u32>,
     /// Pixels tracking may use: also away from the border and from any moving pixel.
@@ -185,6 +187,7 @@ impl Preprocessor {
             gray,
             depth_m,
             moving: Image::filled(cw, ch, false),
+            moving_distance: None,
             map_pixels: Vec::new(),
             track_pixels: Vec::new(),
         };
@@ -214,7 +217,8 @@ impl Preprocessor {
         }
         let moving = &prepared.moving;
         let any_moving = moving.data().iter().any(|&m| m);
-        let near_mask = any_moving.then(|| distance_to_mask(moving));
+        prepared.moving_distance = any_moving.then(|| distance_to_mask(moving));
+        let near_mask = &prepared.moving_distance;
         let (mut map_pixels, mut track_pixels) = (Vec::new(), Vec::new());
         let b = self.border;
         for y in 0..ch {

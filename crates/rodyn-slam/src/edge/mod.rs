@@ -4,7 +4,8 @@
 //! are projected into the current frame; each edge point's residual is the Euclidean distance
 //! transform of the current frame's edge map at its projection (bilinear), `r = D(pi(K, T_cw X))`,
 //! robustified by Huber (`delta` px) and dropped when `r >= max_residual_px` or when the point is
-//! within `mask_margin_px` of a moving pixel in either frame. The loss is the mean Huber cost of
+//! within `mask_margin_px` of a moving pixel in either frame (in the current frame: when a
+//! corner of its bilinear cell is, so the distance field itself holds the exclusion). The loss is the mean Huber cost of
 //! the kept points; Adam on the pose ([`crate::pose`]) for `iterations` steps, the lowest-loss
 //! pose evaluated is kept.
 //!
@@ -17,7 +18,7 @@ use crate::pose::{PoseAdam, PoseParam};
 use crate::preprocess::{Prepared, Preprocessor};
 use rayon::prelude::*;
 use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
-use rodyn_vision::{canny, distance_to_mask, DistanceField, Mask};
+use rodyn_vision::{canny, DistanceField, Mask};
 
 /// Edge points (world frame).
 #[derive(Clone, Debug, Default)]
@@ -33,10 +34,9 @@ impl EdgePoints {
     }
 }
 
-/// A frame's edge distance field and how far each pixel is from a moving one.
+/// A frame's edge distance field, infinite within the mask margin of a moving pixel.
 pub struct EdgeTarget {
     field: DistanceField,
-    near_moving: Option<Image<f32>>,
 }
 
 /// What edge tracking did.
@@ -68,7 +68,7 @@ pub fn keyframe_edges(
 ) -> Result<EdgePoints, crate::SlamError> {
     let e = edges(prepared, cfg)?;
     let w = e.width();
-    let near = prepared.moving.data().iter().any(|&m| m).then(|| distance_to_mask(&prepared.moving));
+    let near = &prepared.moving_distance;
     let mut points = Vec::new();
     for (i, &edge) in e.data().iter().enumerate() {
         if !edge {
@@ -99,127 +99,97 @@ impl EdgeTarget {
     /// The distance field of `prepared`'s edges.
     pub fn new(prepared: &Prepared, cfg: &EdgeConfig) -> Result<Self, crate::SlamError> {
         let e = edges(prepared, cfg)?;
-        let near_moving = prepared.moving.data().iter().any(|&m| m).then(|| distance_to_mask(&prepared.moving));
-        Ok(Self { field: DistanceField::new(&e), near_moving })
+        Ok(Self::from_edges(&e, prepared.moving_distance.as_ref(), cfg))
+    }
+
+    /// The distance field of the edge map `edges`, excluding the pixels whose distance to a
+    /// moving pixel (`moving_distance`, None: nothing moves) is at most `cfg.mask_margin_px`.
+    /// Truncated at `ceil(max_residual_px) + 2` pixels ([`DistanceField::truncated`]): the
+    /// residuals kept are those of the exact transform.
+    pub fn from_edges(edges: &Mask, moving_distance: Option<&Image<f32>>, cfg: &EdgeConfig) -> Self {
+        let bound = (cfg.max_residual_px.ceil() as usize).saturating_add(2);
+        let field = DistanceField::truncated(edges, bound);
+        let field = match moving_distance {
+            Some(near) => field.excluding(|x, y| near[(x, y)] <= cfg.mask_margin_px as f32),
+            None => field,
+        };
+        Self { field }
     }
 }
+
+mod kernel;
+
+pub use kernel::Isa;
+use kernel::{Ctx, Packed, Partial};
 
 /// Points per work item of [`edge_loss`]: fixed, so the sums (and the trajectory) do not depend
 /// on the thread count.
 const CHUNK: usize = 1024;
 
-/// One chunk's share of [`edge_loss`]: cost sum, `sum g_c`, `sum g_c x p_c` (camera frame), count.
-#[derive(Clone, Copy, Default)]
-struct Partial {
-    cost: f64,
-    g: [f64; 3],
-    m: [f64; 3],
-    n: usize,
-}
-
-/// World points in f32 for the kernel (metres: rounding below a micrometre in a room).
-fn pack(points: &EdgePoints) -> Vec<[f32; 3]> {
-    points.points.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect()
+/// World points in f32 for the kernel, one array per coordinate.
+fn pack(points: &EdgePoints) -> Packed {
+    Packed {
+        x: points.points.iter().map(|p| p.x as f32).collect(),
+        y: points.points.iter().map(|p| p.y as f32).collect(),
+        z: points.points.iter().map(|p| p.z as f32).collect(),
+    }
 }
 
 /// Loss and left-perturbation gradient of `points` seen at `world_from_cam` (see the module
-/// docs); returns (loss, gradient, points used). [`edge_loss_reference`] is its plain twin.
+/// docs); returns (loss, gradient, points used). [`edge_loss_reference`] is its plain twin;
+/// `isa` picks the kernel instance ([`Isa::Best`] in tracking).
 pub fn edge_loss(
     points: &EdgePoints,
     target: &EdgeTarget,
     camera: &PinholeCamera,
     world_from_cam: &Se3,
     cfg: &EdgeConfig,
+    isa: Isa,
 ) -> (f64, [f64; 6], usize) {
-    loss_packed(&pack(points), target, camera, world_from_cam, cfg)
+    loss_packed(&pack(points), target, camera, world_from_cam, cfg, isa)
 }
 
-/// The kernel of [`edge_loss`]. Per point it projects, samples the distance field bilinearly and
-/// takes the Huber cost in f32 (pixel positions and distances need no more), and keeps only
-/// camera-frame sums (in f64): with `X = R_wc p + t_wc` and `g_w = R_wc g_c`,
+/// The kernel of [`edge_loss`] ([`kernel`]): f32 per point, and camera-frame sums only (in
+/// f64): with `X = R_wc p + t_wc` and `g_w = R_wc g_c`,
 /// `sum g_w x X = R_wc sum (g_c x p) + (R_wc sum g_c) x t_wc`, so the world-frame gradient costs
 /// two rotations per call instead of per point. Chunks of [`CHUNK`] points run in parallel.
 fn loss_packed(
-    points: &[[f32; 3]],
+    points: &Packed,
     target: &EdgeTarget,
     camera: &PinholeCamera,
     world_from_cam: &Se3,
     cfg: &EdgeConfig,
+    isa: Isa,
 ) -> (f64, [f64; 6], usize) {
     let cam_from_world = world_from_cam.inverse();
     let rm = cam_from_world.rotation.matrix();
-    let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| rm[(i, j)] as f32));
-    let t = cam_from_world.translation.map(|v| v as f32);
-    let (fx, fy, cx, cy) = (camera.fx as f32, camera.fy as f32, camera.cx as f32, camera.cy as f32);
-    let delta = cfg.huber_delta_px as f32;
-    let max_residual = cfg.max_residual_px as f32;
-    let margin = cfg.mask_margin_px as f32;
     let dist = target.field.distances();
     let (w, h) = (dist.width(), dist.height());
     if w < 2 || h < 2 {
         return (f64::INFINITY, [0.0; 6], 0);
     }
-    let (umax, vmax) = ((w - 1) as f32, (h - 1) as f32);
-    let d = dist.data();
-    let near = target.near_moving.as_ref().map(|n| n.data());
-    let chunk = |pts: &[[f32; 3]]| {
-        let mut acc = Partial::default();
-        for &[x, y, z] in pts {
-            let px = r[0][0] * x + r[0][1] * y + r[0][2] * z + t.x;
-            let py = r[1][0] * x + r[1][1] * y + r[1][2] * z + t.y;
-            let pz = r[2][0] * x + r[2][1] * y + r[2][2] * z + t.z;
-            if pz <= 1e-6 {
-                continue;
-            }
-            let iz = 1.0 / pz;
-            let (u, v) = (fx * px * iz + cx, fy * py * iz + cy);
-            if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
-                continue;
-            }
-            // u, v >= 0: truncation is the floor.
-            let (x0, y0) = ((u as usize).min(w - 2), (v as usize).min(h - 2));
-            let (ax, ay) = (u - x0 as f32, v - y0 as f32);
-            let i = y0 * w + x0;
-            let (p00, p10, p01, p11) = (d[i], d[i + 1], d[i + w], d[i + w + 1]);
-            let top = p00 + (p10 - p00) * ax;
-            let bottom = p01 + (p11 - p01) * ax;
-            let res = top + (bottom - top) * ay;
-            // Infinite or NaN in a frame without edges.
-            if res >= max_residual || res.is_nan() {
-                continue;
-            }
-            if let Some(near) = near {
-                // Nearest pixel (u, v >= 0: +0.5 and truncation round half up, as `round`).
-                if near[(v + 0.5) as usize * w + (u + 0.5) as usize] <= margin {
-                    continue;
-                }
-            }
-            acc.n += 1;
-            let (cost, dcost) =
-                if res <= delta { (0.5 * res * res, res) } else { (delta * (res - 0.5 * delta), delta) };
-            acc.cost += cost as f64;
-            let d_du = (p10 - p00) * (1.0 - ay) + (p11 - p01) * ay;
-            let d_dv = bottom - top;
-            let (du, dv) = (dcost * d_du * fx * iz, dcost * d_dv * fy * iz);
-            let g = [du, dv, -(du * px + dv * py) * iz];
-            acc.g[0] += g[0] as f64;
-            acc.g[1] += g[1] as f64;
-            acc.g[2] += g[2] as f64;
-            acc.m[0] += (g[1] * pz - g[2] * py) as f64;
-            acc.m[1] += (g[2] * px - g[0] * pz) as f64;
-            acc.m[2] += (g[0] * py - g[1] * px) as f64;
-        }
-        acc
+    let t = cam_from_world.translation;
+    let ctx = Ctx {
+        r: std::array::from_fn(|i| std::array::from_fn(|j| rm[(i, j)] as f32)),
+        t: [t.x as f32, t.y as f32, t.z as f32],
+        fx: camera.fx as f32,
+        fy: camera.fy as f32,
+        cx: camera.cx as f32,
+        cy: camera.cy as f32,
+        delta: cfg.huber_delta_px as f32,
+        max_residual: cfg.max_residual_px as f32,
+        d: dist.data(),
+        w,
+        h,
     };
-    let parts: Vec<Partial> = points.par_chunks(CHUNK).map(chunk).collect();
+    let n = points.len();
+    let parts: Vec<Partial> = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| ctx.chunk(points, c * CHUNK, ((c + 1) * CHUNK).min(n), isa))
+        .collect();
     let mut total = Partial::default();
     for p in &parts {
-        total.cost += p.cost;
-        total.n += p.n;
-        for k in 0..3 {
-            total.g[k] += p.g[k];
-            total.m[k] += p.m[k];
-        }
+        total.add(p);
     }
     if total.n == 0 {
         return (f64::INFINITY, [0.0; 6], 0);
@@ -254,12 +224,6 @@ pub fn edge_loss_reference(
         let r = s.value as f64;
         if r >= cfg.max_residual_px {
             continue;
-        }
-        if let Some(near) = &target.near_moving {
-            let (ui, vi) = (u.round() as usize, v.round() as usize);
-            if near.get(ui, vi).is_some_and(|&d| d <= cfg.mask_margin_px as f32) {
-                continue;
-            }
         }
         n += 1;
         let (cost, dcost) = if r <= delta { (0.5 * r * r, r) } else { (delta * (r - 0.5 * delta), delta) };
@@ -307,7 +271,7 @@ pub fn edge_track(
     let packed = pack(points);
     for it in 0..cfg.iterations {
         let pose = param.pose();
-        let (loss, g, n) = loss_packed(&packed, target, camera, &pose, cfg);
+        let (loss, g, n) = loss_packed(&packed, target, camera, &pose, cfg, Isa::Best);
         if it == 0 {
             out.start_loss = loss;
         }
@@ -332,6 +296,7 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use rodyn_geom::{Distortion, Vec6};
+    use rodyn_vision::distance_to_mask;
 
     fn camera() -> PinholeCamera {
         PinholeCamera::new(200, 150, 180.0, 180.0, 99.5, 74.5, Distortion::none()).unwrap()
@@ -339,16 +304,19 @@ mod tests {
 
     /// A target whose edges are the projections of `points` at `pose` (1-pixel dots).
     fn target_of(points: &EdgePoints, pose: &Se3, cam: &PinholeCamera) -> EdgeTarget {
+        EdgeTarget::from_edges(&edge_map_of(points, pose, cam), None, &EdgeConfig::default())
+    }
+
+    fn edge_map_of(points: &EdgePoints, pose: &Se3, cam: &PinholeCamera) -> Mask {
         let mut m = Image::filled(cam.width, cam.height, false);
         let inv = pose.inverse();
         for x in &points.points {
-            let p = inv.transform_point(x);
-            let (u, v) = cam.project(&p).unwrap();
+            let (u, v) = cam.project(&inv.transform_point(x)).unwrap();
             if cam.contains(u, v) {
                 m[(u.round() as usize, v.round() as usize)] = true;
             }
         }
-        EdgeTarget { field: DistanceField::new(&m), near_moving: None }
+        m
     }
 
     /// Contours at 1.2 to 4 m in front of the camera (parallax between near and far edges makes
@@ -400,35 +368,88 @@ mod tests {
         }
     }
 
-    /// The f32 parallel kernel against its f64 twin, with and without a motion mask nearby.
+    /// The f32 parallel kernel (both instances) against its f64 twin, with and without a motion
+    /// mask nearby.
     #[test]
     fn kernel_matches_its_twin() {
         let cam = camera();
         let pts = scene();
         let truth = Se3::identity();
-        let mut target = target_of(&pts, &truth, &cam);
+        let edges = edge_map_of(&pts, &truth, &cam);
         let cfg = EdgeConfig::default();
+        let moving = Image::from_fn(cam.width, cam.height, |x, y| x > 120 && x < 150 && y > 40);
+        let near = distance_to_mask(&moving);
+        let unmasked = EdgeTarget::from_edges(&edges, None, &cfg);
+        let all = edge_loss_reference(&pts, &unmasked, &cam, &Se3::identity(), &cfg).2;
         for masked in [false, true] {
+            let target = EdgeTarget::from_edges(&edges, masked.then_some(&near), &cfg);
             if masked {
-                let m = Image::from_fn(cam.width, cam.height, |x, y| x > 120 && x < 150 && y > 40);
-                target.near_moving = Some(distance_to_mask(&m));
+                // The mask takes points away: exactly those whose cell touches its margin.
+                let kept = edge_loss_reference(&pts, &target, &cam, &Se3::identity(), &cfg).2;
+                let clear = pts
+                    .points
+                    .iter()
+                    .filter(|p| {
+                        let (u, v) = cam.project(p).unwrap();
+                        let (x0, y0) = ((u as usize).min(cam.width - 2), (v as usize).min(cam.height - 2));
+                        unmasked.field.sample(u, v).is_some()
+                            && [(0, 0), (1, 0), (0, 1), (1, 1)].iter().all(|&(dx, dy)| near[(x0 + dx, y0 + dy)] > 6.0)
+                    })
+                    .count();
+                assert!(kept < all && kept == clear, "{kept} kept, {clear} clear, {all} without the mask");
             }
-            for xi in [
-                Vec6::zeros(),
-                Vec6::new(0.01, -0.008, 0.02, 0.004, -0.006, 0.003),
-                Vec6::new(-0.03, 0.02, 0.0, 0.0, 0.02, -0.01),
-            ] {
+            // Both instances, on the whole set and on one that leaves a tail of 5 points after
+            // the vector steps of its second chunk.
+            let some = EdgePoints { points: pts.points[..1029].to_vec() };
+            for (isa, pts, xi) in [Isa::Best, Isa::Portable].into_iter().flat_map(|isa| {
+                [&pts, &some].into_iter().flat_map(move |p| {
+                    [
+                        Vec6::zeros(),
+                        Vec6::new(0.01, -0.008, 0.02, 0.004, -0.006, 0.003),
+                        Vec6::new(-0.03, 0.02, 0.0, 0.0, 0.02, -0.01),
+                    ]
+                    .map(|xi| (isa, p, xi))
+                })
+            }) {
                 let pose = Se3::exp(&xi);
-                let (l, g, n) = edge_loss(&pts, &target, &cam, &pose, &cfg);
-                let (lr, gr, nr) = edge_loss_reference(&pts, &target, &cam, &pose, &cfg);
-                assert!(nr > 300 && n == nr, "masked {masked}: {n} vs {nr} points");
-                assert!((l - lr).abs() <= 1e-5 * lr.max(1e-3), "masked {masked}: loss {l} vs {lr}");
+                let (l, g, n) = edge_loss(pts, &target, &cam, &pose, &cfg, isa);
+                let (lr, gr, nr) = edge_loss_reference(pts, &target, &cam, &pose, &cfg);
+                let case = format!("{isa:?}, masked {masked}, {} points, {xi:?}", pts.points.len());
+                assert!(nr > 150 && n == nr, "{case}: {n} vs {nr} points");
+                assert!((l - lr).abs() <= 1e-5 * lr.max(1e-3), "{case}: loss {l} vs {lr}");
                 let scale = gr.iter().fold(0.0f64, |a, v| a.max(v.abs()));
                 for k in 0..6 {
-                    assert!((g[k] - gr[k]).abs() <= 1e-4 * scale, "masked {masked}, dof {k}: {} vs {}", g[k], gr[k]);
+                    assert!((g[k] - gr[k]).abs() <= 1e-4 * scale, "{case}, dof {k}: {} vs {}", g[k], gr[k]);
                 }
             }
         }
+    }
+
+    /// The truncated distance field gives the exact field's loss, gradient and point count, at
+    /// poses whose residuals straddle the 10 px cut.
+    #[test]
+    fn truncation_changes_no_kept_residual() {
+        let cam = camera();
+        let pts = scene();
+        let edges = edge_map_of(&pts, &Se3::identity(), &cam);
+        let cfg = EdgeConfig::default();
+        let exact = EdgeTarget { field: DistanceField::new(&edges) };
+        let truncated = EdgeTarget::from_edges(&edges, None, &cfg);
+        let all = edge_loss_reference(&pts, &exact, &cam, &Se3::identity(), &cfg).2;
+        let mut dropped_some = false;
+        for xi in [
+            Vec6::zeros(),
+            Vec6::new(0.05, -0.03, 0.02, 0.03, -0.02, 0.01),
+            Vec6::new(-0.1, 0.05, 0.1, -0.04, 0.05, 0.02),
+            Vec6::new(0.2, 0.1, -0.1, 0.08, -0.1, 0.05),
+        ] {
+            let pose = Se3::exp(&xi);
+            let a = edge_loss_reference(&pts, &exact, &cam, &pose, &cfg);
+            let b = edge_loss_reference(&pts, &truncated, &cam, &pose, &cfg);
+            assert_eq!(a, b, "{xi:?}");
+            dropped_some |= a.2 + 100 < all;
+        }
+        assert!(dropped_some, "no pose had residuals beyond the cut");
     }
 
     #[test]
