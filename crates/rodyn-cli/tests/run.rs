@@ -436,3 +436,59 @@ fn the_report_shows_the_run_in_a_browser() {
     let page = std::fs::read_to_string(b.join("report.html")).unwrap();
     assert!(page.contains("Time per frame") && !page.contains("Trajectory and error"));
 }
+
+/// Share of the ground truth's moving pixels that `est` marks, over frames `frames` of the
+/// masks folders (named as the colour images).
+fn recall(est: &Path, gt: &Path, frames: impl Iterator<Item = usize>) -> f64 {
+    let mut names: Vec<_> = std::fs::read_dir(gt).unwrap().map(|e| e.unwrap().file_name()).collect();
+    names.sort();
+    let (mut hit, mut all) = (0usize, 0usize);
+    for k in frames {
+        let g = rodyn_io::image_io::read_gray8(&gt.join(&names[k])).unwrap();
+        let m = rodyn_io::image_io::read_gray8(&est.join(&names[k])).unwrap();
+        for (a, b) in g.data().iter().zip(m.data()) {
+            all += usize::from(*a != 0);
+            hit += usize::from(*a != 0 && *b != 0);
+        }
+    }
+    hit as f64 / all.max(1) as f64
+}
+
+/// The flow-warp and depth-check masks are made on keyframes (every 5th frame); the frames
+/// between them get the keyframe's mask carried. A box the network does not know: with the
+/// network off, the frames after keyframe 5 see it only through the carried mask.
+#[test]
+fn keyframe_masks_are_carried_to_the_frames_between_keyframes() {
+    let dir = temp_dir("carry");
+    let seq = dir.join("box");
+    let o = rodyn(&[
+        "synth",
+        "--preset",
+        "moving_box",
+        "--frames",
+        "10",
+        "--size",
+        "160x120",
+        "--exact",
+        "--out",
+        seq.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = small_config(&dir);
+    let off = dir.join("off.toml");
+    std::fs::write(&off, std::fs::read_to_string(&cfg).unwrap() + "[motion]\ncarry = false\n").unwrap();
+    let gt = seq.join("gt/masks");
+    let mut recalls = Vec::new();
+    for (name, c) in [("on", &cfg), ("off", &off)] {
+        let out = dir.join(name);
+        let mut args = run_args(seq.to_str().unwrap(), out.to_str().unwrap(), c.to_str().unwrap());
+        args.extend(["--no-seg", "--no-mesh", "--force"]);
+        let o = rodyn(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        // Keyframe 5 and the four frames after it.
+        recalls.push((recall(&out.join("masks"), &gt, 5..6), recall(&out.join("masks"), &gt, 6..10)));
+    }
+    let ((kf_on, carried), (kf_off, uncarried)) = (recalls[0], recalls[1]);
+    assert!(kf_on > 0.5 && kf_off > 0.5, "the keyframe's own mask: {kf_on} {kf_off}");
+    assert!(carried > 0.5 && uncarried < 0.1, "frames 6-9: {carried} carried, {uncarried} without");
+}

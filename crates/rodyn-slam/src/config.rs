@@ -214,6 +214,7 @@ impl SlamConfig {
         positive_usize("motion.window", self.motion.window)?;
         positive_usize("motion.min_windows", self.motion.min_windows)?;
         self.motion.depth.validate().map_err(|err| bad("motion.depth", err.to_string()))?;
+        self.motion.carry_depth.validate().map_err(|err| bad("motion.carry_depth", err.to_string()))?;
         let mc = &self.motion.map_check;
         if !(mc.sdf_tolerance > 0.0 && mc.sdf_tolerance < 1.0) {
             return Err(bad(
@@ -225,6 +226,9 @@ impl SlamConfig {
             return Err(bad("motion.map_check.static_share", format!("{} must be in (0, 1]", mc.static_share)));
         }
         positive_usize("motion.map_check.stride_px", mc.stride_px)?;
+        if !(mc.depth_step_rel.is_finite() && mc.depth_step_rel >= 0.0) {
+            return Err(bad("motion.map_check.depth_step_rel", format!("{} must be a share >= 0", mc.depth_step_rel)));
+        }
         positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
         let share = self.motion.min_region_share;
         if !(share.is_finite() && (0.0..1.0).contains(&share)) {
@@ -671,6 +675,13 @@ pub struct MotionConfig {
     pub epipolar: rodyn_vision::EpipolarMaskConfig,
     /// Thresholds of the depth-consistency check.
     pub depth: rodyn_vision::DepthCheckConfig,
+    /// Carry the last keyframe's flow-warp and depth-check masks to the frames after it
+    /// (beyond the paper; [`rodyn_vision::carry_mask`]), which have only the network's mask
+    /// otherwise: an object the network does not know would be unmasked on four frames of
+    /// five. True.
+    pub carry: bool,
+    /// Depth agreement of the carried mask.
+    pub carry_depth: rodyn_vision::CarryConfig,
     /// Map-consistency veto (beyond the paper): a region the network, the flow mask or the
     /// depth check marks as moving, whose measured points lie on the static map's surface, is
     /// static after all (a hallucinating network, flow errors under motion blur, a person who
@@ -732,11 +743,28 @@ pub struct MapCheckConfig {
     pub stride_px: usize,
     /// Regions with fewer checked points keep their label (8).
     pub min_points: usize,
+    /// Neighbouring mask pixels are one region only where their depths differ by at most this
+    /// share of the nearer one (0.05; 0: plain 4-connectivity). A blob of the network that
+    /// covers a person and the desk behind him (the selfie network does this on bright, blurred
+    /// frames) splits at the depth step, so the desk is vetoed and the person kept.
+    pub depth_step_rel: f64,
+    /// A piece split off at a depth step is judged on its own only with at least this many
+    /// checked points (32, ~500 pixels at stride 4); smaller pieces (strips along the steps of
+    /// a poorly mapped object) are judged with the whole region.
+    pub split_min_points: usize,
 }
 
 impl Default for MapCheckConfig {
     fn default() -> Self {
-        Self { enabled: true, sdf_tolerance: 0.5, static_share: 0.5, stride_px: 4, min_points: 8 }
+        Self {
+            enabled: true,
+            sdf_tolerance: 0.5,
+            static_share: 0.5,
+            stride_px: 4,
+            min_points: 8,
+            depth_step_rel: 0.05,
+            split_min_points: 32,
+        }
     }
 }
 
@@ -753,6 +781,8 @@ impl Default for MotionConfig {
             flow_preset: rodyn_vision::DisPreset::Fast,
             epipolar: rodyn_vision::EpipolarMaskConfig::default(),
             depth: rodyn_vision::DepthCheckConfig::default(),
+            carry: true,
+            carry_depth: rodyn_vision::CarryConfig::default(),
             map_check: MapCheckConfig::default(),
             trim: TrimConfig::default(),
             min_region_share: 0.002,
@@ -864,9 +894,11 @@ mod tests {
         assert!(e.contains("map.box_min/box_max"), "{e}");
         let e = SlamConfig::from_toml("[render]\nfar_m = nan\n", "x").unwrap_err().to_string();
         assert!(e.contains("render.far_m"), "{e}");
-        // This session's fields: the depth trim, the speck filter, the non-keyframe rule.
+        // The depth trim, the carried mask, the speck filter, the non-keyframe rule.
         for (toml, field) in [
             ("[motion.trim]\ntolerance_m = 0.0\n", "motion.trim.tolerance_m"),
+            ("[motion.carry_depth]\nabs_m = -0.1\n", "motion.carry_depth"),
+            ("[motion.map_check]\ndepth_step_rel = -1.0\n", "motion.map_check.depth_step_rel"),
             ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
             ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
             ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),

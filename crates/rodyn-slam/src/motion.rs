@@ -150,6 +150,33 @@ pub fn drop_small_regions(mask: &Mask, min_px: usize) -> (Mask, usize) {
 /// Connected regions (4-neighbour) of `mask`: a label per pixel (0 = not in the mask, regions
 /// from 1) and the number of regions.
 fn regions(mask: &Mask) -> (Vec<u32>, usize) {
+    regions_where(mask, |_, _| true)
+}
+
+/// Regions of `mask` split at depth steps: neighbours are connected where both have depth
+/// (`depth_m` > 0, finite) differing by at most `rel` of the nearer one, or where neither has
+/// depth (a depth hole at a silhouette does not bridge a person and the wall behind). `rel`
+/// 0: [`regions`].
+fn depth_regions(mask: &Mask, depth_m: &Image<f32>, rel: f64) -> (Vec<u32>, usize) {
+    if rel <= 0.0 {
+        return regions(mask);
+    }
+    let d = depth_m.data();
+    let rel = rel as f32;
+    regions_where(mask, |i, j| {
+        let (a, b) = (d[i], d[j]);
+        let (va, vb) = (a > 0.0 && a.is_finite(), b > 0.0 && b.is_finite());
+        match (va, vb) {
+            (true, true) => (a - b).abs() <= rel * a.min(b),
+            (false, false) => true,
+            _ => false,
+        }
+    })
+}
+
+/// Connected regions of `mask` where 4-neighbours `i`, `j` (pixel indices) are connected when
+/// both are in the mask and `linked(i, j)`.
+fn regions_where(mask: &Mask, linked: impl Fn(usize, usize) -> bool) -> (Vec<u32>, usize) {
     let (w, h) = (mask.width(), mask.height());
     let mut label = vec![0u32; w * h];
     let mut count = 0usize;
@@ -164,7 +191,7 @@ fn regions(mask: &Mask) -> (Vec<u32>, usize) {
         while let Some(i) = stack.pop() {
             let (x, y) = (i % w, i / w);
             let mut visit = |j: usize| {
-                if mask.data()[j] && label[j] == 0 {
+                if mask.data()[j] && label[j] == 0 && linked(i, j) {
                     label[j] = count as u32;
                     stack.push(j);
                 }
@@ -191,20 +218,35 @@ fn regions(mask: &Mask) -> (Vec<u32>, usize) {
 pub struct VetoStats {
     /// Regions of the mask.
     pub regions: usize,
-    /// Of which found on the map's surface and dropped.
+    /// Of which found on the map's surface and dropped (regions: pieces split at depth steps).
     pub dropped: usize,
     /// Pixels dropped.
     pub dropped_pixels: usize,
 }
 
+/// What the map-consistency veto made of a mask.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VetoOutcome {
+    /// The mask without its regions on the map's surface.
+    pub kept: Mask,
+    /// Of those, the regions whose points mostly lie where the map holds free space (SDF above
+    /// 0.5 truncations at the point itself): something now stands where the map saw through,
+    /// so they move for certain. Regions in space the map never saw are in `kept` only.
+    pub in_free_space: Mask,
+    /// Counts.
+    pub stats: VetoStats,
+}
+
 /// The map-consistency veto ([`crate::config::MapCheckConfig`]): `mask` without its regions
-/// whose measured points (depth `depth_m`, ray directions `dir(i)` of pixel `i` with z = 1,
-/// camera at `world_from_cam`) mostly lie on the surface of `field`. A point is on the surface
+/// (split at depth steps of `cfg.depth_step_rel`) whose measured points (depth `depth_m`, ray
+/// directions `dir(i)` of pixel `i` with z = 1, camera at `world_from_cam`) mostly lie on the
+/// surface of `field`. A point is on the surface
 /// where |SDF| < `sdf_tolerance` there and the map holds free space in front of it (SDF above
 /// 0.5 at 1.5 truncations `truncation_m` towards the camera): space the map never saw (SDF near
 /// its initial 0 everywhere) is not taken for surface. Points outside the map's box, and pixels
-/// without depth, are not checked; a region with fewer than `min_points` checked points keeps
-/// its label.
+/// without depth, are not checked. A piece with fewer than `split_min_points` checked points (a
+/// strip along a depth edge) is judged with the plain 4-connected region it lies in; a region
+/// with fewer than `min_points` keeps its label.
 #[allow(clippy::too_many_arguments)]
 pub fn map_veto(
     engine: &mut Engine,
@@ -215,7 +257,7 @@ pub fn map_veto(
     world_from_cam: &Se3,
     truncation_m: f64,
     cfg: &MapCheckConfig,
-) -> Result<(Mask, VetoStats), SlamError> {
+) -> Result<VetoOutcome, SlamError> {
     if (depth_m.width(), depth_m.height()) != (mask.width(), mask.height()) {
         return Err(SlamError::Config {
             field: "motion mask".into(),
@@ -228,10 +270,17 @@ pub fn map_veto(
             ),
         });
     }
-    let (label, count) = regions(mask);
+    // Pieces split at depth steps, and the plain regions they lie in: a piece with too few
+    // checked points (a strip along a depth edge) is decided by its plain region.
+    let (label, count) = depth_regions(mask, depth_m, cfg.depth_step_rel);
+    let (parent_label, parents) = regions(mask);
     let mut stats = VetoStats { regions: count, ..VetoStats::default() };
     if count == 0 {
-        return Ok((mask.clone(), stats));
+        return Ok(VetoOutcome { kept: mask.clone(), in_free_space: mask.clone(), stats });
+    }
+    let mut parent = vec![0u32; count + 1];
+    for (&l, &p) in label.iter().zip(&parent_label) {
+        parent[l as usize] = p;
     }
     let (w, h) = (mask.width(), mask.height());
     let b = field.bound();
@@ -259,16 +308,34 @@ pub fn map_veto(
     }
     let values = engine.query(field, &points, false)?;
     let (mut checked, mut on_surface) = (vec![0usize; count + 1], vec![0usize; count + 1]);
+    let (mut parent_checked, mut parent_on) = (vec![0usize; parents + 1], vec![0usize; parents + 1]);
+    let (mut free, mut parent_free) = (vec![0usize; count + 1], vec![0usize; parents + 1]);
     for (v, &r) in values.chunks_exact(2).zip(&owner) {
+        let on = usize::from((v[0][0] as f64).abs() < cfg.sdf_tolerance && v[1][0] > 0.5);
+        let in_free = usize::from(v[0][0] > 0.5);
+        let q = parent[r as usize] as usize;
         checked[r as usize] += 1;
-        let on = (v[0][0] as f64).abs() < cfg.sdf_tolerance && v[1][0] > 0.5;
-        on_surface[r as usize] += usize::from(on);
+        on_surface[r as usize] += on;
+        free[r as usize] += in_free;
+        parent_checked[q] += 1;
+        parent_on[q] += on;
+        parent_free[q] += in_free;
     }
-    let is_static: Vec<bool> = (0..=count)
-        .map(|r| {
-            r > 0 && checked[r] >= cfg.min_points.max(1) && on_surface[r] as f64 >= cfg.static_share * checked[r] as f64
-        })
-        .collect();
+    let min_points = cfg.min_points.max(1);
+    let share_at_least =
+        |checked: usize, n: usize| checked >= min_points && n as f64 >= cfg.static_share * checked as f64;
+    // A piece large enough is judged on its own, a small one with its plain region.
+    let judge = |r: usize, own: &[usize], whole: &[usize]| {
+        let q = parent[r] as usize;
+        r > 0
+            && if checked[r] >= cfg.split_min_points.max(min_points) || parent_checked[q] == checked[r] {
+                share_at_least(checked[r], own[r])
+            } else {
+                share_at_least(parent_checked[q], whole[q])
+            }
+    };
+    let is_static: Vec<bool> = (0..=count).map(|r| judge(r, &on_surface, &parent_on)).collect();
+    let is_free: Vec<bool> = (0..=count).map(|r| !is_static[r] && judge(r, &free, &parent_free)).collect();
     stats.dropped = is_static.iter().filter(|&&s| s).count();
     let mut out = mask.clone();
     for (m, &l) in out.data_mut().iter_mut().zip(&label) {
@@ -277,7 +344,9 @@ pub fn map_veto(
             stats.dropped_pixels += 1;
         }
     }
-    Ok((out, stats))
+    let in_free_space = Image::from_vec(w, h, label.iter().map(|&l| l > 0 && is_free[l as usize]).collect())
+        .unwrap_or_else(|_| Image::filled(w, h, false));
+    Ok(VetoOutcome { kept: out, in_free_space, stats })
 }
 
 #[cfg(test)]
@@ -305,5 +374,27 @@ mod tests {
         assert_ne!(label[0], label[2 + 2 * 6]);
         assert!((0..4).all(|y| label[5 + 6 * y] == label[5]));
         assert!(label.iter().zip(m.data()).all(|(&l, &v)| (l > 0) == v));
+    }
+
+    #[test]
+    fn depth_steps_split_regions_and_holes_do_not_bridge_them() {
+        // One blob: a person (1 m) on the left, a wall (2 m) on the right, a depth hole (0)
+        // along the border between them at row 0..2 only, and a smooth ramp (1% per pixel) on
+        // the wall.
+        let (w, h) = (10, 4);
+        let m = Image::from_fn(w, h, |_, _| true);
+        let d = Image::from_fn(w, h, |x, y| match x {
+            _ if x == 4 && y < 2 => 0.0f32,
+            0..=4 => 1.0,
+            _ => 2.0 + 0.02 * x as f32,
+        });
+        let (label, n) = depth_regions(&m, &d, 0.05);
+        assert_eq!(n, 3, "{label:?}");
+        let at = |x: usize, y: usize| label[x + w * y];
+        assert!((0..4).all(|y| at(0, y) == at(3, y)) && at(0, 0) == at(4, 3));
+        assert!((0..4).all(|y| at(5, y) == at(9, y) && at(5, y) != at(0, y)));
+        assert!(at(4, 0) == at(4, 1) && at(4, 0) != at(0, 0) && at(4, 0) != at(5, 0));
+        // 0 turns the split off.
+        assert_eq!(depth_regions(&m, &d, 0.0).1, 1);
     }
 }

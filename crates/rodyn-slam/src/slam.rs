@@ -12,7 +12,7 @@ use crate::tracker::{render_track, TrackOutcome};
 use crate::SlamError;
 use rodyn_field::{Adam, Engine, Field, RayBatch};
 use rodyn_geom::{Image, PinholeCamera, Se3};
-use rodyn_vision::{trim_mask_by_depth, Mask, Segmenter};
+use rodyn_vision::{carry_mask, trim_mask_by_depth, Mask, Segmenter};
 use std::time::Instant;
 
 /// Fewer usable pixels than this and a frame is not tracked against the map (its pose comes
@@ -38,7 +38,8 @@ pub struct FrameReport {
     pub edge: Option<EdgeOutcome>,
     /// Time spent mapping (first frame or bundle adjustment), ms.
     pub mapping_ms: f64,
-    /// Time spent on motion masks (segmentation, flow-warp mask), ms.
+    /// Time spent on motion masks (segmentation; on keyframes the flow-warp mask and the depth
+    /// check; on other frames the carried keyframe mask), ms.
     pub mask_ms: f64,
     /// Tracking details (none for the first frame and frames without usable depth).
     pub tracking: Option<TrackOutcome>,
@@ -66,6 +67,16 @@ struct FrameRecord {
     anchor_from_cam: Se3,
 }
 
+/// A keyframe's own mask parts (flow warp, depth check; before dilation; the regions the map
+/// check found in the map's free space) with its depth, for the frames after it
+/// ([`rodyn_vision::carry_mask`]).
+struct CarrySource {
+    mask: Mask,
+    depth_m: Image<f32>,
+    /// Its slot in the keyframe database (bundle adjustment moves its pose).
+    slot: usize,
+}
+
 /// A dense neural RGB-D SLAM run: feed frames in order with [`Slam::process`].
 pub struct Slam {
     cfg: SlamConfig,
@@ -79,6 +90,8 @@ pub struct Slam {
     /// The last keyframe's edge points in its camera frame (edge tracking's reference).
     keyframe_edges: Option<EdgePoints>,
     motion: MotionMasker,
+    /// The last keyframe's flow-warp and depth-check masks, carried to the frames after it.
+    carried: Option<CarrySource>,
     /// The segmentation network, if semantic masks come from it.
     segmenter: Option<Segmenter>,
 }
@@ -111,6 +124,7 @@ impl Slam {
             frames: Vec::new(),
             first_pose: Se3::identity(),
             keyframe_edges: None,
+            carried: None,
         })
     }
 
@@ -146,19 +160,21 @@ impl Slam {
             });
             let people = self.trim(seg.mask(&rgb8)?, &prepared)?;
             let predicted = self.constant_velocity();
-            let people = self.veto(people, &prepared, predicted, &mut vetoed)?;
+            let (people, _) = self.veto(people, &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &people)?;
         }
         // SPEC 6: on keyframes, the flow-warp mask against the last keyframes too.
         let keyframe_due = index.is_multiple_of(self.cfg.mapping.keyframe_every);
         let motion =
             if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
+        let mut own_parts = None;
         if let Some(m) = &motion {
             let predicted = self.constant_velocity();
-            let flow_mask = self.keyframe_part(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
+            let (flow_mask, certain) = self.keyframe_part(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &flow_mask)?;
+            own_parts = Some(certain);
         }
-        let mask_ms = ms(t_seg);
+        let mut mask_ms = ms(t_seg);
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         if index == 0 {
@@ -172,6 +188,17 @@ impl Slam {
         let edge = if usable && self.cfg.edge.enabled { self.edge_track(&prepared, start)? } else { None };
         let edge_ms = ms(t_track);
         let start = edge.map_or(start, |e| e.world_from_cam);
+        // Beyond the paper: a non-keyframe gets the last keyframe's flow and depth parts,
+        // carried with the edge pose (its only pose yet).
+        let mut carry_ms = 0.0;
+        if usable && !keyframe_due {
+            let t_carry = Instant::now();
+            if let Some(carried) = self.carry(&prepared, start, &mut vetoed)? {
+                self.pre.add_moving(&mut prepared, &carried)?;
+            }
+            carry_ms = ms(t_carry);
+            mask_ms += carry_ms;
+        }
         // SPEC 4: a non-keyframe may keep the edge pose alone (the paper) instead of refining it.
         let edge_only = edge.is_some() && !keyframe_due && self.cfg.tracking.non_keyframe_pose == NonKeyframePose::Edge;
         let tracking = if usable && !edge_only { Some(self.track(&prepared, start, index)?) } else { None };
@@ -180,15 +207,21 @@ impl Slam {
             None if edge_only => start,
             None => self.constant_velocity(),
         };
-        let tracking_ms = ms(t_track);
+        let tracking_ms = ms(t_track) - carry_ms;
         // Beyond the paper: the depth-consistency check with the tracked pose, before the
-        // keyframe's pixels reach the map.
+        // keyframe's pixels reach the map (its time counts as mask time).
+        let t_depth = Instant::now();
         if let (Some(m), true) = (&motion, usable) {
             if let Some(d) = self.motion.depth_mask(m, &prepared.depth_m, &world_from_cam, self.pre.camera())? {
-                let d = self.keyframe_part(d, &prepared, world_from_cam, &mut vetoed)?;
+                let (d, certain) = self.keyframe_part(d, &prepared, world_from_cam, &mut vetoed)?;
                 self.pre.add_moving(&mut prepared, &d)?;
+                own_parts = Some(match own_parts {
+                    Some(f) => rodyn_vision::or_masks(&f, &certain)?,
+                    None => certain,
+                });
             }
         }
+        mask_ms += ms(t_depth);
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         // SPEC 5: global bundle adjustment every `every` frames, then the keyframe.
@@ -205,6 +238,12 @@ impl Slam {
         let keyframe = usable && keyframe_due;
         if keyframe {
             self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
+            let slot = self.keyframes.len() - 1;
+            self.carried = own_parts.filter(|_| self.cfg.motion.carry).map(|mask| CarrySource {
+                mask,
+                depth_m: prepared.depth_m.clone(),
+                slot,
+            });
         }
         let mapping_ms = ms(t_map);
         self.record(frame.timestamp_s, world_from_cam, keyframe);
@@ -240,31 +279,59 @@ impl Slam {
 
     /// A keyframe's flow-warp or depth-check mask as it joins the motion mask: trimmed by depth,
     /// its specks (regions under `motion.min_region_share` of the image) dropped, then the map
-    /// check at `pose`.
+    /// check at `pose`. Returns the mask and the part of it to carry to the next frames: what
+    /// the map check found in its free space (everything kept, with the check off).
     fn keyframe_part(
         &mut self,
         mask: Mask,
         prepared: &Prepared,
         pose: Se3,
         vetoed: &mut usize,
-    ) -> Result<Mask, SlamError> {
+    ) -> Result<(Mask, Mask), SlamError> {
         let mask = self.trim(mask, prepared)?;
         let min_px = (self.cfg.motion.min_region_share * mask.data().len() as f64).ceil() as usize;
         let (mask, _) = drop_small_regions(&mask, min_px);
         self.veto(mask, prepared, pose, vetoed)
     }
 
+    /// The last keyframe's own mask parts carried to this frame at pose `world_from_cam`, then
+    /// trimmed, despeckled and checked against the map as a keyframe part is (None without a
+    /// keyframe that had them, or with `motion.carry` off).
+    fn carry(
+        &mut self,
+        prepared: &Prepared,
+        world_from_cam: Se3,
+        vetoed: &mut usize,
+    ) -> Result<Option<Mask>, SlamError> {
+        let Some(src) = &self.carried else { return Ok(None) };
+        let Some(kf) = self.keyframes.keyframes().get(src.slot) else { return Ok(None) };
+        let b_from_a = world_from_cam.inverse() * kf.world_from_cam;
+        let cfg = &self.cfg.motion.carry_depth;
+        let mask = carry_mask(&src.mask, &src.depth_m, &prepared.depth_m, self.pre.camera(), &b_from_a, cfg)?;
+        if !mask.data().iter().any(|&m| m) {
+            return Ok(None);
+        }
+        Ok(Some(self.keyframe_part(mask, prepared, world_from_cam, vetoed)?.0))
+    }
+
     /// The map-consistency veto on one mask part (none before the map exists or when off);
-    /// adds the pixels it dropped to `vetoed`.
-    fn veto(&mut self, mask: Mask, prepared: &Prepared, pose: Se3, vetoed: &mut usize) -> Result<Mask, SlamError> {
+    /// adds the pixels it dropped to `vetoed`. Returns the mask kept and its part in the map's
+    /// free space (all of it, without a map check).
+    fn veto(
+        &mut self,
+        mask: Mask,
+        prepared: &Prepared,
+        pose: Se3,
+        vetoed: &mut usize,
+    ) -> Result<(Mask, Mask), SlamError> {
         let cfg = &self.cfg.motion.map_check;
-        let Some(map) = self.map.as_ref().filter(|_| cfg.enabled) else { return Ok(mask) };
+        let Some(map) = self.map.as_ref().filter(|_| cfg.enabled) else { return Ok((mask.clone(), mask)) };
         let pre = &self.pre;
         let truncation_m = self.cfg.map.truncation_m;
-        let (kept, stats) =
+        let v =
             map_veto(&mut self.engine, &map.field, &mask, &prepared.depth_m, |i| pre.dir(i), &pose, truncation_m, cfg)?;
-        *vetoed += stats.dropped_pixels;
-        Ok(kept)
+        *vetoed += v.stats.dropped_pixels;
+        Ok((v.kept, v.in_free_space))
     }
 
     /// Frame 0 (SPEC 5): the map box, the map, `first_frame_iterations` of mapping, keyframe 0.

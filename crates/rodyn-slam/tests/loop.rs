@@ -5,10 +5,10 @@ mod common;
 use common::*;
 use rodyn_field::{Adam, Engine, Field};
 use rodyn_geom::{Image, Se3, Vec6};
-use rodyn_slam::config::NonKeyframePose;
+use rodyn_slam::config::{MapCheckConfig, NonKeyframePose};
 use rodyn_slam::keyframes::KeyframeDb;
 use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
-use rodyn_slam::motion::map_veto;
+use rodyn_slam::motion::{map_veto, VetoOutcome};
 use rodyn_slam::rng::{Purpose, Rng};
 use rodyn_slam::{Preprocessor, Slam};
 
@@ -231,16 +231,48 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let mut engine = Engine::new(2);
     let check = &cfg.motion.map_check;
     let tr = cfg.map.truncation_m;
-    let (kept, stats) = map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
-    assert_eq!((stats.regions, stats.dropped), (2, 1), "{stats:?}");
+    let VetoOutcome { kept, in_free_space, stats } =
+        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
+    // The room's depth steps split the blocks into pieces (the left one: the wall and a strip of
+    // a box in front of it, judged with the whole block); all of the left is on the map.
+    assert!(stats.regions > 2 && stats.dropped >= 1 && stats.dropped < stats.regions, "{stats:?}");
     for y in 0..h {
         for x in 0..w {
             assert_eq!(kept[(x, y)], rows(y) && right(x), "pixel {x},{y}");
         }
     }
+    // The block in front stands where the map holds free space: it moves for certain.
+    assert_eq!(in_free_space, kept);
+    // The two blocks joined by a bridge at the measured depth: one region by plain
+    // connectivity, split at the depth step into the part on the map (the left block and the
+    // bridge, dropped) and the block in front of it (kept).
+    let bridge = |x: usize, y: usize| y == h / 2 && x >= 3 * w / 8 && x <= 5 * w / 8;
+    let joined = Image::from_fn(w, h, |x, y| mask[(x, y)] || bridge(x, y));
+    let VetoOutcome { kept, stats, .. } =
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
+    assert!(stats.dropped >= 1 && stats.dropped < stats.regions, "{stats:?}");
+    // The block in front is kept whole and the wall behind the left block (beyond 1.5 m, the
+    // boxes are nearer) is dropped.
+    for i in 0..w * h {
+        let (x, y) = (i % w, i / w);
+        if rows(y) && right(x) {
+            assert!(kept.data()[i], "pixel {x},{y} in front of the map");
+        }
+        if rows(y) && left(x) && depth.data()[i] > 1.5 {
+            assert!(!kept.data()[i], "pixel {x},{y} on the wall");
+        }
+    }
+    // Without the split the joined blob is one region, judged as a whole: the wall and the
+    // block in front share one fate.
+    let plain = MapCheckConfig { depth_step_rel: 0.0, ..check.clone() };
+    let VetoOutcome { kept, stats, .. } =
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &plain).unwrap();
+    assert_eq!(stats.regions, 1);
+    assert!(kept == joined || !kept.data().iter().any(|&m| m));
     // A region with too few points to check keeps its label.
     let dot = Image::from_fn(w, h, |x, y| x == w / 4 && y == h / 2);
-    let (kept, stats) = map_veto(&mut engine, &field, &dot, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
+    let VetoOutcome { kept, stats, .. } =
+        map_veto(&mut engine, &field, &dot, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
     assert_eq!((stats.regions, stats.dropped), (1, 0));
     assert_eq!(kept, dot);
     // A mask that does not match the depth image is an error naming both sizes.
