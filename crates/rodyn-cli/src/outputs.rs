@@ -30,6 +30,7 @@ pub struct FrameTiming {
     samples_per_ray: f64,
     edge_ms: f64,
     mask_ms: f64,
+    segment_ms: f64,
 }
 
 impl FrameTiming {
@@ -54,6 +55,7 @@ impl FrameTiming {
             samples_per_ray: t.map_or(f64::NAN, |t| t.samples_per_ray),
             edge_ms: r.edge_ms,
             mask_ms: r.mask_ms,
+            segment_ms: r.segment_ms,
         }
     }
 
@@ -66,6 +68,7 @@ impl FrameTiming {
             "tracking_ms": num(self.tracking_ms),
             "edge_ms": num(self.edge_ms),
             "mask_ms": num(self.mask_ms),
+            "segment_ms": num(self.segment_ms),
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,
             "tracking_loss": num(self.tracking_loss),

@@ -437,21 +437,22 @@ fn the_report_shows_the_run_in_a_browser() {
     assert!(page.contains("Time per frame") && !page.contains("Trajectory and error"));
 }
 
-/// Share of the ground truth's moving pixels that `est` marks, over frames `frames` of the
-/// masks folders (named as the colour images).
-fn recall(est: &Path, gt: &Path, frames: impl Iterator<Item = usize>) -> f64 {
+/// Share of the ground truth's moving pixels that `est` marks, and share of `est`'s marked
+/// pixels that move, over frames `frames` of the masks folders (named as the colour images).
+fn recall_precision(est: &Path, gt: &Path, frames: impl Iterator<Item = usize>) -> (f64, f64) {
     let mut names: Vec<_> = std::fs::read_dir(gt).unwrap().map(|e| e.unwrap().file_name()).collect();
     names.sort();
-    let (mut hit, mut all) = (0usize, 0usize);
+    let (mut hit, mut all, mut marked) = (0usize, 0usize, 0usize);
     for k in frames {
         let g = rodyn_io::image_io::read_gray8(&gt.join(&names[k])).unwrap();
         let m = rodyn_io::image_io::read_gray8(&est.join(&names[k])).unwrap();
         for (a, b) in g.data().iter().zip(m.data()) {
             all += usize::from(*a != 0);
+            marked += usize::from(*b != 0);
             hit += usize::from(*a != 0 && *b != 0);
         }
     }
-    hit as f64 / all.max(1) as f64
+    (hit as f64 / all.max(1) as f64, hit as f64 / marked.max(1) as f64)
 }
 
 /// The flow-warp and depth-check masks are made on keyframes (every 5th frame); the frames
@@ -486,9 +487,13 @@ fn keyframe_masks_are_carried_to_the_frames_between_keyframes() {
         let o = rodyn(&args);
         assert!(o.status.success(), "{}", stderr(&o));
         // Keyframe 5 and the four frames after it.
-        recalls.push((recall(&out.join("masks"), &gt, 5..6), recall(&out.join("masks"), &gt, 6..10)));
+        let masks = out.join("masks");
+        recalls.push((recall_precision(&masks, &gt, 5..6), recall_precision(&masks, &gt, 6..10)));
     }
-    let ((kf_on, carried), (kf_off, uncarried)) = (recalls[0], recalls[1]);
+    let (((kf_on, _), carried), ((kf_off, _), (uncarried, _))) = (recalls[0], recalls[1]);
     assert!(kf_on > 0.5 && kf_off > 0.5, "the keyframe's own mask: {kf_on} {kf_off}");
-    assert!(carried > 0.5 && uncarried < 0.1, "frames 6-9: {carried} carried, {uncarried} without");
+    // Carried, the box is found on the frames after the keyframe, and little else is (the
+    // masks are dilated by 4 px around a box of ~25x20 px).
+    assert!(carried.0 > 0.5 && carried.1 > 0.4, "frames 6-9, carried: recall and precision {carried:?}");
+    assert!(uncarried < 0.1, "frames 6-9 without the carried mask: {uncarried}");
 }

@@ -41,6 +41,8 @@ pub struct FrameReport {
     /// Time spent on motion masks (segmentation; on keyframes the flow-warp mask and the depth
     /// check; on other frames the carried keyframe mask), ms.
     pub mask_ms: f64,
+    /// Of which the semantic mask (the segmentation network, its depth trim and map check), ms.
+    pub segment_ms: f64,
     /// Tracking details (none for the first frame and frames without usable depth).
     pub tracking: Option<TrackOutcome>,
     /// Mapping details, if the frame was mapped.
@@ -163,6 +165,7 @@ impl Slam {
             let (people, _) = self.veto(people, &prepared, predicted, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &people)?;
         }
+        let segment_ms = ms(t_seg);
         // SPEC 6: on keyframes, the flow-warp mask against the last keyframes too.
         let keyframe_due = index.is_multiple_of(self.cfg.mapping.keyframe_every);
         let motion =
@@ -178,7 +181,7 @@ impl Slam {
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         if index == 0 {
-            return self.initialise(frame, &prepared, moving_fraction, mask_ms);
+            return self.initialise(frame, &prepared, moving_fraction, (mask_ms, segment_ms));
         }
         let usable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
         // SPEC 4: edge-warp tracking from the previous pose (or constant velocity), then render
@@ -257,6 +260,7 @@ impl Slam {
             edge,
             mapping_ms,
             mask_ms,
+            segment_ms,
             tracking,
             mapping,
             no_depth: !usable,
@@ -340,7 +344,7 @@ impl Slam {
         frame: &Frame,
         prepared: &Prepared,
         moving_fraction: f64,
-        mask_ms: f64,
+        (mask_ms, segment_ms): (f64, f64),
     ) -> Result<FrameReport, SlamError> {
         let t = Instant::now();
         let bound = scene_box(&self.cfg, prepared, &self.pre, &self.first_pose)?;
@@ -361,6 +365,7 @@ impl Slam {
             edge: None,
             mapping_ms: ms(t),
             mask_ms,
+            segment_ms,
             tracking: None,
             mapping: Some(outcome),
             no_depth: prepared.map_pixels.len() < MIN_USABLE_PIXELS,

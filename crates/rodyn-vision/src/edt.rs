@@ -134,15 +134,15 @@ fn column_distances(features: &Mask) -> Vec<u32> {
 fn lower_envelope(g: &[u32], out: &mut [f32], v: &mut Vec<usize>, z: &mut Vec<(i64, i64)>, take_sqrt: bool) {
     v.clear();
     z.clear();
-    // f(q) = g(q)^2 + q^2: below 2^42 for any image that fits in memory, and the products of
-    // the comparisons below 2^63.
+    // f(q) = g(q)^2 + q^2 in i64 (g and q below 2^31); the cross products of the comparisons in
+    // i128, which no image size overflows.
     let f = |q: usize| {
         let (gq, qi) = (g[q] as i64, q as i64);
         gq * gq + qi * qi
     };
     // Abscissa where the parabolas rooted at q and r (q > r) meet, as (num, den).
     let meet = |q: usize, r: usize| (f(q) - f(r), 2 * (q as i64 - r as i64));
-    let below_or_at = |a: (i64, i64), b: (i64, i64)| a.0 * b.1 <= b.0 * a.1;
+    let below_or_at = |a: (i64, i64), b: (i64, i64)| a.0 as i128 * b.1 as i128 <= b.0 as i128 * a.1 as i128;
     for (q, &gq) in g.iter().enumerate() {
         if gq == NO_FEATURE {
             continue;
@@ -167,7 +167,7 @@ fn lower_envelope(g: &[u32], out: &mut [f32], v: &mut Vec<usize>, z: &mut Vec<(i
     let mut k = 0;
     for (p, o) in out.iter_mut().enumerate() {
         // Next parabola while its breakpoint z[k + 1] < p.
-        while k + 1 < v.len() && z[k + 1].0 < p as i64 * z[k + 1].1 {
+        while k + 1 < v.len() && (z[k + 1].0 as i128) < p as i128 * z[k + 1].1 as i128 {
             k += 1;
         }
         let d = p.abs_diff(v[k]) as u64;

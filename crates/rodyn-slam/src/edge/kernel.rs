@@ -73,8 +73,10 @@ impl Ctx<'_> {
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Best {
             if let Some(token) = Avx2Fma::detect() {
-                // The gathers index `d` with i32: the image must have fewer than 2^31 pixels.
-                if self.d.len() < i32::MAX as usize && self.d.len() >= self.w * self.h {
+                // The gathers index `d` with i32 up to w h - 1: at least a 2x2 image, all of it
+                // in `d`, and fewer than 2^31 pixels.
+                let fits = self.w.checked_mul(self.h).is_some_and(|n| n <= self.d.len());
+                if self.w >= 2 && self.h >= 2 && fits && self.d.len() < i32::MAX as usize {
                     return self.chunk_avx2(token, x, y, z);
                 }
             }
@@ -149,8 +151,8 @@ impl Avx2Fma {
     }
 }
 
-/// Vector steps summed in f32 lanes before they are added to the f64 sums (64 points a lane
-/// at most: the f32 rounding stays near 1e-6 of the sum).
+/// Vector steps summed in f32 lanes before they are added to the f64 sums (8 points a lane, 64
+/// a block: the f32 rounding stays near 1e-6 of the sum).
 #[cfg(target_arch = "x86_64")]
 const FLUSH_STEPS: usize = 8;
 
@@ -264,8 +266,10 @@ impl Ctx<'_> {
                 let du = _mm256_mul_ps(_mm256_mul_ps(dcost, d_du), _mm256_mul_ps(fx, iz));
                 let dv = _mm256_mul_ps(_mm256_mul_ps(dcost, d_dv), _mm256_mul_ps(fy, iz));
                 let g2 = _mm256_sub_ps(zero, _mm256_mul_ps(_mm256_fmadd_ps(du, px, _mm256_mul_ps(dv, py)), iz));
-                // Dropped lanes may hold NaN or infinity: the mask zeroes them bit for bit.
+                // Dropped lanes may hold NaN or infinity: the mask zeroes them bit for bit (the
+                // camera-frame point too, for the moment sums).
                 let (du, dv, g2) = (_mm256_and_ps(du, keep), _mm256_and_ps(dv, keep), _mm256_and_ps(g2, keep));
+                let (px, py, pz) = (_mm256_and_ps(px, keep), _mm256_and_ps(py, keep), _mm256_and_ps(pz, keep));
                 sc = _mm256_add_ps(sc, _mm256_and_ps(cost, keep));
                 g0s = _mm256_add_ps(g0s, du);
                 g1s = _mm256_add_ps(g1s, dv);

@@ -398,11 +398,24 @@ mod tests {
                     .count();
                 assert!(kept < all && kept == clear, "{kept} kept, {clear} clear, {all} without the mask");
             }
-            // Both instances, on the whole set and on one that leaves a tail of 5 points after
-            // the vector steps of its second chunk.
+            // Both instances, on the whole set, on one that leaves a tail of 5 points after
+            // the vector steps of its second chunk, and on one with points no lane may use
+            // (behind the camera, far outside the image, NaN, infinite) among the others.
             let some = EdgePoints { points: pts.points[..1029].to_vec() };
+            let (w, h) = (cam.width as f64, cam.height as f64);
+            let odd = [
+                Vec3::new(0.1, 0.1, -1.0),
+                Vec3::new(100.0, 0.0, 1.0),
+                Vec3::new(f64::NAN, 0.0, 2.0),
+                Vec3::new(0.0, f64::INFINITY, 2.0),
+                Vec3::new((w - 1.25 - cam.cx) / cam.fx * 2.0, (h - 1.25 - cam.cy) / cam.fy * 2.0, 2.0),
+                Vec3::new(0.0, 0.0, 0.0),
+            ];
+            let awkward = EdgePoints {
+                points: pts.points.iter().enumerate().flat_map(|(i, p)| [*p, odd[i % odd.len()]]).take(1500).collect(),
+            };
             for (isa, pts, xi) in [Isa::Best, Isa::Portable].into_iter().flat_map(|isa| {
-                [&pts, &some].into_iter().flat_map(move |p| {
+                [&pts, &some, &awkward].into_iter().flat_map(move |p| {
                     [
                         Vec6::zeros(),
                         Vec6::new(0.01, -0.008, 0.02, 0.004, -0.006, 0.003),
