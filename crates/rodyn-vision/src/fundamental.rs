@@ -157,7 +157,7 @@ pub struct FundamentalConfig {
     /// Default 2.
     pub refinements: usize,
     /// Hypotheses are scored on at most this many correspondences, evenly strided through the
-    /// list (0: all); the re-fits use all. Default 1024: scoring is the search's whole cost, and
+    /// list (0: all), and the best eight of them again on all; the re-fits use all. Default 1024: scoring is the search's whole cost, and
     /// on a keyframe's older windows (inlier ratio near 0.5 at 1 px) it draws all 1000
     /// hypotheses against ~11k correspondences (~25 ms a window here); 1024 keeps the inlier
     /// ratio to about 1.5%.
@@ -250,6 +250,9 @@ fn score(f: &Mat3, corrs: &[Correspondence], cfg: &FundamentalConfig) -> Score {
     }
 }
 
+/// Hypotheses re-scored on every correspondence when the search scores a subset.
+const RESCORED: usize = 8;
+
 /// Robust estimate of `F` from correspondences with outliers (moving points, bad flow).
 pub fn estimate_fundamental(corrs: &[Correspondence], cfg: &FundamentalConfig) -> Result<FundamentalEstimate> {
     cfg.validate()?;
@@ -266,6 +269,9 @@ pub fn estimate_fundamental(corrs: &[Correspondence], cfg: &FundamentalConfig) -
     }
     let stride = if cfg.score_points == 0 { 1 } else { n.div_ceil(cfg.score_points).max(1) };
     let scored: Vec<Correspondence> = corrs.iter().step_by(stride).copied().collect();
+    // The best hypotheses by their subset score (ties to the earlier), re-scored on all
+    // correspondences after the search: the subset ranks, the full set chooses.
+    let mut top: Vec<(Score, usize, Mat3)> = Vec::with_capacity(RESCORED + 1);
     let mut best: Option<(Score, usize, Mat3)> = None;
     let mut needed = cfg.max_iterations;
     let mut drawn = 0;
@@ -286,6 +292,13 @@ pub fn estimate_fundamental(corrs: &[Correspondence], cfg: &FundamentalConfig) -
             if best.as_ref().is_none_or(|b| cand.0.primary > b.0.primary) {
                 best = Some(cand);
             }
+            if stride > 1 {
+                let at = top.partition_point(|t| t.0.primary >= cand.0.primary);
+                if at < RESCORED {
+                    top.insert(at, cand);
+                    top.truncate(RESCORED);
+                }
+            }
         }
         if let (RobustMethod::Ransac, Some((s, _, _))) = (cfg.method, &best) {
             let ratio = s.primary / scored.len() as f64;
@@ -303,6 +316,13 @@ pub fn estimate_fundamental(corrs: &[Correspondence], cfg: &FundamentalConfig) -
                 }
             };
         }
+    }
+    if stride > 1 {
+        let rescored = top.into_iter().map(|(_, it, f)| (score(&f, corrs, cfg), it, f));
+        best = rescored.fold(None, |b: Option<(Score, usize, Mat3)>, c| match b {
+            Some(b) if b.0.primary > c.0.primary || (b.0.primary == c.0.primary && b.1 < c.1) => Some(b),
+            _ => Some(c),
+        });
     }
     let (_, _, mut f) =
         best.ok_or(VisionError::Degenerate { what: "fundamental matrix", reason: "no sample gave a model" })?;
