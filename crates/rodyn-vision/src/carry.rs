@@ -6,10 +6,11 @@
 //! keyframe's mask into the later frame with the keyframe's depth and the relative camera
 //! motion, and keeps what the later frame's depth confirms.
 
-use crate::error::{check_config, check_size, Result, VisionError};
+use crate::error::{check_config, check_size, Result};
 use crate::imgproc::image_from;
+use crate::mask::{check_pinhole, rigid_flow};
 use crate::Mask;
-use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
+use rodyn_geom::{Image, PinholeCamera, Se3};
 use serde::{Deserialize, Serialize};
 
 /// Depth agreement of [`carry_mask`]: two depths agree within `abs_m + rel * depth`.
@@ -64,41 +65,32 @@ pub fn carry_mask(
     let (w, h) = (mask_a.width(), mask_a.height());
     check_size("depth of keyframe a", w, h, depth_a_m.width(), depth_a_m.height())?;
     check_size("depth of frame b", w, h, depth_b_m.width(), depth_b_m.height())?;
-    if !camera.distortion.is_none() {
-        return Err(VisionError::DistortedCamera { what: "carried mask" });
-    }
-    check_size("depth image vs camera", camera.width, camera.height, w, h)?;
+    check_pinhole(camera, "carried mask", w, h)?;
+    // Where each static point of a lands in b, and its depth there.
+    let rigid = rigid_flow(depth_a_m, camera, b_from_a)?;
+    let (fu, fv, zb) = (rigid.flow.u().data(), rigid.flow.v().data(), rigid.depth_in_b_m.data());
     // The nearest point landed on each pixel of b: its depth in b and whether it moves.
     let mut near = vec![f32::INFINITY; w * h];
     let mut moving_near = vec![false; w * h];
-    for y in 0..h {
-        let (drow, mrow) = (depth_a_m.row(y), &mask_a.data()[y * w..(y + 1) * w]);
-        for x in 0..w {
-            let d = drow[x] as f64;
-            if !(d.is_finite() && d > 0.0) {
+    for (i, &moving) in mask_a.data().iter().enumerate() {
+        let z = zb[i];
+        if !z.is_finite() {
+            continue; // no depth in a, or behind camera b
+        }
+        let (u, v) = ((i % w) as f64 + fu[i] as f64, (i / w) as f64 + fv[i] as f64);
+        // The 2x2 pixels around (u, v); NaN or far outside leaves the loop empty.
+        let (x0, y0) = (u.floor(), v.floor());
+        if !(x0 >= -1.0 && y0 >= -1.0 && x0 < w as f64 && y0 < h as f64) {
+            continue;
+        }
+        for (px, py) in [(x0, y0), (x0 + 1.0, y0), (x0, y0 + 1.0), (x0 + 1.0, y0 + 1.0)] {
+            if px < 0.0 || py < 0.0 || px >= w as f64 || py >= h as f64 {
                 continue;
             }
-            let p = Vec3::new((x as f64 - camera.cx) / camera.fx * d, (y as f64 - camera.cy) / camera.fy * d, d);
-            let q = b_from_a.transform_point(&p);
-            if q.z.is_nan() || q.z <= 1e-9 {
-                continue;
-            }
-            let (u, v) = (camera.fx * q.x / q.z + camera.cx, camera.fy * q.y / q.z + camera.cy);
-            // The 2x2 pixels around (u, v); NaN or far outside leaves the loop empty.
-            let (x0, y0) = (u.floor(), v.floor());
-            if !(x0 >= -1.0 && y0 >= -1.0 && x0 < w as f64 && y0 < h as f64) {
-                continue;
-            }
-            let z = q.z as f32;
-            for (px, py) in [(x0, y0), (x0 + 1.0, y0), (x0, y0 + 1.0), (x0 + 1.0, y0 + 1.0)] {
-                if px < 0.0 || py < 0.0 || px >= w as f64 || py >= h as f64 {
-                    continue;
-                }
-                let j = px as usize + w * py as usize;
-                if z < near[j] {
-                    near[j] = z;
-                    moving_near[j] = mrow[x];
-                }
+            let j = px as usize + w * py as usize;
+            if z < near[j] {
+                near[j] = z;
+                moving_near[j] = moving;
             }
         }
     }
@@ -122,7 +114,7 @@ pub fn carry_mask(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rodyn_geom::{Distortion, So3};
+    use rodyn_geom::{Distortion, So3, Vec3};
 
     fn camera(w: usize, h: usize) -> PinholeCamera {
         PinholeCamera::new(w, h, 50.0, 50.0, w as f64 / 2.0, h as f64 / 2.0, Distortion::none()).unwrap()

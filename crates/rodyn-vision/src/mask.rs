@@ -393,7 +393,7 @@ pub struct RigidFlow {
     pub depth_in_b_m: Image<f32>,
 }
 
-fn check_pinhole(camera: &PinholeCamera, what: &'static str, w: usize, h: usize) -> Result<()> {
+pub(crate) fn check_pinhole(camera: &PinholeCamera, what: &'static str, w: usize, h: usize) -> Result<()> {
     if !camera.distortion.is_none() {
         return Err(VisionError::DistortedCamera { what });
     }
