@@ -89,20 +89,8 @@ impl Isa for Neon {
     const FMA: bool = true;
 }
 
-/// Proof that this CPU supports AVX2 and FMA: only [`Avx2Fma::detect`] makes one.
 #[cfg(target_arch = "x86_64")]
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Avx2Fma {
-    _proof: (),
-}
-
-#[cfg(target_arch = "x86_64")]
-impl Avx2Fma {
-    /// The token, if the CPU supports both features (run-time detection).
-    pub(crate) fn detect() -> Option<Self> {
-        (std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")).then_some(Self { _proof: () })
-    }
-}
+pub(crate) use rodyn_geom::cpu::Avx2Fma;
 
 #[cfg(target_arch = "x86_64")]
 impl Isa for Avx2Fma {

@@ -31,6 +31,7 @@
 //! dataset readers and the vision code need it, and readers may depend only on geometry.
 
 mod camera;
+pub mod cpu;
 mod image;
 mod marching_cubes;
 mod se3;

@@ -136,20 +136,8 @@ impl Ctx<'_> {
     }
 }
 
-/// Proof that this CPU supports AVX2 and FMA: only [`Avx2Fma::detect`] makes one, so code
-/// entered with it may call `#[target_feature(enable = "avx2,fma")]` functions.
 #[cfg(target_arch = "x86_64")]
-#[derive(Clone, Copy)]
-struct Avx2Fma {
-    _proof: (),
-}
-
-#[cfg(target_arch = "x86_64")]
-impl Avx2Fma {
-    fn detect() -> Option<Self> {
-        (std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")).then_some(Self { _proof: () })
-    }
-}
+use rodyn_geom::cpu::Avx2Fma;
 
 /// Vector steps summed in f32 lanes before they are added to the f64 sums (8 points a lane, 64
 /// a block: the f32 rounding stays near 1e-6 of the sum).

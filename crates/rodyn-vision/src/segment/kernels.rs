@@ -196,20 +196,8 @@ pub fn conv(x: &Tensor, w: &[f32], b: &[f32], g: &ConvGeometry, act: Activation,
     y
 }
 
-/// Proof that this CPU supports AVX2 and FMA: only [`Avx2Fma::detect`] makes one, so code
-/// entered with it may use `#[target_feature(enable = "avx2,fma")]` functions.
 #[cfg(target_arch = "x86_64")]
-#[derive(Clone, Copy)]
-struct Avx2Fma {
-    _proof: (),
-}
-
-#[cfg(target_arch = "x86_64")]
-impl Avx2Fma {
-    fn detect() -> Option<Self> {
-        (std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")).then_some(Self { _proof: () })
-    }
-}
+use rodyn_geom::cpu::Avx2Fma;
 
 /// Which kernel instance [`conv`] runs; `Portable` forces the portable one (tests check both).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
