@@ -31,24 +31,20 @@ fn assert_clean_failure(o: &Output, expect: &[&str]) {
     }
 }
 
+/// A synthetic `preset` sequence of `frames` frames at 160x120 with exact ground truth in `dir`.
+fn synth(dir: &Path, preset: &str, frames: usize) {
+    let frames = frames.to_string();
+    let args = ["synth", "--preset", preset, "--frames", &frames, "--size", "160x120", "--exact", "--out"];
+    let o = rodyn(&[&args[..], &[dir.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
 /// A 12-frame 160x120 walking_xyz sequence (people walking; exact sensor), made once.
 fn sequence() -> &'static Path {
     static SEQ: OnceLock<PathBuf> = OnceLock::new();
     SEQ.get_or_init(|| {
         let dir = temp_dir("seq").join("walking");
-        let o = rodyn(&[
-            "synth",
-            "--preset",
-            "walking_xyz",
-            "--frames",
-            "12",
-            "--size",
-            "160x120",
-            "--exact",
-            "--out",
-            dir.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}", stderr(&o));
+        synth(&dir, "walking_xyz", 12);
         dir
     })
 }
@@ -462,19 +458,7 @@ fn recall_precision(est: &Path, gt: &Path, frames: impl Iterator<Item = usize>) 
 fn keyframe_masks_are_carried_to_the_frames_between_keyframes() {
     let dir = temp_dir("carry");
     let seq = dir.join("box");
-    let o = rodyn(&[
-        "synth",
-        "--preset",
-        "moving_box",
-        "--frames",
-        "10",
-        "--size",
-        "160x120",
-        "--exact",
-        "--out",
-        seq.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    synth(&seq, "moving_box", 10);
     let cfg = small_config(&dir);
     let off = dir.join("off.toml");
     std::fs::write(&off, std::fs::read_to_string(&cfg).unwrap() + "[motion]\ncarry = false\n").unwrap();
