@@ -191,12 +191,13 @@ impl Preprocessor {
             map_pixels: Vec::new(),
             track_pixels: Vec::new(),
         };
-        self.add_moving(&mut prepared, &raw_moving)?;
+        self.or_dilated(&mut prepared, &raw_moving);
+        self.refresh(&mut prepared);
         Ok(prepared)
     }
 
-    /// Marks `extra` (processed size) as moving too: dilated, ORed into `prepared.moving`, and the
-    /// usable pixel sets recomputed.
+    /// Marks `extra` (processed size) as moving too: dilated, ORed into `prepared.moving`, and,
+    /// if that grew the mask, the distance to it and the usable pixel sets recomputed.
     pub fn add_moving(&self, prepared: &mut Prepared, extra: &Mask) -> Result<(), SlamError> {
         let (cw, ch) = (self.processed.width, self.processed.height);
         if (extra.width(), extra.height()) != (cw, ch) {
@@ -205,16 +206,33 @@ impl Preprocessor {
                 message: format!("{}x{}, the processed images are {cw}x{ch}", extra.width(), extra.height()),
             });
         }
-        if extra.data().iter().any(|&m| m) {
-            let grown = if self.dilation > 0 {
-                dilate(extra, Structuring::Disk { radius_px: self.dilation })
-            } else {
-                extra.clone()
-            };
-            for (m, g) in prepared.moving.data_mut().iter_mut().zip(grown.data()) {
-                *m |= *g;
-            }
+        if self.or_dilated(prepared, extra) {
+            self.refresh(prepared);
         }
+        Ok(())
+    }
+
+    /// ORs `extra`, dilated, into `prepared.moving`; true if that marked a pixel anew.
+    fn or_dilated(&self, prepared: &mut Prepared, extra: &Mask) -> bool {
+        if !extra.data().iter().any(|&m| m) {
+            return false;
+        }
+        let grown = if self.dilation > 0 {
+            dilate(extra, Structuring::Disk { radius_px: self.dilation })
+        } else {
+            extra.clone()
+        };
+        let mut grew = false;
+        for (m, g) in prepared.moving.data_mut().iter_mut().zip(grown.data()) {
+            grew |= *g && !*m;
+            *m |= *g;
+        }
+        grew
+    }
+
+    /// Recomputes what follows from `prepared.moving`: the distance to it and the usable pixels.
+    fn refresh(&self, prepared: &mut Prepared) {
+        let (cw, ch) = (self.processed.width, self.processed.height);
         let moving = &prepared.moving;
         let any_moving = moving.data().iter().any(|&m| m);
         prepared.moving_distance = any_moving.then(|| distance_to_mask(moving));
@@ -237,7 +255,6 @@ impl Preprocessor {
         }
         prepared.map_pixels = map_pixels;
         prepared.track_pixels = track_pixels;
-        Ok(())
     }
 }
 
