@@ -229,6 +229,12 @@ impl SlamConfig {
         if !(mc.depth_step_rel.is_finite() && mc.depth_step_rel >= 0.0) {
             return Err(bad("motion.map_check.depth_step_rel", format!("{} must be a share >= 0", mc.depth_step_rel)));
         }
+        if !(mc.witness_rel.is_finite() && mc.witness_rel >= 0.0) {
+            return Err(bad("motion.map_check.witness_rel", format!("{} must be a share >= 0", mc.witness_rel)));
+        }
+        if !(mc.witness_abs_m.is_finite() && mc.witness_abs_m >= 0.0) {
+            return Err(bad("motion.map_check.witness_abs_m", format!("{} must be metres >= 0", mc.witness_abs_m)));
+        }
         positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
         let share = self.motion.min_region_share;
         if !(share.is_finite() && (0.0..1.0).contains(&share)) {
@@ -752,6 +758,17 @@ pub struct MapCheckConfig {
     /// checked points (32, ~500 pixels at stride 4); smaller pieces (strips along the steps of
     /// a poorly mapped object) are judged with the whole region.
     pub split_min_points: usize,
+    /// The network's mask is also checked against the depth of the flow window's keyframes
+    /// (true): a checked point is static where one of them measured it (depth within
+    /// `witness_rel` of the point's plus `witness_abs_m`) and none saw through it (measured
+    /// beyond that). The map's SDF is weak in space seen for the first time a few frames ago,
+    /// which is where a fast turn looks, and where the selfie network, on blurred frames, paints
+    /// most of the scene.
+    pub keyframe_witness: bool,
+    /// Relative depth tolerance of the keyframe witness (0.05).
+    pub witness_rel: f64,
+    /// Absolute depth tolerance of the keyframe witness, metres (0.03).
+    pub witness_abs_m: f64,
 }
 
 impl Default for MapCheckConfig {
@@ -764,6 +781,9 @@ impl Default for MapCheckConfig {
             min_points: 8,
             depth_step_rel: 0.05,
             split_min_points: 32,
+            keyframe_witness: true,
+            witness_rel: 0.05,
+            witness_abs_m: 0.03,
         }
     }
 }
@@ -899,6 +919,8 @@ mod tests {
             ("[motion.trim]\ntolerance_m = 0.0\n", "motion.trim.tolerance_m"),
             ("[motion.carry_depth]\nabs_m = -0.1\n", "motion.carry_depth"),
             ("[motion.map_check]\ndepth_step_rel = -1.0\n", "motion.map_check.depth_step_rel"),
+            ("[motion.map_check]\nwitness_rel = nan\n", "motion.map_check.witness_rel"),
+            ("[motion.map_check]\nwitness_abs_m = -0.1\n", "motion.map_check.witness_abs_m"),
             ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
             ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
             ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),

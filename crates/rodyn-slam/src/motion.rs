@@ -119,6 +119,16 @@ impl MotionMasker {
             w.world_from_cam = p;
         }
     }
+
+    /// The window keyframes as witnesses for the map check ([`MapCheckConfig::keyframe_witness`];
+    /// None with it off or an empty window). `camera`: the processed images' camera.
+    pub fn witness<'a>(&'a self, camera: &'a PinholeCamera, cfg: &MapCheckConfig) -> Option<KeyframeWitness<'a>> {
+        if !cfg.keyframe_witness || self.window.is_empty() {
+            return None;
+        }
+        let frames = self.window.iter().map(|w| (w.world_from_cam.inverse(), &w.depth_m)).collect();
+        Some(KeyframeWitness { frames, camera, rel: cfg.witness_rel, abs_m: cfg.witness_abs_m })
+    }
 }
 
 /// `a OR b` (either may be absent).
@@ -213,6 +223,43 @@ fn regions_where(mask: &Mask, linked: impl Fn(usize, usize) -> bool) -> (Vec<u32
     (label, count)
 }
 
+/// The flow window's keyframes as witnesses of a world point ([`MotionMasker::witness`]).
+pub struct KeyframeWitness<'a> {
+    /// Each keyframe's camera-from-world pose and depth.
+    frames: Vec<(Se3, &'a Image<f32>)>,
+    camera: &'a PinholeCamera,
+    rel: f64,
+    abs_m: f64,
+}
+
+impl KeyframeWitness<'_> {
+    /// Whether world point `p` is static by the keyframes' depth: one of them measured it (its
+    /// depth at `p`'s pixel within the tolerance of `p`'s) and none saw through it (measured
+    /// farther than that). Keyframes that measured something in front of `p` (an occluder) or
+    /// nothing there say nothing.
+    pub fn is_static(&self, p: &Vec3) -> bool {
+        let mut seen = false;
+        for (cam_from_world, depth) in &self.frames {
+            let q = cam_from_world.transform_point(p);
+            let Some((u, v)) = self.camera.project(&q) else { continue };
+            if !self.camera.contains(u, v) {
+                continue;
+            }
+            let (x, y) = (u.round() as usize, v.round() as usize);
+            let d = depth[(x.min(depth.width() - 1), y.min(depth.height() - 1))] as f64;
+            if !(d > 0.0 && d.is_finite()) {
+                continue;
+            }
+            let tolerance = self.rel * q.z + self.abs_m;
+            if d > q.z + tolerance {
+                return false;
+            }
+            seen |= (d - q.z).abs() <= tolerance;
+        }
+        seen
+    }
+}
+
 /// What the map-consistency veto did to a mask.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct VetoStats {
@@ -222,6 +269,8 @@ pub struct VetoStats {
     pub dropped: usize,
     /// Pixels dropped.
     pub dropped_pixels: usize,
+    /// Checked points found static by the keyframe witness and not on the map's surface.
+    pub witnessed_points: usize,
 }
 
 /// What the map-consistency veto made of a mask.
@@ -246,7 +295,8 @@ pub struct VetoOutcome {
 /// its initial 0 everywhere) is not taken for surface. Points outside the map's box, and pixels
 /// without depth, are not checked. A piece with fewer than `split_min_points` checked points (a
 /// strip along a depth edge) is judged with the plain 4-connected region it lies in; a region
-/// with fewer than `min_points` keeps its label.
+/// with fewer than `min_points` keeps its label. With a `witness`, a point it finds static
+/// counts as on the surface too.
 #[allow(clippy::too_many_arguments)]
 pub fn map_veto(
     engine: &mut Engine,
@@ -257,6 +307,7 @@ pub fn map_veto(
     world_from_cam: &Se3,
     truncation_m: f64,
     cfg: &MapCheckConfig,
+    witness: Option<&KeyframeWitness<'_>>,
 ) -> Result<VetoOutcome, SlamError> {
     if (depth_m.width(), depth_m.height()) != (mask.width(), mask.height()) {
         return Err(SlamError::Config {
@@ -287,7 +338,7 @@ pub fn map_veto(
     let inside = |p: &Vec3| (0..3).all(|k| p[k] > b.min[k] && p[k] < b.max[k]);
     let stride = cfg.stride_px.max(1);
     let centre = world_from_cam.translation;
-    let (mut points, mut owner) = (Vec::new(), Vec::new());
+    let (mut points, mut owner, mut witnessed) = (Vec::new(), Vec::new(), Vec::new());
     for y in (0..h).step_by(stride) {
         for x in (0..w).step_by(stride) {
             let i = x + w * y;
@@ -303,6 +354,7 @@ pub fn map_veto(
                 points.push([p.x as f32, p.y as f32, p.z as f32]);
                 points.push([front.x as f32, front.y as f32, front.z as f32]);
                 owner.push(label[i]);
+                witnessed.push(witness.is_some_and(|w| w.is_static(&p)));
             }
         }
     }
@@ -310,8 +362,10 @@ pub fn map_veto(
     let (mut checked, mut on_surface) = (vec![0usize; count + 1], vec![0usize; count + 1]);
     let (mut parent_checked, mut parent_on) = (vec![0usize; parents + 1], vec![0usize; parents + 1]);
     let (mut free, mut parent_free) = (vec![0usize; count + 1], vec![0usize; parents + 1]);
-    for (v, &r) in values.chunks_exact(2).zip(&owner) {
-        let on = usize::from((v[0][0] as f64).abs() < cfg.sdf_tolerance && v[1][0] > 0.5);
+    for ((v, &r), &seen) in values.chunks_exact(2).zip(&owner).zip(&witnessed) {
+        let on_map = (v[0][0] as f64).abs() < cfg.sdf_tolerance && v[1][0] > 0.5;
+        stats.witnessed_points += usize::from(seen && !on_map);
+        let on = usize::from(on_map || seen);
         let in_free = usize::from(v[0][0] > 0.5);
         let q = parent[r as usize] as usize;
         checked[r as usize] += 1;
@@ -374,6 +428,53 @@ mod tests {
         assert_ne!(label[0], label[2 + 2 * 6]);
         assert!((0..4).all(|y| label[5 + 6 * y] == label[5]));
         assert!(label.iter().zip(m.data()).all(|(&l, &v)| (l > 0) == v));
+    }
+
+    #[test]
+    fn keyframes_witness_points_they_measured_and_none_saw_through() {
+        use rodyn_geom::Distortion;
+        let cam = PinholeCamera::new(40, 30, 40.0, 40.0, 19.5, 14.5, Distortion::none()).unwrap();
+        let cfg = MotionConfig::default();
+        let check = MapCheckConfig::default();
+        let mut masker = MotionMasker::new(&cfg);
+        assert!(masker.witness(&cam, &check).is_none(), "no keyframe, no witness");
+        // Keyframe 1 at the origin sees a wall at 2 m; keyframe 2, 0.5 m to the right, sees
+        // the wall too except for a pillar at 1 m in its left half.
+        let gray = Image::filled(40, 30, 0u8);
+        let wall = Image::filled(40, 30, 2.0f32);
+        masker.push_keyframe(&gray, &wall, Se3::identity());
+        let right = Se3::new(rodyn_geom::So3::identity(), Vec3::new(0.5, 0.0, 0.0));
+        let pillar = Image::from_fn(40, 30, |x, _| if x < 20 { 1.0f32 } else { 2.0 });
+        masker.push_keyframe(&gray, &pillar, right);
+        let w = masker.witness(&cam, &check).unwrap();
+        // On the wall, seen by both (keyframe 2 left of the pillar's reach: x > 0.5 m).
+        assert!(w.is_static(&Vec3::new(0.9, 0.1, 2.0)));
+        // On the wall where keyframe 2's pillar hides it: keyframe 1 witnesses, 2 says nothing.
+        assert!(w.is_static(&Vec3::new(0.0, 0.0, 2.0)));
+        // A person at 1.5 m: both keyframes saw the wall through him.
+        assert!(!w.is_static(&Vec3::new(0.0, 0.0, 1.5)));
+        // Within the tolerance (5% of the depth plus 3 cm: 12.4 cm at 1.88 m) and beyond it.
+        assert!(w.is_static(&Vec3::new(0.9, 0.0, 1.88)));
+        assert!(!w.is_static(&Vec3::new(0.9, 0.0, 1.8)));
+        // Behind the wall (occluded for both) and out of view: no witness.
+        assert!(!w.is_static(&Vec3::new(0.9, 0.0, 3.0)));
+        assert!(!w.is_static(&Vec3::new(50.0, 0.0, 2.0)));
+        assert!(!w.is_static(&Vec3::new(0.0, 0.0, -2.0)));
+        // A person standing at 1.5 m in one keyframe, gone in the other: one keyframe saw
+        // through him, so he is not static.
+        let mut walked = MotionMasker::new(&cfg);
+        walked.push_keyframe(&gray, &Image::filled(40, 30, 1.5f32), Se3::identity());
+        let person = Vec3::new(0.0, 0.0, 1.5);
+        assert!(walked.witness(&cam, &check).unwrap().is_static(&person));
+        walked.push_keyframe(&gray, &wall, Se3::identity());
+        assert!(!walked.witness(&cam, &check).unwrap().is_static(&person));
+        // A keyframe that measured nothing there says nothing.
+        let mut holes = MotionMasker::new(&cfg);
+        holes.push_keyframe(&gray, &Image::filled(40, 30, 0.0f32), Se3::identity());
+        assert!(!holes.witness(&cam, &check).unwrap().is_static(&Vec3::new(0.0, 0.0, 2.0)));
+        // Off in the configuration.
+        let off = MapCheckConfig { keyframe_witness: false, ..check };
+        assert!(masker.witness(&cam, &off).is_none());
     }
 
     #[test]

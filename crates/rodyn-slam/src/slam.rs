@@ -162,7 +162,7 @@ impl Slam {
             });
             let people = self.trim(seg.mask(&rgb8)?, &prepared)?;
             let predicted = self.constant_velocity();
-            let (people, _) = self.veto(people, &prepared, predicted, &mut vetoed)?;
+            let (people, _) = self.veto(people, &prepared, predicted, true, &mut vetoed)?;
             self.pre.add_moving(&mut prepared, &people)?;
         }
         let segment_ms = ms(t_seg);
@@ -295,7 +295,7 @@ impl Slam {
         let mask = self.trim(mask, prepared)?;
         let min_px = (self.cfg.motion.min_region_share * mask.data().len() as f64).ceil() as usize;
         let (mask, _) = drop_small_regions(&mask, min_px);
-        self.veto(mask, prepared, pose, vetoed)
+        self.veto(mask, prepared, pose, false, vetoed)
     }
 
     /// The last keyframe's own mask parts carried to this frame at pose `world_from_cam`, then
@@ -320,20 +320,32 @@ impl Slam {
 
     /// The map-consistency veto on one mask part (none before the map exists or when off);
     /// adds the pixels it dropped to `vetoed`. Returns the mask kept and its part in the map's
-    /// free space (all of it, without a map check).
+    /// free space (all of it, without a map check). `witnessed`: the flow window's keyframes
+    /// witness too (for the network's part; the flow and depth parts come from those keyframes).
     fn veto(
         &mut self,
         mask: Mask,
         prepared: &Prepared,
         pose: Se3,
+        witnessed: bool,
         vetoed: &mut usize,
     ) -> Result<(Mask, Mask), SlamError> {
         let cfg = &self.cfg.motion.map_check;
         let Some(map) = self.map.as_ref().filter(|_| cfg.enabled) else { return Ok((mask.clone(), mask)) };
         let pre = &self.pre;
         let truncation_m = self.cfg.map.truncation_m;
-        let v =
-            map_veto(&mut self.engine, &map.field, &mask, &prepared.depth_m, |i| pre.dir(i), &pose, truncation_m, cfg)?;
+        let witness = if witnessed { self.motion.witness(pre.camera(), cfg) } else { None };
+        let v = map_veto(
+            &mut self.engine,
+            &map.field,
+            &mask,
+            &prepared.depth_m,
+            |i| pre.dir(i),
+            &pose,
+            truncation_m,
+            cfg,
+            witness.as_ref(),
+        )?;
         *vetoed += v.stats.dropped_pixels;
         Ok((v.kept, v.in_free_space))
     }

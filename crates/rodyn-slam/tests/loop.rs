@@ -8,7 +8,7 @@ use rodyn_geom::{Image, Se3, Vec6};
 use rodyn_slam::config::{MapCheckConfig, NonKeyframePose};
 use rodyn_slam::keyframes::KeyframeDb;
 use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
-use rodyn_slam::motion::{map_veto, VetoOutcome};
+use rodyn_slam::motion::{map_veto, MotionMasker, VetoOutcome};
 use rodyn_slam::rng::{Purpose, Rng};
 use rodyn_slam::{Preprocessor, Slam};
 
@@ -232,7 +232,7 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let check = &cfg.motion.map_check;
     let tr = cfg.map.truncation_m;
     let VetoOutcome { kept, in_free_space, stats } =
-        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
+        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check, None).unwrap();
     // The room's depth steps split the blocks into pieces (the left one: the wall and a strip of
     // a box in front of it, judged with the whole block); all of the left is on the map.
     assert!(stats.regions > 2 && stats.dropped >= 1 && stats.dropped < stats.regions, "{stats:?}");
@@ -249,7 +249,7 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let bridge = |x: usize, y: usize| y == h / 2 && x >= 3 * w / 8 && x <= 5 * w / 8;
     let joined = Image::from_fn(w, h, |x, y| mask[(x, y)] || bridge(x, y));
     let VetoOutcome { kept, stats, .. } =
-        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, check, None).unwrap();
     assert!(stats.dropped >= 1 && stats.dropped < stats.regions, "{stats:?}");
     // The block in front is kept whole and the wall behind the left block (beyond 1.5 m, the
     // boxes are nearer) is dropped.
@@ -266,18 +266,32 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     // block in front share one fate.
     let plain = MapCheckConfig { depth_step_rel: 0.0, ..check.clone() };
     let VetoOutcome { kept, stats, .. } =
-        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &plain).unwrap();
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &plain, None).unwrap();
     assert_eq!(stats.regions, 1);
     assert!(kept == joined || !kept.data().iter().any(|&m| m));
     // A region with too few points to check keeps its label.
     let dot = Image::from_fn(w, h, |x, y| x == w / 4 && y == h / 2);
     let VetoOutcome { kept, stats, .. } =
-        map_veto(&mut engine, &field, &dot, &depth, |i| pre.dir(i), &pose, tr, check).unwrap();
+        map_veto(&mut engine, &field, &dot, &depth, |i| pre.dir(i), &pose, tr, check, None).unwrap();
     assert_eq!((stats.regions, stats.dropped), (1, 0));
     assert_eq!(kept, dot);
+    // The keyframe witness: a keyframe at this pose that measured the block in front (it stood
+    // there then too) makes it static; one that saw the room through it leaves it moving.
+    let mut masker = MotionMasker::new(&cfg.motion);
+    masker.push_keyframe(&p.gray, &depth, pose);
+    let witness = masker.witness(pre.camera(), check).unwrap();
+    let VetoOutcome { kept, stats, .. } =
+        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check, Some(&witness)).unwrap();
+    assert!(!kept.data().iter().any(|&m| m) && stats.witnessed_points > 0, "{stats:?}");
+    let mut masker = MotionMasker::new(&cfg.motion);
+    masker.push_keyframe(&p.gray, &p.depth_m, pose);
+    let witness = masker.witness(pre.camera(), check).unwrap();
+    let VetoOutcome { kept, stats, .. } =
+        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check, Some(&witness)).unwrap();
+    assert_eq!(kept, Image::from_fn(w, h, |x, y| rows(y) && right(x)), "{stats:?}");
     // A mask that does not match the depth image is an error naming both sizes.
     let small = Image::filled(w / 2, h, false);
-    let err = map_veto(&mut engine, &field, &small, &depth, |i| pre.dir(i), &pose, tr, check).unwrap_err();
+    let err = map_veto(&mut engine, &field, &small, &depth, |i| pre.dir(i), &pose, tr, check, None).unwrap_err();
     let msg = err.to_string();
     assert!(msg.contains(&format!("mask {}x{h}", w / 2)) && msg.contains(&format!("depth {w}x{h}")), "{msg}");
 }
