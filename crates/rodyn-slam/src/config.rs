@@ -769,10 +769,6 @@ pub struct MapCheckConfig {
     pub witness_rel: f64,
     /// Absolute depth tolerance of the keyframe witness, metres (0.03).
     pub witness_abs_m: f64,
-    /// Only keyframes at least this many frames older than the frame confirm a point (5; any
-    /// keyframe may deny one). On walking_xyz a keyframe one frame old measures 83% of the
-    /// moving pixels where they are; five frames old, 14%.
-    pub witness_min_age_frames: usize,
 }
 
 impl Default for MapCheckConfig {
@@ -788,7 +784,6 @@ impl Default for MapCheckConfig {
             keyframe_witness: true,
             witness_rel: 0.05,
             witness_abs_m: 0.03,
-            witness_min_age_frames: 5,
         }
     }
 }

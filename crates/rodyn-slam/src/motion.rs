@@ -28,9 +28,9 @@ use std::collections::VecDeque;
 
 /// A past keyframe as the flow windows need it.
 struct WindowFrame {
-    /// Its index in the sequence.
-    frame: usize,
     gray: Image<f32>,
+    /// Its final motion mask (the witness's: it confirms only what it found static).
+    moving: Mask,
     depth_m: Image<f32>,
     world_from_cam: Se3,
 }
@@ -105,15 +105,31 @@ impl MotionMasker {
         Ok(Some(fuse_windows(&refs, o_th)?))
     }
 
-    /// Adds keyframe `frame` (its index in the sequence) to the window (the oldest leaves beyond
-    /// `window` keyframes).
-    pub fn push_keyframe(&mut self, frame: usize, gray: &Image<u8>, depth_m: &Image<f32>, world_from_cam: Se3) {
-        if !(self.cfg.flow || self.cfg.depth_check) {
-            return;
+    /// Adds a keyframe, with its final motion mask `moving`, to the window (the oldest leaves
+    /// beyond `window` keyframes).
+    pub fn push_keyframe(
+        &mut self,
+        gray: &Image<u8>,
+        depth_m: &Image<f32>,
+        moving: &Mask,
+        world_from_cam: Se3,
+    ) -> Result<(), SlamError> {
+        let sizes =
+            [(gray.width(), gray.height()), (depth_m.width(), depth_m.height()), (moving.width(), moving.height())];
+        if sizes.iter().any(|&s| s != sizes[0]) {
+            return Err(SlamError::Config {
+                field: "motion mask".into(),
+                message: format!("keyframe window: grey, depth and mask sizes differ: {sizes:?}"),
+            });
         }
-        let kf = WindowFrame { frame, gray: gray_to_f32(gray), depth_m: depth_m.clone(), world_from_cam };
+        if !(self.cfg.flow || self.cfg.depth_check) {
+            return Ok(());
+        }
+        let kf =
+            WindowFrame { gray: gray_to_f32(gray), moving: moving.clone(), depth_m: depth_m.clone(), world_from_cam };
         self.window.push_front(kf);
         self.window.truncate(self.cfg.window);
+        Ok(())
     }
 
     /// Updates the window keyframes' poses (after bundle adjustment moved them): `poses` newest
@@ -124,15 +140,9 @@ impl MotionMasker {
         }
     }
 
-    /// The window keyframes as witnesses for the map check of frame `frame`
-    /// ([`MapCheckConfig::keyframe_witness`]; None with it off or an empty window). `camera`:
-    /// the processed images' camera.
-    pub fn witness<'a>(
-        &'a self,
-        frame: usize,
-        camera: &'a PinholeCamera,
-        cfg: &MapCheckConfig,
-    ) -> Option<KeyframeWitness<'a>> {
+    /// The window keyframes as witnesses for the map check ([`MapCheckConfig::keyframe_witness`];
+    /// None with it off or an empty window). `camera`: the processed images' camera.
+    pub fn witness<'a>(&'a self, camera: &'a PinholeCamera, cfg: &MapCheckConfig) -> Option<KeyframeWitness<'a>> {
         if !cfg.keyframe_witness || self.window.is_empty() {
             return None;
         }
@@ -142,7 +152,7 @@ impl MotionMasker {
             .map(|w| WitnessFrame {
                 cam_from_world: w.world_from_cam.inverse(),
                 depth_m: &w.depth_m,
-                may_confirm: frame.saturating_sub(w.frame) >= cfg.witness_min_age_frames,
+                moving: &w.moving,
             })
             .collect();
         Some(KeyframeWitness { frames, camera, rel: cfg.witness_rel, abs_m: cfg.witness_abs_m })
@@ -252,16 +262,17 @@ pub struct KeyframeWitness<'a> {
 struct WitnessFrame<'a> {
     cam_from_world: Se3,
     depth_m: &'a Image<f32>,
-    /// Old enough to confirm a point (`witness_min_age_frames`): a person walking is where
-    /// he was one or two frames ago, not where he was five frames ago. Any keyframe may deny.
-    may_confirm: bool,
+    /// The keyframe's motion mask: where it marked a pixel moving, it measured the person (or
+    /// the object) and confirms nothing. A person walking is where he was a frame ago, and the
+    /// keyframe a frame ago saw him there; it had him masked.
+    moving: &'a Mask,
 }
 
 impl KeyframeWitness<'_> {
-    /// Whether world point `p` is static by the keyframes' depth: a keyframe old enough
-    /// measured it (its depth at `p`'s pixel within the tolerance of `p`'s) and none saw
-    /// through it (measured farther than that). Keyframes that measured something in front of
-    /// `p` (an occluder) or nothing there say nothing.
+    /// Whether world point `p` is static by the keyframes' depth: a keyframe measured it (its
+    /// depth at `p`'s pixel within the tolerance of `p`'s) where its own mask found nothing
+    /// moving, and none saw through it (measured farther than that). Keyframes that measured
+    /// something in front of `p` (an occluder) or nothing there say nothing.
     pub fn is_static(&self, p: &Vec3) -> bool {
         let mut confirmed = false;
         for f in &self.frames {
@@ -272,7 +283,8 @@ impl KeyframeWitness<'_> {
             }
             let depth = f.depth_m;
             let (x, y) = (u.round() as usize, v.round() as usize);
-            let d = depth[(x.min(depth.width() - 1), y.min(depth.height() - 1))] as f64;
+            let at = (x.min(depth.width() - 1), y.min(depth.height() - 1));
+            let d = depth[at] as f64;
             if !(d > 0.0 && d.is_finite()) {
                 continue;
             }
@@ -280,7 +292,7 @@ impl KeyframeWitness<'_> {
             if d > q.z + tolerance {
                 return false;
             }
-            confirmed |= f.may_confirm && (d - q.z).abs() <= tolerance;
+            confirmed |= !f.moving[at] && (d - q.z).abs() <= tolerance;
         }
         confirmed
     }
@@ -463,16 +475,17 @@ mod tests {
         let cfg = MotionConfig::default();
         let check = MapCheckConfig::default();
         let mut masker = MotionMasker::new(&cfg);
-        assert!(masker.witness(10, &cam, &check).is_none(), "no keyframe, no witness");
+        assert!(masker.witness(&cam, &check).is_none(), "no keyframe, no witness");
         // Keyframe 1 at the origin sees a wall at 2 m; keyframe 2, 0.5 m to the right, sees
         // the wall too except for a pillar at 1 m in its left half.
         let gray = Image::filled(40, 30, 0u8);
         let wall = Image::filled(40, 30, 2.0f32);
-        masker.push_keyframe(0, &gray, &wall, Se3::identity());
+        let still = Image::filled(40, 30, false);
+        masker.push_keyframe(&gray, &wall, &still, Se3::identity()).unwrap();
         let right = Se3::new(rodyn_geom::So3::identity(), Vec3::new(0.5, 0.0, 0.0));
         let pillar = Image::from_fn(40, 30, |x, _| if x < 20 { 1.0f32 } else { 2.0 });
-        masker.push_keyframe(5, &gray, &pillar, right);
-        let w = masker.witness(10, &cam, &check).unwrap();
+        masker.push_keyframe(&gray, &pillar, &still, right).unwrap();
+        let w = masker.witness(&cam, &check).unwrap();
         // On the wall, seen by both (keyframe 2 left of the pillar's reach: x > 0.5 m).
         assert!(w.is_static(&Vec3::new(0.9, 0.1, 2.0)));
         // On the wall where keyframe 2's pillar hides it: keyframe 1 witnesses, 2 says nothing.
@@ -489,25 +502,28 @@ mod tests {
         // A person standing at 1.5 m in one keyframe, gone in the other: one keyframe saw
         // through him, so he is not static.
         let mut walked = MotionMasker::new(&cfg);
-        walked.push_keyframe(0, &gray, &Image::filled(40, 30, 1.5f32), Se3::identity());
+        let at_1_5 = Image::filled(40, 30, 1.5f32);
+        walked.push_keyframe(&gray, &at_1_5, &still, Se3::identity()).unwrap();
         let person = Vec3::new(0.0, 0.0, 1.5);
-        assert!(walked.witness(10, &cam, &check).unwrap().is_static(&person));
-        walked.push_keyframe(5, &gray, &wall, Se3::identity());
-        assert!(!walked.witness(10, &cam, &check).unwrap().is_static(&person));
-        // A keyframe too young to confirm (he may have stood there a frame ago) still denies.
-        let mut young = MotionMasker::new(&cfg);
-        young.push_keyframe(8, &gray, &Image::filled(40, 30, 1.5f32), Se3::identity());
-        assert!(!young.witness(10, &cam, &check).unwrap().is_static(&person));
-        assert!(young.witness(13, &cam, &check).unwrap().is_static(&person));
-        young.push_keyframe(12, &gray, &wall, Se3::identity());
-        assert!(!young.witness(13, &cam, &check).unwrap().is_static(&person));
+        assert!(walked.witness(&cam, &check).unwrap().is_static(&person));
+        walked.push_keyframe(&gray, &wall, &still, Se3::identity()).unwrap();
+        assert!(!walked.witness(&cam, &check).unwrap().is_static(&person));
+        // A keyframe that had him masked confirms nothing there (he may have moved a step).
+        let mut masked = MotionMasker::new(&cfg);
+        let him = Image::from_fn(40, 30, |x, y| (15..25).contains(&x) && (10..20).contains(&y));
+        masked.push_keyframe(&gray, &at_1_5, &him, Se3::identity()).unwrap();
+        assert!(!masked.witness(&cam, &check).unwrap().is_static(&person));
+        assert!(masked.witness(&cam, &check).unwrap().is_static(&Vec3::new(0.5, 0.0, 1.5)));
+        // Sizes that do not match are an error.
+        let err = masked.push_keyframe(&gray, &Image::filled(20, 30, 1.0f32), &still, Se3::identity()).unwrap_err();
+        assert!(err.to_string().contains("sizes differ"), "{err}");
         // A keyframe that measured nothing there says nothing.
         let mut holes = MotionMasker::new(&cfg);
-        holes.push_keyframe(0, &gray, &Image::filled(40, 30, 0.0f32), Se3::identity());
-        assert!(!holes.witness(10, &cam, &check).unwrap().is_static(&Vec3::new(0.0, 0.0, 2.0)));
+        holes.push_keyframe(&gray, &Image::filled(40, 30, 0.0f32), &still, Se3::identity()).unwrap();
+        assert!(!holes.witness(&cam, &check).unwrap().is_static(&Vec3::new(0.0, 0.0, 2.0)));
         // Off in the configuration.
         let off = MapCheckConfig { keyframe_witness: false, ..check };
-        assert!(masker.witness(10, &cam, &off).is_none());
+        assert!(masker.witness(&cam, &off).is_none());
     }
 
     #[test]

@@ -334,8 +334,7 @@ impl Slam {
         let Some(map) = self.map.as_ref().filter(|_| cfg.enabled) else { return Ok((mask.clone(), mask)) };
         let pre = &self.pre;
         let truncation_m = self.cfg.map.truncation_m;
-        let frame = self.frames.len();
-        let witness = if witnessed { self.motion.witness(frame, pre.camera(), cfg) } else { None };
+        let witness = if witnessed { self.motion.witness(pre.camera(), cfg) } else { None };
         let v = map_veto(
             &mut self.engine,
             &map.field,
@@ -434,7 +433,7 @@ impl Slam {
         world_from_cam: Se3,
         prepared: &Prepared,
     ) -> Result<(), SlamError> {
-        self.motion.push_keyframe(index, &prepared.gray, &prepared.depth_m, world_from_cam);
+        self.motion.push_keyframe(&prepared.gray, &prepared.depth_m, &prepared.moving, world_from_cam)?;
         if self.cfg.edge.enabled {
             self.keyframe_edges = Some(keyframe_edges(prepared, &self.pre, &self.cfg.edge)?);
         }
