@@ -2,9 +2,9 @@
 //!
 //! The fast kernels of rodyn-field, rodyn-vision and rodyn-slam have an AVX2+FMA instance
 //! compiled with `#[target_feature(enable = "avx2,fma")]`; calling one on a CPU without those
-//! features is undefined behaviour. Each such kernel takes an [`Avx2Fma`] token, and the only
-//! way to get one is [`Avx2Fma::detect`], which checks the CPU. Holding a token is therefore
-//! the proof its `unsafe` blocks rely on.
+//! features is undefined behaviour. Each such kernel is entered through a function that takes
+//! an [`Avx2Fma`] token, and the only way to get one is [`Avx2Fma::detect`], which checks the
+//! CPU. Holding a token is therefore the proof its `unsafe` blocks rely on.
 
 /// Proof that this CPU supports AVX2 and FMA: only [`Avx2Fma::detect`] makes one (its field
 /// is private), so code entered with it may call `#[target_feature(enable = "avx2,fma")]`

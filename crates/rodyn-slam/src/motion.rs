@@ -116,13 +116,13 @@ impl MotionMasker {
     ) -> Result<(), SlamError> {
         let sizes =
             [(gray.width(), gray.height()), (depth_m.width(), depth_m.height()), (moving.width(), moving.height())];
-        if sizes.iter().any(|&s| s != sizes[0]) {
+        if sizes.iter().any(|&s| s != sizes[0] || s.0 == 0 || s.1 == 0) {
             return Err(SlamError::Config {
                 field: "motion mask".into(),
-                message: format!("keyframe window: grey, depth and mask sizes differ: {sizes:?}"),
+                message: format!("keyframe window: grey, depth and mask sizes differ or are empty: {sizes:?}"),
             });
         }
-        if !(self.cfg.flow || self.cfg.depth_check) {
+        if !(self.cfg.flow || self.cfg.depth_check || self.cfg.map_check.keyframe_witness) {
             return Ok(());
         }
         let kf =
@@ -141,7 +141,8 @@ impl MotionMasker {
     }
 
     /// The window keyframes as witnesses for the map check ([`MapCheckConfig::keyframe_witness`];
-    /// None with it off or an empty window). `camera`: the processed images' camera.
+    /// None with it off or an empty window). `camera`: the processed images' camera; keyframes
+    /// of another size are left out.
     pub fn witness<'a>(&'a self, camera: &'a PinholeCamera, cfg: &MapCheckConfig) -> Option<KeyframeWitness<'a>> {
         if !cfg.keyframe_witness || self.window.is_empty() {
             return None;
@@ -149,6 +150,7 @@ impl MotionMasker {
         let frames = self
             .window
             .iter()
+            .filter(|w| (w.depth_m.width(), w.depth_m.height()) == (camera.width, camera.height))
             .map(|w| WitnessFrame {
                 cam_from_world: w.world_from_cam.inverse(),
                 depth_m: &w.depth_m,
@@ -490,7 +492,7 @@ mod tests {
         assert!(w.is_static(&Vec3::new(0.9, 0.1, 2.0)));
         // On the wall where keyframe 2's pillar hides it: keyframe 1 witnesses, 2 says nothing.
         assert!(w.is_static(&Vec3::new(0.0, 0.0, 2.0)));
-        // A person at 1.5 m: both keyframes saw the wall through him.
+        // A point at 1.5 m: keyframe 1 saw the wall behind it, keyframe 2 its pillar in front.
         assert!(!w.is_static(&Vec3::new(0.0, 0.0, 1.5)));
         // Within the tolerance (5% of the depth plus 3 cm: 12.4 cm at 1.88 m) and beyond it.
         assert!(w.is_static(&Vec3::new(0.9, 0.0, 1.88)));
@@ -499,6 +501,11 @@ mod tests {
         assert!(!w.is_static(&Vec3::new(0.9, 0.0, 3.0)));
         assert!(!w.is_static(&Vec3::new(50.0, 0.0, 2.0)));
         assert!(!w.is_static(&Vec3::new(0.0, 0.0, -2.0)));
+        // Keyframe 2 alone: its pillar, seen from 0.5 m to the right (u = 15.5 -> 16), confirms
+        // a point on it (projected the wrong way it would fall out of view).
+        let mut moved = MotionMasker::new(&cfg);
+        moved.push_keyframe(&gray, &pillar, &still, right).unwrap();
+        assert!(moved.witness(&cam, &check).unwrap().is_static(&Vec3::new(0.4, 0.0, 1.0)));
         // A person standing at 1.5 m in one keyframe, gone in the other: one keyframe saw
         // through him, so he is not static.
         let mut walked = MotionMasker::new(&cfg);
@@ -514,13 +521,21 @@ mod tests {
         masked.push_keyframe(&gray, &at_1_5, &him, Se3::identity()).unwrap();
         assert!(!masked.witness(&cam, &check).unwrap().is_static(&person));
         assert!(masked.witness(&cam, &check).unwrap().is_static(&Vec3::new(0.5, 0.0, 1.5)));
-        // Sizes that do not match are an error.
+        // Sizes that do not match, and empty images, are errors.
         let err = masked.push_keyframe(&gray, &Image::filled(20, 30, 1.0f32), &still, Se3::identity()).unwrap_err();
         assert!(err.to_string().contains("sizes differ"), "{err}");
-        // A keyframe that measured nothing there says nothing.
+        let empty = (Image::filled(0, 0, 0u8), Image::filled(0, 0, 0.0f32), Image::filled(0, 0, false));
+        assert!(masked.push_keyframe(&empty.0, &empty.1, &empty.2, Se3::identity()).is_err());
+        // A keyframe that measured nothing there says nothing (at 2 cm a depth of 0 would be
+        // within the tolerance of 3.1 cm).
         let mut holes = MotionMasker::new(&cfg);
         holes.push_keyframe(&gray, &Image::filled(40, 30, 0.0f32), &still, Se3::identity()).unwrap();
-        assert!(!holes.witness(&cam, &check).unwrap().is_static(&Vec3::new(0.0, 0.0, 2.0)));
+        assert!(!holes.witness(&cam, &check).unwrap().is_static(&Vec3::new(0.0, 0.0, 0.02)));
+        // A keyframe whose images are not the camera's size is left out.
+        let mut other = MotionMasker::new(&cfg);
+        let small = (Image::filled(20, 15, 0u8), Image::filled(20, 15, 1.5f32), Image::filled(20, 15, false));
+        other.push_keyframe(&small.0, &small.1, &small.2, Se3::identity()).unwrap();
+        assert!(!other.witness(&cam, &check).unwrap().is_static(&person));
         // Off in the configuration.
         let off = MapCheckConfig { keyframe_witness: false, ..check };
         assert!(masker.witness(&cam, &off).is_none());

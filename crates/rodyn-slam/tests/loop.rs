@@ -276,15 +276,16 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     assert_eq!((stats.regions, stats.dropped), (1, 0));
     assert_eq!(kept, dot);
     // The keyframe witness: a keyframe at this pose that measured the block in front (it stood
-    // there then too) makes it static; one that saw the room through it leaves it moving.
+    // there then too) makes it static; a second one that saw the room through it leaves it
+    // moving.
+    let still = Image::filled(w, h, false);
     let mut masker = MotionMasker::new(&cfg.motion);
-    masker.push_keyframe(&p.gray, &depth, &Image::filled(w, h, false), pose).unwrap();
+    masker.push_keyframe(&p.gray, &depth, &still, pose).unwrap();
     let witness = masker.witness(pre.camera(), check).unwrap();
     let VetoOutcome { kept, stats, .. } =
         map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check, Some(&witness)).unwrap();
     assert!(!kept.data().iter().any(|&m| m) && stats.witnessed_points > 0, "{stats:?}");
-    let mut masker = MotionMasker::new(&cfg.motion);
-    masker.push_keyframe(&p.gray, &p.depth_m, &Image::filled(w, h, false), pose).unwrap();
+    masker.push_keyframe(&p.gray, &p.depth_m, &still, pose).unwrap();
     let witness = masker.witness(pre.camera(), check).unwrap();
     let VetoOutcome { kept, stats, .. } =
         map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check, Some(&witness)).unwrap();
