@@ -87,6 +87,25 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert_eq!(frames.len(), 12);
     assert!(frames.iter().skip(1).all(|f| f["tracking_ms"].as_f64().unwrap() > 0.0));
     assert!(frames.iter().any(|f| f["moving_fraction"].as_f64().unwrap() > 0.01), "the gt masks were used");
+    // Render tracking's diagnostics: the start loss's terms add up to it; the step it took
+    // from its start (the edge pose) and its ray counts.
+    let tracked: Vec<_> = frames.iter().skip(1).filter(|f| !f["tracking_start_loss"].is_null()).collect();
+    assert!(tracked.len() >= 2, "render tracking ran on the keyframes at least");
+    for f in tracked {
+        let terms = &f["tracking_start_terms"];
+        let sum: f64 = ["rgb", "depth", "free_space", "sdf_middle", "sdf_tail"]
+            .iter()
+            .map(|k| terms[*k].as_f64().unwrap_or_else(|| panic!("{k} missing: {f}")))
+            .sum();
+        let start = f["tracking_start_loss"].as_f64().unwrap();
+        assert!((sum - start).abs() <= 1e-6 * start.max(1e-9), "{f}");
+        assert!(f["tracking_moved_cm"].as_f64().unwrap() >= 0.0 && f["tracking_moved_deg"].as_f64().unwrap() >= 0.0);
+        // (Valid rays at the kept pose, outliers and rays without a surface at the start.)
+        let count = |k: &str| f[k].as_u64().unwrap_or_else(|| panic!("{k} missing: {f}"));
+        let valid = count("tracking_valid_rays");
+        assert!(valid > 0 && valid <= 256 && count("tracking_start_outliers") < 256, "{f}");
+        assert!(count("tracking_start_no_surface") <= 256, "{f}");
+    }
     let metrics: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     for k in [

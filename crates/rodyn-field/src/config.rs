@@ -253,6 +253,12 @@ pub struct LossConfig {
     pub drop_outside_box: bool,
     /// Outlier test factor `k` (the code: 6); `None` keeps every ray with usable depth.
     pub outlier_factor: Option<f64>,
+    /// With the outlier test: a ray along which the SDF never changes sign (the map has no
+    /// surface there, e.g. space not mapped yet) is an outlier and stays out of the median.
+    /// The code (false) ranks such a ray by its ratio like any other; it renders ~0 depth with
+    /// ~0 variance, so its ratio is huge, and once such rays are over half the batch the median
+    /// lands among them and the test passes every ray.
+    pub no_surface_outliers: bool,
 }
 
 impl Default for LossConfig {
@@ -268,6 +274,7 @@ impl Default for LossConfig {
             middle_band: 0.4,
             drop_outside_box: true,
             outlier_factor: Some(6.0),
+            no_surface_outliers: false,
         }
     }
 }

@@ -197,8 +197,11 @@ pub(crate) fn pre_role(
 }
 
 /// The outlier test's threshold: `factor` times the lower median (torch's) of the rays'
-/// `|D - D^| / sqrt(V + 1e-10)`; `ratios` is reordered.
-pub(crate) fn outlier_threshold(ratios: &mut [f32], factor: f64) -> f32 {
+/// `|D - D^| / sqrt(V + 1e-10)`, infinite ratios (rays without a surface under
+/// [`LossConfig::no_surface_outliers`](crate::LossConfig)) left out; `ratios` is reordered
+/// and may be shortened.
+pub(crate) fn outlier_threshold(ratios: &mut Vec<f32>, factor: f64) -> f32 {
+    ratios.retain(|r| *r != f32::INFINITY);
     if ratios.is_empty() {
         return f32::INFINITY;
     }
@@ -207,9 +210,13 @@ pub(crate) fn outlier_threshold(ratios: &mut [f32], factor: f64) -> f32 {
     (factor * *m as f64) as f32
 }
 
-/// `|D - D^| / sqrt(V + 1e-10)`, the ratio the outlier test compares.
+/// `|D - D^| / sqrt(V + 1e-10)`, the ratio the outlier test compares; infinite for a ray
+/// without a surface (no sign change of the SDF along it) if `no_surface_outliers`.
 #[inline(always)]
-pub(crate) fn outlier_ratio(depth_obs: f32, depth: f32, var: f32) -> f32 {
+pub(crate) fn outlier_ratio(depth_obs: f32, depth: f32, var: f32, surface: bool, no_surface_outliers: bool) -> f32 {
+    if no_surface_outliers && !surface {
+        return f32::INFINITY;
+    }
     (depth_obs - depth).abs() / (var + 1e-10).sqrt()
 }
 
@@ -351,5 +358,12 @@ mod tests {
         // torch's median of an even count is the lower one.
         let mut r = vec![4.0, 1.0, 3.0, 2.0];
         assert_eq!(outlier_threshold(&mut r, 6.0), 12.0);
+        // Rays without a surface (infinite ratios) stay out of the median.
+        let mut r = vec![f32::INFINITY, 4.0, f32::INFINITY, 1.0, 3.0, f32::INFINITY];
+        assert_eq!(outlier_threshold(&mut r, 6.0), 18.0);
+        assert_eq!(outlier_threshold(&mut vec![f32::INFINITY], 6.0), f32::INFINITY);
+        assert_eq!(outlier_ratio(2.0, 0.0, 0.0, false, true), f32::INFINITY);
+        assert_eq!(outlier_ratio(2.0, 1.0, 0.0, false, false), 1.0 / 1e-5);
+        assert_eq!(outlier_ratio(2.0, 1.0, 0.25, true, true), 2.0);
     }
 }

@@ -317,18 +317,25 @@ fn parts(field: &Field, batch: &RayBatch, cfg: &RenderConfig, loss: &LossConfig,
         })
         .collect();
     if let Some(k) = loss.outlier_factor {
+        // A ray without a surface is an outlier under the rule, outside the median.
         let ratio = |i: usize| {
             let r = &renders[i];
+            if loss.no_surface_outliers && !r.surface {
+                return f32::INFINITY;
+            }
             ((batch.rays[i].depth_m as f64 - r.depth).abs() / (r.var + 1e-10).sqrt()) as f32
         };
-        let mut ratios: Vec<f32> = (0..parts.len()).filter(|&i| parts[i] != Part::Ignored).map(ratio).collect();
+        let mut ratios: Vec<f32> = (0..parts.len())
+            .filter(|&i| parts[i] != Part::Ignored)
+            .map(ratio)
+            .filter(|&r| r != f32::INFINITY)
+            .collect();
         ratios.sort_by(f32::total_cmp);
-        if let Some(&median) = ratios.get(ratios.len().saturating_sub(1) / 2) {
-            let limit = (k * median as f64) as f32;
-            for (i, p) in parts.iter_mut().enumerate() {
-                if *p == Part::Full && !(ratio(i) < limit) {
-                    *p = Part::DenominatorOnly;
-                }
+        // (No ratio to take a median of: every ray is an outlier.)
+        let limit = ratios.get(ratios.len().saturating_sub(1) / 2).map_or(f32::INFINITY, |&m| (k * m as f64) as f32);
+        for (i, p) in parts.iter_mut().enumerate() {
+            if *p == Part::Full && !(ratio(i) < limit) {
+                *p = Part::DenominatorOnly;
             }
         }
     }
@@ -384,6 +391,8 @@ struct Rendered {
     col: [f64; 3],
     depth: f64,
     var: f64,
+    /// The SDF changes sign along the ray.
+    surface: bool,
 }
 
 /// Renders ray `index`: every sample, bell weights truncated after the first sign change + tr
@@ -423,7 +432,7 @@ fn render_ray(field: &Field, params: &[f64], batch: &RayBatch, index: usize, cfg
     }
     let depth: f64 = (0..ns).map(|i| w[i] * z[i]).sum();
     let var: f64 = (0..ns).map(|i| w[i] * (z[i] - depth).powi(2)).sum();
-    Rendered { z, samples, keep, total, w, col, depth, var }
+    Rendered { z, samples, keep, total, w, col, depth, var, surface: first_change.is_some() }
 }
 
 /// Runs the reference pass with parameters `params` (f64 copies of `field.params`, or
@@ -452,7 +461,7 @@ pub fn reference_pass(
         if parts[ri] != Part::Full {
             continue;
         }
-        let Rendered { z, samples, keep, total, w, col, depth, var } = &rendered[ri];
+        let Rendered { z, samples, keep, total, w, col, depth, var, .. } = &rendered[ri];
         let (total, depth, var) = (*total, *depth, *var);
         let ns = z.len();
         let s: Vec<f64> = samples.iter().map(|x| x.out[0]).collect();

@@ -232,11 +232,58 @@ fn given_ratios_equal_the_probe_on_the_same_render() {
     let mut e = Engine::new(2);
     let a = e.run(&field, &batch, &render, &loss, Mode::Track).unwrap();
     let (roles, grad) = (e.ray_valid().collect::<Vec<_>>(), e.pose_grad.clone());
-    let ratios = e.last_ratios(&batch);
+    let ratios = e.last_ratios(&batch, &loss);
     let b = e.run_with_ratios(&field, &batch, &render, &loss, Mode::Track, &ratios).unwrap();
     assert!(a.outlier_rays > 0 && b.probe_samples == 0 && a.probe_samples > 0);
     assert_eq!(e.ray_valid().collect::<Vec<_>>(), roles);
     assert_eq!((a.loss, a.valid_rays), (b.loss, b.valid_rays));
     assert_eq!(e.pose_grad, grad);
     assert!(e.run_with_ratios(&field, &batch, &render, &loss, Mode::Track, &ratios[1..]).is_err());
+}
+
+/// Rays without a surface (`LossConfig::no_surface_outliers`): a field whose SDF is positive
+/// everywhere (the geometry decoder's SDF row made positive: the hidden units are ReLUs) has no
+/// surface along any ray, as space the map has not learned yet.
+#[test]
+fn rays_without_a_surface_are_outliers_under_the_rule() {
+    let batch = test_batch(96, 3, 8);
+    let render = RenderConfig { near_m: 0.1, far_m: 1.9, jitter: true, seed: 3, ..Default::default() };
+    let code = LossConfig { outlier_factor: Some(3.0), ..Default::default() };
+    let rule = LossConfig { no_surface_outliers: true, ..code.clone() };
+    let mut e = Engine::new(2);
+    // Every ray has a surface in the test field: the rule changes nothing, bit for bit.
+    let field = test_field(4);
+    let a = e.run(&field, &batch, &render, &code, Mode::Track).unwrap();
+    assert!(e.ray_surface().all(|s| s) && a.outlier_rays > 0 && a.valid_rays > 20, "{a:?}");
+    let (roles, grad, ratios) = (e.ray_valid().collect::<Vec<_>>(), e.pose_grad.clone(), e.last_ratios(&batch, &code));
+    let b = e.run(&field, &batch, &render, &rule, Mode::Track).unwrap();
+    assert_eq!((a.loss, a.valid_rays, a.outlier_rays), (b.loss, b.valid_rays, b.outlier_rays));
+    assert_eq!((e.ray_valid().collect::<Vec<_>>(), &e.pose_grad), (roles, &grad));
+    assert_eq!(e.last_ratios(&batch, &rule), ratios);
+    // No surface anywhere.
+    let mut empty = test_field(4);
+    let w2 = empty.layout().w2.clone();
+    for j in 0..HIDDEN {
+        let w = &mut empty.params_mut()[w2.start + j * GEO_OUT];
+        *w = w.abs() + 0.5;
+    }
+    let code_pass = e.run(&empty, &batch, &render, &code, Mode::Track).unwrap();
+    assert!(e.ray_surface().all(|s| !s));
+    let with_depth = code_pass.valid_rays + code_pass.outlier_rays;
+    // The code's test ranks them among themselves: most stay valid.
+    assert!(code_pass.valid_rays > with_depth / 2, "{code_pass:?}");
+    // The rule makes every one an outlier (nothing to track against), in a probe pass and with
+    // given ratios alike; the reference twin agrees.
+    let rule_pass = e.run(&empty, &batch, &render, &rule, Mode::Track).unwrap();
+    assert_eq!((rule_pass.valid_rays, rule_pass.outlier_rays), (0, with_depth), "{rule_pass:?}");
+    assert_eq!(rule_pass.loss.total, 0.0);
+    let given = e.last_ratios(&batch, &rule);
+    assert!(given.iter().all(|r| *r == f32::INFINITY));
+    let again = e.run_with_ratios(&empty, &batch, &render, &rule, Mode::Track, &given).unwrap();
+    assert_eq!((again.valid_rays, again.outlier_rays), (0, with_depth));
+    let params: Vec<f64> = empty.params().iter().map(|&p| p as f64).collect();
+    let r = reference_pass(&empty, &params, &batch, &render, &rule, Mode::Track).unwrap();
+    assert!(r.full.iter().all(|f| !f));
+    // (Under the code's test the roles of these rays are ill-conditioned, ratios over a
+    // variance of ~0, so f32 and f64 disagree near the threshold: not compared.)
 }

@@ -311,6 +311,8 @@ impl SlamConfig {
             middle_band: 0.4,
             drop_outside_box: l.drop_outside_box,
             outlier_factor: (l.outlier_factor > 0.0).then_some(l.outlier_factor),
+            // The code's test in mapping; tracking sets its own (`tracking.no_surface_outliers`).
+            no_surface_outliers: false,
         }
     }
 }
@@ -594,6 +596,15 @@ pub struct TrackingConfig {
     pub reuse_outlier_ratios: bool,
     /// What non-keyframes keep (keyframes are always render-tracked from the edge pose).
     pub non_keyframe_pose: NonKeyframePose,
+    /// Rays along which the map has no surface (no sign change of the SDF: space not mapped
+    /// yet) are outliers of the tracking loss and stay out of the outlier test's median
+    /// (`rodyn_field::LossConfig::no_surface_outliers`; mapping keeps the code's test). The
+    /// code (false) ranks them by their huge ratio, so when they are over half of the rays the
+    /// median lands among them and no ray is an outlier: on the TUM fr1/rpy slice that happens
+    /// at frames 34-45, where the camera first sees the room's far side (50-75% of the rays
+    /// without a surface, the loss 20x its usual level), and render tracking moved the pose
+    /// up to 8.6 cm away from the edge pose there. Default true.
+    pub no_surface_outliers: bool,
 }
 
 impl Default for TrackingConfig {
@@ -610,6 +621,7 @@ impl Default for TrackingConfig {
             start: PoseStart::Previous,
             reuse_outlier_ratios: true,
             non_keyframe_pose: NonKeyframePose::RenderRefined,
+            no_surface_outliers: true,
         }
     }
 }

@@ -6,18 +6,26 @@ use crate::config::SlamConfig;
 use crate::pose::{PoseAdam, PoseParam};
 use crate::rng::{Purpose, Rng};
 use crate::SlamError;
-use rodyn_field::{Engine, Field, Mode, RayBatch};
+use rodyn_field::{Engine, Field, LossBreakdown, Mode, RayBatch};
 use rodyn_geom::Se3;
 
 /// What tracking a frame did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackOutcome {
+    /// The start pose.
+    pub start: Se3,
     /// The pose kept: the lowest loss evaluated (the start if none was finite).
     pub world_from_cam: Se3,
     /// Its loss.
     pub best_loss: f64,
     /// Loss at the start pose.
     pub start_loss: f64,
+    /// Its terms.
+    pub start_terms: LossBreakdown,
+    /// Rays the outlier test removed at the start pose.
+    pub start_outliers: usize,
+    /// Rays along which the map has no surface (no sign change of the SDF) at the start pose.
+    pub start_no_surface: usize,
     /// Iterations run.
     pub iterations: usize,
     /// Iterations whose loss or gradient was not finite (no step taken).
@@ -49,13 +57,18 @@ pub fn render_track(
     frame: usize,
 ) -> Result<TrackOutcome, SlamError> {
     let t = &cfg.tracking;
-    let loss_cfg = cfg.loss_config();
+    let mut loss_cfg = cfg.loss_config();
+    loss_cfg.no_surface_outliers = t.no_surface_outliers;
     let mut param = PoseParam::new(start);
     let mut adam = PoseAdam::new(t.lr_translation, t.lr_rotation, t.beta1, t.beta2);
     let mut out = TrackOutcome {
+        start,
         world_from_cam: start,
         best_loss: f64::INFINITY,
         start_loss: f64::NAN,
+        start_terms: LossBreakdown::default(),
+        start_outliers: 0,
+        start_no_surface: 0,
         iterations: 0,
         rejected: 0,
         outside_box: 0,
@@ -74,7 +87,7 @@ pub fn render_track(
             None => engine.run(field, batch, &render, &loss_cfg, Mode::Track)?,
         };
         if t.reuse_outlier_ratios {
-            ratios = Some(engine.last_ratios(batch));
+            ratios = Some(engine.last_ratios(batch, &loss_cfg));
         }
         out.iterations += 1;
         out.outside_box = stats.dropped_rays;
@@ -82,6 +95,9 @@ pub fn render_track(
         let loss = stats.loss.total;
         if it == 0 {
             out.start_loss = loss;
+            out.start_terms = stats.loss;
+            out.start_outliers = stats.outlier_rays;
+            out.start_no_surface = engine.ray_surface().filter(|s| !s).count();
         }
         let enough = stats.valid_rays as f64 >= MIN_VALID_SHARE * batch.rays.len() as f64;
         if !loss.is_finite() || !enough {

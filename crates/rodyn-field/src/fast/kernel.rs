@@ -79,7 +79,7 @@ struct RayLossGrad {
 /// (Map mode) weight gradients and table log.
 #[inline(always)]
 pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>) {
-    let Worker { scratch, grad, log, rg, pose_grad, renders, stats, .. } = worker;
+    let Worker { scratch, grad, log, rg, pose_grad, renders, surfaces, stats, .. } = worker;
     for ri in range {
         let ray = &ctx.batch.rays[ri];
         let active = ctx.roles.get(ri) == Some(&RayRole::Valid);
@@ -89,6 +89,7 @@ pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: s
         stats.samples += n;
         let r = render_ray::<I>(ctx, scratch, n, cross, stats);
         renders.push([r.col[0], r.col[1], r.col[2], r.depth, r.var]);
+        surfaces.push(cross.is_some());
         if !active {
             continue;
         }
@@ -105,9 +106,16 @@ pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: s
 }
 
 /// The probe phase of a ray (see `Engine::run`): its rendered depth and variance (geometry
-/// only: the colour decoder does not change them), and the samples evaluated.
+/// only: the colour decoder does not change them), the samples evaluated, and whether the SDF
+/// changes sign along it.
 #[inline(always)]
-pub(super) fn probe_ray<I: Isa>(isa: I, ctx: &Ctx, ray: &Ray, index: usize, sc: &mut RayScratch) -> (f32, f32, usize) {
+pub(super) fn probe_ray<I: Isa>(
+    isa: I,
+    ctx: &Ctx,
+    ray: &Ray,
+    index: usize,
+    sc: &mut RayScratch,
+) -> (f32, f32, usize, bool) {
     let (n, cross) = forward_ray(isa, ctx, ray, index, false, false, sc);
     let inv_total = weights(ctx, sc, n, cross);
     let mut depth = 0.0f32;
@@ -119,7 +127,7 @@ pub(super) fn probe_ray<I: Isa>(isa: I, ctx: &Ctx, ray: &Ray, index: usize, sc: 
         let dz = sc.z[i] as f32 - depth;
         var = I::madd(sc.bell[i] * inv_total, dz * dz, var);
     }
-    (depth, var, n)
+    (depth, var, n, cross.is_some())
 }
 
 /// The sample depths of the ray (for the probe's band counts).

@@ -94,6 +94,7 @@ pub(crate) struct Worker {
     rg: RayGrads,
     pose_grad: Vec<[f64; 6]>,
     renders: Vec<[f32; 5]>,
+    surfaces: Vec<bool>,
     stats: PassStats,
     /// Probe phase, per ray of the chunk: role before the outlier test, outlier ratio, band
     /// counts if valid.
@@ -109,6 +110,7 @@ impl Worker {
             rg: RayGrads::new(MAX_SAMPLES),
             pose_grad: Vec::new(),
             renders: Vec::new(),
+            surfaces: Vec::new(),
             stats: PassStats::default(),
             probe: Vec::new(),
         }
@@ -137,6 +139,9 @@ pub struct Engine {
     pub pose_grad: Vec<[f64; 6]>,
     /// Per ray of the last pass: rendered colour (3), depth, variance.
     pub renders: Vec<[f32; 5]>,
+    /// Per ray of the last pass: whether the SDF changed sign along it (the map has a surface
+    /// there).
+    surfaces: Vec<bool>,
     /// Per ray of the last pass: its role in the loss.
     roles: Vec<RayRole>,
 }
@@ -151,6 +156,7 @@ impl Engine {
             grad: Vec::new(),
             pose_grad: Vec::new(),
             renders: Vec::new(),
+            surfaces: Vec::new(),
             roles: Vec::new(),
         }
     }
@@ -211,9 +217,19 @@ impl Engine {
     }
 
     /// The outlier-test ratio `|D - D^| / sqrt(V + 1e-10)` of every ray of the last pass (over
-    /// `batch`, the batch it ran on), from its renders.
-    pub fn last_ratios(&self, batch: &RayBatch) -> Vec<f32> {
-        self.renders.iter().zip(&batch.rays).map(|(r, ray)| outlier_ratio(ray.depth_m, r[3], r[4])).collect()
+    /// `batch`, the batch it ran on), from its renders; infinite for rays without a surface if
+    /// `loss.no_surface_outliers`.
+    pub fn last_ratios(&self, batch: &RayBatch, loss: &LossConfig) -> Vec<f32> {
+        let rule = loss.no_surface_outliers;
+        (self.renders.iter().zip(&self.surfaces).zip(&batch.rays))
+            .map(|((r, &s), ray)| outlier_ratio(ray.depth_m, r[3], r[4], s, rule))
+            .collect()
+    }
+
+    /// Per ray of the last pass: whether the SDF changed sign along it (a ray without a
+    /// surface renders from its first samples, see [`NoCrossing`](crate::NoCrossing)).
+    pub fn ray_surface(&self) -> impl Iterator<Item = bool> + '_ {
+        self.surfaces.iter().copied()
     }
 
     fn run_pass(
@@ -270,9 +286,9 @@ impl Engine {
                     ratio = match given {
                         Some(r) => r[ri],
                         None => {
-                            let (depth, var, n) = probe_one(isa, &ctx, ray, ri, &mut worker.scratch);
+                            let (depth, var, n, surface) = probe_one(isa, &ctx, ray, ri, &mut worker.scratch);
                             worker.stats.probe_samples += n;
-                            outlier_ratio(ray.depth_m, depth, var)
+                            outlier_ratio(ray.depth_m, depth, var, surface, loss.no_surface_outliers)
                         }
                     };
                 }
@@ -325,6 +341,7 @@ impl Engine {
             worker.pose_grad.clear();
             worker.pose_grad.resize(n_poses, [0.0; 6]);
             worker.renders.clear();
+            worker.surfaces.clear();
             if mode == Mode::Map {
                 if worker.grad.len() == n_params {
                     worker.grad[dec.clone()].fill(0.0);
@@ -346,6 +363,7 @@ impl Engine {
         self.pose_grad.clear();
         self.pose_grad.resize(n_poses, [0.0; 6]);
         self.renders.clear();
+        self.surfaces.clear();
         for wk in &self.workers {
             stats += wk.stats;
             for (a, b) in self.pose_grad.iter_mut().zip(&wk.pose_grad) {
@@ -354,6 +372,7 @@ impl Engine {
                 }
             }
             self.renders.extend_from_slice(&wk.renders);
+            self.surfaces.extend_from_slice(&wk.surfaces);
         }
         if mode == Mode::Map {
             self.grad.resize(n_params, 0.0);
@@ -476,7 +495,13 @@ fn run_chunk(isa: IsaChoice, ctx: &Ctx, worker: &mut Worker, range: std::ops::Ra
 }
 
 /// [`kernel::probe_ray`] for the chosen variant; the AVX2 instance compiled with AVX2+FMA.
-fn probe_one(isa: IsaChoice, ctx: &Ctx, ray: &crate::Ray, index: usize, sc: &mut RayScratch) -> (f32, f32, usize) {
+fn probe_one(
+    isa: IsaChoice,
+    ctx: &Ctx,
+    ray: &crate::Ray,
+    index: usize,
+    sc: &mut RayScratch,
+) -> (f32, f32, usize, bool) {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn avx2(
@@ -485,7 +510,7 @@ fn probe_one(isa: IsaChoice, ctx: &Ctx, ray: &crate::Ray, index: usize, sc: &mut
         ray: &crate::Ray,
         index: usize,
         sc: &mut RayScratch,
-    ) -> (f32, f32, usize) {
+    ) -> (f32, f32, usize, bool) {
         probe_ray(t, ctx, ray, index, sc)
     }
     match isa {
