@@ -773,9 +773,9 @@ pub struct MapCheckConfig {
     /// The network's mask is also checked against the depth of the flow window's keyframes
     /// (true): a checked point is static where one of them measured it (depth within
     /// `witness_rel` of the point's plus `witness_abs_m`) at a pixel its own mask left static,
-    /// and none saw through it (measured beyond that). The map's SDF is weak in space seen for the first time a few frames ago,
-    /// which is where a fast turn looks, and where the selfie network, on blurred frames, paints
-    /// most of the scene. The window is kept for it even with the flow mask and the depth check
+    /// and none saw through it (measured beyond that). The map's SDF is weak in space seen for
+    /// the first time a few frames ago, which is where a fast turn looks, and where the selfie
+    /// network, on blurred frames, paints most of the scene. The window is kept for it even with the flow mask and the depth check
     /// off.
     pub keyframe_witness: bool,
     /// Relative depth tolerance of the keyframe witness (0.05).

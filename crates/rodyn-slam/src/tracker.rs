@@ -18,10 +18,8 @@ pub struct TrackOutcome {
     pub world_from_cam: Se3,
     /// Its loss.
     pub best_loss: f64,
-    /// Loss at the start pose.
-    pub start_loss: f64,
-    /// Its terms.
-    pub start_terms: LossBreakdown,
+    /// Loss at the start pose, with its terms (`total` is the loss); None if no iteration ran.
+    pub start_terms: Option<LossBreakdown>,
     /// Rays the outlier test removed at the start pose.
     pub start_outliers: usize,
     /// Rays along which the map has no surface (no sign change of the SDF) at the start pose.
@@ -65,8 +63,7 @@ pub fn render_track(
         start,
         world_from_cam: start,
         best_loss: f64::INFINITY,
-        start_loss: f64::NAN,
-        start_terms: LossBreakdown::default(),
+        start_terms: None,
         start_outliers: 0,
         start_no_surface: 0,
         iterations: 0,
@@ -94,8 +91,7 @@ pub fn render_track(
         out.samples_per_ray = (stats.samples + stats.probe_samples) as f64 / batch.rays.len().max(1) as f64;
         let loss = stats.loss.total;
         if it == 0 {
-            out.start_loss = loss;
-            out.start_terms = stats.loss;
+            out.start_terms = Some(stats.loss);
             out.start_outliers = stats.outlier_rays;
             out.start_no_surface = engine.ray_surface().filter(|s| !s).count();
         }
