@@ -96,6 +96,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         no_depth_check: false,
         no_edge: false,
         no_mask_output: false,
+        mask_parts: false,
         report: true,
     })?;
     let plot = out.join("ate.png");

@@ -150,13 +150,48 @@ impl RunOutputs {
 
     /// OUT/masks/NAME.png for the frame whose colour image is `rgb_path`: 255 = moving.
     pub fn write_mask(&self, rgb_path: &Path, mask: &rodyn_vision::Mask) -> Result<()> {
-        let dir = self.dir.join("masks");
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        // The colour image's name with a .png extension (stems may hold dots: 1305031229.528748).
+        let img = rodyn_geom::Image::from_fn(mask.width(), mask.height(), |x, y| if mask[(x, y)] { 255u8 } else { 0 });
+        self.write_frame_png(&self.dir.join("masks"), rgb_path, &img)
+    }
+
+    /// OUT/mask_parts/PART/NAME.png for each part the frame has (`rodyn run --mask-parts`):
+    /// 255 where the part joined the motion mask, 170 where the map check removed it, 85 where
+    /// the depth trim or the speck filter did. `to_input` scales a processed-image mask to
+    /// the input frames' size.
+    pub fn write_mask_parts(
+        &self,
+        rgb_path: &Path,
+        parts: &rodyn_slam::MaskParts,
+        to_input: impl Fn(&rodyn_vision::Mask) -> rodyn_vision::Mask,
+    ) -> Result<()> {
+        let named =
+            [("network", &parts.network), ("flow", &parts.flow), ("depth", &parts.depth), ("carried", &parts.carried)];
+        for (name, part) in named {
+            let Some(part) = part else { continue };
+            let (raw, trimmed, kept) = (to_input(&part.raw), to_input(&part.trimmed), to_input(&part.kept));
+            let img = rodyn_geom::Image::from_fn(raw.width(), raw.height(), |x, y| {
+                if kept[(x, y)] {
+                    255u8
+                } else if trimmed[(x, y)] {
+                    170
+                } else if raw[(x, y)] {
+                    85
+                } else {
+                    0
+                }
+            });
+            self.write_frame_png(&self.dir.join("mask_parts").join(name), rgb_path, &img)?;
+        }
+        Ok(())
+    }
+
+    /// DIR/NAME.png, NAME the stem of the colour image `rgb_path` (stems may hold dots:
+    /// 1305031229.528748).
+    fn write_frame_png(&self, dir: &Path, rgb_path: &Path, img: &rodyn_geom::Image<u8>) -> Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let name = format!("{}.png", rgb_path.file_stem().unwrap_or_default().to_string_lossy());
         let path = dir.join(name);
-        let img = rodyn_geom::Image::from_fn(mask.width(), mask.height(), |x, y| if mask[(x, y)] { 255u8 } else { 0 });
-        rodyn_io::image_io::write_gray8_png(&path, &img).with_context(|| format!("writing {}", path.display()))
+        rodyn_io::image_io::write_gray8_png(&path, img).with_context(|| format!("writing {}", path.display()))
     }
 
     /// OUT/trajectory.txt (TUM format: what evo reads).

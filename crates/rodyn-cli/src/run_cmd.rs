@@ -85,6 +85,11 @@ pub struct RunArgs {
     /// Do not write OUT/masks/*.png.
     #[arg(long)]
     pub no_mask_output: bool,
+    /// Also write each motion-mask part per frame, for inspection: OUT/mask_parts/{network,
+    /// flow,depth,carried}/NAME.png (255 = joined the mask; the part marked it but 170 = the map
+    /// check, 85 = the depth trim or the speck filter removed it; 0 = not marked).
+    #[arg(long)]
+    pub mask_parts: bool,
     /// Write OUT/report.html at the end (see `rodyn report`).
     #[arg(long)]
     pub report: bool,
@@ -135,7 +140,7 @@ fn preset_for(dir: &Path, camera_origin: &str) -> Preset {
 
 /// What a run writes into OUT (removed from an earlier run's folder before a new run, so no
 /// stale output sits beside the new ones).
-const OUTPUTS: [&str; 12] = [
+const OUTPUTS: [&str; 13] = [
     "config.toml",
     "run.json",
     "trajectory.txt",
@@ -145,6 +150,7 @@ const OUTPUTS: [&str; 12] = [
     "mesh_preview.png",
     "map",
     "masks",
+    "mask_parts",
     "render",
     "report",
     "report.html",
@@ -271,6 +277,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         outputs.record(FrameTiming::of(i, &report));
         if !args.no_mask_output {
             outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.moving))?;
+        }
+        if args.mask_parts {
+            outputs.write_mask_parts(&entry.rgb_path, &report.parts, |m| slam.mask_at_input_size(m))?;
         }
         let trajectory = stamped(slam);
         if report.keyframe || k + 1 == indices.len() {

@@ -169,6 +169,33 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert!(o.status.success(), "{}", stderr(&o));
     let first = std::fs::read_dir(reuse.join("masks")).unwrap().count();
     assert_eq!(first, 3);
+    // --mask-parts, with the network, the flow window and the depth check: a PNG per part and
+    // frame; what a part kept (255) is in the run's mask.
+    let parts = dir.join("parts");
+    let mut args = run_args(seq, parts.to_str().unwrap(), cfg.to_str().unwrap());
+    args.extend(["--frames", "0..8", "--no-mesh", "--mask-parts"]);
+    let o = rodyn(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let count = |part: &str| std::fs::read_dir(parts.join("mask_parts").join(part)).map_or(0, |d| d.count());
+    assert_eq!(count("network"), 8, "the network runs on every frame");
+    assert_eq!(
+        (count("flow"), count("depth")),
+        (1, 1),
+        "flow and depth check on keyframe 5 (keyframe 0 has no window)"
+    );
+    assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7");
+    for part in ["network", "flow", "depth", "carried"] {
+        for e in std::fs::read_dir(parts.join("mask_parts").join(part)).unwrap() {
+            let p = e.unwrap().path();
+            let img = rodyn_io::image_io::read_gray8(&p).unwrap();
+            let run_mask = rodyn_io::image_io::read_gray8(&parts.join("masks").join(p.file_name().unwrap())).unwrap();
+            assert_eq!((img.width(), img.height()), (run_mask.width(), run_mask.height()), "{}", p.display());
+            for (&v, &m) in img.data().iter().zip(run_mask.data()) {
+                assert!([0, 85, 170, 255].contains(&v), "{}: value {v}", p.display());
+                assert!(v != 255 || m == 255, "{}: kept but not in the run's mask", p.display());
+            }
+        }
+    }
     // The resolved config repeats the run: the same trajectory, byte for byte.
     let again = dir.join("again");
     let resolved = out.join("config.toml");

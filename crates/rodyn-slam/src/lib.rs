@@ -44,4 +44,4 @@ pub use error::SlamError;
 pub use keyframes::{Keyframe, KeyframeDb};
 pub use mesh::{extract_mesh, Mesh, Views};
 pub use preprocess::{Frame, Prepared, Preprocessor};
-pub use slam::{FrameReport, Slam, MIN_USABLE_PIXELS};
+pub use slam::{FrameReport, MaskPart, MaskParts, Slam, MIN_USABLE_PIXELS};

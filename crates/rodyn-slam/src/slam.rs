@@ -58,6 +58,33 @@ pub struct FrameReport {
     pub vetoed_fraction: f64,
     /// The motion mask used (processed image; see [`Slam::mask_at_input_size`]).
     pub moving: rodyn_vision::Mask,
+    /// The parts it was made of, each as it came and as it joined the mask.
+    pub parts: MaskParts,
+}
+
+/// One motion-mask part of a frame (processed image, before dilation).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MaskPart {
+    /// As its source gave it.
+    pub raw: Mask,
+    /// After the depth trim and (flow, depth check and carried parts) the speck filter.
+    pub trimmed: Mask,
+    /// What joined the motion mask: `trimmed` after the map-consistency veto.
+    pub kept: Mask,
+}
+
+/// A frame's motion-mask parts (None where that source did not run on the frame), for
+/// inspection (`rodyn run --mask-parts`). A frame's own precomputed mask is not among them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MaskParts {
+    /// The segmentation network.
+    pub network: Option<MaskPart>,
+    /// Keyframes: the flow-warp mask over the keyframe window.
+    pub flow: Option<MaskPart>,
+    /// Keyframes: the depth-consistency check.
+    pub depth: Option<MaskPart>,
+    /// Other frames: the last keyframe's flow and depth parts carried to the frame.
+    pub carried: Option<MaskPart>,
 }
 
 /// Where a frame's pose lives: relative to the keyframe it was tracked against, so that when
@@ -156,14 +183,17 @@ impl Slam {
         // processed colour image, so it is registered with it).
         let t_seg = Instant::now();
         let mut vetoed = 0usize;
+        let mut parts = MaskParts::default();
         if let (Some(seg), None) = (&self.segmenter, &frame.motion_mask) {
             let rgb8 = Image::from_fn(prepared.rgb.width(), prepared.rgb.height(), |x, y| {
                 prepared.rgb[(x, y)].map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
             });
-            let people = self.trim(seg.mask(&rgb8)?, &prepared)?;
+            let raw = seg.mask(&rgb8)?;
+            let trimmed = self.trim(raw.clone(), &prepared)?;
             let predicted = self.constant_velocity();
-            let (people, _) = self.veto(people, &prepared, predicted, true, &mut vetoed)?;
-            self.pre.add_moving(&mut prepared, &people)?;
+            let (kept, _) = self.veto(trimmed.clone(), &prepared, predicted, true, &mut vetoed)?;
+            self.pre.add_moving(&mut prepared, &kept)?;
+            parts.network = Some(MaskPart { raw, trimmed, kept });
         }
         let segment_ms = ms(t_seg);
         // SPEC 6: on keyframes, the flow-warp mask against the last keyframes too.
@@ -173,15 +203,16 @@ impl Slam {
         let mut own_parts = None;
         if let Some(m) = &motion {
             let predicted = self.constant_velocity();
-            let (flow_mask, certain) = self.keyframe_part(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
-            self.pre.add_moving(&mut prepared, &flow_mask)?;
+            let (flow, certain) = self.keyframe_part(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
+            self.pre.add_moving(&mut prepared, &flow.kept)?;
             own_parts = Some(certain);
+            parts.flow = Some(flow);
         }
         let mut mask_ms = ms(t_seg);
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         if index == 0 {
-            return self.initialise(frame, &prepared, moving_fraction, (mask_ms, segment_ms));
+            return self.initialise(frame, &prepared, moving_fraction, (mask_ms, segment_ms), parts);
         }
         let usable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
         // SPEC 4: edge-warp tracking from the previous pose (or constant velocity), then render
@@ -197,7 +228,8 @@ impl Slam {
         if usable && !keyframe_due {
             let t_carry = Instant::now();
             if let Some(carried) = self.carry(&prepared, start, &mut vetoed)? {
-                self.pre.add_moving(&mut prepared, &carried)?;
+                self.pre.add_moving(&mut prepared, &carried.kept)?;
+                parts.carried = Some(carried);
             }
             carry_ms = ms(t_carry);
             mask_ms += carry_ms;
@@ -217,7 +249,8 @@ impl Slam {
         if let (Some(m), true) = (&motion, usable) {
             if let Some(d) = self.motion.depth_mask(m, &prepared.depth_m, &world_from_cam, self.pre.camera())? {
                 let (d, certain) = self.keyframe_part(d, &prepared, world_from_cam, &mut vetoed)?;
-                self.pre.add_moving(&mut prepared, &d)?;
+                self.pre.add_moving(&mut prepared, &d.kept)?;
+                parts.depth = Some(d);
                 own_parts = Some(match own_parts {
                     Some(f) => rodyn_vision::or_masks(&f, &certain)?,
                     None => certain,
@@ -268,6 +301,7 @@ impl Slam {
             moving_fraction,
             vetoed_fraction: fraction(vetoed, prepared.moving.data().len()),
             moving: prepared.moving,
+            parts,
         })
     }
 
@@ -283,30 +317,32 @@ impl Slam {
 
     /// A keyframe's flow-warp or depth-check mask as it joins the motion mask: trimmed by depth,
     /// its specks (regions under `motion.min_region_share` of the image) dropped, then the map
-    /// check at `pose`. Returns the mask and the part of it to carry to the next frames: what
-    /// the map check found in its free space (everything kept, with the check off).
+    /// check at `pose`. Returns the part (its `kept` mask joins the motion mask) and the mask
+    /// to carry to the next frames: what the map check found in its free space (everything
+    /// kept, with the check off).
     fn keyframe_part(
         &mut self,
-        mask: Mask,
+        raw: Mask,
         prepared: &Prepared,
         pose: Se3,
         vetoed: &mut usize,
-    ) -> Result<(Mask, Mask), SlamError> {
-        let mask = self.trim(mask, prepared)?;
-        let min_px = (self.cfg.motion.min_region_share * mask.data().len() as f64).ceil() as usize;
-        let (mask, _) = drop_small_regions(&mask, min_px);
-        self.veto(mask, prepared, pose, false, vetoed)
+    ) -> Result<(MaskPart, Mask), SlamError> {
+        let trimmed = self.trim(raw.clone(), prepared)?;
+        let min_px = (self.cfg.motion.min_region_share * trimmed.data().len() as f64).ceil() as usize;
+        let (trimmed, _) = drop_small_regions(&trimmed, min_px);
+        let (kept, certain) = self.veto(trimmed.clone(), prepared, pose, false, vetoed)?;
+        Ok((MaskPart { raw, trimmed, kept }, certain))
     }
 
     /// The last keyframe's own mask parts carried to this frame at pose `world_from_cam`, then
     /// trimmed, despeckled and checked against the map as a keyframe part is (None without a
-    /// keyframe that had them, or with `motion.carry` off).
+    /// keyframe that had them, or with `motion.carry` off), as carried and as kept.
     fn carry(
         &mut self,
         prepared: &Prepared,
         world_from_cam: Se3,
         vetoed: &mut usize,
-    ) -> Result<Option<Mask>, SlamError> {
+    ) -> Result<Option<MaskPart>, SlamError> {
         let Some(src) = &self.carried else { return Ok(None) };
         let Some(kf) = self.keyframes.keyframes().get(src.slot) else { return Ok(None) };
         let b_from_a = world_from_cam.inverse() * kf.world_from_cam;
@@ -357,6 +393,7 @@ impl Slam {
         prepared: &Prepared,
         moving_fraction: f64,
         (mask_ms, segment_ms): (f64, f64),
+        parts: MaskParts,
     ) -> Result<FrameReport, SlamError> {
         let t = Instant::now();
         let bound = scene_box(&self.cfg, prepared, &self.pre, &self.first_pose)?;
@@ -385,6 +422,7 @@ impl Slam {
             moving_fraction,
             vetoed_fraction: 0.0,
             moving: prepared.moving.clone(),
+            parts,
         })
     }
 
