@@ -782,6 +782,14 @@ pub struct MapCheckConfig {
     pub witness_rel: f64,
     /// Absolute depth tolerance of the keyframe witness, metres (0.03).
     pub witness_abs_m: f64,
+    /// In a region found static, a cluster of at least this many checked points in the map's
+    /// free space (4-connected on the check grid, not on the surface, not witnessed) stays
+    /// moving (32, ~500 pixels at stride 4; 0: off). A network blob over a desk and a person in
+    /// front of it, with no depth step between them, is judged static as a whole; the person's
+    /// points stand where the map saw through. TUM composite (fast profile): of the actors'
+    /// checked points in the network's mask, 89% were in free space and 34% in regions judged
+    /// static; of the static scene's, 14% in free space.
+    pub free_cluster_points: usize,
 }
 
 impl Default for MapCheckConfig {
@@ -797,6 +805,7 @@ impl Default for MapCheckConfig {
             keyframe_witness: true,
             witness_rel: 0.05,
             witness_abs_m: 0.03,
+            free_cluster_points: 32,
         }
     }
 }

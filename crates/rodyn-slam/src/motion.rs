@@ -300,6 +300,57 @@ impl KeyframeWitness<'_> {
     }
 }
 
+/// The map check's grid: every `stride`-th pixel in x and y of a `width` x `height` image.
+struct CheckGrid {
+    width: usize,
+    height: usize,
+    stride: usize,
+}
+
+impl CheckGrid {
+    /// Per pixel: it lies in a static piece (`is_static[label]`) and its nearest grid point is in
+    /// a free-space cluster of that piece with at least `min_points` points (0: none). `at`:
+    /// the pixel index of each checked point, `free`: whether it is in the map's free space.
+    fn free_clusters(
+        &self,
+        at: &[usize],
+        free: &[bool],
+        label: &[u32],
+        is_static: &[bool],
+        min_points: usize,
+    ) -> Vec<bool> {
+        let (w, h, s) = (self.width, self.height, self.stride);
+        if min_points == 0 || w == 0 || h == 0 {
+            return vec![false; w * h];
+        }
+        let (gw, gh) = (w.div_ceil(s), h.div_ceil(s));
+        let cell = |x: usize, y: usize| (x / s) + gw * (y / s);
+        let mut piece = vec![0u32; gw * gh];
+        for (&i, &f) in at.iter().zip(free) {
+            let l = label[i];
+            if f && is_static[l as usize] {
+                piece[cell(i % w, i / w)] = l;
+            }
+        }
+        let Ok(grid) = Image::from_vec(gw, gh, piece.iter().map(|&l| l > 0).collect()) else {
+            return vec![false; w * h];
+        };
+        let (cluster, n) = regions_where(&grid, |a, b| piece[a] == piece[b]);
+        let mut size = vec![0usize; n + 1];
+        for &c in &cluster {
+            size[c as usize] += 1;
+        }
+        let kept: Vec<bool> = cluster.iter().map(|&c| c > 0 && size[c as usize] >= min_points).collect();
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let c = ((x + s / 2) / s).min(gw - 1) + gw * ((y + s / 2) / s).min(gh - 1);
+                label[i] > 0 && kept[c] && piece[c] == label[i]
+            })
+            .collect()
+    }
+}
+
 /// What the map-consistency veto did to a mask.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct VetoStats {
@@ -311,6 +362,9 @@ pub struct VetoStats {
     pub dropped_pixels: usize,
     /// Checked points found static by the keyframe witness and not on the map's surface.
     pub witnessed_points: usize,
+    /// Pixels of regions found static that a free-space cluster kept
+    /// ([`crate::config::MapCheckConfig::free_cluster_points`]).
+    pub rescued_pixels: usize,
 }
 
 /// What the map-consistency veto made of a mask.
@@ -336,7 +390,12 @@ pub struct VetoOutcome {
 /// without depth, are not checked. A piece with fewer than `split_min_points` checked points (a
 /// strip along a depth edge) is judged with the plain 4-connected region it lies in; a region
 /// with fewer than `min_points` keeps its label. With a `witness`, a point it finds static
-/// counts as on the surface too.
+/// counts as on the surface too. In a region found static, a cluster of at least
+/// `free_cluster_points` checked points in the map's free space (SDF above 0.5 at the point,
+/// neither on the surface nor witnessed; 4-connected on the check grid, within one piece) keeps
+/// its pixels, those nearest to its points: a person in front of a desk that one network blob
+/// covers, with no depth step between them (his feet on the floor), is where the map saw
+/// through.
 #[allow(clippy::too_many_arguments)]
 pub fn map_veto(
     engine: &mut Engine,
@@ -378,7 +437,7 @@ pub fn map_veto(
     let inside = |p: &Vec3| (0..3).all(|k| p[k] > b.min[k] && p[k] < b.max[k]);
     let stride = cfg.stride_px.max(1);
     let centre = world_from_cam.translation;
-    let (mut points, mut owner, mut witnessed) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut points, mut owner, mut witnessed, mut at) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for y in (0..h).step_by(stride) {
         for x in (0..w).step_by(stride) {
             let i = x + w * y;
@@ -395,6 +454,7 @@ pub fn map_veto(
                 points.push([front.x as f32, front.y as f32, front.z as f32]);
                 owner.push(label[i]);
                 witnessed.push(witness.is_some_and(|w| w.is_static(&p)));
+                at.push(i);
             }
         }
     }
@@ -402,11 +462,13 @@ pub fn map_veto(
     let (mut checked, mut on_surface) = (vec![0usize; count + 1], vec![0usize; count + 1]);
     let (mut parent_checked, mut parent_on) = (vec![0usize; parents + 1], vec![0usize; parents + 1]);
     let (mut free, mut parent_free) = (vec![0usize; count + 1], vec![0usize; parents + 1]);
+    let mut free_point = Vec::with_capacity(owner.len());
     for ((v, &r), &seen) in values.chunks_exact(2).zip(&owner).zip(&witnessed) {
         let on_map = (v[0][0] as f64).abs() < cfg.sdf_tolerance && v[1][0] > 0.5;
         stats.witnessed_points += usize::from(seen && !on_map);
         let on = usize::from(on_map || seen);
         let in_free = usize::from(v[0][0] > 0.5);
+        free_point.push(in_free == 1 && on == 0);
         let q = parent[r as usize] as usize;
         checked[r as usize] += 1;
         on_surface[r as usize] += on;
@@ -431,15 +493,22 @@ pub fn map_veto(
     let is_static: Vec<bool> = (0..=count).map(|r| judge(r, &on_surface, &parent_on)).collect();
     let is_free: Vec<bool> = (0..=count).map(|r| !is_static[r] && judge(r, &free, &parent_free)).collect();
     stats.dropped = is_static.iter().filter(|&&s| s).count();
+    let grid = CheckGrid { width: w, height: h, stride };
+    let rescued = grid.free_clusters(&at, &free_point, &label, &is_static, cfg.free_cluster_points);
     let mut out = mask.clone();
-    for (m, &l) in out.data_mut().iter_mut().zip(&label) {
+    for ((m, &l), &r) in out.data_mut().iter_mut().zip(&label).zip(&rescued) {
         if l > 0 && is_static[l as usize] {
-            *m = false;
-            stats.dropped_pixels += 1;
+            if r {
+                stats.rescued_pixels += 1;
+            } else {
+                *m = false;
+                stats.dropped_pixels += 1;
+            }
         }
     }
-    let in_free_space = Image::from_vec(w, h, label.iter().map(|&l| l > 0 && is_free[l as usize]).collect())
-        .unwrap_or_else(|_| Image::filled(w, h, false));
+    let in_free_space =
+        Image::from_vec(w, h, label.iter().zip(&rescued).map(|(&l, &r)| r || (l > 0 && is_free[l as usize])).collect())
+            .unwrap_or_else(|_| Image::filled(w, h, false));
     Ok(VetoOutcome { kept: out, in_free_space, stats })
 }
 

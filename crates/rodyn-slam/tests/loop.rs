@@ -262,13 +262,49 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
             assert!(!kept.data()[i], "pixel {x},{y} on the wall");
         }
     }
-    // Without the split the joined blob is one region, judged as a whole: the wall and the
-    // block in front share one fate.
-    let plain = MapCheckConfig { depth_step_rel: 0.0, ..check.clone() };
+    // Without the split and without free-space clusters the joined blob is one region, judged
+    // as a whole: the wall and the block in front share one fate.
+    let plain = MapCheckConfig { depth_step_rel: 0.0, free_cluster_points: 0, ..check.clone() };
     let VetoOutcome { kept, stats, .. } =
         map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &plain, None).unwrap();
     assert_eq!(stats.regions, 1);
     assert!(kept == joined || !kept.data().iter().any(|&m| m));
+    // The wall behind the left block joined to a smaller block in front: static as a whole (the
+    // test's small map holds only part of the wall's points on its surface, so static from 30%
+    // here); with free-space clusters the block in front stays (its points stand where the map
+    // saw through) and the wall goes.
+    let wall = |x: usize, y: usize| rows(y) && left(x) && depth[(x, y)] > 1.5;
+    let near = |x: usize| x > 5 * w / 8 && x < 6 * w / 8;
+    // A bridge from the wall's right end (a box stands beside it) to the block in front.
+    let xw = (0..3 * w / 8).rev().find(|&x| wall(x, h / 2)).expect("the wall shows in the block");
+    let link = |x: usize, y: usize| y == h / 2 && x >= xw && x <= 5 * w / 8 + 1;
+    let joined = Image::from_fn(w, h, |x, y| wall(x, y) || (rows(y) && near(x)) || link(x, y));
+    let plain = MapCheckConfig { static_share: 0.3, ..plain };
+    let VetoOutcome { kept, .. } =
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &plain, None).unwrap();
+    assert!((0..w * h).all(|i| !(rows(i / w) && near(i % w) && kept.data()[i])), "judged static with the wall");
+    let clusters = MapCheckConfig { free_cluster_points: check.free_cluster_points, ..plain };
+    assert!(clusters.free_cluster_points > 0);
+    let VetoOutcome { kept, in_free_space, stats } =
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &clusters, None).unwrap();
+    assert!(stats.rescued_pixels > 0 && stats.dropped_pixels > 0, "{stats:?}");
+    let s = check.stride_px;
+    for y in 0..h {
+        for x in 0..w {
+            // Pixels whose nearest check point lies inside the block in front.
+            let inner = rows(y) && near(x) && rows(y - s) && rows(y + s) && near(x - s) && near(x + s);
+            if inner {
+                assert!(kept[(x, y)] && in_free_space[(x, y)], "pixel {x},{y} in front of the map");
+            }
+        }
+    }
+    // Most of the wall goes. (The small map is poor beside the box, where a few wall points lie
+    // in free space and join the bridge's cluster.)
+    let on_wall = |i: usize| wall(i % w, i / w);
+    let wall_kept = (0..w * h).filter(|&i| on_wall(i) && kept.data()[i]).count();
+    let wall_px = (0..w * h).filter(|&i| on_wall(i)).count();
+    eprintln!("free-space clusters: {wall_kept} of {wall_px} wall pixels kept");
+    assert!(wall_kept * 10 < wall_px, "{wall_kept} of {wall_px} wall pixels kept");
     // A region with too few points to check keeps its label.
     let dot = Image::from_fn(w, h, |x, y| x == w / 4 && y == h / 2);
     let VetoOutcome { kept, stats, .. } =
