@@ -1,6 +1,8 @@
 //! `rodyn eval masks --est DIR --gt DIR`: motion-mask quality per frame (intersection over
 //! union of the moving pixels), over the frames where the ground truth's moving objects cover at
-//! least `--min-cover` of the image (issue 10's protocol: 1%).
+//! least `--min-cover` of the image (issue 10's protocol: 1%), with precision and recall; with
+//! `--parts OUT/mask_parts` (`rodyn run --mask-parts`) also how much of the moving objects each
+//! motion-mask part found, as it came, after its depth trim and after the map check.
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -19,9 +21,24 @@ pub struct MaskArgs {
     /// scored.
     #[arg(long, default_value_t = 0.01)]
     pub min_cover: f64,
+    /// A run's OUT/mask_parts (`rodyn run --mask-parts`): score each part too.
+    #[arg(long)]
+    pub parts: Option<PathBuf>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Intersection and the two areas of an estimate and a ground truth (non-zero = moving).
+fn overlap(est: impl Iterator<Item = bool>, gt: &[u8]) -> (usize, usize, usize) {
+    let (mut inter, mut e, mut g) = (0usize, 0usize, 0usize);
+    for (x, &y) in est.zip(gt) {
+        let y = y != 0;
+        inter += usize::from(x && y);
+        e += usize::from(x);
+        g += usize::from(y);
+    }
+    (inter, e, g)
 }
 
 /// IoU of two masks (`None` where both are empty).
@@ -52,6 +69,11 @@ pub fn png_names(dir: &Path) -> Result<Vec<String>> {
 pub struct MaskScore {
     pub iou_mean: f64,
     pub iou_min: f64,
+    /// Mean over the scored frames of the share of the estimate that is moving (frames with an
+    /// empty estimate left out; NaN if every estimate is empty).
+    pub precision_mean: f64,
+    /// Mean over the scored frames of the share of the moving pixels the estimate covers.
+    pub recall_mean: f64,
     /// Frames scored.
     pub frames: usize,
     /// Frames whose ground truth covers less than the minimum.
@@ -71,6 +93,7 @@ pub fn score(est_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<MaskScore>
         bail!("--est {}: no PNG masks", est_dir.display());
     }
     let (mut scores, mut skipped, mut missing) = (Vec::new(), 0usize, 0usize);
+    let (mut precision, mut recall) = (Vec::new(), Vec::new());
     for name in &names {
         let gt_path = gt_dir.join(name);
         if !gt_path.is_file() {
@@ -88,29 +111,154 @@ pub fn score(est_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<MaskScore>
             continue;
         }
         scores.push(iou(est.data(), gt.data()).unwrap_or(1.0));
+        let (inter, e, g) = overlap(est.data().iter().map(|&v| v != 0), gt.data());
+        if e > 0 {
+            precision.push(inter as f64 / e as f64);
+        }
+        recall.push(inter as f64 / g.max(1) as f64);
     }
     if scores.is_empty() {
         bail!("no frame to score: {} masks, {missing} without ground truth, {skipped} below --min-cover", names.len());
     }
     let iou_mean = scores.iter().sum::<f64>() / scores.len() as f64;
     let iou_min = scores.iter().copied().fold(f64::INFINITY, f64::min);
-    Ok(MaskScore { iou_mean, iou_min, frames: scores.len(), skipped, missing })
+    let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+    Ok(MaskScore {
+        iou_mean,
+        iou_min,
+        precision_mean: mean(&precision),
+        recall_mean: mean(&recall),
+        frames: scores.len(),
+        skipped,
+        missing,
+    })
+}
+
+/// The motion-mask parts `rodyn run --mask-parts` writes, with their stages (PNG values: 255
+/// kept, 170 removed by the map check, 85 by the depth trim or the speck filter).
+pub const PARTS: [&str; 4] = ["network", "flow", "depth", "carried"];
+
+/// How one part did against the ground truth, at each stage: as it came, after the depth trim
+/// and speck filter, after the map check (what joined the mask).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PartScore {
+    pub part: &'static str,
+    /// Scored frames that have this part.
+    pub frames: usize,
+    /// Mean share of the moving pixels the part marked, per stage.
+    pub recall: [f64; 3],
+    /// Mean share of the image the part marked that is not moving, per stage.
+    pub false_share: [f64; 3],
+}
+
+/// Scores each part in `parts_dir` (OUT/mask_parts) against `gt_dir` over the frames whose
+/// ground truth covers at least `min_cover` (parts missing from a frame are not counted there;
+/// parts with no frame are left out).
+pub fn score_parts(parts_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<Vec<PartScore>> {
+    if !parts_dir.is_dir() {
+        bail!("--parts {}: not a folder (rodyn run --mask-parts writes OUT/mask_parts)", parts_dir.display());
+    }
+    let mut out = Vec::new();
+    for part in PARTS {
+        let dir = parts_dir.join(part);
+        if !dir.is_dir() {
+            continue;
+        }
+        let (mut frames, mut recall, mut false_share) = (0usize, [0.0; 3], [0.0; 3]);
+        for name in png_names(&dir)? {
+            let gt_path = gt_dir.join(&name);
+            if !gt_path.is_file() {
+                continue;
+            }
+            let img = rodyn_io::image_io::read_gray8(&dir.join(&name))?;
+            let gt = rodyn_io::image_io::read_gray8(&gt_path)?;
+            if (img.width(), img.height()) != (gt.width(), gt.height()) {
+                bail!(
+                    "{part}/{name}: part is {}x{}, ground truth {}x{}",
+                    img.width(),
+                    img.height(),
+                    gt.width(),
+                    gt.height()
+                );
+            }
+            let n = gt.data().len() as f64;
+            let moving = gt.data().iter().filter(|&&v| v != 0).count();
+            if (moving as f64) < min_cover * n || moving == 0 {
+                continue;
+            }
+            frames += 1;
+            for (k, at_least) in [1u8, 170, 255].into_iter().enumerate() {
+                let (inter, e, g) = overlap(img.data().iter().map(|&v| v >= at_least), gt.data());
+                recall[k] += inter as f64 / g as f64;
+                false_share[k] += (e - inter) as f64 / n;
+            }
+        }
+        if frames > 0 {
+            let f = frames as f64;
+            out.push(PartScore {
+                part,
+                frames,
+                recall: recall.map(|r| r / f),
+                false_share: false_share.map(|r| r / f),
+            });
+        }
+    }
+    Ok(out)
 }
 
 pub fn run(args: &MaskArgs) -> Result<()> {
-    let MaskScore { iou_mean: mean, iou_min: min, frames, skipped, missing } =
-        score(&args.est, &args.gt, args.min_cover)?;
+    let s = score(&args.est, &args.gt, args.min_cover)?;
+    let parts = match &args.parts {
+        Some(dir) => score_parts(dir, &args.gt, args.min_cover)?,
+        None => Vec::new(),
+    };
     if args.json {
-        println!(
-            "{}",
-            serde_json::json!({ "iou_mean": mean, "iou_min": min, "frames": frames, "skipped": skipped, "missing": missing })
-        );
+        let parts: Vec<_> = parts
+            .iter()
+            .map(|p| {
+                serde_json::json!({
+                    "part": p.part, "frames": p.frames,
+                    "recall": { "raw": p.recall[0], "trimmed": p.recall[1], "kept": p.recall[2] },
+                    "false_share": { "raw": p.false_share[0], "trimmed": p.false_share[1], "kept": p.false_share[2] },
+                })
+            })
+            .collect();
+        let mut v = serde_json::json!({
+            "iou_mean": s.iou_mean, "iou_min": s.iou_min, "precision_mean": s.precision_mean,
+            "recall_mean": s.recall_mean, "frames": s.frames, "skipped": s.skipped, "missing": s.missing,
+        });
+        if args.parts.is_some() {
+            v["parts"] = serde_json::Value::Array(parts);
+        }
+        println!("{v}");
     } else {
         println!(
-            "mask IoU mean {mean:.3}, min {min:.3} over {} frames ({skipped} with < {:.1}% moving, {missing} without ground truth)",
-            frames,
-            100.0 * args.min_cover
+            "mask IoU mean {:.3}, min {:.3}, precision {:.3}, recall {:.3} over {} frames ({} with < {:.1}% moving, {} without ground truth)",
+            s.iou_mean,
+            s.iou_min,
+            s.precision_mean,
+            s.recall_mean,
+            s.frames,
+            s.skipped,
+            100.0 * args.min_cover,
+            s.missing
         );
+        if !parts.is_empty() {
+            println!("part      frames  recall: raw  trimmed  kept   not moving (share of image): raw  trimmed  kept");
+            for p in &parts {
+                println!(
+                    "{:<8}  {:>6}  {:>11.3}  {:>7.3}  {:>4.3}   {:>33.3}  {:>7.3}  {:>4.3}",
+                    p.part,
+                    p.frames,
+                    p.recall[0],
+                    p.recall[1],
+                    p.recall[2],
+                    p.false_share[0],
+                    p.false_share[1],
+                    p.false_share[2]
+                );
+            }
+        }
     }
     Ok(())
 }
@@ -124,5 +272,49 @@ mod tests {
         assert_eq!(iou(&[0, 1, 1, 0], &[0, 1, 0, 0]), Some(0.5));
         assert_eq!(iou(&[0, 0], &[0, 0]), None);
         assert_eq!(iou(&[255, 3], &[1, 1]), Some(1.0));
+    }
+
+    fn write(dir: &Path, name: &str, w: usize, h: usize, f: impl Fn(usize, usize) -> u8) {
+        std::fs::create_dir_all(dir).unwrap();
+        let img = rodyn_geom::Image::from_fn(w, h, f);
+        rodyn_io::image_io::write_gray8_png(&dir.join(name), &img).unwrap();
+    }
+
+    #[test]
+    fn masks_and_parts_are_scored_against_the_ground_truth() {
+        let root = std::env::temp_dir().join(format!("rodyn-eval-masks-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let (gt, est, parts) = (root.join("gt"), root.join("est"), root.join("parts"));
+        // 10x10 frames; the ground truth moves in columns 0-3 (40%) of a.png, nothing in b.png.
+        write(&gt, "a.png", 10, 10, |x, _| if x < 4 { 1 } else { 0 });
+        write(&gt, "b.png", 10, 10, |_, _| 0);
+        // The estimate: columns 2-5 (half right, half wrong).
+        write(&est, "a.png", 10, 10, |x, _| if (2..6).contains(&x) { 255 } else { 0 });
+        write(&est, "b.png", 10, 10, |_, _| 255);
+        let s = score(&est, &gt, 0.01).unwrap();
+        assert_eq!((s.frames, s.skipped, s.missing), (1, 1, 0));
+        assert!((s.iou_mean - 20.0 / 60.0).abs() < 1e-12, "{s:?}");
+        assert!((s.precision_mean - 0.5).abs() < 1e-12 && (s.recall_mean - 0.5).abs() < 1e-12, "{s:?}");
+        // A network part of a.png: it marked columns 0-7; the trim left 0-5, the map check 0-2.
+        write(&parts.join("network"), "a.png", 10, 10, |x, _| match x {
+            0..=2 => 255,
+            3..=5 => 170,
+            6 | 7 => 85,
+            _ => 0,
+        });
+        write(&parts.join("network"), "b.png", 10, 10, |_, _| 255);
+        let p = score_parts(&parts, &gt, 0.01).unwrap();
+        assert_eq!(p.len(), 1, "parts without a folder are left out");
+        assert_eq!((p[0].part, p[0].frames), ("network", 1));
+        assert_eq!(p[0].recall, [1.0, 1.0, 0.75]);
+        let fp = p[0].false_share;
+        assert!((fp[0] - 0.4).abs() < 1e-12 && (fp[1] - 0.2).abs() < 1e-12 && fp[2] == 0.0, "{fp:?}");
+        // Bad input names what is wrong.
+        let err = score_parts(&root.join("none"), &gt, 0.01).unwrap_err().to_string();
+        assert!(err.contains("--parts") && err.contains("not a folder"), "{err}");
+        write(&parts.join("flow"), "a.png", 5, 5, |_, _| 0);
+        let err = score_parts(&parts, &gt, 0.01).unwrap_err().to_string();
+        assert!(err.contains("flow/a.png") && err.contains("5x5"), "{err}");
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }

@@ -280,6 +280,8 @@ impl RunOutputs {
             m["mask_iou_mean"] = json!(s.iou_mean);
             m["mask_iou_min"] = json!(s.iou_min);
             m["mask_iou_frames"] = json!(s.frames);
+            m["mask_precision_mean"] = json!(s.precision_mean);
+            m["mask_recall_mean"] = json!(s.recall_mean);
         }
         write_text(&self.dir.join("metrics.json"), &(serde_json::to_string_pretty(&m)? + "\n"))?;
         Ok(m)
