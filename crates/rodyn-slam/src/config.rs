@@ -782,13 +782,16 @@ pub struct MapCheckConfig {
     pub witness_rel: f64,
     /// Absolute depth tolerance of the keyframe witness, metres (0.03).
     pub witness_abs_m: f64,
-    /// In a region found static, a cluster of at least this many checked points in the map's
-    /// free space (4-connected on the check grid, not on the surface, not witnessed) stays
-    /// moving (32, ~500 pixels at stride 4; 0: off). A network blob over a desk and a person in
-    /// front of it, with no depth step between them, is judged static as a whole; the person's
-    /// points stand where the map saw through. TUM composite (fast profile): of the actors'
-    /// checked points in the network's mask, 89% were in free space and 34% in regions judged
-    /// static; of the static scene's, 14% in free space.
+    /// In a region found static, a cluster of at least this many checked points in free space
+    /// (the map's SDF above 0.5 there and a flow-window keyframe saw through the point;
+    /// 4-connected on the check grid, not on the surface, not witnessed) stays moving (32, ~500
+    /// pixels at stride 4; 0: off). A network blob over a desk and a person in front of it, with
+    /// no depth step between them, is judged static as a whole; the person's points stand where
+    /// the keyframes saw through. TUM composite (fast profile): of the actors' checked points in
+    /// the network's mask, 89% read free in the map and 34% lay in regions judged static; of the
+    /// static scene's, 14% read free. The map alone is not enough: its SDF reads free in space
+    /// it never saw too, and clusters rescued on that alone kept a network blob over most of
+    /// the blurred frames 56-70 there (full profile: 23.9 cm against 2.6 cm).
     pub free_cluster_points: usize,
 }
 

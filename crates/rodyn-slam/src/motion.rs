@@ -140,11 +140,12 @@ impl MotionMasker {
         }
     }
 
-    /// The window keyframes as witnesses for the map check ([`MapCheckConfig::keyframe_witness`];
-    /// None with it off or an empty window). `camera`: the processed images' camera; keyframes
-    /// of another size are left out.
+    /// The window keyframes as witnesses for the map check (None with an empty window): they
+    /// confirm static points with [`MapCheckConfig::keyframe_witness`] on, and tell where they
+    /// saw through a point either way. `camera`: the processed images' camera; keyframes of
+    /// another size are left out.
     pub fn witness<'a>(&'a self, camera: &'a PinholeCamera, cfg: &MapCheckConfig) -> Option<KeyframeWitness<'a>> {
-        if !cfg.keyframe_witness || self.window.is_empty() {
+        if self.window.is_empty() {
             return None;
         }
         let frames = self
@@ -157,7 +158,13 @@ impl MotionMasker {
                 moving: &w.moving,
             })
             .collect();
-        Some(KeyframeWitness { frames, camera, rel: cfg.witness_rel, abs_m: cfg.witness_abs_m })
+        Some(KeyframeWitness {
+            frames,
+            camera,
+            rel: cfg.witness_rel,
+            abs_m: cfg.witness_abs_m,
+            confirms: cfg.keyframe_witness,
+        })
     }
 }
 
@@ -259,6 +266,9 @@ pub struct KeyframeWitness<'a> {
     camera: &'a PinholeCamera,
     rel: f64,
     abs_m: f64,
+    /// The map check takes its word for static points ([`KeyframeWitness::is_static`]); else
+    /// it asks only where a keyframe saw through a point.
+    confirms: bool,
 }
 
 struct WitnessFrame<'a> {
@@ -271,6 +281,34 @@ struct WitnessFrame<'a> {
 }
 
 impl KeyframeWitness<'_> {
+    /// The same keyframes, asked only where they saw through a point (for the flow and depth
+    /// parts, which come from these keyframes).
+    pub fn without_confirming(self) -> Self {
+        Self { confirms: false, ..self }
+    }
+
+    /// Whether the map check takes the keyframes' word for static points.
+    pub fn confirms(&self) -> bool {
+        self.confirms
+    }
+
+    /// Whether a keyframe saw through world point `p`: `p` in its view, and its depth there
+    /// beyond `p`'s by more than the tolerance. Direct evidence that `p` was free space when
+    /// that keyframe was taken (the map's SDF also reads free in space it never saw).
+    pub fn saw_through(&self, p: &Vec3) -> bool {
+        self.frames.iter().any(|f| {
+            let q = f.cam_from_world.transform_point(p);
+            let Some((u, v)) = self.camera.project(&q) else { return false };
+            if !self.camera.contains(u, v) {
+                return false;
+            }
+            let depth = f.depth_m;
+            let at = ((u.round() as usize).min(depth.width() - 1), (v.round() as usize).min(depth.height() - 1));
+            let d = depth[at] as f64;
+            d.is_finite() && d > q.z + self.rel * q.z + self.abs_m
+        })
+    }
+
     /// Whether world point `p` is static by the keyframes' depth: a keyframe measured it (its
     /// depth at `p`'s pixel within the tolerance of `p`'s) where its own mask found nothing
     /// moving, and none saw through it (measured farther than that). Keyframes that measured
@@ -390,12 +428,12 @@ pub struct VetoOutcome {
 /// without depth, are not checked. A piece with fewer than `split_min_points` checked points (a
 /// strip along a depth edge) is judged with the plain 4-connected region it lies in; a region
 /// with fewer than `min_points` keeps its label. With a `witness`, a point it finds static
-/// counts as on the surface too. In a region found static, a cluster of at least
-/// `free_cluster_points` checked points in the map's free space (SDF above 0.5 at the point,
-/// neither on the surface nor witnessed; 4-connected on the check grid, within one piece) keeps
-/// its pixels, those nearest to its points: a person in front of a desk that one network blob
-/// covers, with no depth step between them (his feet on the floor), is where the map saw
-/// through.
+/// counts as on the surface too (with [`KeyframeWitness::confirms`]). In a region found static, a
+/// cluster of at least `free_cluster_points` checked points in free space (SDF above 0.5 at the
+/// point and a window keyframe saw through it, neither on the surface nor witnessed;
+/// 4-connected on the check grid, within one piece) keeps its pixels, those nearest to its
+/// points: a person in front of a desk that one network blob covers, with no depth step between
+/// them (his feet on the floor), stands where the keyframes saw through.
 #[allow(clippy::too_many_arguments)]
 pub fn map_veto(
     engine: &mut Engine,
@@ -438,6 +476,7 @@ pub fn map_veto(
     let stride = cfg.stride_px.max(1);
     let centre = world_from_cam.translation;
     let (mut points, mut owner, mut witnessed, mut at) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut through = Vec::new();
     for y in (0..h).step_by(stride) {
         for x in (0..w).step_by(stride) {
             let i = x + w * y;
@@ -453,7 +492,8 @@ pub fn map_veto(
                 points.push([p.x as f32, p.y as f32, p.z as f32]);
                 points.push([front.x as f32, front.y as f32, front.z as f32]);
                 owner.push(label[i]);
-                witnessed.push(witness.is_some_and(|w| w.is_static(&p)));
+                witnessed.push(witness.is_some_and(|w| w.confirms && w.is_static(&p)));
+                through.push(witness.is_some_and(|w| w.saw_through(&p)));
                 at.push(i);
             }
         }
@@ -463,12 +503,12 @@ pub fn map_veto(
     let (mut parent_checked, mut parent_on) = (vec![0usize; parents + 1], vec![0usize; parents + 1]);
     let (mut free, mut parent_free) = (vec![0usize; count + 1], vec![0usize; parents + 1]);
     let mut free_point = Vec::with_capacity(owner.len());
-    for ((v, &r), &seen) in values.chunks_exact(2).zip(&owner).zip(&witnessed) {
+    for (((v, &r), &seen), &seen_through) in values.chunks_exact(2).zip(&owner).zip(&witnessed).zip(&through) {
         let on_map = (v[0][0] as f64).abs() < cfg.sdf_tolerance && v[1][0] > 0.5;
         stats.witnessed_points += usize::from(seen && !on_map);
         let on = usize::from(on_map || seen);
         let in_free = usize::from(v[0][0] > 0.5);
-        free_point.push(in_free == 1 && on == 0);
+        free_point.push(in_free == 1 && on == 0 && seen_through);
         let q = parent[r as usize] as usize;
         checked[r as usize] += 1;
         on_surface[r as usize] += on;
@@ -605,9 +645,14 @@ mod tests {
         let small = (Image::filled(20, 15, 0u8), Image::filled(20, 15, 1.5f32), Image::filled(20, 15, false));
         other.push_keyframe(&small.0, &small.1, &small.2, Se3::identity()).unwrap();
         assert!(!other.witness(&cam, &check).unwrap().is_static(&person));
-        // Off in the configuration.
+        // Off in the configuration: no confirming; where they saw through a point they still
+        // tell (keyframe 1 saw the wall behind a point at 1.5 m; nothing saw beyond the wall).
         let off = MapCheckConfig { keyframe_witness: false, ..check };
-        assert!(masker.witness(&cam, &off).is_none());
+        let w = masker.witness(&cam, &off).unwrap();
+        assert!(!w.confirms() && masker.witness(&cam, &check).unwrap().confirms());
+        assert!(w.saw_through(&Vec3::new(0.0, 0.0, 1.5)) && !w.saw_through(&Vec3::new(0.0, 0.0, 2.0)));
+        assert!(!w.saw_through(&Vec3::new(0.9, 0.0, 3.0)) && !w.saw_through(&Vec3::new(50.0, 0.0, 1.0)));
+        assert!(!w.without_confirming().confirms());
     }
 
     #[test]

@@ -357,7 +357,8 @@ impl Slam {
     /// The map-consistency veto on one mask part (none before the map exists or when off);
     /// adds the pixels it dropped to `vetoed`. Returns the mask kept and its part in the map's
     /// free space (all of it, without a map check). `witnessed`: the flow window's keyframes
-    /// witness too (for the network's part; the flow and depth parts come from those keyframes).
+    /// confirm static points too (for the network's part; the flow and depth parts come from
+    /// those keyframes); they tell where they saw through a point either way.
     fn veto(
         &mut self,
         mask: Mask,
@@ -370,7 +371,8 @@ impl Slam {
         let Some(map) = self.map.as_ref().filter(|_| cfg.enabled) else { return Ok((mask.clone(), mask)) };
         let pre = &self.pre;
         let truncation_m = self.cfg.map.truncation_m;
-        let witness = if witnessed { self.motion.witness(pre.camera(), cfg) } else { None };
+        let witness =
+            self.motion.witness(pre.camera(), cfg).map(|w| if witnessed { w } else { w.without_confirming() });
         let v = map_veto(
             &mut self.engine,
             &map.field,

@@ -271,8 +271,8 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     assert!(kept == joined || !kept.data().iter().any(|&m| m));
     // The wall behind the left block joined to a smaller block in front: static as a whole (the
     // test's small map holds only part of the wall's points on its surface, so static from 30%
-    // here); with free-space clusters the block in front stays (its points stand where the map
-    // saw through) and the wall goes.
+    // here); with free-space clusters the block in front stays (a keyframe saw the room through
+    // it, and the map reads free there) and the wall goes.
     let wall = |x: usize, y: usize| rows(y) && left(x) && depth[(x, y)] > 1.5;
     let near = |x: usize| x > 5 * w / 8 && x < 6 * w / 8;
     // A bridge from the wall's right end (a box stands beside it) to the block in front.
@@ -283,10 +283,19 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let VetoOutcome { kept, .. } =
         map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &plain, None).unwrap();
     assert!((0..w * h).all(|i| !(rows(i / w) && near(i % w) && kept.data()[i])), "judged static with the wall");
-    let clusters = MapCheckConfig { free_cluster_points: check.free_cluster_points, ..plain };
+    let clusters = MapCheckConfig { free_cluster_points: check.free_cluster_points, keyframe_witness: false, ..plain };
     assert!(clusters.free_cluster_points > 0);
-    let VetoOutcome { kept, in_free_space, stats } =
+    // Without a keyframe that saw through it, the map's word is not enough (it reads free in
+    // space it never saw too).
+    let VetoOutcome { kept, .. } =
         map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &clusters, None).unwrap();
+    assert!(!kept.data().iter().any(|&m| m), "no rescue without a keyframe");
+    let mut room = MotionMasker::new(&cfg.motion);
+    room.push_keyframe(&p.gray, &p.depth_m, &Image::filled(w, h, false), pose).unwrap();
+    let through = room.witness(pre.camera(), &clusters).unwrap();
+    assert!(!through.confirms());
+    let VetoOutcome { kept, in_free_space, stats } =
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &clusters, Some(&through)).unwrap();
     assert!(stats.rescued_pixels > 0 && stats.dropped_pixels > 0, "{stats:?}");
     let s = check.stride_px;
     for y in 0..h {
