@@ -493,7 +493,7 @@ pub fn map_veto(
                 points.push([front.x as f32, front.y as f32, front.z as f32]);
                 owner.push(label[i]);
                 witnessed.push(witness.is_some_and(|w| w.confirms && w.is_static(&p)));
-                through.push(witness.is_some_and(|w| w.saw_through(&p)));
+                through.push(cfg.free_cluster_points > 0 && witness.is_some_and(|w| w.saw_through(&p)));
                 at.push(i);
             }
         }
