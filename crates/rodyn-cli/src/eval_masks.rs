@@ -72,7 +72,8 @@ pub struct MaskScore {
     /// Mean over the scored frames of the share of the estimate that is moving (frames with an
     /// empty estimate left out; NaN if every estimate is empty).
     pub precision_mean: f64,
-    /// Mean over the scored frames of the share of the moving pixels the estimate covers.
+    /// Mean over the scored frames of the share of the moving pixels the estimate covers (frames
+    /// without moving pixels, scored only with `--min-cover 0`, left out; NaN if none has any).
     pub recall_mean: f64,
     /// Frames scored.
     pub frames: usize,
@@ -115,7 +116,9 @@ pub fn score(est_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<MaskScore>
         if e > 0 {
             precision.push(inter as f64 / e as f64);
         }
-        recall.push(inter as f64 / g.max(1) as f64);
+        if g > 0 {
+            recall.push(inter as f64 / g as f64);
+        }
     }
     if scores.is_empty() {
         bail!("no frame to score: {} masks, {missing} without ground truth, {skipped} below --min-cover", names.len());

@@ -775,8 +775,8 @@ pub struct MapCheckConfig {
     /// `witness_rel` of the point's plus `witness_abs_m`) at a pixel its own mask left static,
     /// and none saw through it (measured beyond that). The map's SDF is weak in space seen for
     /// the first time a few frames ago, which is where a fast turn looks, and where the selfie
-    /// network, on blurred frames, paints most of the scene. The window is kept for it even with the flow mask and the depth check
-    /// off.
+    /// network, on blurred frames, paints most of the scene. The window is kept for it (and for the
+    /// free-space clusters) even with the flow mask and the depth check off.
     pub keyframe_witness: bool,
     /// Relative depth tolerance of the keyframe witness (0.05).
     pub witness_rel: f64,

@@ -122,7 +122,8 @@ impl MotionMasker {
                 message: format!("keyframe window: grey, depth and mask sizes differ or are empty: {sizes:?}"),
             });
         }
-        if !(self.cfg.flow || self.cfg.depth_check || self.cfg.map_check.keyframe_witness) {
+        let clusters = self.cfg.map_check.enabled && self.cfg.map_check.free_cluster_points > 0;
+        if !(self.cfg.flow || self.cfg.depth_check || self.cfg.map_check.keyframe_witness || clusters) {
             return Ok(());
         }
         let kf =
@@ -312,7 +313,8 @@ impl KeyframeWitness<'_> {
     /// Whether world point `p` is static by the keyframes' depth: a keyframe measured it (its
     /// depth at `p`'s pixel within the tolerance of `p`'s) where its own mask found nothing
     /// moving, and none saw through it (measured farther than that). Keyframes that measured
-    /// something in front of `p` (an occluder) or nothing there say nothing.
+    /// something in front of `p` (an occluder) or nothing there say nothing. This is the
+    /// keyframes' own answer: whether the map check takes it is [`Self::confirms`].
     pub fn is_static(&self, p: &Vec3) -> bool {
         let mut confirmed = false;
         for f in &self.frames {
@@ -394,7 +396,8 @@ impl CheckGrid {
 pub struct VetoStats {
     /// Regions of the mask.
     pub regions: usize,
-    /// Of which found on the map's surface and dropped (regions: pieces split at depth steps).
+    /// Of which found on the map's surface and dropped (regions: pieces split at depth steps;
+    /// free-space clusters may keep some of their pixels, counted in `rescued_pixels`).
     pub dropped: usize,
     /// Pixels dropped.
     pub dropped_pixels: usize,
@@ -408,11 +411,13 @@ pub struct VetoStats {
 /// What the map-consistency veto made of a mask.
 #[derive(Clone, Debug, PartialEq)]
 pub struct VetoOutcome {
-    /// The mask without its regions on the map's surface.
+    /// The mask without its regions on the map's surface (but with their free-space clusters).
     pub kept: Mask,
-    /// Of those, the regions whose points mostly lie where the map holds free space (SDF above
-    /// 0.5 truncations at the point itself): something now stands where the map saw through,
-    /// so they move for certain. Regions in space the map never saw are in `kept` only.
+    /// Of those, the regions whose points mostly read free in the map (SDF above 0.5
+    /// truncations at the point itself), and the free-space clusters: something now stands
+    /// where the map (or a keyframe, for the clusters) saw through, so they move for certain.
+    /// The map reads free in space it never saw too, so the regions' part is a weaker claim
+    /// than the clusters'.
     pub in_free_space: Mask,
     /// Counts.
     pub stats: VetoStats,
@@ -653,6 +658,41 @@ mod tests {
         assert!(w.saw_through(&Vec3::new(0.0, 0.0, 1.5)) && !w.saw_through(&Vec3::new(0.0, 0.0, 2.0)));
         assert!(!w.saw_through(&Vec3::new(0.9, 0.0, 3.0)) && !w.saw_through(&Vec3::new(50.0, 0.0, 1.0)));
         assert!(!w.without_confirming().confirms());
+    }
+
+    #[test]
+    fn free_clusters_keep_the_pixels_nearest_their_points_within_their_piece() {
+        // An 11x6 image (width not a multiple of the stride 4: grid 3x2), two static pieces:
+        // piece 1 columns 0-4, piece 2 columns 5-10 (label 3 unused).
+        let (w, h, s) = (11usize, 6usize, 4usize);
+        let grid = CheckGrid { width: w, height: h, stride: s };
+        let label: Vec<u32> = (0..w * h).map(|i| if i % w < 5 { 1 } else { 2 }).collect();
+        let is_static = [false, true, true, false];
+        // Checked points at x in {0, 4, 8}, y in {0, 4}: free at (0,0), (4,0), (0,4), (4,4) in
+        // piece 1 and at (8,0) in piece 2.
+        let at: Vec<usize> = [(0, 0), (4, 0), (8, 0), (0, 4), (4, 4), (8, 4)].iter().map(|&(x, y)| x + w * y).collect();
+        let free = [true, true, true, true, true, false];
+        // Piece 1's cluster has 4 points, piece 2's 1.
+        let kept = grid.free_clusters(&at, &free, &label, &is_static, 4);
+        for i in 0..w * h {
+            let (x, _) = (i % w, i / w);
+            // Piece 1's pixels are kept; piece 2's are not: its cluster is too small, and its
+            // column 5 is nearest to piece 1's points (grid column 1).
+            assert_eq!(kept[i], x < 5, "pixel {i}");
+        }
+        assert!(grid.free_clusters(&at, &free, &label, &is_static, 5).iter().all(|&k| !k), "4 points < 5");
+        assert!(grid.free_clusters(&at, &free, &label, &is_static, 0).iter().all(|&k| !k), "0: off");
+        // A threshold of 1: piece 2's pixels nearest to (8, 0) are kept too (x = 10 rounds to
+        // grid column 3, clamped to 2), those nearest to (8, 4) (not free) and column 5 not.
+        let one = grid.free_clusters(&at, &free, &label, &is_static, 1);
+        for i in 0..w * h {
+            let (x, y) = (i % w, i / w);
+            let want = x < 5 || (y < 2 && x >= 6);
+            assert_eq!(one[i], want, "pixel {x},{y}");
+        }
+        // A piece not judged static keeps nothing by this rule.
+        let none_static = [false, false, false, false];
+        assert!(grid.free_clusters(&at, &free, &label, &none_static, 1).iter().all(|&k| !k));
     }
 
     #[test]
