@@ -674,21 +674,21 @@ mod tests {
         let free = [true, true, true, true, true, false];
         // Piece 1's cluster has 4 points, piece 2's 1.
         let kept = grid.free_clusters(&at, &free, &label, &is_static, 4);
-        for i in 0..w * h {
-            let (x, _) = (i % w, i / w);
+        for (i, &k) in kept.iter().enumerate() {
+            let x = i % w;
             // Piece 1's pixels are kept; piece 2's are not: its cluster is too small, and its
             // column 5 is nearest to piece 1's points (grid column 1).
-            assert_eq!(kept[i], x < 5, "pixel {i}");
+            assert_eq!(k, x < 5, "pixel {i}");
         }
         assert!(grid.free_clusters(&at, &free, &label, &is_static, 5).iter().all(|&k| !k), "4 points < 5");
         assert!(grid.free_clusters(&at, &free, &label, &is_static, 0).iter().all(|&k| !k), "0: off");
         // A threshold of 1: piece 2's pixels nearest to (8, 0) are kept too (x = 10 rounds to
         // grid column 3, clamped to 2), those nearest to (8, 4) (not free) and column 5 not.
         let one = grid.free_clusters(&at, &free, &label, &is_static, 1);
-        for i in 0..w * h {
+        for (i, &k) in one.iter().enumerate() {
             let (x, y) = (i % w, i / w);
             let want = x < 5 || (y < 2 && x >= 6);
-            assert_eq!(one[i], want, "pixel {x},{y}");
+            assert_eq!(k, want, "pixel {x},{y}");
         }
         // A piece not judged static keeps nothing by this rule.
         let none_static = [false, false, false, false];
