@@ -41,15 +41,16 @@ fn overlap(est: impl Iterator<Item = bool>, gt: &[u8]) -> (usize, usize, usize) 
     (inter, e, g)
 }
 
-/// IoU of two masks (`None` where both are empty).
-fn iou(a: &[u8], b: &[u8]) -> Option<f64> {
-    let (mut inter, mut union) = (0usize, 0usize);
-    for (&x, &y) in a.iter().zip(b) {
-        let (x, y) = (x != 0, y != 0);
-        inter += usize::from(x && y);
-        union += usize::from(x || y);
-    }
+/// IoU from [`overlap`]'s counts (`None` where both are empty).
+fn iou_of((inter, e, g): (usize, usize, usize)) -> Option<f64> {
+    let union = e + g - inter;
     (union > 0).then(|| inter as f64 / union as f64)
+}
+
+/// IoU of two masks (`None` where both are empty).
+#[cfg(test)]
+fn iou(a: &[u8], b: &[u8]) -> Option<f64> {
+    iou_of(overlap(a.iter().map(|&v| v != 0), b))
 }
 
 /// The PNG file names in `dir`, sorted.
@@ -111,8 +112,8 @@ pub fn score(est_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<MaskScore>
             skipped += 1;
             continue;
         }
-        scores.push(iou(est.data(), gt.data()).unwrap_or(1.0));
         let (inter, e, g) = overlap(est.data().iter().map(|&v| v != 0), gt.data());
+        scores.push(iou_of((inter, e, g)).unwrap_or(1.0));
         if e > 0 {
             precision.push(inter as f64 / e as f64);
         }
@@ -137,10 +138,6 @@ pub fn score(est_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<MaskScore>
     })
 }
 
-/// The motion-mask parts `rodyn run --mask-parts` writes, with their stages (PNG values: 255
-/// kept, 170 removed by the map check, 85 by the depth trim or the speck filter).
-pub const PARTS: [&str; 4] = ["network", "flow", "depth", "carried"];
-
 /// How one part did against the ground truth, at each stage: as it came, after the depth trim
 /// and speck filter, after the map check (what joined the mask).
 #[derive(Debug, Clone, PartialEq)]
@@ -161,20 +158,34 @@ pub fn score_parts(parts_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<Ve
     if !parts_dir.is_dir() {
         bail!("--parts {}: not a folder (rodyn run --mask-parts writes OUT/mask_parts)", parts_dir.display());
     }
-    let mut out = Vec::new();
-    for part in PARTS {
-        let dir = parts_dir.join(part);
-        if !dir.is_dir() {
+    // Each ground-truth mask is read once, for every part that has the frame.
+    let dirs: Vec<(&'static str, PathBuf)> = rodyn_slam::MaskParts::NAMES
+        .iter()
+        .map(|&part| (part, parts_dir.join(part)))
+        .filter(|(_, dir)| dir.is_dir())
+        .collect();
+    let mut names = std::collections::BTreeSet::new();
+    for (_, dir) in &dirs {
+        names.extend(png_names(dir)?);
+    }
+    let mut sums = vec![(0usize, [0.0; 3], [0.0; 3]); dirs.len()];
+    for name in &names {
+        let gt_path = gt_dir.join(name);
+        if !gt_path.is_file() {
             continue;
         }
-        let (mut frames, mut recall, mut false_share) = (0usize, [0.0; 3], [0.0; 3]);
-        for name in png_names(&dir)? {
-            let gt_path = gt_dir.join(&name);
-            if !gt_path.is_file() {
+        let gt = rodyn_io::image_io::read_gray8(&gt_path)?;
+        let n = gt.data().len() as f64;
+        let moving = gt.data().iter().filter(|&&v| v != 0).count();
+        if (moving as f64) < min_cover * n || moving == 0 {
+            continue;
+        }
+        for ((part, dir), (frames, recall, false_share)) in dirs.iter().zip(&mut sums) {
+            let path = dir.join(name);
+            if !path.is_file() {
                 continue;
             }
-            let img = rodyn_io::image_io::read_gray8(&dir.join(&name))?;
-            let gt = rodyn_io::image_io::read_gray8(&gt_path)?;
+            let img = rodyn_io::image_io::read_gray8(&path)?;
             if (img.width(), img.height()) != (gt.width(), gt.height()) {
                 bail!(
                     "{part}/{name}: part is {}x{}, ground truth {}x{}",
@@ -184,28 +195,24 @@ pub fn score_parts(parts_dir: &Path, gt_dir: &Path, min_cover: f64) -> Result<Ve
                     gt.height()
                 );
             }
-            let n = gt.data().len() as f64;
-            let moving = gt.data().iter().filter(|&&v| v != 0).count();
-            if (moving as f64) < min_cover * n || moving == 0 {
-                continue;
-            }
-            frames += 1;
-            for (k, at_least) in [1u8, 170, 255].into_iter().enumerate() {
+            *frames += 1;
+            let stages = [1u8, crate::outputs::PART_VETOED, crate::outputs::PART_KEPT];
+            for (k, at_least) in stages.into_iter().enumerate() {
                 let (inter, e, g) = overlap(img.data().iter().map(|&v| v >= at_least), gt.data());
                 recall[k] += inter as f64 / g as f64;
                 false_share[k] += (e - inter) as f64 / n;
             }
         }
-        if frames > 0 {
-            let f = frames as f64;
-            out.push(PartScore {
-                part,
-                frames,
-                recall: recall.map(|r| r / f),
-                false_share: false_share.map(|r| r / f),
-            });
-        }
     }
+    let out = dirs
+        .iter()
+        .zip(sums)
+        .filter(|(_, (frames, ..))| *frames > 0)
+        .map(|((part, _), (frames, recall, false_share))| {
+            let f = frames as f64;
+            PartScore { part, frames, recall: recall.map(|r| r / f), false_share: false_share.map(|r| r / f) }
+        })
+        .collect();
     Ok(out)
 }
 

@@ -125,6 +125,13 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
     write_atomic(path, |w| w.write_all(text.as_bytes())).with_context(|| format!("writing {}", path.display()))
 }
 
+/// OUT/mask_parts PNG values: the part joined the motion mask ...
+pub const PART_KEPT: u8 = 255;
+/// ... the map check removed it ...
+pub const PART_VETOED: u8 = 170;
+/// ... the depth trim or the speck filter removed it (0: the part did not mark the pixel).
+pub const PART_TRIMMED: u8 = 85;
+
 impl RunOutputs {
     /// Starts the outputs in `dir`: writes the resolved configuration.
     pub fn new(dir: &Path, cfg: &SlamConfig, preset: Preset, fast: bool) -> Result<Self> {
@@ -164,18 +171,16 @@ impl RunOutputs {
         parts: &rodyn_slam::MaskParts,
         to_input: impl Fn(&rodyn_vision::Mask) -> rodyn_vision::Mask,
     ) -> Result<()> {
-        let named =
-            [("network", &parts.network), ("flow", &parts.flow), ("depth", &parts.depth), ("carried", &parts.carried)];
-        for (name, part) in named {
+        for (name, part) in parts.named() {
             let Some(part) = part else { continue };
             let (raw, trimmed, kept) = (to_input(&part.raw), to_input(&part.trimmed), to_input(&part.kept));
             let img = rodyn_geom::Image::from_fn(raw.width(), raw.height(), |x, y| {
                 if kept[(x, y)] {
-                    255u8
+                    PART_KEPT
                 } else if trimmed[(x, y)] {
-                    170
+                    PART_VETOED
                 } else if raw[(x, y)] {
-                    85
+                    PART_TRIMMED
                 } else {
                     0
                 }

@@ -87,6 +87,17 @@ pub struct MaskParts {
     pub carried: Option<MaskPart>,
 }
 
+impl MaskParts {
+    /// The parts' names, in the order of [`MaskParts::named`] (`rodyn run --mask-parts` folders).
+    pub const NAMES: [&'static str; 4] = ["network", "flow", "depth", "carried"];
+
+    /// Each part with its name.
+    pub fn named(&self) -> [(&'static str, Option<&MaskPart>); 4] {
+        let [n, f, d, c] = Self::NAMES;
+        [(n, self.network.as_ref()), (f, self.flow.as_ref()), (d, self.depth.as_ref()), (c, self.carried.as_ref())]
+    }
+}
+
 /// Where a frame's pose lives: relative to the keyframe it was tracked against, so that when
 /// bundle adjustment moves that keyframe the frame moves with it.
 #[derive(Clone, Copy, Debug)]
