@@ -297,17 +297,7 @@ impl KeyframeWitness<'_> {
     /// beyond `p`'s by more than the tolerance. Direct evidence that `p` was free space when
     /// that keyframe was taken (the map's SDF also reads free in space it never saw).
     pub fn saw_through(&self, p: &Vec3) -> bool {
-        self.frames.iter().any(|f| {
-            let q = f.cam_from_world.transform_point(p);
-            let Some((u, v)) = self.camera.project(&q) else { return false };
-            if !self.camera.contains(u, v) {
-                return false;
-            }
-            let depth = f.depth_m;
-            let at = ((u.round() as usize).min(depth.width() - 1), (v.round() as usize).min(depth.height() - 1));
-            let d = depth[at] as f64;
-            d.is_finite() && d > q.z + self.rel * q.z + self.abs_m
-        })
+        self.look(p).saw_through
     }
 
     /// Whether world point `p` is static by the keyframes' depth: a keyframe measured it (its
@@ -316,7 +306,12 @@ impl KeyframeWitness<'_> {
     /// something in front of `p` (an occluder) or nothing there say nothing. This is the
     /// keyframes' own answer: whether the map check takes it is [`Self::confirms`].
     pub fn is_static(&self, p: &Vec3) -> bool {
-        let mut confirmed = false;
+        self.look(p).is_static()
+    }
+
+    /// What the keyframes saw at world point `p`, in one pass over them.
+    fn look(&self, p: &Vec3) -> Look {
+        let mut look = Look::default();
         for f in &self.frames {
             let q = f.cam_from_world.transform_point(p);
             let Some((u, v)) = self.camera.project(&q) else { continue };
@@ -331,12 +326,26 @@ impl KeyframeWitness<'_> {
                 continue;
             }
             let tolerance = self.rel * q.z + self.abs_m;
-            if d > q.z + tolerance {
-                return false;
-            }
-            confirmed |= !f.moving[at] && (d - q.z).abs() <= tolerance;
+            look.saw_through |= d > q.z + tolerance;
+            look.confirmed |= !f.moving[at] && (d - q.z).abs() <= tolerance;
         }
-        confirmed
+        look
+    }
+}
+
+/// What the window keyframes saw at a point ([`KeyframeWitness::look`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct Look {
+    /// A keyframe measured it where its own mask left the pixel static.
+    confirmed: bool,
+    /// A keyframe measured beyond it.
+    saw_through: bool,
+}
+
+impl Look {
+    /// Static: confirmed, and no keyframe saw through it.
+    fn is_static(self) -> bool {
+        self.confirmed && !self.saw_through
     }
 }
 
@@ -497,8 +506,10 @@ pub fn map_veto(
                 points.push([p.x as f32, p.y as f32, p.z as f32]);
                 points.push([front.x as f32, front.y as f32, front.z as f32]);
                 owner.push(label[i]);
-                witnessed.push(witness.is_some_and(|w| w.confirms && w.is_static(&p)));
-                through.push(cfg.free_cluster_points > 0 && witness.is_some_and(|w| w.saw_through(&p)));
+                let look =
+                    witness.filter(|w| w.confirms || cfg.free_cluster_points > 0).map(|w| (w.confirms, w.look(&p)));
+                witnessed.push(look.is_some_and(|(confirms, l)| confirms && l.is_static()));
+                through.push(cfg.free_cluster_points > 0 && look.is_some_and(|(_, l)| l.saw_through));
                 at.push(i);
             }
         }
