@@ -95,6 +95,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         no_flow: false,
         no_depth_check: false,
         no_edge: false,
+        no_seen: false,
         no_mask_output: false,
         mask_parts: false,
         report: true,

@@ -39,6 +39,7 @@ pub struct FrameTiming {
     edge_ms: f64,
     mask_ms: f64,
     segment_ms: f64,
+    seen_ms: f64,
 }
 
 impl FrameTiming {
@@ -72,6 +73,7 @@ impl FrameTiming {
             edge_ms: r.edge_ms,
             mask_ms: r.mask_ms,
             segment_ms: r.segment_ms,
+            seen_ms: r.seen_ms,
         }
     }
 
@@ -85,6 +87,7 @@ impl FrameTiming {
             "edge_ms": num(self.edge_ms),
             "mask_ms": num(self.mask_ms),
             "segment_ms": num(self.segment_ms),
+            "seen_ms": num(self.seen_ms),
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,
             "tracking_loss": num(self.tracking_loss),

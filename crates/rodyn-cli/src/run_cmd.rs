@@ -82,11 +82,14 @@ pub struct RunArgs {
     /// Ablation: no edge-warp tracking.
     #[arg(long)]
     pub no_edge: bool,
+    /// Ablation: no seen-through part (what stands where keyframes saw through).
+    #[arg(long)]
+    pub no_seen: bool,
     /// Do not write OUT/masks/*.png.
     #[arg(long)]
     pub no_mask_output: bool,
     /// Also write each motion-mask part per frame, for inspection: OUT/mask_parts/{network,
-    /// flow,depth,carried}/NAME.png (255 = joined the mask; the part marked it but 170 = the map
+    /// flow,depth,carried,seen}/NAME.png (255 = joined the mask; the part marked it but 170 = the map
     /// check, 85 = the depth trim or the speck filter removed it; 0 = not marked).
     #[arg(long)]
     pub mask_parts: bool,
@@ -215,6 +218,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     cfg.motion.flow &= !args.no_flow;
     cfg.motion.depth_check &= !args.no_depth_check;
     cfg.edge.enabled &= !args.no_edge;
+    cfg.motion.seen.enabled &= !args.no_seen;
     let masks = match &args.masks {
         Some(dir) => Some(MaskSource::open(dir, &args.mask_labels)?),
         None => None,

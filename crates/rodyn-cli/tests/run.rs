@@ -184,7 +184,8 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         "flow and depth check on keyframe 5 (keyframe 0 has no window)"
     );
     assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7");
-    for part in ["network", "flow", "depth", "carried"] {
+    assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
+    for part in rodyn_slam::MaskParts::NAMES {
         for e in std::fs::read_dir(parts.join("mask_parts").join(part)).unwrap() {
             let p = e.unwrap().path();
             let img = rodyn_io::image_io::read_gray8(&p).unwrap();
@@ -505,9 +506,10 @@ fn keyframe_masks_are_carried_to_the_frames_between_keyframes() {
     let dir = temp_dir("carry");
     let seq = dir.join("box");
     synth(&seq, "moving_box", 10);
-    let cfg = small_config(&dir);
-    let off = dir.join("off.toml");
-    std::fs::write(&off, std::fs::read_to_string(&cfg).unwrap() + "[motion]\ncarry = false\n").unwrap();
+    let base = std::fs::read_to_string(small_config(&dir)).unwrap() + "[motion.seen]\nenabled = false\n";
+    let (cfg, off) = (dir.join("on.toml"), dir.join("off.toml"));
+    std::fs::write(&cfg, &base).unwrap();
+    std::fs::write(&off, base + "[motion]\ncarry = false\n").unwrap();
     let gt = seq.join("gt/masks");
     let mut recalls = Vec::new();
     for (name, c) in [("on", &cfg), ("off", &off)] {
@@ -526,4 +528,34 @@ fn keyframe_masks_are_carried_to_the_frames_between_keyframes() {
     // masks are dilated by 4 px around a box of ~25x20 px).
     assert!(carried.0 > 0.5 && carried.1 > 0.4, "frames 6-9, carried: recall and precision {carried:?}");
     assert!(uncarried < 0.1, "frames 6-9 without the carried mask: {uncarried}");
+}
+
+/// The seen-through part alone (network, flow, depth check and carry off): from frame 6 on,
+/// people walk where keyframes 0 and 5 saw the room through; with the part off nothing is
+/// masked.
+#[test]
+fn people_where_the_keyframes_saw_through_are_masked_without_any_other_part() {
+    let dir = temp_dir("seen");
+    let seq = sequence();
+    let base = std::fs::read_to_string(small_config(&dir)).unwrap()
+        + "[motion]\ncarry = false\nflow = false\ndepth_check = false\n";
+    let (on, off) = (dir.join("on.toml"), dir.join("off.toml"));
+    std::fs::write(&on, &base).unwrap();
+    std::fs::write(&off, base + "[motion.seen]\nenabled = false\n").unwrap();
+    let gt = seq.join("gt/masks");
+    let mut found = Vec::new();
+    for (name, c) in [("on", &on), ("off", &off)] {
+        let out = dir.join(name);
+        let mut args = run_args(seq.to_str().unwrap(), out.to_str().unwrap(), c.to_str().unwrap());
+        args.extend(["--no-seg", "--no-mesh", "--force"]);
+        let o = rodyn(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        found.push((recall_precision(&out.join("masks"), &gt, 1..6), recall_precision(&out.join("masks"), &gt, 6..12)));
+    }
+    let ((before, after), (_, (off_recall, _))) = (found[0], found[1]);
+    assert!(before.0 < 0.05, "frames 1-5 have one keyframe behind them: {before:?}");
+    // Measured: recall 0.61-0.85 per frame, precision 0.65-0.68 (masks dilated by 4 px around
+    // people of ~15x40 px).
+    assert!(after.0 > 0.5 && after.1 > 0.5, "frames 6-11: recall and precision {after:?}");
+    assert!(off_recall < 0.05, "frames 6-11 with the part off: {off_recall}");
 }

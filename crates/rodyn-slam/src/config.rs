@@ -236,6 +236,25 @@ impl SlamConfig {
             return Err(bad("motion.map_check.witness_abs_m", format!("{} must be metres >= 0", mc.witness_abs_m)));
         }
         positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
+        let sc = &self.motion.seen;
+        if !(sc.voxel_m.is_finite() && sc.voxel_m >= 0.005) {
+            return Err(bad("motion.seen.voxel_m", format!("{} must be at least 0.005 m", sc.voxel_m)));
+        }
+        positive_usize("motion.seen.carve_stride_px", sc.carve_stride_px)?;
+        positive_usize("motion.seen.check_stride_px", sc.check_stride_px)?;
+        positive_usize("motion.seen.min_points", sc.min_points)?;
+        beta("motion.seen.margin_rel", sc.margin_rel)?;
+        non_negative("motion.seen.margin_m", sc.margin_m)?;
+        non_negative("motion.seen.depth_step_rel", sc.depth_step_rel)?;
+        if !(1..=255).contains(&sc.min_keyframes) {
+            return Err(bad("motion.seen.min_keyframes", format!("{} must be in 1..=255", sc.min_keyframes)));
+        }
+        if !(1..=255).contains(&sc.static_keyframes) {
+            return Err(bad("motion.seen.static_keyframes", format!("{} must be in 1..=255", sc.static_keyframes)));
+        }
+        if !(1..=255).contains(&sc.static_after) {
+            return Err(bad("motion.seen.static_after", format!("{} must be in 1..=255", sc.static_after)));
+        }
         let share = self.motion.min_region_share;
         if !(share.is_finite() && (0.0..1.0).contains(&share)) {
             return Err(bad("motion.min_region_share", format!("{share} must be in [0, 1)")));
@@ -711,6 +730,64 @@ pub struct MotionConfig {
     /// are dropped before the map check (0: keep all). 0.002: ~370 px of the 496x368 TUM image,
     /// a person across the room covers ~2%.
     pub min_region_share: f64,
+    /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
+    /// through moves. See [`SeenConfig`] and [`crate::seen`].
+    pub seen: SeenConfig,
+}
+
+/// The seen-through part ([`crate::seen::SeenSpace`]): each keyframe's rays carve a voxel
+/// record over the map box; on every frame, points where at least `min_keyframes` keyframes
+/// saw through and no static surface was measured within a voxel are seeds, grown over the
+/// frame's depth into the object they belong to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SeenConfig {
+    /// On (true); `--no-seen`.
+    pub enabled: bool,
+    /// Voxel edge, metres (0.05; larger where the box would need more than 4M voxels).
+    pub voxel_m: f64,
+    /// Keyframe rays carved: every this many pixels in x and y (2).
+    pub carve_stride_px: usize,
+    /// A ray is free up to its depth times (1 - `margin_rel`) minus `margin_m` (0.02, 0.05 m):
+    /// depth noise and pose error keep the surface itself out of the free space.
+    pub margin_rel: f64,
+    /// See `margin_rel`, metres.
+    pub margin_m: f64,
+    /// Seeds: seen through by at least this many keyframes (2).
+    pub min_keyframes: usize,
+    /// A voxel is a static surface where this many keyframes measured it outside their motion
+    /// masks (2): a person the masks missed in one keyframe does not make his place static.
+    pub static_keyframes: usize,
+    /// A voxel that this many keyframes measured under their motion masks is static (8).
+    pub static_after: usize,
+    /// Points checked: every this many pixels in x and y (4).
+    pub check_stride_px: usize,
+    /// Neighbouring points (and pixels) belong together where their depths differ by at most
+    /// this share of the nearer (0.05).
+    pub depth_step_rel: f64,
+    /// Growth from the seeds, check-grid steps at most (8).
+    pub grow_steps: usize,
+    /// A region needs at least this many seeds (12, ~190 pixels at stride 4).
+    pub min_points: usize,
+}
+
+impl Default for SeenConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            voxel_m: 0.05,
+            carve_stride_px: 2,
+            margin_rel: 0.02,
+            margin_m: 0.05,
+            min_keyframes: 2,
+            static_keyframes: 2,
+            static_after: 8,
+            check_stride_px: 4,
+            depth_step_rel: 0.05,
+            grow_steps: 8,
+            min_points: 12,
+        }
+    }
 }
 
 /// Depth trimming of each motion-mask part ([`rodyn_vision::trim_mask_by_depth`]): the
@@ -831,6 +908,7 @@ impl Default for MotionConfig {
             map_check: MapCheckConfig::default(),
             trim: TrimConfig::default(),
             min_region_share: 0.002,
+            seen: SeenConfig::default(),
         }
     }
 }
@@ -950,6 +1028,9 @@ mod tests {
             ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
             ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),
             ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),
+            ("[motion.seen]\nvoxel_m = 0.0\n", "motion.seen.voxel_m"),
+            ("[motion.seen]\nmin_keyframes = 300\n", "motion.seen.min_keyframes"),
+            ("[motion.seen]\nmargin_rel = 1.0\n", "motion.seen.margin_rel"),
         ] {
             let e = SlamConfig::from_toml(toml, "x").unwrap_err().to_string();
             assert!(e.contains(field), "{toml}: {e}");

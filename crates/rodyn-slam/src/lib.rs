@@ -36,6 +36,7 @@ pub mod pose;
 pub mod preprocess;
 pub mod rng;
 pub mod scene_box;
+pub mod seen;
 mod slam;
 pub mod tracker;
 

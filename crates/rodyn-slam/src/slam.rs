@@ -8,6 +8,7 @@ use crate::motion::{drop_small_regions, map_veto, MotionMasker};
 use crate::preprocess::{Frame, Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
 use crate::scene_box::scene_box;
+use crate::seen::{SeenSpace, View};
 use crate::tracker::{render_track, TrackOutcome};
 use crate::SlamError;
 use rodyn_field::{Adam, Engine, Field, RayBatch};
@@ -38,11 +39,14 @@ pub struct FrameReport {
     pub edge: Option<EdgeOutcome>,
     /// Time spent mapping (first frame or bundle adjustment), ms.
     pub mapping_ms: f64,
-    /// Time spent on motion masks (segmentation; on keyframes the flow-warp mask and the depth
-    /// check; on other frames the carried keyframe mask), ms.
+    /// Time spent on motion masks (segmentation; the seen-through part; on keyframes the
+    /// flow-warp mask and the depth check; on other frames the carried keyframe mask), ms.
     pub mask_ms: f64,
     /// Of which the semantic mask (the segmentation network, its depth trim and map check), ms.
     pub segment_ms: f64,
+    /// The seen-through part ([`crate::seen`]): its look-ups, growth and trim (in `mask_ms`),
+    /// and on keyframes the record's update (in `mapping_ms`), ms.
+    pub seen_ms: f64,
     /// Tracking details (none for the first frame and frames without usable depth).
     pub tracking: Option<TrackOutcome>,
     /// Mapping details, if the frame was mapped.
@@ -85,16 +89,25 @@ pub struct MaskParts {
     pub depth: Option<MaskPart>,
     /// Other frames: the last keyframe's flow and depth parts carried to the frame.
     pub carried: Option<MaskPart>,
+    /// Every frame after the first: what stands where keyframes saw through
+    /// ([`crate::seen`]; not map-checked, `kept` is `trimmed`).
+    pub seen: Option<MaskPart>,
 }
 
 impl MaskParts {
     /// The parts' names, in the order of [`MaskParts::named`] (`rodyn run --mask-parts` folders).
-    pub const NAMES: [&'static str; 4] = ["network", "flow", "depth", "carried"];
+    pub const NAMES: [&'static str; 5] = ["network", "flow", "depth", "carried", "seen"];
 
     /// Each part with its name.
-    pub fn named(&self) -> [(&'static str, Option<&MaskPart>); 4] {
-        let [n, f, d, c] = Self::NAMES;
-        [(n, self.network.as_ref()), (f, self.flow.as_ref()), (d, self.depth.as_ref()), (c, self.carried.as_ref())]
+    pub fn named(&self) -> [(&'static str, Option<&MaskPart>); 5] {
+        let [n, f, d, c, s] = Self::NAMES;
+        [
+            (n, self.network.as_ref()),
+            (f, self.flow.as_ref()),
+            (d, self.depth.as_ref()),
+            (c, self.carried.as_ref()),
+            (s, self.seen.as_ref()),
+        ]
     }
 }
 
@@ -134,6 +147,8 @@ pub struct Slam {
     carried: Option<CarrySource>,
     /// The segmentation network, if semantic masks come from it.
     segmenter: Option<Segmenter>,
+    /// Where the keyframes saw through (made with the map, with `motion.seen` on).
+    seen: Option<SeenSpace>,
 }
 
 impl Slam {
@@ -165,6 +180,7 @@ impl Slam {
             first_pose: Se3::identity(),
             keyframe_edges: None,
             carried: None,
+            seen: None,
         })
     }
 
@@ -233,9 +249,19 @@ impl Slam {
         let edge = if usable && self.cfg.edge.enabled { self.edge_track(&prepared, start)? } else { None };
         let edge_ms = ms(t_track);
         let start = edge.map_or(start, |e| e.world_from_cam);
+        // Beyond the paper: what stands where the keyframes saw through, at the edge pose.
+        let (mut carry_ms, mut seen_ms) = (0.0, 0.0);
+        if usable {
+            let t_seen = Instant::now();
+            if let Some(seen) = self.seen_part(&prepared, start)? {
+                self.pre.add_moving(&mut prepared, &seen.kept)?;
+                parts.seen = Some(seen);
+            }
+            seen_ms = ms(t_seen);
+            mask_ms += seen_ms;
+        }
         // Beyond the paper: a non-keyframe gets the last keyframe's flow and depth parts,
         // carried with the edge pose (its only pose yet).
-        let mut carry_ms = 0.0;
         if usable && !keyframe_due {
             let t_carry = Instant::now();
             if let Some(carried) = self.carry(&prepared, start, &mut vetoed)? {
@@ -253,7 +279,7 @@ impl Slam {
             None if edge_only => start,
             None => self.constant_velocity(),
         };
-        let tracking_ms = ms(t_track) - carry_ms;
+        let tracking_ms = ms(t_track) - carry_ms - seen_ms;
         // Beyond the paper: the depth-consistency check with the tracked pose, before the
         // keyframe's pixels reach the map (its time counts as mask time).
         let t_depth = Instant::now();
@@ -284,7 +310,7 @@ impl Slam {
         }
         let keyframe = usable && keyframe_due;
         if keyframe {
-            self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
+            seen_ms += self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
             let slot = self.keyframes.len() - 1;
             self.carried = own_parts.filter(|_| self.cfg.motion.carry).map(|mask| CarrySource {
                 mask,
@@ -305,6 +331,7 @@ impl Slam {
             mapping_ms,
             mask_ms,
             segment_ms,
+            seen_ms,
             tracking,
             mapping,
             no_depth: !usable,
@@ -365,6 +392,22 @@ impl Slam {
         Ok(Some(self.keyframe_part(mask, prepared, world_from_cam, vetoed)?.0))
     }
 
+    /// The seen-through part at pose `world_from_cam` (None with it off, before any keyframe,
+    /// or where nothing was found), trimmed by depth and despeckled.
+    fn seen_part(&self, prepared: &Prepared, world_from_cam: Se3) -> Result<Option<MaskPart>, SlamError> {
+        let Some(seen) = &self.seen else { return Ok(None) };
+        let pre = &self.pre;
+        let view = View { depth_m: &prepared.depth_m, dir: |i| pre.dir(i), world_from_cam };
+        let (raw, _) = seen.moving(&view, &self.cfg.motion.seen);
+        if !raw.data().iter().any(|&m| m) {
+            return Ok(None);
+        }
+        let trimmed = self.trim(raw.clone(), prepared)?;
+        let min_px = (self.cfg.motion.min_region_share * trimmed.data().len() as f64).ceil() as usize;
+        let (trimmed, _) = drop_small_regions(&trimmed, min_px);
+        Ok(Some(MaskPart { raw, kept: trimmed.clone(), trimmed }))
+    }
+
     /// The map-consistency veto on one mask part (none before the map exists or when off);
     /// adds the pixels it dropped to `vetoed`. Returns the mask kept and its part in the map's
     /// free space (all of it, without a map check). `witnessed`: the flow window's keyframes
@@ -415,7 +458,7 @@ impl Slam {
         let mut map = Map { field, adam };
         let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
         self.map = Some(map);
-        self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
+        let seen_ms = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
         self.record(frame.timestamp_s, self.first_pose, true);
         Ok(FrameReport {
             index: 0,
@@ -428,6 +471,7 @@ impl Slam {
             mapping_ms: ms(t),
             mask_ms,
             segment_ms,
+            seen_ms,
             tracking: None,
             mapping: Some(outcome),
             no_depth: prepared.map_pixels.len() < MIN_USABLE_PIXELS,
@@ -477,21 +521,32 @@ impl Slam {
         )
     }
 
+    /// Adds a keyframe (the flow window, its edges, the database, the seen-through record).
+    /// Returns the time the seen-through record took, ms.
     fn add_keyframe(
         &mut self,
         index: usize,
         timestamp_s: f64,
         world_from_cam: Se3,
         prepared: &Prepared,
-    ) -> Result<(), SlamError> {
+    ) -> Result<f64, SlamError> {
         self.motion.push_keyframe(&prepared.gray, &prepared.depth_m, &prepared.moving, world_from_cam)?;
+        let sc = &self.cfg.motion.seen;
+        let t_seen = Instant::now();
+        if let (true, Some(map)) = (sc.enabled, &self.map) {
+            let seen = self.seen.get_or_insert_with(|| SeenSpace::new(map.field.bound(), sc.voxel_m));
+            let pre = &self.pre;
+            let view = View { depth_m: &prepared.depth_m, dir: |i| pre.dir(i), world_from_cam };
+            seen.carve(&view, &prepared.moving, sc);
+        }
+        let seen_ms = ms(t_seen);
         if self.cfg.edge.enabled {
             self.keyframe_edges = Some(keyframe_edges(prepared, &self.pre, &self.cfg.edge)?);
         }
         let mut rng = Rng::for_(self.cfg.seed, Purpose::Keyframe, index, 0);
         let n = self.cfg.mapping.keyframe_rays;
         self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, &self.pre), n, &mut rng);
-        Ok(())
+        Ok(seen_ms)
     }
 
     /// Stores the frame's pose relative to the newest keyframe (itself if it is one).
