@@ -185,7 +185,8 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     );
     assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7");
     assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
-    for part in rodyn_slam::MaskParts::NAMES {
+    // A part that never fired has no folder.
+    for part in rodyn_slam::MaskParts::NAMES.into_iter().filter(|&p| count(p) > 0) {
         for e in std::fs::read_dir(parts.join("mask_parts").join(part)).unwrap() {
             let p = e.unwrap().path();
             let img = rodyn_io::image_io::read_gray8(&p).unwrap();
@@ -539,15 +540,15 @@ fn people_where_the_keyframes_saw_through_are_masked_without_any_other_part() {
     let seq = sequence();
     let base = std::fs::read_to_string(small_config(&dir)).unwrap()
         + "[motion]\ncarry = false\nflow = false\ndepth_check = false\n";
-    let (on, off) = (dir.join("on.toml"), dir.join("off.toml"));
+    let on = dir.join("on.toml");
     std::fs::write(&on, &base).unwrap();
-    std::fs::write(&off, base + "[motion.seen]\nenabled = false\n").unwrap();
     let gt = seq.join("gt/masks");
     let mut found = Vec::new();
-    for (name, c) in [("on", &on), ("off", &off)] {
+    for (name, flag) in [("on", None), ("off", Some("--no-seen"))] {
         let out = dir.join(name);
-        let mut args = run_args(seq.to_str().unwrap(), out.to_str().unwrap(), c.to_str().unwrap());
+        let mut args = run_args(seq.to_str().unwrap(), out.to_str().unwrap(), on.to_str().unwrap());
         args.extend(["--no-seg", "--no-mesh", "--force"]);
+        args.extend(flag);
         let o = rodyn(&args);
         assert!(o.status.success(), "{}", stderr(&o));
         found.push((recall_precision(&out.join("masks"), &gt, 1..6), recall_precision(&out.join("masks"), &gt, 6..12)));
@@ -558,4 +559,7 @@ fn people_where_the_keyframes_saw_through_are_masked_without_any_other_part() {
     // people of ~15x40 px).
     assert!(after.0 > 0.5 && after.1 > 0.5, "frames 6-11: recall and precision {after:?}");
     assert!(off_recall < 0.05, "frames 6-11 with the part off: {off_recall}");
+    let resolved = std::fs::read_to_string(dir.join("off").join("config.toml")).unwrap();
+    let resolved = rodyn_slam::SlamConfig::from_toml(&resolved, "off/config.toml").unwrap();
+    assert!(!resolved.motion.seen.enabled, "--no-seen is in the resolved config");
 }

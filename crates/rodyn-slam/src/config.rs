@@ -737,8 +737,9 @@ pub struct MotionConfig {
 
 /// The seen-through part ([`crate::seen::SeenSpace`]): each keyframe's rays carve a voxel
 /// record over the map box; on every frame, points where at least `min_keyframes` keyframes
-/// saw through and no static surface was measured within a voxel are seeds, grown over the
-/// frame's depth into the object they belong to.
+/// saw through, no static surface was measured within a voxel and the depth has no edge at the
+/// pixel are seeds, grown over the frame's depth into the object they belong to; then trimmed
+/// by depth and despeckled as the other parts (`motion.trim`, `motion.min_region_share`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SeenConfig {
@@ -1031,6 +1032,13 @@ mod tests {
             ("[motion.seen]\nvoxel_m = 0.0\n", "motion.seen.voxel_m"),
             ("[motion.seen]\nmin_keyframes = 300\n", "motion.seen.min_keyframes"),
             ("[motion.seen]\nmargin_rel = 1.0\n", "motion.seen.margin_rel"),
+            ("[motion.seen]\nmargin_m = -0.1\n", "motion.seen.margin_m"),
+            ("[motion.seen]\ncarve_stride_px = 0\n", "motion.seen.carve_stride_px"),
+            ("[motion.seen]\ncheck_stride_px = 0\n", "motion.seen.check_stride_px"),
+            ("[motion.seen]\nmin_points = 0\n", "motion.seen.min_points"),
+            ("[motion.seen]\ndepth_step_rel = nan\n", "motion.seen.depth_step_rel"),
+            ("[motion.seen]\nstatic_keyframes = 0\n", "motion.seen.static_keyframes"),
+            ("[motion.seen]\nstatic_after = 256\n", "motion.seen.static_after"),
         ] {
             let e = SlamConfig::from_toml(toml, "x").unwrap_err().to_string();
             assert!(e.contains(field), "{toml}: {e}");

@@ -19,6 +19,7 @@
 //! mask wrongly found, again and again, is not masked for ever.
 
 use crate::config::SeenConfig;
+use crate::SlamError;
 use rodyn_field::SceneBox;
 use rodyn_geom::{Image, Se3, Vec3};
 use rodyn_vision::Mask;
@@ -80,7 +81,7 @@ impl SeenSpace {
         let volume: f64 = size.iter().product();
         let mut voxel_m = voxel_m.max((volume / MAX_VOXELS as f64).cbrt());
         let dims_at = |v: f64| [0, 1, 2].map(|k| ((size[k] / v).ceil() as usize).max(1));
-        while dims_at(voxel_m).iter().product::<usize>() > MAX_VOXELS {
+        while dims_at(voxel_m).iter().map(|&d| d as f64).product::<f64>() > MAX_VOXELS as f64 {
             voxel_m *= 1.01;
         }
         let dims = dims_at(voxel_m);
@@ -122,13 +123,25 @@ impl SeenSpace {
     }
 
     /// Adds a keyframe: every `cfg.carve_stride_px`-th pixel's ray is free up to a margin before
-    /// its depth; every pixel with depth marks its voxel, as a static surface where `moving`
+    /// its depth (the voxel holding that end point included, so free space may reach up to a
+    /// voxel diagonal beyond it; a static surface's own voxel is protected by its static mark); every pixel with depth marks its voxel, as a static surface where `moving`
     /// leaves it in `cfg.static_keyframes` keyframes (or `cfg.static_after` keyframes measured it
     /// under their masks).
-    pub fn carve<D: Fn(u32) -> [f32; 3]>(&mut self, view: &View<'_, D>, moving: &Mask, cfg: &SeenConfig) {
+    pub fn carve<D: Fn(u32) -> [f32; 3]>(
+        &mut self,
+        view: &View<'_, D>,
+        moving: &Mask,
+        cfg: &SeenConfig,
+    ) -> Result<(), SlamError> {
+        let (w, h) = (view.depth_m.width(), view.depth_m.height());
+        if (moving.width(), moving.height()) != (w, h) {
+            return Err(SlamError::Config {
+                field: "motion mask".into(),
+                message: format!("seen-through record: mask {}x{}, depth {w}x{h}", moving.width(), moving.height()),
+            });
+        }
         self.keyframes += 1;
         let stamp = (self.keyframes % u16::MAX as u32) as u16 + 1;
-        let (w, h) = (view.depth_m.width(), view.depth_m.height());
         let centre = view.world_from_cam.translation;
         let stride = cfg.carve_stride_px.max(1);
         for y in (0..h).step_by(stride) {
@@ -168,6 +181,7 @@ impl SeenSpace {
                 }
             }
         }
+        Ok(())
     }
 
     fn mark_static(&mut self, c: [usize; 3]) {
@@ -192,6 +206,9 @@ impl SeenSpace {
     fn walk(&mut self, a: &Vec3, b: &Vec3, mut visit: impl FnMut(&mut Self, usize)) {
         let ga = (a - self.origin) / self.voxel_m;
         let d = (b - self.origin) / self.voxel_m - ga;
+        if !(ga.iter().chain(d.iter()).all(|v| v.is_finite())) {
+            return;
+        }
         let (mut t0, mut t1) = (0.0f64, 1.0f64);
         for k in 0..3 {
             let hi = self.dims[k] as f64;
@@ -205,7 +222,7 @@ impl SeenSpace {
             t0 = t0.max(ta.min(tb));
             t1 = t1.min(ta.max(tb));
         }
-        if t0.is_nan() || t1.is_nan() || t0 >= t1 {
+        if t0 >= t1 {
             return;
         }
         let start = ga + d * t0;
@@ -433,6 +450,21 @@ mod tests {
     }
 
     #[test]
+    fn a_walk_from_inside_the_box_stops_at_its_face_and_one_entering_from_above_starts_there() {
+        let mut s = SeenSpace::new(&bound(), 0.5);
+        let mut seen = Vec::new();
+        s.walk(&Vec3::new(1.2, 0.25, 0.25), &Vec3::new(9.0, 0.25, 0.25), |_, v| seen.push(v));
+        assert_eq!(seen, vec![s.index([6, 4, 2]), s.index([7, 4, 2])]);
+        seen.clear();
+        s.walk(&Vec3::new(0.25, 0.25, 9.0), &Vec3::new(0.25, 0.25, 2.9), |_, v| seen.push(v));
+        assert_eq!(seen, vec![s.index([4, 4, 9]), s.index([4, 4, 8]), s.index([4, 4, 7])]);
+        // Not finite (a diverged pose): nothing.
+        seen.clear();
+        s.walk(&Vec3::new(f64::NAN, 0.0, 0.0), &Vec3::new(0.5, 0.5, 0.5), |_, v| seen.push(v));
+        assert!(seen.is_empty());
+    }
+
+    #[test]
     fn the_voxel_grows_for_a_large_box() {
         let huge = SceneBox { min: [0.0; 3], max: [100.0; 3] };
         let s = SeenSpace::new(&huge, 0.05);
@@ -450,7 +482,7 @@ mod tests {
         let none = Image::filled(64, 48, false);
         for k in 0..2 {
             let pose = at(Vec3::new(0.02 * k as f64, 0.0, 0.0));
-            seen.carve(&View { depth_m: &wall, dir: dirs, world_from_cam: pose }, &none, &cfg);
+            seen.carve(&View { depth_m: &wall, dir: dirs, world_from_cam: pose }, &none, &cfg).unwrap();
         }
         let mut frame = wall.clone();
         let block = |x: usize, y: usize| (20..36).contains(&x) && (10..30).contains(&y);
@@ -476,9 +508,15 @@ mod tests {
         }
         assert!(hit as f64 >= 0.95 * 16.0 * 20.0, "{hit}");
         assert_eq!(false_px, 0);
+        // A mask of another size is an error, and the record is unchanged.
+        let small = Image::filled(32, 24, false);
+        let view0 = View { depth_m: &wall, dir: dirs, world_from_cam: Se3::identity() };
+        let e = seen.carve(&view0, &small, &cfg).unwrap_err().to_string();
+        assert!(e.contains("32x24") && e.contains("64x48"), "{e}");
+        assert_eq!(seen.keyframes(), 2);
         // The same block with only one keyframe behind it is not enough (min_keyframes 2).
         let mut one = SeenSpace::new(&bound(), 0.1);
-        one.carve(&View { depth_m: &wall, dir: dirs, world_from_cam: Se3::identity() }, &none, &cfg);
+        one.carve(&View { depth_m: &wall, dir: dirs, world_from_cam: Se3::identity() }, &none, &cfg).unwrap();
         assert_eq!(one.moving(&view, &cfg).1, 0);
         // The wall alone: nothing.
         let still = View { depth_m: &wall, dir: dirs, world_from_cam: Se3::identity() };
@@ -496,7 +534,7 @@ mod tests {
         let none = Image::filled(64, 48, false);
         for k in 0..2 {
             let view = View { depth_m: &left, dir: dirs, world_from_cam: at(Vec3::new(0.02 * k as f64, 0.0, 0.0)) };
-            seen.carve(&view, &none, &cfg);
+            seen.carve(&view, &none, &cfg).unwrap();
         }
         let block = |x: usize, y: usize| (20..44).contains(&x) && (10..30).contains(&y);
         let frame = Image::from_fn(64, 48, |x, y| if block(x, y) { 1.5f32 } else { 3.0 });
@@ -508,6 +546,23 @@ mod tests {
         assert!(count(&|x, y| block(x, y) && x >= 32) >= 12 * 20 - 4, "the unseen half");
         assert!(count(&|x, y| block(x, y) && x < 32) >= 12 * 20 - 4, "the seen half");
         assert_eq!(count(&|x, y| !block(x, y)), 0, "the wall, seen or not");
+        // Growth stops after `grow_steps` grid steps (2 px each): 3 steps reach x = 38 at most.
+        let short = SeenConfig { grow_steps: 3, ..cfg.clone() };
+        let (mask, _) = seen.moving(&view, &short);
+        let beyond = (0..48).flat_map(|y| (40..64).map(move |x| (x, y))).filter(|&p| mask[p]).count();
+        assert_eq!(beyond, 0);
+        assert!(mask[(36, 20)]);
+        // A region needs `min_points` seeds: the block has ~50 on its seen half.
+        let strict = SeenConfig { min_points: 80, ..cfg.clone() };
+        assert_eq!(seen.moving(&view, &strict).0.data().iter().filter(|&&m| m).count(), 0);
+        // Per region: a small box beside the block (a handful of seeds) goes, the block stays.
+        let small = |x: usize, y: usize| (4..12).contains(&x) && (34..42).contains(&y);
+        let two = Image::from_fn(64, 48, |x, y| if block(x, y) || small(x, y) { 1.5f32 } else { 3.0 });
+        let two_view = View { depth_m: &two, dir: dirs, world_from_cam: Se3::identity() };
+        let (mask, seeds) = seen.moving(&two_view, &SeenConfig { min_points: 20, ..cfg.clone() });
+        assert!(seeds >= 50, "{seeds}");
+        assert!(mask[(24, 20)] && !mask[(8, 38)]);
+        assert!(seen.moving(&two_view, &SeenConfig { min_points: 4, ..cfg.clone() }).0[(8, 38)]);
         // With no growth, only the seen half (and the grid points beside it).
         let still = SeenConfig { grow_steps: 0, ..cfg.clone() };
         let (mask, _) = seen.moving(&view, &still);
@@ -524,7 +579,7 @@ mod tests {
         let p = Vec3::new(0.0, 0.0, 2.0);
         let view = View { depth_m: &depth, dir: dirs, world_from_cam: Se3::identity() };
         for k in 1..=3 {
-            seen.carve(&view, &all, &cfg);
+            seen.carve(&view, &all, &cfg).unwrap();
             assert_eq!(seen.at(&p).unwrap().1, k == 3, "keyframe {k}");
         }
         // Space in front of the surface was seen through by all three.
@@ -537,7 +592,7 @@ mod tests {
         let mid_view = View { depth_m: &mid, dir: dirs, world_from_cam: Se3::identity() };
         let mut plain = SeenSpace::new(&bound(), 0.1);
         for k in 1..=2 {
-            plain.carve(&mid_view, &none, &cfg);
+            plain.carve(&mid_view, &none, &cfg).unwrap();
             assert_eq!(plain.at(&Vec3::new(0.0, 0.0, 2.05)).unwrap().1, k == 2, "keyframe {k}");
         }
         // Its neighbours are near it too, voxels two away are not.

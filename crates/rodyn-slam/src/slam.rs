@@ -89,8 +89,9 @@ pub struct MaskParts {
     pub depth: Option<MaskPart>,
     /// Other frames: the last keyframe's flow and depth parts carried to the frame.
     pub carried: Option<MaskPart>,
-    /// Every frame after the first: what stands where keyframes saw through
-    /// ([`crate::seen`]; not map-checked, `kept` is `trimmed`).
+    /// What stands where keyframes saw through ([`crate::seen`]; not map-checked, `kept` is
+    /// `trimmed`): None before the second keyframe, on frames without usable depth, and where
+    /// it found nothing.
     pub seen: Option<MaskPart>,
 }
 
@@ -251,7 +252,7 @@ impl Slam {
         let start = edge.map_or(start, |e| e.world_from_cam);
         // Beyond the paper: what stands where the keyframes saw through, at the edge pose.
         let (mut carry_ms, mut seen_ms) = (0.0, 0.0);
-        if usable {
+        if usable && self.seen.is_some() {
             let t_seen = Instant::now();
             if let Some(seen) = self.seen_part(&prepared, start)? {
                 self.pre.add_moving(&mut prepared, &seen.kept)?;
@@ -532,14 +533,15 @@ impl Slam {
     ) -> Result<f64, SlamError> {
         self.motion.push_keyframe(&prepared.gray, &prepared.depth_m, &prepared.moving, world_from_cam)?;
         let sc = &self.cfg.motion.seen;
-        let t_seen = Instant::now();
+        let mut seen_ms = 0.0;
         if let (true, Some(map)) = (sc.enabled, &self.map) {
+            let t_seen = Instant::now();
             let seen = self.seen.get_or_insert_with(|| SeenSpace::new(map.field.bound(), sc.voxel_m));
             let pre = &self.pre;
             let view = View { depth_m: &prepared.depth_m, dir: |i| pre.dir(i), world_from_cam };
-            seen.carve(&view, &prepared.moving, sc);
+            seen.carve(&view, &prepared.moving, sc)?;
+            seen_ms = ms(t_seen);
         }
-        let seen_ms = ms(t_seen);
         if self.cfg.edge.enabled {
             self.keyframe_edges = Some(keyframe_edges(prepared, &self.pre, &self.cfg.edge)?);
         }
