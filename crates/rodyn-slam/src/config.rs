@@ -245,6 +245,9 @@ impl SlamConfig {
         positive_usize("motion.seen.min_points", sc.min_points)?;
         beta("motion.seen.margin_rel", sc.margin_rel)?;
         non_negative("motion.seen.margin_m", sc.margin_m)?;
+        if !(sc.grazing_cos_min > 0.0 && sc.grazing_cos_min <= 1.0) {
+            return Err(bad("motion.seen.grazing_cos_min", format!("{} must be in (0, 1]", sc.grazing_cos_min)));
+        }
         non_negative("motion.seen.depth_step_rel", sc.depth_step_rel)?;
         if !(1..=255).contains(&sc.min_keyframes) {
             return Err(bad("motion.seen.min_keyframes", format!("{} must be in 1..=255", sc.min_keyframes)));
@@ -754,6 +757,18 @@ pub struct SeenConfig {
     pub margin_rel: f64,
     /// See `margin_rel`, metres.
     pub margin_m: f64,
+    /// Below 1, the margin is a distance from the surface: along a ray it is the margin over
+    /// the cosine of the ray's incidence on the surface (its normal from the depth image), the
+    /// cosine taken at least this (0.2: at most 5 margins; at a depth edge, where the normal is
+    /// unknown, this). 1 (default): the margin along every ray. Along the ray, a ceiling seen at
+    /// a grazing angle is carved through at its own height and points on it become seeds: on
+    /// the static synthetic room (fast profile) the part covers 0.72% of the image, a strip
+    /// along the ceiling; 0 with 0.2. But on the TUM composite (fast profile) 0.2 gave the same
+    /// mask IoU (0.375 against 0.377) and a worse ATE (3.87 against 2.73 cm): after the pose
+    /// went 8.6 cm off on the blurred frames 58-70, the part covered 10-22% of the static
+    /// background there, against under 1% with 1. So 1 stays the default until the part has a
+    /// guard against pose error.
+    pub grazing_cos_min: f64,
     /// Seeds: seen through by at least this many keyframes (2).
     pub min_keyframes: usize,
     /// A voxel is a static surface where this many keyframes measured it outside their motion
@@ -780,6 +795,7 @@ impl Default for SeenConfig {
             carve_stride_px: 2,
             margin_rel: 0.02,
             margin_m: 0.05,
+            grazing_cos_min: 1.0,
             min_keyframes: 2,
             static_keyframes: 2,
             static_after: 8,
@@ -1033,6 +1049,7 @@ mod tests {
             ("[motion.seen]\nmin_keyframes = 300\n", "motion.seen.min_keyframes"),
             ("[motion.seen]\nmargin_rel = 1.0\n", "motion.seen.margin_rel"),
             ("[motion.seen]\nmargin_m = -0.1\n", "motion.seen.margin_m"),
+            ("[motion.seen]\ngrazing_cos_min = 0.0\n", "motion.seen.grazing_cos_min"),
             ("[motion.seen]\ncarve_stride_px = 0\n", "motion.seen.carve_stride_px"),
             ("[motion.seen]\ncheck_stride_px = 0\n", "motion.seen.check_stride_px"),
             ("[motion.seen]\nmin_points = 0\n", "motion.seen.min_points"),
