@@ -410,15 +410,29 @@ impl SeenSpace {
             }
             keep.push(n_seeds >= cfg.min_points.max(1));
         }
-        for y in 0..h {
-            for x in 0..w {
-                let d = dd[x + w * y];
-                let (gx, gy) = (x / s, y / s);
-                let around = [(gx, gy), ((gx + 1).min(gw - 1), gy), (gx, (gy + 1).min(gh - 1))];
-                let corner = ((gx + 1).min(gw - 1), (gy + 1).min(gh - 1));
-                out.data_mut()[x + w * y] = around.iter().chain([&corner]).any(|&(u, v)| {
-                    keep[region[u + gw * v] as usize] && (d <= 0.0 || !d.is_finite() || near(d, dd[at(u, v)]))
-                });
+        // Cell by cell (the pixels between four grid points): most cells have no kept corner.
+        for gy in 0..gh {
+            for gx in 0..gw {
+                let corners = [(gx, gy), ((gx + 1).min(gw - 1), gy), (gx, (gy + 1).min(gh - 1))]
+                    .into_iter()
+                    .chain([((gx + 1).min(gw - 1), (gy + 1).min(gh - 1))])
+                    .filter(|&(u, v)| keep[region[u + gw * v] as usize]);
+                let mut kept = [(0usize, 0usize); 4];
+                let mut n = 0;
+                for c in corners {
+                    kept[n] = c;
+                    n += 1;
+                }
+                if n == 0 {
+                    continue;
+                }
+                for y in gy * s..((gy + 1) * s).min(h) {
+                    for x in gx * s..((gx + 1) * s).min(w) {
+                        let d = dd[x + w * y];
+                        out.data_mut()[x + w * y] =
+                            kept[..n].iter().any(|&(u, v)| d <= 0.0 || !d.is_finite() || near(d, dd[at(u, v)]));
+                    }
+                }
             }
         }
         (out, seeds)
