@@ -354,6 +354,14 @@ impl Slam {
         Ok(trim_mask_by_depth(&mask, &prepared.depth_m, t.radius_px, t.tolerance_m as f32)?)
     }
 
+    /// A mask part trimmed by depth, its specks (regions under `motion.min_region_share` of the
+    /// image) dropped.
+    fn trim_and_despeckle(&self, mask: Mask, prepared: &Prepared) -> Result<Mask, SlamError> {
+        let trimmed = self.trim(mask, prepared)?;
+        let min_px = (self.cfg.motion.min_region_share * trimmed.data().len() as f64).ceil() as usize;
+        Ok(drop_small_regions(&trimmed, min_px).0)
+    }
+
     /// A keyframe's flow-warp or depth-check mask as it joins the motion mask: trimmed by depth,
     /// its specks (regions under `motion.min_region_share` of the image) dropped, then the map
     /// check at `pose`. Returns the part (its `kept` mask joins the motion mask) and the mask
@@ -366,9 +374,7 @@ impl Slam {
         pose: Se3,
         vetoed: &mut usize,
     ) -> Result<(MaskPart, Mask), SlamError> {
-        let trimmed = self.trim(raw.clone(), prepared)?;
-        let min_px = (self.cfg.motion.min_region_share * trimmed.data().len() as f64).ceil() as usize;
-        let (trimmed, _) = drop_small_regions(&trimmed, min_px);
+        let trimmed = self.trim_and_despeckle(raw.clone(), prepared)?;
         let (kept, certain) = self.veto(trimmed.clone(), prepared, pose, false, vetoed)?;
         Ok((MaskPart { raw, trimmed, kept }, certain))
     }
@@ -403,9 +409,7 @@ impl Slam {
         if !raw.data().iter().any(|&m| m) {
             return Ok(None);
         }
-        let trimmed = self.trim(raw.clone(), prepared)?;
-        let min_px = (self.cfg.motion.min_region_share * trimmed.data().len() as f64).ceil() as usize;
-        let (trimmed, _) = drop_small_regions(&trimmed, min_px);
+        let trimmed = self.trim_and_despeckle(raw.clone(), prepared)?;
         Ok(Some(MaskPart { raw, kept: trimmed.clone(), trimmed }))
     }
 
