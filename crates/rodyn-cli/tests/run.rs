@@ -185,7 +185,11 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     );
     assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7");
     assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
-    // A part that never fired has no folder.
+    // A part that never fired has no folder. No part keeps a speck: regions under
+    // motion.min_region_share (0.002) of the processed 144x104 image, before the map check or
+    // left by it, are dropped (the input-size PNGs repeat each processed pixel at least once).
+    let min_px = (0.002f64 * 144.0 * 104.0).ceil() as usize;
+    let mut kept_regions = 0;
     for part in rodyn_slam::MaskParts::NAMES.into_iter().filter(|&p| count(p) > 0) {
         for e in std::fs::read_dir(parts.join("mask_parts").join(part)).unwrap() {
             let p = e.unwrap().path();
@@ -196,8 +200,13 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
                 assert!([0, 85, 170, 255].contains(&v), "{}: value {v}", p.display());
                 assert!(v != 255 || m == 255, "{}: kept but not in the run's mask", p.display());
             }
+            let kept = rodyn_geom::Image::from_fn(img.width(), img.height(), |x, y| img[(x, y)] == 255);
+            let (_, specks) = rodyn_slam::motion::drop_small_regions(&kept, min_px);
+            assert_eq!(specks, 0, "{}: kept regions under {min_px} px", p.display());
+            kept_regions += usize::from(kept.data().iter().any(|&k| k));
         }
     }
+    assert!(kept_regions > 0, "some part kept something");
     // The resolved config repeats the run: the same trajectory, byte for byte.
     let again = dir.join("again");
     let resolved = out.join("config.toml");

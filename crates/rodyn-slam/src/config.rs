@@ -249,15 +249,9 @@ impl SlamConfig {
             return Err(bad("motion.seen.grazing_cos_min", format!("{} must be in (0, 1]", sc.grazing_cos_min)));
         }
         non_negative("motion.seen.depth_step_rel", sc.depth_step_rel)?;
-        if !(1..=255).contains(&sc.min_keyframes) {
-            return Err(bad("motion.seen.min_keyframes", format!("{} must be in 1..=255", sc.min_keyframes)));
-        }
-        if !(1..=255).contains(&sc.static_keyframes) {
-            return Err(bad("motion.seen.static_keyframes", format!("{} must be in 1..=255", sc.static_keyframes)));
-        }
-        if !(1..=255).contains(&sc.static_after) {
-            return Err(bad("motion.seen.static_after", format!("{} must be in 1..=255", sc.static_after)));
-        }
+        keyframe_count("motion.seen.min_keyframes", sc.min_keyframes)?;
+        keyframe_count("motion.seen.static_keyframes", sc.static_keyframes)?;
+        keyframe_count("motion.seen.static_after", sc.static_after)?;
         let share = self.motion.min_region_share;
         if !(share.is_finite() && (0.0..1.0).contains(&share)) {
             return Err(bad("motion.min_region_share", format!("{share} must be in [0, 1)")));
@@ -381,6 +375,15 @@ fn positive_usize(field: &str, v: usize) -> Result<(), SlamError> {
         Ok(())
     } else {
         Err(bad(field, "must be at least 1".into()))
+    }
+}
+
+/// A count of keyframes in the seen-through record (its counters are 8-bit): 1..=255.
+fn keyframe_count(field: &str, v: usize) -> Result<(), SlamError> {
+    if (1..=255).contains(&v) {
+        Ok(())
+    } else {
+        Err(bad(field, format!("{v} must be in 1..=255")))
     }
 }
 
@@ -729,9 +732,10 @@ pub struct MotionConfig {
     pub map_check: MapCheckConfig,
     /// Depth trimming of every mask part (beyond the paper); see [`TrimConfig`].
     pub trim: TrimConfig,
-    /// Regions of the flow mask and of the depth check smaller than this share of the image
-    /// are dropped before the map check (0: keep all). 0.002: ~370 px of the 496x368 TUM image,
-    /// a person across the room covers ~2%.
+    /// Regions of every mask part smaller than this share of the image are dropped, after the
+    /// depth trim and again after the map check (what it left of a region it dropped in part);
+    /// 0: keep all. 0.002: ~370 px of the 496x368 TUM image, a person across the room covers
+    /// ~2%.
     pub min_region_share: f64,
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].

@@ -71,9 +71,10 @@ pub struct FrameReport {
 pub struct MaskPart {
     /// As its source gave it.
     pub raw: Mask,
-    /// After the depth trim and (flow, depth check and carried parts) the speck filter.
+    /// After the depth trim and the speck filter.
     pub trimmed: Mask,
-    /// What joined the motion mask: `trimmed` after the map-consistency veto.
+    /// What joined the motion mask: `trimmed` after the map-consistency veto, and the speck
+    /// filter again (what the veto left of a region it dropped in part).
     pub kept: Mask,
 }
 
@@ -217,9 +218,10 @@ impl Slam {
                 prepared.rgb[(x, y)].map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
             });
             let raw = seg.mask(&rgb8)?;
-            let trimmed = self.trim(raw.clone(), &prepared)?;
+            let trimmed = self.trim_and_despeckle(raw.clone(), &prepared)?;
             let predicted = self.constant_velocity();
             let (kept, _) = self.veto(trimmed.clone(), &prepared, predicted, true, &mut vetoed)?;
+            let kept = self.despeckle(kept);
             self.pre.add_moving(&mut prepared, &kept)?;
             parts.network = Some(MaskPart { raw, trimmed, kept });
         }
@@ -357,9 +359,14 @@ impl Slam {
     /// A mask part trimmed by depth, its specks (regions under `motion.min_region_share` of the
     /// image) dropped.
     fn trim_and_despeckle(&self, mask: Mask, prepared: &Prepared) -> Result<Mask, SlamError> {
-        let trimmed = self.trim(mask, prepared)?;
-        let min_px = (self.cfg.motion.min_region_share * trimmed.data().len() as f64).ceil() as usize;
-        Ok(drop_small_regions(&trimmed, min_px).0)
+        Ok(self.despeckle(self.trim(mask, prepared)?))
+    }
+
+    /// `mask` without its regions under `motion.min_region_share` of the image: specks of a
+    /// part as it comes, and what the map check left of the regions it dropped in part.
+    fn despeckle(&self, mask: Mask) -> Mask {
+        let min_px = (self.cfg.motion.min_region_share * mask.data().len() as f64).ceil() as usize;
+        drop_small_regions(&mask, min_px).0
     }
 
     /// A keyframe's flow-warp or depth-check mask as it joins the motion mask: trimmed by depth,
@@ -376,7 +383,7 @@ impl Slam {
     ) -> Result<(MaskPart, Mask), SlamError> {
         let trimmed = self.trim_and_despeckle(raw.clone(), prepared)?;
         let (kept, certain) = self.veto(trimmed.clone(), prepared, pose, false, vetoed)?;
-        Ok((MaskPart { raw, trimmed, kept }, certain))
+        Ok((MaskPart { raw, trimmed, kept: self.despeckle(kept) }, certain))
     }
 
     /// The last keyframe's own mask parts carried to this frame at pose `world_from_cam`, then
