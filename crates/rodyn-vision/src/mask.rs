@@ -278,8 +278,12 @@ pub fn distance_to_mask(mask: &Mask) -> Image<f32> {
 /// blobby: it spills over the background around the silhouette. A mask pixel with depth is
 /// dropped when it lies more than `tolerance_m` behind the nearest mask depth within a square
 /// window of radius `radius_px` (the local foreground: the person in front of that background).
-/// Mask pixels without depth (`<= 0` or not finite) are kept; so is every pixel of a mask on a
-/// single surface (a false detection on a wall keeps its extent, for the map check to judge).
+/// A mask pixel without depth (`<= 0` or not finite) is kept where a mask pixel with depth lies
+/// in its window (a person's hair, the dropouts on a dark shirt), and dropped where none does:
+/// nothing can judge it, and pixels without depth take no part in tracking or mapping. On the
+/// TUM fr1 slice the sensor has no depth in the image's right ~35 columns, where the selfie
+/// network often paints a strip. Every pixel of a mask on a single surface is kept (a false
+/// detection on a wall keeps its extent, for the map check to judge).
 pub fn trim_mask_by_depth(mask: &Mask, depth_m: &Image<f32>, radius_px: usize, tolerance_m: f32) -> Result<Mask> {
     let (w, h) = (mask.width(), mask.height());
     check_size("depth image", w, h, depth_m.width(), depth_m.height())?;
@@ -293,7 +297,7 @@ pub fn trim_mask_by_depth(mask: &Mask, depth_m: &Image<f32>, radius_px: usize, t
         .iter()
         .zip(depth_m.data())
         .zip(&front)
-        .map(|((&m, &d), &f)| m && (!valid(d) || d <= f + tolerance_m))
+        .map(|((&m, &d), &f)| m && if valid(d) { d <= f + tolerance_m } else { f.is_finite() })
         .collect();
     Ok(image_from(w, h, kept))
 }
@@ -311,8 +315,8 @@ pub fn trim_mask_by_depth_reference(
     let r = radius_px as isize;
     Ok(Image::from_fn(w, h, |x, y| {
         let d = depth_m[(x, y)];
-        if !mask[(x, y)] || !valid(d) {
-            return mask[(x, y)];
+        if !mask[(x, y)] {
+            return false;
         }
         let mut front = f32::INFINITY;
         for dy in -r..=r {
@@ -326,7 +330,11 @@ pub fn trim_mask_by_depth_reference(
                 }
             }
         }
-        d <= front + tolerance_m
+        if valid(d) {
+            d <= front + tolerance_m
+        } else {
+            front.is_finite()
+        }
     }))
 }
 
@@ -571,9 +579,17 @@ mod tests {
         let mask = Image::from_fn(w, h, |x, y| (15..40).contains(&x) && y >= 3);
         let trimmed = trim_mask_by_depth(&mask, &depth, 8, 0.4).unwrap();
         assert_eq!(trimmed, Image::from_fn(w, h, person), "exactly the person is left");
-        // Mask pixels without depth stay; a mask on one surface stays whole.
+        // Mask pixels without depth stay next to mask pixels with depth, and go where the
+        // window holds none (a band without depth, as at the TUM image's right edge); a mask on
+        // one surface stays whole.
         let holes = Image::from_fn(w, h, |x, y| if x == 16 { 0.0 } else { depth[(x, y)] });
         assert!(trim_mask_by_depth(&mask, &holes, 8, 0.4).unwrap()[(16, 20)]);
+        let band = Image::from_fn(w, h, |x, y| if x >= 25 { 0.0 } else { depth[(x, y)] });
+        let trimmed = trim_mask_by_depth(&mask, &band, 8, 0.4).unwrap();
+        for x in 25..40 {
+            assert_eq!(trimmed[(x, 20)], x <= 24 + 8, "x {x}: mask depth at x 24 at most, radius 8");
+        }
+        assert!(trim_mask_by_depth(&mask, &Image::filled(w, h, 0.0f32), 8, 0.4).unwrap().data().iter().all(|&m| !m));
         let wall = Image::filled(w, h, 3.0f32);
         assert_eq!(trim_mask_by_depth(&mask, &wall, 8, 0.4).unwrap(), mask);
         assert!(trim_mask_by_depth(&mask, &Image::filled(5, 5, 1.0), 8, 0.4).is_err());
