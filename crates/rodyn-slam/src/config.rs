@@ -235,6 +235,12 @@ impl SlamConfig {
         if !(mc.witness_abs_m.is_finite() && mc.witness_abs_m >= 0.0) {
             return Err(bad("motion.map_check.witness_abs_m", format!("{} must be metres >= 0", mc.witness_abs_m)));
         }
+        if !(0.0..=255.0).contains(&mc.witness_gray_tol) {
+            return Err(bad(
+                "motion.map_check.witness_gray_tol",
+                format!("{} must be in 0..=255", mc.witness_gray_tol),
+            ));
+        }
         positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
         let sc = &self.motion.seen;
         if !(sc.voxel_m.is_finite() && sc.voxel_m >= 0.005) {
@@ -814,7 +820,8 @@ impl Default for SeenConfig {
 /// Depth trimming of each motion-mask part ([`rodyn_vision::trim_mask_by_depth`]): the
 /// network's person mask spills over the background around the silhouette, and the flow mask
 /// and the depth check flag the background a person uncovers; pixels more than `tolerance_m`
-/// behind the nearest mask depth within `radius_px` are dropped. Measured (fast profile): mask
+/// behind the nearest mask depth within `radius_px` are dropped, and so are mask pixels without
+/// depth that have no mask pixel with depth within `radius_px`. Measured (fast profile): mask
 /// IoU on walking_xyz (300 frames) 0.591 without trimming and speck filter, 0.659 with the
 /// network's mask trimmed, 0.695 with every part trimmed; TUM fr1/rpy slice ATE 2.21 cm with
 /// both, 4.22 cm without (same build; the fast profile's ATE moves by ~1 cm between near-equal
@@ -880,6 +887,12 @@ pub struct MapCheckConfig {
     pub witness_rel: f64,
     /// Absolute depth tolerance of the keyframe witness, metres (0.03).
     pub witness_abs_m: f64,
+    /// Grey-level tolerance of the keyframe witness (0-255 levels; 255: off, the default): a
+    /// keyframe confirms a point static only where its grey level at the point's pixel is
+    /// within this of the frame's own. Depth alone cannot tell a person who moved sideways, his
+    /// chest where it was a keyframe ago at the same depth, from a wall; his shirt's pattern
+    /// moved, the wall's did not.
+    pub witness_gray_tol: f64,
     /// In a region found static, a cluster of at least this many checked points in free space
     /// (the map's SDF above 0.5 there and a flow-window keyframe saw through the point;
     /// 4-connected on the check grid, not on the surface, not witnessed) stays moving (32, ~500
@@ -906,6 +919,7 @@ impl Default for MapCheckConfig {
             keyframe_witness: true,
             witness_rel: 0.05,
             witness_abs_m: 0.03,
+            witness_gray_tol: 255.0,
             free_cluster_points: 32,
         }
     }
@@ -1045,6 +1059,8 @@ mod tests {
             ("[motion.map_check]\ndepth_step_rel = -1.0\n", "motion.map_check.depth_step_rel"),
             ("[motion.map_check]\nwitness_rel = nan\n", "motion.map_check.witness_rel"),
             ("[motion.map_check]\nwitness_abs_m = -0.1\n", "motion.map_check.witness_abs_m"),
+            ("[motion.map_check]\nwitness_gray_tol = 300\n", "motion.map_check.witness_gray_tol"),
+            ("[motion.map_check]\nwitness_gray_tol = nan\n", "motion.map_check.witness_gray_tol"),
             ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
             ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
             ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),

@@ -156,6 +156,7 @@ impl MotionMasker {
             .map(|w| WitnessFrame {
                 cam_from_world: w.world_from_cam.inverse(),
                 depth_m: &w.depth_m,
+                gray: &w.gray,
                 moving: &w.moving,
             })
             .collect();
@@ -165,6 +166,8 @@ impl MotionMasker {
             rel: cfg.witness_rel,
             abs_m: cfg.witness_abs_m,
             confirms: cfg.keyframe_witness,
+            gray: None,
+            gray_tol: cfg.witness_gray_tol as f32,
         })
     }
 }
@@ -270,22 +273,35 @@ pub struct KeyframeWitness<'a> {
     /// The map check takes its word for static points ([`KeyframeWitness::is_static`]); else
     /// it asks only where a keyframe saw through a point.
     confirms: bool,
+    /// The checked frame's grey image and the tolerance of the grey-level agreement a
+    /// confirmation needs ([`KeyframeWitness::with_gray`]; None: depth alone).
+    gray: Option<(&'a Image<u8>, f32)>,
+    gray_tol: f32,
 }
 
 struct WitnessFrame<'a> {
     cam_from_world: Se3,
     depth_m: &'a Image<f32>,
+    gray: &'a Image<f32>,
     /// The keyframe's motion mask: where it marked a pixel moving, it measured the person (or
     /// the object) and confirms nothing. A person walking is where he was a frame ago, and the
     /// keyframe a frame ago saw him there; it had him masked.
     moving: &'a Mask,
 }
 
-impl KeyframeWitness<'_> {
+impl<'a> KeyframeWitness<'a> {
     /// The same keyframes, asked only where they saw through a point (for the flow and depth
     /// parts, which come from these keyframes).
     pub fn without_confirming(self) -> Self {
         Self { confirms: false, ..self }
+    }
+
+    /// The same keyframes, confirming a point only where their grey level at it agrees with
+    /// `gray`'s at the checked pixel (within [`MapCheckConfig::witness_gray_tol`]; with 255,
+    /// the default, depth alone decides). `gray`: the checked frame's, processed size.
+    pub fn with_gray(self, gray: &'a Image<u8>) -> Self {
+        let gray = (self.gray_tol < 255.0).then_some((gray, self.gray_tol));
+        Self { gray, ..self }
     }
 
     /// Whether the map check takes the keyframes' word for static points.
@@ -297,7 +313,7 @@ impl KeyframeWitness<'_> {
     /// beyond `p`'s by more than the tolerance. Direct evidence that `p` was free space when
     /// that keyframe was taken (the map's SDF also reads free in space it never saw).
     pub fn saw_through(&self, p: &Vec3) -> bool {
-        self.look(p).saw_through
+        self.look(p, None).saw_through
     }
 
     /// Whether world point `p` is static by the keyframes' depth: a keyframe measured it (its
@@ -306,11 +322,19 @@ impl KeyframeWitness<'_> {
     /// something in front of `p` (an occluder) or nothing there say nothing. This is the
     /// keyframes' own answer: whether the map check takes it is [`Self::confirms`].
     pub fn is_static(&self, p: &Vec3) -> bool {
-        self.look(p).is_static()
+        self.look(p, None).is_static()
     }
 
-    /// What the keyframes saw at world point `p`, in one pass over them.
-    fn look(&self, p: &Vec3) -> Look {
+    /// [`Self::is_static`] for the point measured at pixel `at` of the checked frame: with
+    /// [`Self::with_gray`], a keyframe confirms it only where the grey levels agree too.
+    pub fn is_static_at(&self, p: &Vec3, at: usize) -> bool {
+        self.look(p, Some(at)).is_static()
+    }
+
+    /// What the keyframes saw at world point `p`, in one pass over them; `pixel`: where the
+    /// checked frame measured it (for the grey-level agreement).
+    fn look(&self, p: &Vec3, pixel: Option<usize>) -> Look {
+        let own = self.gray.zip(pixel).and_then(|((g, tol), i)| g.data().get(i).map(|&v| (v as f32, tol)));
         let mut look = Look::default();
         for f in &self.frames {
             let q = f.cam_from_world.transform_point(p);
@@ -327,7 +351,8 @@ impl KeyframeWitness<'_> {
             }
             let tolerance = self.rel * q.z + self.abs_m;
             look.saw_through |= d > q.z + tolerance;
-            look.confirmed |= !f.moving[at] && (d - q.z).abs() <= tolerance;
+            let same_grey = own.is_none_or(|(g, tol)| (f.gray[at] - g).abs() <= tol);
+            look.confirmed |= !f.moving[at] && (d - q.z).abs() <= tolerance && same_grey;
         }
         look
     }
@@ -506,8 +531,9 @@ pub fn map_veto(
                 points.push([p.x as f32, p.y as f32, p.z as f32]);
                 points.push([front.x as f32, front.y as f32, front.z as f32]);
                 owner.push(label[i]);
-                let look =
-                    witness.filter(|w| w.confirms || cfg.free_cluster_points > 0).map(|w| (w.confirms, w.look(&p)));
+                let look = witness
+                    .filter(|w| w.confirms || cfg.free_cluster_points > 0)
+                    .map(|w| (w.confirms, w.look(&p, Some(i))));
                 witnessed.push(look.is_some_and(|(confirms, l)| confirms && l.is_static()));
                 through.push(cfg.free_cluster_points > 0 && look.is_some_and(|(_, l)| l.saw_through));
                 at.push(i);
@@ -669,6 +695,41 @@ mod tests {
         assert!(w.saw_through(&Vec3::new(0.0, 0.0, 1.5)) && !w.saw_through(&Vec3::new(0.0, 0.0, 2.0)));
         assert!(!w.saw_through(&Vec3::new(0.9, 0.0, 3.0)) && !w.saw_through(&Vec3::new(50.0, 0.0, 1.0)));
         assert!(!w.without_confirming().confirms());
+    }
+
+    #[test]
+    fn with_a_grey_tolerance_a_keyframe_confirms_only_what_looks_the_same() {
+        use rodyn_geom::Distortion;
+        let cam = PinholeCamera::new(40, 30, 40.0, 40.0, 19.5, 14.5, Distortion::none()).unwrap();
+        let cfg = MotionConfig::default();
+        // A striped shirt at 1.5 m filling the keyframe (stripes 4 px wide: 0 and 200).
+        let stripes = |x: usize, shift: usize| if ((x + shift) / 4).is_multiple_of(2) { 0u8 } else { 200 };
+        let gray = Image::from_fn(40, 30, |x, _| stripes(x, 0));
+        let mut masker = MotionMasker::new(&cfg);
+        masker
+            .push_keyframe(&gray, &Image::filled(40, 30, 1.5f32), &Image::filled(40, 30, false), Se3::identity())
+            .unwrap();
+        // The point on the optical axis, seen at pixel (20, 15) of the checked frame (the same
+        // camera pose); the keyframe's grey there is stripes(20, 0) = 200.
+        let p = Vec3::new(0.0, 0.0, 1.5);
+        let at = 20 + 40 * 15;
+        let same = Image::from_fn(40, 30, |x, _| stripes(x, 0));
+        // The shirt moved 4 px sideways: the same depth, the other stripe.
+        let moved = Image::from_fn(40, 30, |x, _| stripes(x, 4));
+        let tol = MapCheckConfig { witness_gray_tol: 25.0, ..MapCheckConfig::default() };
+        let w = masker.witness(&cam, &tol).unwrap();
+        assert!(w.is_static(&p), "depth alone confirms it");
+        assert!(masker.witness(&cam, &tol).unwrap().with_gray(&same).is_static_at(&p, at));
+        assert!(!masker.witness(&cam, &tol).unwrap().with_gray(&moved).is_static_at(&p, at));
+        // Within the tolerance (190 against 200) it still confirms; with 255 (the default) the
+        // grey levels are not compared at all.
+        let close = Image::from_fn(40, 30, |x, _| stripes(x, 0).saturating_sub(10));
+        assert!(masker.witness(&cam, &tol).unwrap().with_gray(&close).is_static_at(&p, at));
+        let default = MapCheckConfig::default();
+        assert!(masker.witness(&cam, &default).unwrap().with_gray(&moved).is_static_at(&p, at));
+        // Without the pixel (is_static) or with a pixel out of the image, depth alone decides.
+        let w = masker.witness(&cam, &tol).unwrap().with_gray(&moved);
+        assert!(w.is_static(&p) && w.is_static_at(&p, 40 * 30));
     }
 
     #[test]

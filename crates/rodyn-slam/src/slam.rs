@@ -437,8 +437,13 @@ impl Slam {
         let Some(map) = self.map.as_ref().filter(|_| cfg.enabled) else { return Ok((mask.clone(), mask)) };
         let pre = &self.pre;
         let truncation_m = self.cfg.map.truncation_m;
-        let witness =
-            self.motion.witness(pre.camera(), cfg).map(|w| if witnessed { w } else { w.without_confirming() });
+        let witness = self.motion.witness(pre.camera(), cfg).map(|w| {
+            if witnessed {
+                w.with_gray(&prepared.gray)
+            } else {
+                w.without_confirming()
+            }
+        });
         let v = map_veto(
             &mut self.engine,
             &map.field,
