@@ -172,7 +172,10 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     // --mask-parts, with the network, the flow window and the depth check: a PNG per part and
     // frame; what a part kept (255) is in the run's mask.
     let parts = dir.join("parts");
-    let mut args = run_args(seq, parts.to_str().unwrap(), cfg.to_str().unwrap());
+    let despeckled = dir.join("despeckled.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap() + "[motion]\ndespeckle_checked = true\n";
+    std::fs::write(&despeckled, text).unwrap();
+    let mut args = run_args(seq, parts.to_str().unwrap(), despeckled.to_str().unwrap());
     args.extend(["--frames", "0..8", "--no-mesh", "--mask-parts"]);
     let o = rodyn(&args);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -185,9 +188,10 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     );
     assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7");
     assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
-    // A part that never fired has no folder. No part keeps a speck: regions under
-    // motion.min_region_share (0.002) of the processed 144x104 image, before the map check or
-    // left by it, are dropped (the input-size PNGs repeat each processed pixel at least once).
+    // A part that never fired has no folder. With motion.despeckle_checked no part keeps a
+    // speck: regions under motion.min_region_share (0.002) of the processed 144x104 image,
+    // before the map check or left by it, are dropped (the input-size PNGs repeat each
+    // processed pixel at least once).
     let min_px = (0.002f64 * 144.0 * 104.0).ceil() as usize;
     let mut kept_regions = 0;
     for part in rodyn_slam::MaskParts::NAMES.into_iter().filter(|&p| count(p) > 0) {

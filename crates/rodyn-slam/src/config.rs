@@ -738,11 +738,15 @@ pub struct MotionConfig {
     pub map_check: MapCheckConfig,
     /// Depth trimming of every mask part (beyond the paper); see [`TrimConfig`].
     pub trim: TrimConfig,
-    /// Regions of every mask part smaller than this share of the image are dropped, after the
-    /// depth trim and again after the map check (what it left of a region it dropped in part);
-    /// 0: keep all. 0.002: ~370 px of the 496x368 TUM image, a person across the room covers
-    /// ~2%.
+    /// Regions of the flow mask, the depth check, the carried and the seen-through parts
+    /// smaller than this share of the image are dropped before the map check (0: keep all).
+    /// 0.002: ~370 px of the 496x368 TUM image, a person across the room covers ~2%.
     pub min_region_share: f64,
+    /// Also drop the network part's specks before the map check, and every part's after it
+    /// (what the check left of regions it dropped in part) (false). TUM composite (full
+    /// profile, seed 0): mask IoU 0.407 -> 0.421, ATE 3.05 -> 2.64 cm; but the clean slice
+    /// 2.51 -> 2.72 cm and Bonn crowd 2.85 -> 3.01 cm in the same seed, so off by default.
+    pub despeckle_checked: bool,
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].
     pub seen: SeenConfig,
@@ -820,8 +824,7 @@ impl Default for SeenConfig {
 /// Depth trimming of each motion-mask part ([`rodyn_vision::trim_mask_by_depth`]): the
 /// network's person mask spills over the background around the silhouette, and the flow mask
 /// and the depth check flag the background a person uncovers; pixels more than `tolerance_m`
-/// behind the nearest mask depth within `radius_px` are dropped, and so are mask pixels without
-/// depth that have no mask pixel with depth within `radius_px`. Measured (fast profile): mask
+/// behind the nearest mask depth within `radius_px` are dropped. Measured (fast profile): mask
 /// IoU on walking_xyz (300 frames) 0.591 without trimming and speck filter, 0.659 with the
 /// network's mask trimmed, 0.695 with every part trimmed; TUM fr1/rpy slice ATE 2.21 cm with
 /// both, 4.22 cm without (same build; the fast profile's ATE moves by ~1 cm between near-equal
@@ -835,11 +838,18 @@ pub struct TrimConfig {
     pub radius_px: usize,
     /// Depth behind the local foreground still kept, metres (0.4: a body's depth relief).
     pub tolerance_m: f64,
+    /// Keep mask pixels without depth that have no mask pixel with depth within `radius_px`
+    /// (true, the default). False drops them: nothing can judge them, and pixels without depth
+    /// take no part in tracking or mapping; on the TUM slice the selfie network paints a strip
+    /// in the sensor's blind band (the image's right ~35 columns). TUM composite (full profile,
+    /// seed 0, with `motion.despeckle_checked`): mask IoU 0.421 -> 0.438, but ATE 2.64 -> 3.67
+    /// cm, and the clean slice 2.72 -> 2.97 cm, Bonn crowd 3.01 -> 3.09 cm.
+    pub lone_without_depth: bool,
 }
 
 impl Default for TrimConfig {
     fn default() -> Self {
-        Self { enabled: true, radius_px: 24, tolerance_m: 0.4 }
+        Self { enabled: true, radius_px: 24, tolerance_m: 0.4, lone_without_depth: true }
     }
 }
 
@@ -891,7 +901,10 @@ pub struct MapCheckConfig {
     /// keyframe confirms a point static only where its grey level at the point's pixel is
     /// within this of the frame's own. Depth alone cannot tell a person who moved sideways, his
     /// chest where it was a keyframe ago at the same depth, from a wall; his shirt's pattern
-    /// moved, the wall's did not.
+    /// moved, the wall's did not. TUM composite (full profile, seed 0, with
+    /// `motion.despeckle_checked` on and `motion.trim.lone_without_depth` off): 25 gave mask
+    /// IoU 0.409 against 0.438 and ATE 3.10 against 3.67 cm; on the blurred frames the static
+    /// scene's grey levels disagree too, and the network's blobs there stay.
     pub witness_gray_tol: f64,
     /// In a region found static, a cluster of at least this many checked points in free space
     /// (the map's SDF above 0.5 there and a flow-window keyframe saw through the point;
@@ -943,6 +956,7 @@ impl Default for MotionConfig {
             map_check: MapCheckConfig::default(),
             trim: TrimConfig::default(),
             min_region_share: 0.002,
+            despeckle_checked: false,
             seen: SeenConfig::default(),
         }
     }

@@ -71,10 +71,11 @@ pub struct FrameReport {
 pub struct MaskPart {
     /// As its source gave it.
     pub raw: Mask,
-    /// After the depth trim and the speck filter.
+    /// After the depth trim and (flow, depth check, carried and seen-through parts; the
+    /// network's with `motion.despeckle_checked`) the speck filter.
     pub trimmed: Mask,
-    /// What joined the motion mask: `trimmed` after the map-consistency veto, and the speck
-    /// filter again (what the veto left of a region it dropped in part).
+    /// What joined the motion mask: `trimmed` after the map-consistency veto (and the speck
+    /// filter again with `motion.despeckle_checked`).
     pub kept: Mask,
 }
 
@@ -218,10 +219,11 @@ impl Slam {
                 prepared.rgb[(x, y)].map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
             });
             let raw = seg.mask(&rgb8)?;
-            let trimmed = self.trim_and_despeckle(raw.clone(), &prepared)?;
+            let trimmed = self.trim(raw.clone(), &prepared)?;
+            let trimmed = self.despeckle_checked(trimmed);
             let predicted = self.constant_velocity();
             let (kept, _) = self.veto(trimmed.clone(), &prepared, predicted, true, &mut vetoed)?;
-            let kept = self.despeckle(kept);
+            let kept = self.despeckle_checked(kept);
             self.pre.add_moving(&mut prepared, &kept)?;
             parts.network = Some(MaskPart { raw, trimmed, kept });
         }
@@ -353,7 +355,7 @@ impl Slam {
         if !t.enabled || !mask.data().iter().any(|&m| m) {
             return Ok(mask);
         }
-        Ok(trim_mask_by_depth(&mask, &prepared.depth_m, t.radius_px, t.tolerance_m as f32)?)
+        Ok(trim_mask_by_depth(&mask, &prepared.depth_m, t.radius_px, t.tolerance_m as f32, t.lone_without_depth)?)
     }
 
     /// A mask part trimmed by depth, its specks (regions under `motion.min_region_share` of the
@@ -362,11 +364,20 @@ impl Slam {
         Ok(self.despeckle(self.trim(mask, prepared)?))
     }
 
-    /// `mask` without its regions under `motion.min_region_share` of the image: specks of a
-    /// part as it comes, and what the map check left of the regions it dropped in part.
+    /// `mask` without its regions under `motion.min_region_share` of the image.
     fn despeckle(&self, mask: Mask) -> Mask {
         let min_px = (self.cfg.motion.min_region_share * mask.data().len() as f64).ceil() as usize;
         drop_small_regions(&mask, min_px).0
+    }
+
+    /// [`Self::despeckle`] with `motion.despeckle_checked` on (the network's part before the map
+    /// check, every part after it), else `mask` as it is.
+    fn despeckle_checked(&self, mask: Mask) -> Mask {
+        if self.cfg.motion.despeckle_checked {
+            self.despeckle(mask)
+        } else {
+            mask
+        }
     }
 
     /// A keyframe's flow-warp or depth-check mask as it joins the motion mask: trimmed by depth,
@@ -383,7 +394,7 @@ impl Slam {
     ) -> Result<(MaskPart, Mask), SlamError> {
         let trimmed = self.trim_and_despeckle(raw.clone(), prepared)?;
         let (kept, certain) = self.veto(trimmed.clone(), prepared, pose, false, vetoed)?;
-        Ok((MaskPart { raw, trimmed, kept: self.despeckle(kept) }, certain))
+        Ok((MaskPart { raw, trimmed, kept: self.despeckle_checked(kept) }, certain))
     }
 
     /// The last keyframe's own mask parts carried to this frame at pose `world_from_cam`, then
