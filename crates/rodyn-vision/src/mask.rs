@@ -295,18 +295,37 @@ pub fn trim_mask_by_depth(
     let (w, h) = (mask.width(), mask.height());
     check_size("depth image", w, h, depth_m.width(), depth_m.height())?;
     check_config("trim tolerance_m", tolerance_m as f64, "> 0", tolerance_m > 0.0)?;
-    let valid = |d: f32| d > 0.0 && d.is_finite();
-    let near: Vec<f32> =
-        mask.data().iter().zip(depth_m.data()).map(|(&m, &d)| if m && valid(d) { d } else { f32::INFINITY }).collect();
+    let near: Vec<f32> = mask
+        .data()
+        .iter()
+        .zip(depth_m.data())
+        .map(|(&m, &d)| if m && valid_depth(d) { d } else { f32::INFINITY })
+        .collect();
     let front = min_filter(&near, w, h, radius_px);
     let kept = mask
         .data()
         .iter()
         .zip(depth_m.data())
         .zip(&front)
-        .map(|((&m, &d), &f)| m && if valid(d) { d <= f + tolerance_m } else { lone_without_depth || f.is_finite() })
+        .map(|((&m, &d), &f)| m && trim_keeps(d, f, tolerance_m, lone_without_depth))
         .collect();
     Ok(image_from(w, h, kept))
+}
+
+/// A measured depth: positive and finite.
+fn valid_depth(d: f32) -> bool {
+    d > 0.0 && d.is_finite()
+}
+
+/// The trim's rule for one mask pixel of depth `d` (valid: > 0 and finite), `front` the nearest
+/// mask depth in its window (infinite where the window holds none); shared by
+/// [`trim_mask_by_depth`] and its twin, which differ in how they find `front`.
+fn trim_keeps(d: f32, front: f32, tolerance_m: f32, lone_without_depth: bool) -> bool {
+    if valid_depth(d) {
+        d <= front + tolerance_m
+    } else {
+        lone_without_depth || front.is_finite()
+    }
 }
 
 /// The plain twin of [`trim_mask_by_depth`]: the window minimum by brute force. For tests.
@@ -319,7 +338,6 @@ pub fn trim_mask_by_depth_reference(
 ) -> Result<Mask> {
     let (w, h) = (mask.width(), mask.height());
     check_size("depth image", w, h, depth_m.width(), depth_m.height())?;
-    let valid = |d: f32| d > 0.0 && d.is_finite();
     let r = radius_px as isize;
     Ok(Image::from_fn(w, h, |x, y| {
         let d = depth_m[(x, y)];
@@ -332,17 +350,13 @@ pub fn trim_mask_by_depth_reference(
                 let (nx, ny) = (x as isize + dx, y as isize + dy);
                 if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
                     let (nx, ny) = (nx as usize, ny as usize);
-                    if mask[(nx, ny)] && valid(depth_m[(nx, ny)]) {
+                    if mask[(nx, ny)] && valid_depth(depth_m[(nx, ny)]) {
                         front = front.min(depth_m[(nx, ny)]);
                     }
                 }
             }
         }
-        if valid(d) {
-            d <= front + tolerance_m
-        } else {
-            lone_without_depth || front.is_finite()
-        }
+        trim_keeps(d, front, tolerance_m, lone_without_depth)
     }))
 }
 
