@@ -273,9 +273,10 @@ pub struct KeyframeWitness<'a> {
     /// The map check takes its word for static points ([`KeyframeWitness::is_static`]); else
     /// it asks only where a keyframe saw through a point.
     confirms: bool,
-    /// The checked frame's grey image and the tolerance of the grey-level agreement a
-    /// confirmation needs ([`KeyframeWitness::with_gray`]; None: depth alone).
-    gray: Option<(&'a Image<u8>, f32)>,
+    /// The checked frame's grey image, for the grey-level agreement a confirmation needs
+    /// ([`KeyframeWitness::with_gray`]; None: depth alone).
+    gray: Option<&'a Image<u8>>,
+    /// Its tolerance ([`MapCheckConfig::witness_gray_tol`]; 255: off).
     gray_tol: f32,
 }
 
@@ -300,8 +301,7 @@ impl<'a> KeyframeWitness<'a> {
     /// `gray`'s at the checked pixel (within [`MapCheckConfig::witness_gray_tol`]; with 255,
     /// the default, depth alone decides). `gray`: the checked frame's, processed size.
     pub fn with_gray(self, gray: &'a Image<u8>) -> Self {
-        let gray = (self.gray_tol < 255.0).then_some((gray, self.gray_tol));
-        Self { gray, ..self }
+        Self { gray: (self.gray_tol < 255.0).then_some(gray), ..self }
     }
 
     /// Whether the map check takes the keyframes' word for static points.
@@ -334,7 +334,7 @@ impl<'a> KeyframeWitness<'a> {
     /// What the keyframes saw at world point `p`, in one pass over them; `pixel`: where the
     /// checked frame measured it (for the grey-level agreement).
     fn look(&self, p: &Vec3, pixel: Option<usize>) -> Look {
-        let own = self.gray.zip(pixel).and_then(|((g, tol), i)| g.data().get(i).map(|&v| (v as f32, tol)));
+        let own = self.gray.zip(pixel).and_then(|(g, i)| g.data().get(i).map(|&v| v as f32));
         let mut look = Look::default();
         for f in &self.frames {
             let q = f.cam_from_world.transform_point(p);
@@ -351,7 +351,7 @@ impl<'a> KeyframeWitness<'a> {
             }
             let tolerance = self.rel * q.z + self.abs_m;
             look.saw_through |= d > q.z + tolerance;
-            let same_grey = own.is_none_or(|(g, tol)| (f.gray[at] - g).abs() <= tol);
+            let same_grey = own.is_none_or(|g| (f.gray[at] - g).abs() <= self.gray_tol);
             look.confirmed |= !f.moving[at] && (d - q.z).abs() <= tolerance && same_grey;
         }
         look
