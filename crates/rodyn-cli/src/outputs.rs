@@ -20,6 +20,7 @@ pub struct FrameTiming {
     tracking_ms: f64,
     mapping_ms: f64,
     tracking_iterations: usize,
+    tracking_best_iteration: Option<usize>,
     tracking_loss: f64,
     tracking_start_terms: Option<rodyn_field::LossBreakdown>,
     tracking_start_outliers: usize,
@@ -54,6 +55,7 @@ impl FrameTiming {
             tracking_ms: r.tracking_ms,
             mapping_ms: r.mapping_ms,
             tracking_iterations: t.map_or(0, |t| t.iterations),
+            tracking_best_iteration: t.and_then(|t| t.best_iteration),
             tracking_loss: t.map_or(f64::NAN, |t| t.best_loss),
             tracking_start_terms: t.and_then(|t| t.start_terms),
             tracking_start_outliers: t.map_or(0, |t| t.start_outliers),
@@ -90,6 +92,7 @@ impl FrameTiming {
             "seen_ms": num(self.seen_ms),
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,
+            "tracking_best_iteration": self.tracking_best_iteration,
             "tracking_loss": num(self.tracking_loss),
             "tracking_start_loss": num(self.tracking_start_terms.map_or(f64::NAN, |l| l.total)),
             "tracking_start_terms": self.tracking_start_terms.map_or(Value::Null, |l| json!({

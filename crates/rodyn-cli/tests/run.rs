@@ -105,6 +105,8 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         let valid = count("tracking_valid_rays");
         assert!(valid > 0 && valid <= 256 && count("tracking_start_outliers") < 256, "{f}");
         assert!(count("tracking_start_no_surface") <= 256, "{f}");
+        // The kept pose is one the iterations evaluated.
+        assert!(count("tracking_best_iteration") < count("tracking_iterations"), "{f}");
     }
     let metrics: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();

@@ -26,6 +26,9 @@ pub struct TrackOutcome {
     pub start_no_surface: usize,
     /// Iterations run.
     pub iterations: usize,
+    /// The iteration whose pose was kept (0: the start pose; `iterations - 1`: the last step,
+    /// so the loss was still falling when the budget ended). None if no loss was finite.
+    pub best_iteration: Option<usize>,
     /// Iterations whose loss or gradient was not finite (no step taken).
     pub rejected: usize,
     /// Rays of the last iteration dropped because their depth lies beyond the map box.
@@ -67,6 +70,7 @@ pub fn render_track(
         start_outliers: 0,
         start_no_surface: 0,
         iterations: 0,
+        best_iteration: None,
         rejected: 0,
         outside_box: 0,
         rays: batch.rays.len(),
@@ -104,6 +108,7 @@ pub fn render_track(
             out.best_loss = loss;
             out.world_from_cam = pose;
             out.valid_rays = stats.valid_rays;
+            out.best_iteration = Some(it);
         }
         let g = param.gradient(&engine.pose_grad[0]);
         if !adam.step(&mut param, &g) {
