@@ -26,8 +26,9 @@ pub struct TrackOutcome {
     pub start_no_surface: usize,
     /// Iterations run.
     pub iterations: usize,
-    /// The iteration whose pose was kept (0: the start pose; `iterations - 1`: the last step,
-    /// so the loss was still falling when the budget ended). None if no loss was finite.
+    /// The iteration whose pose was kept (0: the start pose; `iterations - 1`: the last pose
+    /// evaluated, so the loss was still falling when the budget ended). None if no iteration's
+    /// pose could be kept (none ran, or none had a finite loss over enough valid rays).
     pub best_iteration: Option<usize>,
     /// Iterations whose loss or gradient was not finite (no step taken).
     pub rejected: usize,
