@@ -1,0 +1,119 @@
+//! Diagnostic: edge-warp tracking on its own, against ground-truth keyframe poses.
+//!
+//! `cargo run --release -p rodyn-cli --example edge_oracle -- SEQ A B [MASKS [CONFIG]]`
+//!
+//! For every frame in A..B of a TUM-layout sequence with ground truth, the keyframe is the
+//! frame the loop would have used (the last multiple of the TUM preset's `keyframe_every`
+//! before it), placed at its ground-truth pose; edge tracking (the TUM preset's settings) runs
+//! from the frame's own ground-truth pose and from the previous frame's, and the error of the
+//! pose it keeps is printed, then medians and maxima. With MASKS (a `rodyn run` OUT/masks
+//! folder; `-`: none) the frames carry that run's motion masks, as in the loop; CONFIG is a
+//! TOML applied on top of the TUM preset (as `rodyn run --config`). What it separates: the edge
+//! loss's own error and basin (this) from what the loop adds (keyframe poses moved by bundle
+//! adjustment, render tracking, the previous frame's error in the start pose).
+//!
+//! On the TUM fr1/rpy slice (frames 1..250) from the previous frame's ground truth: median
+//! 0.27 cm / 0.35 deg, max 1.95 cm / 1.40 deg; with the default run's masks (seed 0) the max is
+//! 7.04 deg (frames 54-55, where false masks leave 1.4-2.3k of ~14k edge points).
+use anyhow::{bail, Context, Result};
+use rodyn_geom::{Image, Se3};
+use rodyn_io::{image_io::read_gray8, TumOptions, TumSequence};
+use rodyn_slam::edge::{edge_track, keyframe_edges, EdgeTarget};
+use rodyn_slam::{Frame, Prepared, Preprocessor, Preset, SlamConfig};
+use std::path::PathBuf;
+
+/// Translation (cm) and rotation (deg) of `a^-1 b`.
+fn error(a: &Se3, b: &Se3) -> (f64, f64) {
+    let d = a.inverse() * *b;
+    (d.translation.norm() * 100.0, d.rotation.angle().to_degrees())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("edge_oracle: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if !(3..=5).contains(&args.len()) {
+        bail!(
+            "usage: edge_oracle SEQ A B [MASKS [CONFIG]]  (frames A..B, A >= 1; MASKS: a rodyn run's OUT/masks or -)"
+        );
+    }
+    let seq = TumSequence::open(&args[0], &TumOptions::default())?;
+    let a: usize = args[1].parse().with_context(|| format!("A: {:?} is not a frame index", args[1]))?;
+    let b: usize = args[2].parse().with_context(|| format!("B: {:?} is not a frame index", args[2]))?;
+    let b = b.min(seq.len());
+    if a == 0 || a >= b {
+        bail!("frames {a}..{b}: need 1 <= A < B <= {} (frame 0 has no keyframe before it)", seq.len());
+    }
+    let masks = args.get(3).filter(|m| m.as_str() != "-").map(PathBuf::from);
+    let user = match args.get(4) {
+        Some(p) => Some((std::fs::read_to_string(p).with_context(|| format!("reading CONFIG {p}"))?, p.as_str())),
+        None => None,
+    };
+    let cfg = SlamConfig::resolve(Preset::Tum, false, user.as_ref().map(|(t, p)| (t.as_str(), *p)))?;
+    let every = cfg.mapping.keyframe_every;
+    let pre = Preprocessor::new(&cfg, seq.camera())?;
+    let gt = |i: usize| -> Result<Se3> {
+        seq.entries()[i].world_from_cam_gt.with_context(|| format!("frame {i} has no ground-truth pose"))
+    };
+    let prepare = |i: usize| -> Result<Prepared> {
+        let rec = seq.frame(i)?;
+        let motion_mask = match &masks {
+            Some(dir) => {
+                let name = seq.entries()[i].rgb_path.file_name().context("colour image without a file name")?;
+                let m = read_gray8(&dir.join(name))?;
+                Some(Image::from_fn(m.width(), m.height(), |x, y| m[(x, y)] != 0))
+            }
+            None => None,
+        };
+        let frame = Frame { timestamp_s: rec.timestamp_s, rgb: rec.rgb, depth_m: rec.depth_m, motion_mask };
+        Ok(pre.prepare(&frame, i)?)
+    };
+    let (mut from_gt, mut from_prev) = (Vec::new(), Vec::new());
+    let mut keyframe: Option<(usize, rodyn_slam::edge::EdgePoints)> = None;
+    println!("frame keyframe points | from GT: cm deg used | previous GT (its offset cm deg): cm deg used");
+    for i in a..b {
+        let k = (i - 1) / every * every;
+        if keyframe.as_ref().is_none_or(|(kk, _)| *kk != k) {
+            keyframe = Some((k, keyframe_edges(&prepare(k)?, &pre, &cfg.edge)?.transformed(&gt(k)?)));
+        }
+        let Some((_, points)) = &keyframe else { continue };
+        let target = EdgeTarget::new(&prepare(i)?, &cfg.edge)?;
+        let (truth, prev) = (gt(i)?, gt(i - 1)?);
+        let g = edge_track(points, &target, pre.camera(), truth, &cfg.edge);
+        let p = edge_track(points, &target, pre.camera(), prev, &cfg.edge);
+        let (tg, rg) = error(&truth, &g.world_from_cam);
+        let (tp, rp) = error(&truth, &p.world_from_cam);
+        let (to, ro) = error(&truth, &prev);
+        println!(
+            "{i} {k} {} | {tg:.2} {rg:.2} {} | ({to:.2} {ro:.2}): {tp:.2} {rp:.2} {}",
+            points.points.len(),
+            g.points_used,
+            p.points_used
+        );
+        from_gt.push((tg, rg));
+        from_prev.push((tp, rp));
+    }
+    for (name, e) in [("from GT", &from_gt), ("from the previous GT", &from_prev)] {
+        println!(
+            "{name}: median {:.2} cm {:.2} deg, max {:.2} cm {:.2} deg",
+            median(e.iter().map(|v| v.0).collect()),
+            median(e.iter().map(|v| v.1).collect()),
+            e.iter().map(|v| v.0).fold(0.0, f64::max),
+            e.iter().map(|v| v.1).fold(0.0, f64::max)
+        );
+    }
+    Ok(())
+}
