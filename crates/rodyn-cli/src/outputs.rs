@@ -41,6 +41,10 @@ pub struct FrameTiming {
     mask_ms: f64,
     segment_ms: f64,
     seen_ms: f64,
+    /// The pose kept when the frame was processed (bundle adjustment may move it later).
+    pose: [f64; 7],
+    /// Edge tracking's pose, if it ran.
+    edge_pose: Option<[f64; 7]>,
 }
 
 impl FrameTiming {
@@ -76,6 +80,8 @@ impl FrameTiming {
             mask_ms: r.mask_ms,
             segment_ms: r.segment_ms,
             seen_ms: r.seen_ms,
+            pose: r.world_from_cam.to_tum(),
+            edge_pose: r.edge.map(|e| e.world_from_cam.to_tum()),
         }
     }
 
@@ -117,6 +123,8 @@ impl FrameTiming {
             "moving_fraction": num(self.moving_fraction),
             "vetoed_fraction": num(self.vetoed_fraction),
             "tracking_samples_per_ray": num(self.samples_per_ray),
+            "pose": self.pose.map(num),
+            "edge_pose": self.edge_pose.map_or(Value::Null, |p| json!(p.map(num))),
         })
     }
 }

@@ -87,6 +87,15 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert_eq!(frames.len(), 12);
     assert!(frames.iter().skip(1).all(|f| f["tracking_ms"].as_f64().unwrap() > 0.0));
     assert!(frames.iter().any(|f| f["moving_fraction"].as_f64().unwrap() > 0.01), "the gt masks were used");
+    // The pose at processing time: frame 0 at the identity, the last frame (no bundle adjustment
+    // after it) where the trajectory has it; edge tracking's pose on the frames after the first.
+    let pose = |f: &serde_json::Value, k: &str| -> Vec<f64> {
+        f[k].as_array().unwrap_or_else(|| panic!("{k} missing: {f}")).iter().map(|v| v.as_f64().unwrap()).collect()
+    };
+    assert_eq!(pose(&frames[0], "pose"), [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    assert!(frames[0]["edge_pose"].is_null() && frames.iter().skip(1).all(|f| pose(f, "edge_pose").len() == 7));
+    let (last, written) = (pose(&frames[11], "pose"), traj.poses[11].world_from_cam.to_tum());
+    assert!(last.iter().zip(written).all(|(a, b)| (a - b).abs() < 1e-9), "{last:?} against {written:?}");
     // Render tracking's diagnostics: the start loss's terms add up to it; the step it took
     // from its start (the edge pose) and its ray counts.
     let tracked: Vec<_> = frames.iter().skip(1).filter(|f| !f["tracking_start_loss"].is_null()).collect();
