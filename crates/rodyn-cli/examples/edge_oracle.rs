@@ -7,7 +7,9 @@
 //! before it), placed at its ground-truth pose; edge tracking (the TUM preset's settings) runs
 //! from the frame's own ground-truth pose and from the previous frame's, and the error of the
 //! pose it keeps is printed, then medians and maxima. With MASKS (a `rodyn run` OUT/masks
-//! folder; `-`: none) the frames carry that run's motion masks, as in the loop; CONFIG is a
+//! folder; `-`: none) the frames carry that run's final motion masks (the loop's keyframe has
+//! its final mask too; a tracked frame's edges in the loop see only the parts made before edge
+//! tracking: the network's, and on keyframes the flow part); CONFIG is a
 //! TOML applied on top of the TUM preset (as `rodyn run --config`). What it separates: the edge
 //! loss's own error and basin (this) from what the loop adds (keyframe poses moved by bundle
 //! adjustment, render tracking, the previous frame's error in the start pose).
@@ -72,8 +74,9 @@ fn run() -> Result<()> {
         let rec = seq.frame(i)?;
         let motion_mask = match &masks {
             Some(dir) => {
-                let name = seq.entries()[i].rgb_path.file_name().context("colour image without a file name")?;
-                let m = read_gray8(&dir.join(name))?;
+                // Named as `rodyn run` writes them: the colour image's stem, `.png`.
+                let stem = seq.entries()[i].rgb_path.file_stem().context("colour image without a file name")?;
+                let m = read_gray8(&dir.join(format!("{}.png", stem.to_string_lossy())))?;
                 Some(Image::from_fn(m.width(), m.height(), |x, y| m[(x, y)] != 0))
             }
             None => None,
@@ -94,25 +97,34 @@ fn run() -> Result<()> {
         let (truth, prev) = (gt(i)?, gt(i - 1)?);
         let g = edge_track(points, &target, pre.camera(), truth, &cfg.edge);
         let p = edge_track(points, &target, pre.camera(), prev, &cfg.edge);
-        let (tg, rg) = error(&truth, &g.world_from_cam);
-        let (tp, rp) = error(&truth, &p.world_from_cam);
+        // As the loop: a result without a finite loss (no point with a residual) is no pose;
+        // it is counted, not scored.
+        let score =
+            |o: &rodyn_slam::edge::EdgeOutcome| o.best_loss.is_finite().then(|| error(&truth, &o.world_from_cam));
+        let (sg, sp) = (score(&g), score(&p));
+        let show = |s: Option<(f64, f64)>| s.map_or("none".to_string(), |(t, r)| format!("{t:.2} {r:.2}"));
         let (to, ro) = error(&truth, &prev);
         println!(
-            "{i} {k} {} | {tg:.2} {rg:.2} {} | ({to:.2} {ro:.2}): {tp:.2} {rp:.2} {}",
+            "{i} {k} {} | {} {} | ({to:.2} {ro:.2}): {} {}",
             points.points.len(),
+            show(sg),
             g.points_used,
+            show(sp),
             p.points_used
         );
-        from_gt.push((tg, rg));
-        from_prev.push((tp, rp));
+        from_gt.push(sg);
+        from_prev.push(sp);
     }
-    for (name, e) in [("from GT", &from_gt), ("from the previous GT", &from_prev)] {
+    for (name, all) in [("from GT", &from_gt), ("from the previous GT", &from_prev)] {
+        let e: Vec<(f64, f64)> = all.iter().flatten().copied().collect();
         println!(
-            "{name}: median {:.2} cm {:.2} deg, max {:.2} cm {:.2} deg",
+            "{name}: median {:.2} cm {:.2} deg, max {:.2} cm {:.2} deg; {} of {} frames without a pose",
             median(e.iter().map(|v| v.0).collect()),
             median(e.iter().map(|v| v.1).collect()),
             e.iter().map(|v| v.0).fold(0.0, f64::max),
-            e.iter().map(|v| v.1).fold(0.0, f64::max)
+            e.iter().map(|v| v.1).fold(0.0, f64::max),
+            all.len() - e.len(),
+            all.len()
         );
     }
     Ok(())

@@ -95,6 +95,7 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert_eq!(pose(&frames[0], "pose"), [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
     assert!(frames[0]["edge_pose"].is_null() && frames.iter().skip(1).all(|f| pose(f, "edge_pose").len() == 7));
     let (last, written) = (pose(&frames[11], "pose"), traj.poses[11].world_from_cam.to_tum());
+    assert_eq!(last.len(), 7, "{last:?}");
     assert!(last.iter().zip(written).all(|(a, b)| (a - b).abs() < 1e-9), "{last:?} against {written:?}");
     // Render tracking's diagnostics: the start loss's terms add up to it; the step it took
     // from its start (the edge pose) and its ray counts.
