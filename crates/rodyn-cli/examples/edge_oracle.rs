@@ -24,10 +24,10 @@ use rodyn_slam::edge::{edge_track, keyframe_edges, EdgeTarget};
 use rodyn_slam::{Frame, Prepared, Preprocessor, Preset, SlamConfig};
 use std::path::PathBuf;
 
-/// Translation (cm) and rotation (deg) of `a^-1 b`.
+/// Translation (cm) and rotation (deg) between `a` and `b` ([`Se3::distance_to`]).
 fn error(a: &Se3, b: &Se3) -> (f64, f64) {
-    let d = a.inverse() * *b;
-    (d.translation.norm() * 100.0, d.rotation.angle().to_degrees())
+    let (t, r) = a.distance_to(b);
+    (t * 100.0, r.to_degrees())
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -85,18 +85,20 @@ fn run() -> Result<()> {
         Ok(pre.prepare(&frame, i)?)
     };
     let (mut from_gt, mut from_prev) = (Vec::new(), Vec::new());
-    let mut keyframe: Option<(usize, rodyn_slam::edge::EdgePoints)> = None;
+    // The keyframe before frame a; later ones are made from frames already prepared, as the
+    // loop adds a keyframe after tracking it.
+    let edges_of = |prepared: &Prepared, k: usize| -> Result<_> {
+        Ok(keyframe_edges(prepared, &pre, &cfg.edge)?.transformed(&gt(k)?))
+    };
+    let mut k = (a - 1) / every * every;
+    let mut points = edges_of(&prepare(k)?, k)?;
     println!("frame keyframe points | from GT: cm deg used | previous GT (its offset cm deg): cm deg used");
     for i in a..b {
-        let k = (i - 1) / every * every;
-        if keyframe.as_ref().is_none_or(|(kk, _)| *kk != k) {
-            keyframe = Some((k, keyframe_edges(&prepare(k)?, &pre, &cfg.edge)?.transformed(&gt(k)?)));
-        }
-        let Some((_, points)) = &keyframe else { continue };
-        let target = EdgeTarget::new(&prepare(i)?, &cfg.edge)?;
+        let prepared = prepare(i)?;
+        let target = EdgeTarget::new(&prepared, &cfg.edge)?;
         let (truth, prev) = (gt(i)?, gt(i - 1)?);
-        let g = edge_track(points, &target, pre.camera(), truth, &cfg.edge);
-        let p = edge_track(points, &target, pre.camera(), prev, &cfg.edge);
+        let g = edge_track(&points, &target, pre.camera(), truth, &cfg.edge);
+        let p = edge_track(&points, &target, pre.camera(), prev, &cfg.edge);
         // As the loop: a result without a finite loss (no point with a residual) is no pose;
         // it is counted, not scored.
         let score =
@@ -114,6 +116,9 @@ fn run() -> Result<()> {
         );
         from_gt.push(sg);
         from_prev.push(sp);
+        if i % every == 0 {
+            (k, points) = (i, edges_of(&prepared, i)?);
+        }
     }
     for (name, all) in [("from GT", &from_gt), ("from the previous GT", &from_prev)] {
         let e: Vec<(f64, f64)> = all.iter().flatten().copied().collect();
