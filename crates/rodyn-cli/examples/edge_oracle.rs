@@ -36,7 +36,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() -> std::process::ExitCode {
-    match run() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    match run(&args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("edge_oracle: {e:#}");
@@ -45,8 +46,8 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn run() -> Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+/// The diagnostic on the command line's arguments `args` (without the program name).
+fn run(args: &[String]) -> Result<()> {
     if !(3..=5).contains(&args.len()) {
         bail!(
             "usage: edge_oracle SEQ A B [MASKS [CONFIG]]  (frames A..B, A >= 1; MASKS: a rodyn run's OUT/masks or -)"
@@ -133,4 +134,31 @@ fn run() -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::run;
+
+    /// The error `run` gives for `args`, as the program prints it.
+    fn error_of(args: &[&str]) -> String {
+        let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        format!("{:#}", run(&args).unwrap_err())
+    }
+
+    #[test]
+    fn bad_arguments_give_errors_naming_them() {
+        assert!(error_of(&["seq", "1"]).contains("usage: edge_oracle"));
+        assert!(error_of(&["/nonexistent/seq", "1", "5"]).contains("/nonexistent/seq"));
+        let Some(tum) = rodyn_testdata::tum_slice() else { return };
+        let tum = tum.to_str().unwrap();
+        assert!(error_of(&[tum, "x", "5"]).contains("A: \"x\" is not a frame index"));
+        assert!(error_of(&[tum, "0", "5"]).contains("frames 0..5: need 1 <= A < B"));
+        assert!(error_of(&[tum, "5", "5"]).contains("frames 5..5"));
+        let masks = error_of(&[tum, "1", "3", "/nonexistent/masks"]);
+        assert!(masks.contains("/nonexistent/masks/") && masks.contains(".png"), "{masks}");
+        let config = error_of(&[tum, "1", "3", "-", "/nonexistent/config.toml"]);
+        assert!(config.contains("reading CONFIG /nonexistent/config.toml"), "{config}");
+    }
 }
