@@ -41,6 +41,9 @@ pub struct FrameTiming {
     mask_ms: f64,
     segment_ms: f64,
     seen_ms: f64,
+    keyframe_mask_ms: f64,
+    /// The segmentation network ran on the frame.
+    segmented: bool,
     /// The pose kept when the frame was processed (bundle adjustment may move it later).
     pose: [f64; 7],
     /// Edge tracking's pose, if it ran.
@@ -80,6 +83,8 @@ impl FrameTiming {
             mask_ms: r.mask_ms,
             segment_ms: r.segment_ms,
             seen_ms: r.seen_ms,
+            keyframe_mask_ms: r.keyframe_mask_ms,
+            segmented: r.parts.network.is_some(),
             pose: r.world_from_cam.to_tum(),
             edge_pose: r.edge.map(|e| e.world_from_cam.to_tum()),
         }
@@ -96,6 +101,7 @@ impl FrameTiming {
             "mask_ms": num(self.mask_ms),
             "segment_ms": num(self.segment_ms),
             "seen_ms": num(self.seen_ms),
+            "keyframe_mask_ms": num(self.keyframe_mask_ms),
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,
             "tracking_best_iteration": self.tracking_best_iteration,
@@ -262,6 +268,17 @@ impl RunOutputs {
                 later.iter().map(|t| f(t)).sum::<f64>() / later.len() as f64
             }
         };
+        // Medians of the speed figures (NaN, written as null, where no frame has one).
+        let median = |keep: &dyn Fn(&FrameTiming) -> bool, f: &dyn Fn(&FrameTiming) -> f64| {
+            let mut v: Vec<f64> = later.iter().filter(|t| keep(t)).map(|t| f(t)).collect();
+            v.sort_by(f64::total_cmp);
+            match v.len() {
+                0 => f64::NAN,
+                n if n % 2 == 1 => v[n / 2],
+                n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+            }
+        };
+        let num = |v: f64| if v.is_finite() { json!(v) } else { Value::Null };
         let first_s = self.timings.first().map_or(0.0, |t| (t.tracking_ms + t.mapping_ms) / 1e3);
         let m = json!({
             "ate_rmse_m": r.stats.rmse,
@@ -276,6 +293,9 @@ impl RunOutputs {
             "edge_ms_mean": mean(&|t| t.edge_ms),
             "mask_ms_mean": mean(&|t| t.mask_ms),
             "mapping_ms_mean": mean(&|t| t.mapping_ms),
+            "edge_ms_median_non_keyframes": num(median(&|t| !t.keyframe && t.edge_pose.is_some(), &|t| t.edge_ms)),
+            "keyframe_mask_ms_median": num(median(&|t| t.keyframe, &|t| t.keyframe_mask_ms)),
+            "segment_ms_median": num(median(&|t| t.segmented, &|t| t.segment_ms)),
             "first_frame_s": first_s,
             "wall_s": wall_s,
             "peak_rss_mb": peak_rss_mb(),

@@ -280,7 +280,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         let report = slam.process(&frame).with_context(|| format!("frame {i} ({:.6})", rec.timestamp_s))?;
         outputs.record(FrameTiming::of(i, &report));
         if !args.no_mask_output {
-            outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.moving))?;
+            outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.found))?;
         }
         if args.mask_parts {
             outputs.write_mask_parts(&entry.rgb_path, &report.parts, |m| slam.mask_at_input_size(m))?;

@@ -136,6 +136,17 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         assert!(metrics[k].as_f64().is_some(), "metrics.json lacks {k}: {metrics}");
     }
     assert_eq!(metrics["pairs"].as_f64(), Some(12.0));
+    // The speed figures: a keyframe's flow-warp and depth-check time is part of its mask time
+    // and 0 elsewhere; with given masks the network never ran, so its median is null.
+    for f in frames.iter().skip(1) {
+        let (k, all) = (f["keyframe_mask_ms"].as_f64().unwrap(), f["mask_ms"].as_f64().unwrap());
+        let keyframe = f["keyframe"].as_bool().unwrap();
+        assert!(if keyframe { k > 0.0 && k <= all } else { k == 0.0 }, "{f}");
+    }
+    for k in ["edge_ms_median_non_keyframes", "keyframe_mask_ms_median"] {
+        assert!(metrics[k].as_f64().is_some_and(|v| v > 0.0), "metrics.json lacks {k}: {metrics}");
+    }
+    assert!(metrics["segment_ms_median"].is_null(), "{metrics}");
     // The synthetic sequence has its static mesh: reconstruction metrics are in too.
     let accuracy = metrics["recon_accuracy_cm"].as_f64().unwrap();
     let ratio = metrics["recon_completion_ratio_pct"].as_f64().unwrap();
@@ -155,7 +166,9 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         moving += m.data().iter().filter(|&&v| v != 0).count();
     }
     assert!(moving > 12 * 100, "{moving} moving pixels");
-    // Scored against the ground truth they came from (dilated by 4 px, so below 1).
+    // Scored against the ground truth they came from (the motion estimate, before the loop's
+    // 4 px dilation: the given masks themselves, but for the 8 px crop border, which takes the
+    // nearest processed pixel's value, and the parts' additions).
     let o = rodyn(&[
         "eval",
         "masks",
@@ -168,7 +181,7 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
     let iou = j["iou_mean"].as_f64().unwrap();
-    assert!(iou > 0.5 && iou < 1.0 && j["frames"].as_u64().unwrap() >= 6, "{j}");
+    assert!(iou > 0.8 && iou <= 1.0 && j["frames"].as_u64().unwrap() >= 6, "{j}");
     let o = rodyn(&["eval", "masks", "--est", dir.to_str().unwrap(), "--gt", masks.to_str().unwrap()]);
     assert_clean_failure(&o, &["no PNG masks"]);
     assert!(out.join("mesh_preview.png").is_file());
@@ -181,6 +194,17 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert!(o.status.success(), "{}", stderr(&o));
     let first = std::fs::read_dir(reuse.join("masks")).unwrap().count();
     assert_eq!(first, 3);
+    // Frame 0 has nothing but its given mask: the reused run finds exactly what the first
+    // one wrote (no second dilation).
+    let name = |d: &Path| {
+        let mut v: Vec<_> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().path()).collect();
+        v.sort();
+        v[0].clone()
+    };
+    let (a, b) = (name(&own), name(&reuse.join("masks")));
+    assert_eq!(a.file_name(), b.file_name());
+    let (a, b) = (rodyn_io::image_io::read_gray8(&a).unwrap(), rodyn_io::image_io::read_gray8(&b).unwrap());
+    assert!(a.data().iter().any(|&v| v != 0) && a.data() == b.data(), "frame 0's mask changed when reused");
     // --mask-parts, with the network, the flow window and the depth check: a PNG per part and
     // frame; what a part kept (255) is in the run's mask.
     let parts = dir.join("parts");
@@ -550,9 +574,9 @@ fn keyframe_masks_are_carried_to_the_frames_between_keyframes() {
     }
     let (((kf_on, _), carried), ((kf_off, _), (uncarried, _))) = (recalls[0], recalls[1]);
     assert!(kf_on > 0.5 && kf_off > 0.5, "the keyframe's own mask: {kf_on} {kf_off}");
-    // Carried, the box is found on the frames after the keyframe, and little else is (the
-    // masks are dilated by 4 px around a box of ~25x20 px).
-    assert!(carried.0 > 0.5 && carried.1 > 0.4, "frames 6-9, carried: recall and precision {carried:?}");
+    // Carried, the box is found on the frames after the keyframe, and little else is
+    // (measured: recall 0.73, precision 0.99).
+    assert!(carried.0 > 0.5 && carried.1 > 0.8, "frames 6-9, carried: recall and precision {carried:?}");
     assert!(uncarried < 0.1, "frames 6-9 without the carried mask: {uncarried}");
 }
 
@@ -580,9 +604,8 @@ fn people_where_the_keyframes_saw_through_are_masked_without_any_other_part() {
     }
     let ((before, after), (_, (off_recall, _))) = (found[0], found[1]);
     assert!(before.0 < 0.05, "frames 1-5 have one keyframe behind them: {before:?}");
-    // Measured: recall 0.61-0.85 per frame, precision 0.65-0.68 (masks dilated by 4 px around
-    // people of ~15x40 px).
-    assert!(after.0 > 0.5 && after.1 > 0.5, "frames 6-11: recall and precision {after:?}");
+    // Measured over frames 6-11: recall 0.74, precision 0.99 (people of ~15x40 px).
+    assert!(after.0 > 0.5 && after.1 > 0.8, "frames 6-11: recall and precision {after:?}");
     assert!(off_recall < 0.05, "frames 6-11 with the part off: {off_recall}");
     let resolved = std::fs::read_to_string(dir.join("off").join("config.toml")).unwrap();
     let resolved = rodyn_slam::SlamConfig::from_toml(&resolved, "off/config.toml").unwrap();

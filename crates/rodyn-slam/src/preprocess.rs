@@ -29,8 +29,11 @@ pub struct Prepared {
     pub gray: Image<u8>,
     /// Depth in metres, 0 = none (and 0 beyond the far plane).
     pub depth_m: Image<f32>,
-    /// Moving pixels after dilation.
+    /// Moving pixels after dilation (what the loop leaves out).
     pub moving: Mask,
+    /// Moving pixels as the frame's mask and the motion parts found them, before the dilation
+    /// (`preprocess.mask_dilation_px`) that makes `moving`: the frame's motion estimate.
+    pub found: Mask,
     /// Distance (pixels) from each pixel to the nearest moving one; None when nothing moves.
     pub moving_distance: Option<Image<f32>>,
     /// Pixels the map may learn from (keyframe database, bundle adjustment): static, with depth.
@@ -187,6 +190,7 @@ impl Preprocessor {
             gray,
             depth_m,
             moving: Image::filled(cw, ch, false),
+            found: Image::filled(cw, ch, false),
             moving_distance: None,
             map_pixels: Vec::new(),
             track_pixels: Vec::new(),
@@ -212,10 +216,14 @@ impl Preprocessor {
         Ok(())
     }
 
-    /// ORs `extra`, dilated, into `prepared.moving`; true if that marked a pixel anew.
+    /// ORs `extra` into `prepared.found` and, dilated, into `prepared.moving`; true if that
+    /// marked a pixel of `moving` anew.
     fn or_dilated(&self, prepared: &mut Prepared, extra: &Mask) -> bool {
         if !extra.data().iter().any(|&m| m) {
             return false;
+        }
+        for (f, &e) in prepared.found.data_mut().iter_mut().zip(extra.data()) {
+            *f |= e;
         }
         let grown = if self.dilation > 0 {
             dilate(extra, Structuring::Disk { radius_px: self.dilation })
@@ -307,6 +315,19 @@ mod tests {
                 .fold(f64::MAX, f64::min);
             assert!(d > 6.0, "{x},{y}: {d}");
         }
+        // The estimate is the mask as given (40x60 px -> 32x48 at scale 0.8: x 232..264, y
+        // 152..200 after the crop), `moving` its 4 px disk dilation; a part added later joins
+        // both the same way.
+        let found: Vec<(usize, usize)> = (0..n).filter(|&i| p.found.data()[i]).map(|i| (i % 496, i / 496)).collect();
+        assert_eq!(found.len(), 32 * 48);
+        assert!(found.iter().all(|&(x, y)| (232..264).contains(&x) && (152..200).contains(&y)));
+        assert_eq!(dilate(&p.found, Structuring::Disk { radius_px: 4 }), p.moving);
+        let mut p2 = p.clone();
+        let mut extra = Image::filled(496, 368, false);
+        extra[(50, 60)] = true;
+        pre.add_moving(&mut p2, &extra).unwrap();
+        assert!(p2.found[(50, 60)] && !p2.found[(46, 60)] && p2.moving[(46, 60)] && !p2.moving[(45, 60)]);
+        assert_eq!(dilate(&p2.found, Structuring::Disk { radius_px: 4 }), p2.moving);
         let small = Frame { rgb: Image::filled(320, 240, [0; 3]), ..frame };
         assert!(pre.prepare(&small, 3).unwrap_err().to_string().contains("frame 3: colour image is 320x240"));
     }

@@ -47,6 +47,11 @@ pub struct FrameReport {
     /// The seen-through part ([`crate::seen`]): its look-ups, growth and trim (in `mask_ms`),
     /// and on keyframes the record's update (in `mapping_ms`), ms.
     pub seen_ms: f64,
+    /// Keyframes: the flow-warp part (DIS flow to each window keyframe, the fundamental matrix
+    /// and Sampson distances per window, the fusion) and the depth check, each with its depth
+    /// trim and map check (in `mask_ms`; 0 where the flow part did not run: other frames, frame
+    /// 0, `--no-flow`), ms.
+    pub keyframe_mask_ms: f64,
     /// Tracking details (none for the first frame and frames without usable depth).
     pub tracking: Option<TrackOutcome>,
     /// Mapping details, if the frame was mapped.
@@ -62,6 +67,9 @@ pub struct FrameReport {
     pub vetoed_fraction: f64,
     /// The motion mask used (processed image; see [`Slam::mask_at_input_size`]).
     pub moving: rodyn_vision::Mask,
+    /// The motion estimate: `moving` before the dilation (`preprocess.mask_dilation_px`) that
+    /// keeps a margin around what moves, i.e. what the frame's mask and the parts found.
+    pub found: rodyn_vision::Mask,
     /// The parts it was made of, each as it came and as it joined the mask.
     pub parts: MaskParts,
 }
@@ -230,6 +238,7 @@ impl Slam {
         let segment_ms = ms(t_seg);
         // SPEC 6: on keyframes, the flow-warp mask against the last keyframes too.
         let keyframe_due = index.is_multiple_of(self.cfg.mapping.keyframe_every);
+        let t_flow = Instant::now();
         let motion =
             if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
         let mut own_parts = None;
@@ -240,6 +249,7 @@ impl Slam {
             own_parts = Some(certain);
             parts.flow = Some(flow);
         }
+        let mut keyframe_mask_ms = if motion.is_some() { ms(t_flow) } else { 0.0 };
         let mut mask_ms = ms(t_seg);
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
@@ -299,7 +309,11 @@ impl Slam {
                 });
             }
         }
-        mask_ms += ms(t_depth);
+        let depth_ms = ms(t_depth);
+        mask_ms += depth_ms;
+        if motion.is_some() {
+            keyframe_mask_ms += depth_ms;
+        }
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         // SPEC 5: global bundle adjustment every `every` frames, then the keyframe.
@@ -337,6 +351,7 @@ impl Slam {
             mask_ms,
             segment_ms,
             seen_ms,
+            keyframe_mask_ms,
             tracking,
             mapping,
             no_depth: !usable,
@@ -344,6 +359,7 @@ impl Slam {
             moving_fraction,
             vetoed_fraction: fraction(vetoed, prepared.moving.data().len()),
             moving: prepared.moving,
+            found: prepared.found,
             parts,
         })
     }
@@ -500,6 +516,7 @@ impl Slam {
             mask_ms,
             segment_ms,
             seen_ms,
+            keyframe_mask_ms: 0.0,
             tracking: None,
             mapping: Some(outcome),
             no_depth: prepared.map_pixels.len() < MIN_USABLE_PIXELS,
@@ -507,6 +524,7 @@ impl Slam {
             moving_fraction,
             vetoed_fraction: 0.0,
             moving: prepared.moving.clone(),
+            found: prepared.found.clone(),
             parts,
         })
     }
