@@ -16,7 +16,9 @@
 //!
 //! On the TUM fr1/rpy slice (frames 1..250) from the previous frame's ground truth: median
 //! 0.27 cm / 0.35 deg, max 1.95 cm / 1.40 deg; with the default run's masks (seed 0) the max is
-//! 7.04 deg (frames 54-55, where false masks leave 1.4-2.3k of ~14k edge points).
+//! 7.04 deg (frames 54-55, where false masks leave 1.4-2.3k of ~14k edge points); measured
+//! when OUT/masks held the dilated mask, so that the oracle dilated it twice (since
+//! 2026-12-17 OUT/masks is the undilated estimate and the oracle dilates it once, as the loop).
 use anyhow::{bail, Context, Result};
 use rodyn_geom::{Image, Se3};
 use rodyn_io::{image_io::read_gray8, TumOptions, TumSequence};

@@ -44,6 +44,8 @@ pub struct FrameTiming {
     keyframe_mask_ms: f64,
     /// The segmentation network ran on the frame.
     segmented: bool,
+    /// The flow-warp part ran on the frame (a keyframe-due frame after the first).
+    flowed: bool,
     /// The pose kept when the frame was processed (bundle adjustment may move it later).
     pose: [f64; 7],
     /// Edge tracking's pose, if it ran.
@@ -85,13 +87,13 @@ impl FrameTiming {
             seen_ms: r.seen_ms,
             keyframe_mask_ms: r.keyframe_mask_ms,
             segmented: r.parts.network.is_some(),
+            flowed: r.parts.flow.is_some(),
             pose: r.world_from_cam.to_tum(),
             edge_pose: r.edge.map(|e| e.world_from_cam.to_tum()),
         }
     }
 
     fn json(&self) -> Value {
-        let num = |v: f64| if v.is_finite() { json!(v) } else { Value::Null };
         json!({
             "frame": self.index,
             "timestamp_s": self.timestamp_s,
@@ -139,6 +141,15 @@ impl FrameTiming {
 pub struct RunOutputs {
     dir: PathBuf,
     timings: Vec<FrameTiming>,
+}
+
+/// A number for JSON: null where it is not finite (NaN marks a figure that does not apply).
+fn num(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        Value::Null
+    }
 }
 
 fn write_text(path: &Path, text: &str) -> Result<()> {
@@ -268,7 +279,8 @@ impl RunOutputs {
                 later.iter().map(|t| f(t)).sum::<f64>() / later.len() as f64
             }
         };
-        // Medians of the speed figures (NaN, written as null, where no frame has one).
+        // Medians of the speed figures over the frames after the first, as the means (NaN,
+        // written as null, where no frame has one).
         let median = |keep: &dyn Fn(&FrameTiming) -> bool, f: &dyn Fn(&FrameTiming) -> f64| {
             let mut v: Vec<f64> = later.iter().filter(|t| keep(t)).map(|t| f(t)).collect();
             v.sort_by(f64::total_cmp);
@@ -278,7 +290,6 @@ impl RunOutputs {
                 n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
             }
         };
-        let num = |v: f64| if v.is_finite() { json!(v) } else { Value::Null };
         let first_s = self.timings.first().map_or(0.0, |t| (t.tracking_ms + t.mapping_ms) / 1e3);
         let m = json!({
             "ate_rmse_m": r.stats.rmse,
@@ -294,7 +305,7 @@ impl RunOutputs {
             "mask_ms_mean": mean(&|t| t.mask_ms),
             "mapping_ms_mean": mean(&|t| t.mapping_ms),
             "edge_ms_median_non_keyframes": num(median(&|t| !t.keyframe && t.edge_pose.is_some(), &|t| t.edge_ms)),
-            "keyframe_mask_ms_median": num(median(&|t| t.keyframe, &|t| t.keyframe_mask_ms)),
+            "keyframe_mask_ms_median": num(median(&|t| t.flowed, &|t| t.keyframe_mask_ms)),
             "segment_ms_median": num(median(&|t| t.segmented, &|t| t.segment_ms)),
             "first_frame_s": first_s,
             "wall_s": wall_s,

@@ -168,7 +168,8 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert!(moving > 12 * 100, "{moving} moving pixels");
     // Scored against the ground truth they came from (the motion estimate, before the loop's
     // 4 px dilation: the given masks themselves, but for the 8 px crop border, which takes the
-    // nearest processed pixel's value, and the parts' additions).
+    // nearest processed pixel's value, and the parts' additions). Measured: IoU 0.89, recall
+    // 0.93, precision 0.96.
     let o = rodyn(&[
         "eval",
         "masks",
@@ -181,7 +182,8 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
     let iou = j["iou_mean"].as_f64().unwrap();
-    assert!(iou > 0.8 && iou <= 1.0 && j["frames"].as_u64().unwrap() >= 6, "{j}");
+    let (recall, precision) = (j["recall_mean"].as_f64().unwrap(), j["precision_mean"].as_f64().unwrap());
+    assert!(iou > 0.8 && recall > 0.85 && precision > 0.85 && j["frames"].as_u64().unwrap() >= 6, "{j}");
     let o = rodyn(&["eval", "masks", "--est", dir.to_str().unwrap(), "--gt", masks.to_str().unwrap()]);
     assert_clean_failure(&o, &["no PNG masks"]);
     assert!(out.join("mesh_preview.png").is_file());
@@ -573,6 +575,7 @@ fn keyframe_masks_are_carried_to_the_frames_between_keyframes() {
         recalls.push((recall_precision(&masks, &gt, 5..6), recall_precision(&masks, &gt, 6..10)));
     }
     let (((kf_on, _), carried), ((kf_off, _), (uncarried, _))) = (recalls[0], recalls[1]);
+    // (Measured: recall 0.75 on keyframe 5 in both runs.)
     assert!(kf_on > 0.5 && kf_off > 0.5, "the keyframe's own mask: {kf_on} {kf_off}");
     // Carried, the box is found on the frames after the keyframe, and little else is
     // (measured: recall 0.73, precision 0.99).

@@ -200,8 +200,9 @@ impl Preprocessor {
         Ok(prepared)
     }
 
-    /// Marks `extra` (processed size) as moving too: dilated, ORed into `prepared.moving`, and,
-    /// if that grew the mask, the distance to it and the usable pixel sets recomputed.
+    /// Marks `extra` (processed size) as moving too: ORed into `prepared.found` and, dilated,
+    /// into `prepared.moving`; if that grew `moving`, the distance to it and the usable pixel
+    /// sets recomputed.
     pub fn add_moving(&self, prepared: &mut Prepared, extra: &Mask) -> Result<(), SlamError> {
         let (cw, ch) = (self.processed.width, self.processed.height);
         if (extra.width(), extra.height()) != (cw, ch) {
@@ -328,6 +329,13 @@ mod tests {
         pre.add_moving(&mut p2, &extra).unwrap();
         assert!(p2.found[(50, 60)] && !p2.found[(46, 60)] && p2.moving[(46, 60)] && !p2.moving[(45, 60)]);
         assert_eq!(dilate(&p2.found, Structuring::Disk { radius_px: 4 }), p2.moving);
+        // Written at the input size and given again (as `rodyn run --masks OUT/masks` does), the
+        // estimate comes back pixel for pixel at the default scale 0.8: a mask with every kind
+        // of edge, the border included.
+        let mut est = Image::from_fn(496, 368, |x, y| (x * 7 + y * 13) % 11 < 4 || x < 3 || y + 2 >= 368);
+        est[(495, 0)] = true;
+        let again = Frame { motion_mask: Some(pre.to_input_size(&est)), ..frame.clone() };
+        assert_eq!(pre.prepare(&again, 1).unwrap().found, est);
         let small = Frame { rgb: Image::filled(320, 240, [0; 3]), ..frame };
         assert!(pre.prepare(&small, 3).unwrap_err().to_string().contains("frame 3: colour image is 320x240"));
     }

@@ -47,10 +47,10 @@ pub struct FrameReport {
     /// The seen-through part ([`crate::seen`]): its look-ups, growth and trim (in `mask_ms`),
     /// and on keyframes the record's update (in `mapping_ms`), ms.
     pub seen_ms: f64,
-    /// Keyframes: the flow-warp part (DIS flow to each window keyframe, the fundamental matrix
-    /// and Sampson distances per window, the fusion) and the depth check, each with its depth
-    /// trim and map check (in `mask_ms`; 0 where the flow part did not run: other frames, frame
-    /// 0, `--no-flow`), ms.
+    /// Keyframe-due frames: the flow-warp part (DIS flow to each window keyframe, the
+    /// fundamental matrix and Sampson distances per window, the fusion) and the depth check,
+    /// each with its depth trim, map check and the update of the usable pixels (in `mask_ms`;
+    /// 0 where the flow part did not run: other frames, frame 0, `--no-flow`), ms.
     pub keyframe_mask_ms: f64,
     /// Tracking details (none for the first frame and frames without usable depth).
     pub tracking: Option<TrackOutcome>,
@@ -646,7 +646,7 @@ impl Slam {
         &self.keyframes
     }
 
-    /// A processed-image mask (e.g. [`FrameReport::moving`]) at the input frames' size.
+    /// A processed-image mask (e.g. [`FrameReport::found`]) at the input frames' size.
     pub fn mask_at_input_size(&self, mask: &rodyn_vision::Mask) -> rodyn_vision::Mask {
         self.pre.to_input_size(mask)
     }
