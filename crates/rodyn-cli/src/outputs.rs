@@ -46,6 +46,7 @@ pub struct FrameTiming {
     segmented: bool,
     /// The flow-warp part ran on the frame (a keyframe-due frame after the first).
     flowed: bool,
+    retracted_rays: usize,
     /// The pose kept when the frame was processed (bundle adjustment may move it later).
     pose: [f64; 7],
     /// Edge tracking's pose, if it ran.
@@ -88,6 +89,7 @@ impl FrameTiming {
             keyframe_mask_ms: r.keyframe_mask_ms,
             segmented: r.parts.network.is_some(),
             flowed: r.parts.flow.is_some(),
+            retracted_rays: r.retracted_rays,
             pose: r.world_from_cam.to_tum(),
             edge_pose: r.edge.map(|e| e.world_from_cam.to_tum()),
         }
@@ -104,6 +106,7 @@ impl FrameTiming {
             "segment_ms": num(self.segment_ms),
             "seen_ms": num(self.seen_ms),
             "keyframe_mask_ms": num(self.keyframe_mask_ms),
+            "retracted_rays": self.retracted_rays,
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,
             "tracking_best_iteration": self.tracking_best_iteration,

@@ -143,6 +143,8 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         let keyframe = f["keyframe"].as_bool().unwrap();
         assert!(if keyframe { k > 0.0 && k <= all } else { k == 0.0 }, "{f}");
     }
+    // Off by default: no keyframe retracts an earlier one's rays.
+    assert!(frames.iter().all(|f| f["retracted_rays"].as_u64() == Some(0)), "retracted_rays");
     for k in ["edge_ms_median_non_keyframes", "keyframe_mask_ms_median"] {
         assert!(metrics[k].as_f64().is_some_and(|v| v > 0.0), "metrics.json lacks {k}: {metrics}");
     }
@@ -613,4 +615,31 @@ fn people_where_the_keyframes_saw_through_are_masked_without_any_other_part() {
     let resolved = std::fs::read_to_string(dir.join("off").join("config.toml")).unwrap();
     let resolved = rodyn_slam::SlamConfig::from_toml(&resolved, "off/config.toml").unwrap();
     assert!(!resolved.motion.seen.enabled, "--no-seen is in the resolved config");
+}
+
+/// `motion.retract_keyframes`: keyframes 5 and 10 see through where people stood in the earlier
+/// keyframes' stored rays (the network is off, so keyframe 0's mask is empty: every person in it
+/// is in the database until then).
+#[test]
+fn keyframes_retract_the_rays_of_earlier_ones_they_see_through() {
+    let dir = temp_dir("retract");
+    let cfg = dir.join("retract.toml");
+    let text = std::fs::read_to_string(small_config(&dir)).unwrap() + "[motion]\nretract_keyframes = 4\n";
+    std::fs::write(&cfg, text).unwrap();
+    let out = dir.join("out");
+    let mut args = run_args(sequence().to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap());
+    args.extend(["--no-seg", "--no-mesh"]);
+    let o = rodyn(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let timing: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+    let retracted: Vec<(bool, u64)> = timing["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| (f["keyframe"].as_bool().unwrap(), f["retracted_rays"].as_u64().unwrap()))
+        .collect();
+    assert!(retracted.iter().all(|&(k, n)| k || n == 0), "only keyframes retract: {retracted:?}");
+    assert_eq!(retracted[0].1, 0, "keyframe 0 has nothing before it");
+    assert!(retracted.iter().map(|r| r.1).sum::<u64>() > 0, "{retracted:?}");
 }

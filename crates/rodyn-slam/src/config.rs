@@ -213,6 +213,7 @@ impl SlamConfig {
         positive("mapping.smoothness_spacing_m", mp.smoothness_spacing_m)?;
         positive_usize("motion.window", self.motion.window)?;
         positive_usize("motion.min_windows", self.motion.min_windows)?;
+        positive("motion.retract_tolerance_m", self.motion.retract_tolerance_m)?;
         self.motion.depth.validate().map_err(|err| bad("motion.depth", err.to_string()))?;
         self.motion.carry_depth.validate().map_err(|err| bad("motion.carry_depth", err.to_string()))?;
         let mc = &self.motion.map_check;
@@ -750,6 +751,14 @@ pub struct MotionConfig {
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].
     pub seen: SeenConfig,
+    /// Beyond the paper: when a keyframe is added, the stored rays of the previous this many
+    /// keyframes whose points it sees through (its depth at the point's pixel, outside its
+    /// motion mask, lies beyond the point by `retract_tolerance_m` plus 5% of the point's depth)
+    /// leave the keyframe database, so bundle adjustment stops fitting what an earlier
+    /// keyframe's mask missed, above all keyframe 0's, made before any flow window (0 = off).
+    pub retract_keyframes: usize,
+    /// See `retract_keyframes`, metres (0.05).
+    pub retract_tolerance_m: f64,
 }
 
 /// The seen-through part ([`crate::seen::SeenSpace`]): each keyframe's rays carve a voxel
@@ -958,6 +967,8 @@ impl Default for MotionConfig {
             min_region_share: 0.002,
             despeckle_checked: false,
             seen: SeenConfig::default(),
+            retract_keyframes: 0,
+            retract_tolerance_m: 0.05,
         }
     }
 }
@@ -1078,6 +1089,7 @@ mod tests {
             ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
             ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
             ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),
+            ("[motion]\nretract_tolerance_m = -0.1\n", "motion.retract_tolerance_m"),
             ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),
             ("[motion.seen]\nvoxel_m = 0.0\n", "motion.seen.voxel_m"),
             ("[motion.seen]\nmin_keyframes = 300\n", "motion.seen.min_keyframes"),

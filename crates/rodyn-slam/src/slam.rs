@@ -2,7 +2,7 @@
 
 use crate::config::{NonKeyframePose, PoseStart, SlamConfig};
 use crate::edge::{edge_track, keyframe_edges, EdgeOutcome, EdgePoints, EdgeTarget};
-use crate::keyframes::KeyframeDb;
+use crate::keyframes::{seen_through, KeyframeDb};
 use crate::mapper::{bundle_adjust, first_frame, frame_rays, Map, MapOutcome};
 use crate::motion::{drop_small_regions, map_veto, MotionMasker};
 use crate::preprocess::{Frame, Prepared, Preprocessor};
@@ -52,6 +52,9 @@ pub struct FrameReport {
     /// each with its depth trim, map check and the update of the usable pixels (in `mask_ms`;
     /// 0 where the flow part did not run: other frames, frame 0, `--no-flow`), ms.
     pub keyframe_mask_ms: f64,
+    /// Keyframes: the stored rays of earlier keyframes it saw through and so retracted from the
+    /// keyframe database (`motion.retract_keyframes`; 0 on other frames).
+    pub retracted_rays: usize,
     /// Tracking details (none for the first frame and frames without usable depth).
     pub tracking: Option<TrackOutcome>,
     /// Mapping details, if the frame was mapped.
@@ -158,6 +161,8 @@ pub struct Slam {
     carried: Option<CarrySource>,
     /// The segmentation network, if semantic masks come from it.
     segmenter: Option<Segmenter>,
+    /// Rays the newest keyframe retracted from earlier ones (`motion.retract_keyframes`).
+    retracted: usize,
     /// Where the keyframes saw through (made with the map, with `motion.seen` on).
     seen: Option<SeenSpace>,
 }
@@ -192,6 +197,7 @@ impl Slam {
             keyframe_edges: None,
             carried: None,
             seen: None,
+            retracted: 0,
         })
     }
 
@@ -338,6 +344,7 @@ impl Slam {
             });
         }
         let mapping_ms = ms(t_map);
+        let retracted_rays = if keyframe { self.retracted } else { 0 };
         self.record(frame.timestamp_s, world_from_cam, keyframe);
         Ok(FrameReport {
             index,
@@ -352,6 +359,7 @@ impl Slam {
             segment_ms,
             seen_ms,
             keyframe_mask_ms,
+            retracted_rays,
             tracking,
             mapping,
             no_depth: !usable,
@@ -517,6 +525,7 @@ impl Slam {
             segment_ms,
             seen_ms,
             keyframe_mask_ms: 0.0,
+            retracted_rays: 0,
             tracking: None,
             mapping: Some(outcome),
             no_depth: prepared.map_pixels.len() < MIN_USABLE_PIXELS,
@@ -593,7 +602,29 @@ impl Slam {
         let mut rng = Rng::for_(self.cfg.seed, Purpose::Keyframe, index, 0);
         let n = self.cfg.mapping.keyframe_rays;
         self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, &self.pre), n, &mut rng);
+        self.retracted = self.retract_seen_through(world_from_cam, prepared);
         Ok(seen_ms)
+    }
+
+    /// `motion.retract_keyframes`: drops the stored rays of the keyframes before the newest
+    /// (at `world_from_cam`, `prepared`) whose points it sees through; returns how many.
+    fn retract_seen_through(&mut self, world_from_cam: Se3, prepared: &Prepared) -> usize {
+        let n = self.cfg.motion.retract_keyframes;
+        let newest = self.keyframes.len().saturating_sub(1);
+        if n == 0 || newest == 0 {
+            return 0;
+        }
+        let tol = self.cfg.motion.retract_tolerance_m;
+        let cam = self.pre.camera();
+        let cam_from_world = world_from_cam.inverse();
+        let mut removed = 0;
+        for k in newest.saturating_sub(n)..newest {
+            let Some(kf) = self.keyframes.keyframes().get(k) else { continue };
+            let new_from_old = cam_from_world * kf.world_from_cam;
+            let view = (cam, &prepared.depth_m, &prepared.moving);
+            removed += self.keyframes.retract(k, |r| seen_through(r, &new_from_old, view, tol));
+        }
+        removed
     }
 
     /// Stores the frame's pose relative to the newest keyframe (itself if it is one).
