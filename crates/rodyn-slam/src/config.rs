@@ -756,6 +756,8 @@ pub struct MotionConfig {
     /// motion mask, lies beyond the point by `retract_tolerance_m` plus 5% of the point's depth)
     /// leave the keyframe database, so bundle adjustment stops fitting what an earlier
     /// keyframe's mask missed, above all keyframe 0's, made before any flow window (0 = off).
+    /// walking_static (seed 3) with 8: 0.713 cm against 0.702 cm, 2744 rays retracted over 60
+    /// keyframes (of 14476 each): too few to matter, so off.
     pub retract_keyframes: usize,
     /// See `retract_keyframes`, metres (0.05).
     pub retract_tolerance_m: f64,
