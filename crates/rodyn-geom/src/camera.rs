@@ -185,6 +185,17 @@ impl PinholeCamera {
         u >= -0.5 && v >= -0.5 && u < self.width as f64 - 0.5 && v < self.height as f64 - 0.5
     }
 
+    /// The pixel `(x, y)` nearest to where a point in the camera frame projects, if it is in
+    /// front of the camera and inside the image ([`Self::project`], [`Self::contains`]).
+    pub fn nearest_pixel(&self, point_in_cam: &Vec3) -> Option<(usize, usize)> {
+        let (u, v) = self.project(point_in_cam)?;
+        if !self.contains(u, v) {
+            return None;
+        }
+        // (u, v >= -0.5: a rounded -0 or -1 saturates to 0.)
+        Some(((u.round() as usize).min(self.width - 1), (v.round() as usize).min(self.height - 1)))
+    }
+
     /// The same camera without distortion (what [`UndistortMap`] produces images for).
     pub fn without_distortion(&self) -> Self {
         Self { distortion: Distortion::none(), ..*self }
@@ -328,6 +339,16 @@ mod tests {
             assert!((u2 - u).abs() < 1e-8 && (v2 - v).abs() < 1e-8, "{u},{v} -> {u2},{v2}");
         }
         assert!(cam.project(&Vec3::new(0.0, 0.0, -1.0)).is_none());
+    }
+
+    #[test]
+    fn nearest_pixel_rounds_and_stays_inside() {
+        let cam = PinholeCamera::new(80, 60, 70.0, 70.0, 40.0, 30.0, Distortion::none()).unwrap();
+        let at = |u: f64, v: f64| cam.nearest_pixel(&Vec3::new((u - 40.0) / 70.0, (v - 30.0) / 70.0, 1.0));
+        assert_eq!(at(50.4, 40.6), Some((50, 41)));
+        assert_eq!((at(-0.49, 0.0), at(79.49, 59.49)), (Some((0, 0)), Some((79, 59))));
+        assert_eq!((at(-0.51, 0.0), at(79.5, 0.0)), (None, None));
+        assert_eq!(cam.nearest_pixel(&Vec3::new(0.0, 0.0, -1.0)), None);
     }
 
     /// Central-difference step for the distortion Jacobian: its truncation error (~h^2 times

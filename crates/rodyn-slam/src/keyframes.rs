@@ -53,12 +53,7 @@ pub fn seen_through(
     let (cam, depth_m, moving) = view;
     let d = ray.depth_m as f64;
     let p = new_from_old.transform_point(&Vec3::new(ray.dir_cam[0] as f64 * d, ray.dir_cam[1] as f64 * d, d));
-    let Some((u, v)) = cam.project(&p) else { return false };
-    if !cam.contains(u, v) {
-        return false;
-    }
-    // (Pixel centres at integers: `contains` keeps u, v >= -0.5.)
-    let (x, y) = (((u + 0.5).floor() as usize).min(cam.width - 1), ((v + 0.5).floor() as usize).min(cam.height - 1));
+    let Some((x, y)) = cam.nearest_pixel(&p) else { return false };
     let Some(&seen) = depth_m.get(x, y) else { return false };
     let seen = seen as f64;
     seen > 0.0 && moving.get(x, y) == Some(&false) && seen > p.z + tol_m + 0.05 * p.z

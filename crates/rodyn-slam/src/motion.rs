@@ -338,14 +338,9 @@ impl<'a> KeyframeWitness<'a> {
         let mut look = Look::default();
         for f in &self.frames {
             let q = f.cam_from_world.transform_point(p);
-            let Some((u, v)) = self.camera.project(&q) else { continue };
-            if !self.camera.contains(u, v) {
-                continue;
-            }
-            let depth = f.depth_m;
-            let (x, y) = (u.round() as usize, v.round() as usize);
-            let at = (x.min(depth.width() - 1), y.min(depth.height() - 1));
-            let d = depth[at] as f64;
+            // (`witness` keeps only keyframes of the camera's size.)
+            let Some(at) = self.camera.nearest_pixel(&q) else { continue };
+            let d = f.depth_m[at] as f64;
             if !(d > 0.0 && d.is_finite()) {
                 continue;
             }

@@ -161,8 +161,6 @@ pub struct Slam {
     carried: Option<CarrySource>,
     /// The segmentation network, if semantic masks come from it.
     segmenter: Option<Segmenter>,
-    /// Rays the newest keyframe retracted from earlier ones (`motion.retract_keyframes`).
-    retracted: usize,
     /// Where the keyframes saw through (made with the map, with `motion.seen` on).
     seen: Option<SeenSpace>,
 }
@@ -197,7 +195,6 @@ impl Slam {
             keyframe_edges: None,
             carried: None,
             seen: None,
-            retracted: 0,
         })
     }
 
@@ -334,8 +331,11 @@ impl Slam {
             self.motion.set_poses(newest_first);
         }
         let keyframe = usable && keyframe_due;
+        let mut retracted_rays = 0;
         if keyframe {
-            seen_ms += self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
+            let (record_ms, retracted) = self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
+            seen_ms += record_ms;
+            retracted_rays = retracted;
             let slot = self.keyframes.len() - 1;
             self.carried = own_parts.filter(|_| self.cfg.motion.carry).map(|mask| CarrySource {
                 mask,
@@ -344,7 +344,6 @@ impl Slam {
             });
         }
         let mapping_ms = ms(t_map);
-        let retracted_rays = if keyframe { self.retracted } else { 0 };
         self.record(frame.timestamp_s, world_from_cam, keyframe);
         Ok(FrameReport {
             index,
@@ -510,7 +509,7 @@ impl Slam {
         let mut map = Map { field, adam };
         let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
         self.map = Some(map);
-        let seen_ms = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
+        let (seen_ms, _) = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
         self.record(frame.timestamp_s, self.first_pose, true);
         Ok(FrameReport {
             index: 0,
@@ -577,14 +576,15 @@ impl Slam {
     }
 
     /// Adds a keyframe (the flow window, its edges, the database, the seen-through record).
-    /// Returns the time the seen-through record took, ms.
+    /// Returns the time the seen-through record took, ms, and the rays it retracted from
+    /// earlier keyframes (`motion.retract_keyframes`).
     fn add_keyframe(
         &mut self,
         index: usize,
         timestamp_s: f64,
         world_from_cam: Se3,
         prepared: &Prepared,
-    ) -> Result<f64, SlamError> {
+    ) -> Result<(f64, usize), SlamError> {
         self.motion.push_keyframe(&prepared.gray, &prepared.depth_m, &prepared.moving, world_from_cam)?;
         let sc = &self.cfg.motion.seen;
         let mut seen_ms = 0.0;
@@ -602,8 +602,8 @@ impl Slam {
         let mut rng = Rng::for_(self.cfg.seed, Purpose::Keyframe, index, 0);
         let n = self.cfg.mapping.keyframe_rays;
         self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, &self.pre), n, &mut rng);
-        self.retracted = self.retract_seen_through(world_from_cam, prepared);
-        Ok(seen_ms)
+        let retracted = self.retract_seen_through(world_from_cam, prepared);
+        Ok((seen_ms, retracted))
     }
 
     /// `motion.retract_keyframes`: drops the stored rays of the keyframes before the newest
