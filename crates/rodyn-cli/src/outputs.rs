@@ -47,6 +47,7 @@ pub struct FrameTiming {
     /// The flow-warp part ran on the frame (a keyframe-due frame after the first).
     flowed: bool,
     retracted_rays: usize,
+    ahead_posed: usize,
     /// The pose kept when the frame was processed (bundle adjustment may move it later).
     pose: [f64; 7],
     /// Edge tracking's pose, if it ran.
@@ -90,6 +91,7 @@ impl FrameTiming {
             segmented: r.parts.network.is_some(),
             flowed: r.parts.flow.is_some(),
             retracted_rays: r.retracted_rays,
+            ahead_posed: r.ahead_posed,
             pose: r.world_from_cam.to_tum(),
             edge_pose: r.edge.map(|e| e.world_from_cam.to_tum()),
         }
@@ -107,6 +109,7 @@ impl FrameTiming {
             "seen_ms": num(self.seen_ms),
             "keyframe_mask_ms": num(self.keyframe_mask_ms),
             "retracted_rays": self.retracted_rays,
+            "ahead_posed": self.ahead_posed,
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,
             "tracking_best_iteration": self.tracking_best_iteration,

@@ -237,6 +237,16 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut slam = Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose);
     // The resolved worker count, so OUT/config.toml repeats the run on another machine too.
     cfg.threads = slam.workers();
+    // `motion.look_ahead`: frame 0's flow-warp mask needs the frames where keyframes 1..n will be.
+    let every = cfg.mapping.keyframe_every;
+    let ahead = (1..=cfg.motion.look_ahead)
+        .filter_map(|k| indices.get(k * every).copied())
+        .map(|i| {
+            let rec = seq.frame(i).with_context(|| format!("frame {i}, ahead of frame 0 (motion.look_ahead)"))?;
+            Ok(Frame { timestamp_s: rec.timestamp_s, rgb: rec.rgb, depth_m: rec.depth_m, motion_mask: None })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    slam.look_ahead(&ahead).context("motion.look_ahead")?;
     prepare_out(out, args.force)?;
     let mut outputs = RunOutputs::new(out, &cfg, preset, args.fast)?;
     let seq_dir = std::fs::canonicalize(seq.dir()).unwrap_or_else(|_| seq.dir().to_path_buf());

@@ -643,3 +643,36 @@ fn keyframes_retract_the_rays_of_earlier_ones_they_see_through() {
     assert_eq!(retracted[0].1, 0, "keyframe 0 has nothing before it");
     assert!(retracted.iter().map(|r| r.1).sum::<u64>() > 0, "{retracted:?}");
 }
+
+/// `motion.look_ahead`: frame 0 gets a mask from the four frames where keyframes 1-4 will be
+/// (5, 10, 15, 20): each gets a pose from its flow and depth and flags what it sees through. The network is off, so nothing else could mask frame 0 (without frames ahead its
+/// mask is empty: the seen-through part needs keyframes behind a frame). People in
+/// walking_static move little in 20 frames (at 160x120 they are too thin to find: 320x240).
+#[test]
+fn frame_0_is_masked_by_the_frames_ahead_of_it() {
+    let dir = temp_dir("ahead");
+    let seq = dir.join("walking_static");
+    let args = ["synth", "--preset", "walking_static", "--frames", "21", "--size", "320x240", "--exact", "--out"];
+    let o = rodyn(&[&args[..], &[seq.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = dir.join("ahead.toml");
+    let text = std::fs::read_to_string(small_config(&dir)).unwrap() + "[motion]\nlook_ahead = 4\n";
+    std::fs::write(&cfg, text).unwrap();
+    let out = dir.join("out");
+    let mut args = run_args(seq.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap());
+    args.extend(["--no-seg", "--no-mesh"]);
+    let o = rodyn(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (masks, gt) = (out.join("masks"), seq.join("gt/masks"));
+    // Measured: recall 0.061, precision 1.000 on frame 0 (the people move little in 20
+    // frames, and two frames ahead must see through a pixel); recall 0.06-0.33 on frames 1-4.
+    let (first, after) = (recall_precision(&masks, &gt, 0..1), recall_precision(&masks, &gt, 1..5));
+    assert!(first.0 > 0.03 && first.1 > 0.9, "frame 0: recall and precision {first:?}");
+    assert!(after.0 > 0.08 && after.1 > 0.9, "frames 1-4, carried: recall and precision {after:?}");
+    let timing: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+    let f0 = &timing["frames"][0];
+    assert!(f0["keyframe_mask_ms"].as_f64().unwrap() > 0.0, "frame 0's flow part ran: {f0}");
+    assert_eq!(f0["ahead_posed"].as_u64(), Some(4), "every frame ahead has a pose: {f0}");
+    assert!(timing["frames"].as_array().unwrap()[1..].iter().all(|f| f["ahead_posed"].as_u64() == Some(0)));
+}

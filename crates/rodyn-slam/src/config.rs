@@ -214,6 +214,12 @@ impl SlamConfig {
         positive_usize("motion.window", self.motion.window)?;
         positive_usize("motion.min_windows", self.motion.min_windows)?;
         positive("motion.retract_tolerance_m", self.motion.retract_tolerance_m)?;
+        positive("motion.look_ahead_tolerance_m", self.motion.look_ahead_tolerance_m)?;
+        positive_usize("motion.look_ahead_min_seen", self.motion.look_ahead_min_seen)?;
+        self.motion.look_ahead_pose.validate().map_err(|err| bad("motion.look_ahead_pose", err.to_string()))?;
+        if self.motion.look_ahead > 16 {
+            return Err(bad("motion.look_ahead", format!("{} frames ahead: at most 16", self.motion.look_ahead)));
+        }
         self.motion.depth.validate().map_err(|err| bad("motion.depth", err.to_string()))?;
         self.motion.carry_depth.validate().map_err(|err| bad("motion.carry_depth", err.to_string()))?;
         let mc = &self.motion.map_check;
@@ -761,6 +767,29 @@ pub struct MotionConfig {
     pub retract_keyframes: usize,
     /// See `retract_keyframes`, metres (0.05).
     pub retract_tolerance_m: f64,
+    /// Beyond the paper: frame 0's mask gets the flow parts too, from the flow to this many
+    /// frames ahead of it (frames `k * mapping.keyframe_every`, k = 1..n: where keyframes 1..n
+    /// will be) (0 = off). The flow-warp mask is fused as a keyframe's window is; in place of
+    /// the depth check (no frame ahead has a pose yet), each frame ahead gets a pose from its
+    /// flow and depth ([`rodyn_vision::pose_from_flow`]) and flags the pixels of frame 0 it sees
+    /// through ([`rodyn_vision::seen_through_mask`], any window). Frame 0 is what the
+    /// first-frame mapping bakes into the map, and without this only the network masks it; the
+    /// frames after it get these parts carried. The run starts once those frames have arrived
+    /// (a latency of `n * keyframe_every` frames at the start, nothing after).
+    pub look_ahead: usize,
+    /// The pose of each frame ahead relative to frame 0, from their flow and depths.
+    pub look_ahead_pose: rodyn_vision::FlowPoseConfig,
+    /// A frame ahead sees through a point of frame 0 (it moved away) where it measures farther
+    /// than the point by this, metres, plus 5% of its depth (0.05).
+    pub look_ahead_tolerance_m: f64,
+    /// Frame 0 is moving where at least this many frames ahead see through it (2; all of them
+    /// where fewer have a pose). BONN crowd frame 0 (no one in view) with 1: 0.42% of the frame
+    /// flagged along chair edges; with 2 nothing. walking_static frame 0's mask IoU
+    /// 0.701 without frames ahead, 0.771 with 1, 0.745 with 2.
+    pub look_ahead_min_seen: usize,
+    /// Frame 0 gets the flow-warp (Sampson) mask against the frames ahead too (false: on the
+    /// BONN crowd slice it flagged 2.5% of frame 0, where no one is, on a white wall).
+    pub look_ahead_epipolar: bool,
 }
 
 /// The seen-through part ([`crate::seen::SeenSpace`]): each keyframe's rays carve a voxel
@@ -971,6 +1000,11 @@ impl Default for MotionConfig {
             seen: SeenConfig::default(),
             retract_keyframes: 0,
             retract_tolerance_m: 0.05,
+            look_ahead: 0,
+            look_ahead_pose: rodyn_vision::FlowPoseConfig::default(),
+            look_ahead_tolerance_m: 0.05,
+            look_ahead_min_seen: 2,
+            look_ahead_epipolar: false,
         }
     }
 }
@@ -1092,6 +1126,9 @@ mod tests {
             ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
             ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),
             ("[motion]\nretract_tolerance_m = -0.1\n", "motion.retract_tolerance_m"),
+            ("[motion]\nlook_ahead = 40\n", "motion.look_ahead"),
+            ("[motion]\nlook_ahead_tolerance_m = 0\n", "motion.look_ahead_tolerance_m"),
+            ("[motion.look_ahead_pose]\nstride_px = 0\n", "motion.look_ahead_pose"),
             ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),
             ("[motion.seen]\nvoxel_m = 0.0\n", "motion.seen.voxel_m"),
             ("[motion.seen]\nmin_keyframes = 300\n", "motion.seen.min_keyframes"),

@@ -22,8 +22,13 @@ use crate::SlamError;
 use rodyn_field::{Engine, Field};
 use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
 use rodyn_vision::{
-    depth_consistency, dis_flow, epipolar_motion_mask, fuse_windows, gray_to_f32, or_masks, DisConfig, FlowField, Mask,
+    depth_consistency, dis_flow, epipolar_motion_mask, fuse_windows, gray_to_f32, or_masks, pose_from_flow,
+    seen_through_mask, DisConfig, FlowField, Mask,
 };
+
+/// The frames ahead of frame 0 see through a point beyond `motion.look_ahead_tolerance_m` plus
+/// this share of its depth (as the retraction's test).
+const LOOK_AHEAD_TOLERANCE_REL: f64 = 0.05;
 use std::collections::VecDeque;
 
 /// A past keyframe as the flow windows need it.
@@ -44,6 +49,11 @@ pub struct KeyframeMotion {
     flows: Vec<FlowField>,
     /// Windows used.
     pub windows: usize,
+    /// Frame 0 with frames ahead (`motion.look_ahead`): the pixels a frame ahead sees through,
+    /// under the pose its flow and depth give ([`rodyn_vision::pose_from_flow`]), any window.
+    pub seen_ahead: Option<Mask>,
+    /// Frames ahead that gave a pose.
+    pub posed_ahead: usize,
 }
 
 /// The rolling window of keyframes and the settings.
@@ -51,12 +61,63 @@ pub struct MotionMasker {
     cfg: MotionConfig,
     dis: DisConfig,
     window: VecDeque<WindowFrame>,
+    /// Grey images (as f32) and depths of the frames ahead of frame 0 (`motion.look_ahead`),
+    /// until frame 0 used them.
+    ahead: Vec<(Image<f32>, Image<f32>)>,
 }
 
 impl MotionMasker {
     /// A masker with `cfg`.
     pub fn new(cfg: &MotionConfig) -> Self {
-        Self { cfg: cfg.clone(), dis: DisConfig::preset(cfg.flow_preset), window: VecDeque::new() }
+        Self { cfg: cfg.clone(), dis: DisConfig::preset(cfg.flow_preset), window: VecDeque::new(), ahead: Vec::new() }
+    }
+
+    /// Keeps the grey images and depths (processed) of the frames ahead of frame 0 for its
+    /// masks ([`MotionMasker::flow_mask_ahead`]).
+    pub fn set_ahead(&mut self, frames: &[(Image<u8>, Image<f32>)]) {
+        self.ahead = frames.iter().map(|(g, d)| (gray_to_f32(g), d.clone())).collect();
+    }
+
+    /// Frame 0's masks from the frames ahead of it (None without frames ahead or with the flow
+    /// mask off; the frames are dropped after): what they see through under the poses their
+    /// flows give, where at least `motion.look_ahead_min_seen` of them (of those posed) do;
+    /// and with `motion.look_ahead_epipolar` the flow-warp mask, fused as a keyframe's window
+    /// is (else empty). `semantic`: pixels known to move (kept out of every fit).
+    pub fn flow_mask_ahead(
+        &mut self,
+        gray: &Image<u8>,
+        depth_m: &Image<f32>,
+        camera: &PinholeCamera,
+        semantic: &Mask,
+    ) -> Result<Option<KeyframeMotion>, SlamError> {
+        let ahead = std::mem::take(&mut self.ahead);
+        if !self.cfg.flow || ahead.is_empty() {
+            return Ok(None);
+        }
+        let grays = ahead.iter().map(|(g, _)| g);
+        let mut m = if self.cfg.look_ahead_epipolar {
+            self.flow_against(gray, semantic, grays)?
+        } else {
+            let a = gray_to_f32(gray);
+            let flows = grays.map(|b| dis_flow(&a, b, &self.dis)).collect::<Result<Vec<_>, _>>()?;
+            let flow_mask = Image::filled(gray.width(), gray.height(), false);
+            KeyframeMotion { flow_mask, windows: flows.len(), flows, seen_ahead: None, posed_ahead: 0 }
+        };
+        let tol = (self.cfg.look_ahead_tolerance_m, LOOK_AHEAD_TOLERANCE_REL);
+        let mut seen = Vec::new();
+        for (flow, (_, depth_b)) in m.flows.iter().zip(&ahead) {
+            let pose = pose_from_flow(flow, depth_m, depth_b, camera, Some(semantic), &self.cfg.look_ahead_pose)?;
+            if let Some(pose) = pose {
+                seen.push(seen_through_mask(depth_m, depth_b, camera, &pose.b_from_a, tol)?);
+            }
+        }
+        m.posed_ahead = seen.len();
+        if !seen.is_empty() {
+            let refs: Vec<&Mask> = seen.iter().collect();
+            m.seen_ahead = Some(fuse_windows(&refs, self.cfg.look_ahead_min_seen.clamp(1, refs.len()))?);
+        }
+        m.flows.clear();
+        Ok(Some(m))
     }
 
     /// The flow-warp mask of a keyframe with grey image `gray` (processed), or None before the
@@ -66,12 +127,22 @@ impl MotionMasker {
         if !self.cfg.flow || self.window.is_empty() {
             return Ok(None);
         }
+        self.flow_against(gray, semantic, self.window.iter().map(|w| &w.gray)).map(Some)
+    }
+
+    /// The flow-warp mask of `gray` against each of `others` (grey, as f32), fused.
+    fn flow_against<'a>(
+        &self,
+        gray: &Image<u8>,
+        semantic: &Mask,
+        others: impl ExactSizeIterator<Item = &'a Image<f32>>,
+    ) -> Result<KeyframeMotion, SlamError> {
         let a = gray_to_f32(gray);
         let valid = Image::from_fn(semantic.width(), semantic.height(), |x, y| !semantic[(x, y)]);
-        let mut masks = Vec::with_capacity(self.window.len());
-        let mut flows = Vec::with_capacity(self.window.len());
-        for w in &self.window {
-            let flow = dis_flow(&a, &w.gray, &self.dis)?;
+        let mut masks = Vec::with_capacity(others.len());
+        let mut flows = Vec::with_capacity(others.len());
+        for other in others {
+            let flow = dis_flow(&a, other, &self.dis)?;
             let m = epipolar_motion_mask(&flow, Some(&valid), &self.cfg.epipolar)?;
             masks.push(m.moving);
             flows.push(flow);
@@ -79,7 +150,7 @@ impl MotionMasker {
         let refs: Vec<&Mask> = masks.iter().collect();
         let o_th = self.cfg.min_windows.clamp(1, refs.len());
         let flow_mask = fuse_windows(&refs, o_th)?;
-        Ok(Some(KeyframeMotion { flow_mask, flows, windows: refs.len() }))
+        Ok(KeyframeMotion { flow_mask, flows, windows: refs.len(), seen_ahead: None, posed_ahead: 0 })
     }
 
     /// The depth-consistency mask of a keyframe (depth `depth_m`, pose `world_from_cam`) from

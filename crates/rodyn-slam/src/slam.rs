@@ -55,6 +55,9 @@ pub struct FrameReport {
     /// Keyframes: the stored rays of earlier keyframes it saw through and so retracted from the
     /// keyframe database (`motion.retract_keyframes`; 0 on other frames).
     pub retracted_rays: usize,
+    /// Frame 0 with frames ahead (`motion.look_ahead`): how many of them gave a pose from their
+    /// flow and depth (0 on other frames).
+    pub ahead_posed: usize,
     /// Tracking details (none for the first frame and frames without usable depth).
     pub tracking: Option<TrackOutcome>,
     /// Mapping details, if the frame was mapped.
@@ -207,6 +210,27 @@ impl Slam {
         self
     }
 
+    /// Gives frame 0 the frames ahead of it for its flow-warp mask (`motion.look_ahead`; see
+    /// [`crate::config::MotionConfig::look_ahead`]): the frames at `k * mapping.keyframe_every`,
+    /// k = 1..n, in order (fewer where the sequence is shorter). Only before the first frame;
+    /// their masks are not used.
+    pub fn look_ahead(&mut self, frames: &[Frame]) -> Result<(), SlamError> {
+        if !self.frames.is_empty() {
+            return Err(SlamError::Config {
+                field: "motion.look_ahead".into(),
+                message: format!("frames ahead of frame 0 given after {} frames", self.frames.len()),
+            });
+        }
+        let every = self.cfg.mapping.keyframe_every;
+        let ahead = frames
+            .iter()
+            .enumerate()
+            .map(|(k, f)| self.pre.prepare(f, (k + 1) * every).map(|p| (p.gray, p.depth_m)))
+            .collect::<Result<Vec<_>, _>>()?;
+        self.motion.set_ahead(&ahead);
+        Ok(())
+    }
+
     /// Processes the next frame: preprocess, track, map every `mapping.every` frames, add a
     /// keyframe every `mapping.keyframe_every` frames.
     pub fn process(&mut self, frame: &Frame) -> Result<FrameReport, SlamError> {
@@ -242,22 +266,39 @@ impl Slam {
         // SPEC 6: on keyframes, the flow-warp mask against the last keyframes too.
         let keyframe_due = index.is_multiple_of(self.cfg.mapping.keyframe_every);
         let t_flow = Instant::now();
-        let motion =
-            if keyframe_due && index > 0 { self.motion.flow_mask(&prepared.gray, &prepared.moving)? } else { None };
+        let motion = match index {
+            0 => self.motion.flow_mask_ahead(&prepared.gray, &prepared.depth_m, self.pre.camera(), &prepared.moving)?,
+            _ if keyframe_due => self.motion.flow_mask(&prepared.gray, &prepared.moving)?,
+            _ => None,
+        };
         let mut own_parts = None;
         if let Some(m) = &motion {
             let predicted = self.constant_velocity();
-            let (flow, certain) = self.keyframe_part(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
-            self.pre.add_moving(&mut prepared, &flow.kept)?;
-            own_parts = Some(certain);
-            parts.flow = Some(flow);
+            // (Frame 0 has a flow-warp mask with `motion.look_ahead_epipolar` only.)
+            if index > 0 || self.cfg.motion.look_ahead_epipolar {
+                let (flow, certain) = self.keyframe_part(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
+                self.pre.add_moving(&mut prepared, &flow.kept)?;
+                own_parts = Some(certain);
+                parts.flow = Some(flow);
+            }
+            // Frame 0 with frames ahead: what they see through, as its depth-check part.
+            if let Some(seen) = &m.seen_ahead {
+                let (d, certain) = self.keyframe_part(seen.clone(), &prepared, predicted, &mut vetoed)?;
+                self.pre.add_moving(&mut prepared, &d.kept)?;
+                own_parts = Some(match own_parts {
+                    Some(f) => rodyn_vision::or_masks(&f, &certain)?,
+                    None => certain,
+                });
+                parts.depth = Some(d);
+            }
         }
         let mut keyframe_mask_ms = if motion.is_some() { ms(t_flow) } else { 0.0 };
         let mut mask_ms = ms(t_seg);
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         if index == 0 {
-            return self.initialise(frame, &prepared, moving_fraction, (mask_ms, segment_ms), parts);
+            let times = (mask_ms, segment_ms, keyframe_mask_ms, motion.as_ref().map_or(0, |m| m.posed_ahead));
+            return self.initialise(frame, &prepared, moving_fraction, times, (parts, own_parts));
         }
         let usable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
         // SPEC 4: edge-warp tracking from the previous pose (or constant velocity), then render
@@ -359,6 +400,7 @@ impl Slam {
             seen_ms,
             keyframe_mask_ms,
             retracted_rays,
+            ahead_posed: 0,
             tracking,
             mapping,
             no_depth: !usable,
@@ -499,8 +541,8 @@ impl Slam {
         frame: &Frame,
         prepared: &Prepared,
         moving_fraction: f64,
-        (mask_ms, segment_ms): (f64, f64),
-        parts: MaskParts,
+        (mask_ms, segment_ms, keyframe_mask_ms, ahead_posed): (f64, f64, f64, usize),
+        (parts, own_parts): (MaskParts, Option<Mask>),
     ) -> Result<FrameReport, SlamError> {
         let t = Instant::now();
         let bound = scene_box(&self.cfg, prepared, &self.pre, &self.first_pose)?;
@@ -510,6 +552,11 @@ impl Slam {
         let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
         self.map = Some(map);
         let (seen_ms, _) = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
+        self.carried = own_parts.filter(|_| self.cfg.motion.carry).map(|mask| CarrySource {
+            mask,
+            depth_m: prepared.depth_m.clone(),
+            slot: 0,
+        });
         self.record(frame.timestamp_s, self.first_pose, true);
         Ok(FrameReport {
             index: 0,
@@ -523,8 +570,9 @@ impl Slam {
             mask_ms,
             segment_ms,
             seen_ms,
-            keyframe_mask_ms: 0.0,
+            keyframe_mask_ms,
             retracted_rays: 0,
+            ahead_posed,
             tracking: None,
             mapping: Some(outcome),
             no_depth: prepared.map_pixels.len() < MIN_USABLE_PIXELS,
