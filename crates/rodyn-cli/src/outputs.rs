@@ -44,7 +44,8 @@ pub struct FrameTiming {
     keyframe_mask_ms: f64,
     /// The segmentation network ran on the frame.
     segmented: bool,
-    /// The flow-warp part ran on the frame (a keyframe-due frame after the first).
+    /// The flow-warp part ran on the frame (a keyframe-due frame after the first; frame 0 with
+    /// `motion.look_ahead_epipolar`).
     flowed: bool,
     retracted_rays: usize,
     ahead_posed: usize,

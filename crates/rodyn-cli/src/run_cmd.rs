@@ -237,9 +237,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut slam = Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose);
     // The resolved worker count, so OUT/config.toml repeats the run on another machine too.
     cfg.threads = slam.workers();
-    // `motion.look_ahead`: frame 0's flow-warp mask needs the frames where keyframes 1..n will be.
+    // `motion.look_ahead`: frame 0's mask from the frames where keyframes 1..n will be.
     let every = cfg.mapping.keyframe_every;
-    let ahead = (1..=cfg.motion.look_ahead)
+    let n_ahead = if cfg.motion.flow { cfg.motion.look_ahead } else { 0 };
+    let ahead = (1..=n_ahead)
         .filter_map(|k| indices.get(k * every).copied())
         .map(|i| {
             let rec = seq.frame(i).with_context(|| format!("frame {i}, ahead of frame 0 (motion.look_ahead)"))?;

@@ -767,15 +767,17 @@ pub struct MotionConfig {
     pub retract_keyframes: usize,
     /// See `retract_keyframes`, metres (0.05).
     pub retract_tolerance_m: f64,
-    /// Beyond the paper: frame 0's mask gets the flow parts too, from the flow to this many
-    /// frames ahead of it (frames `k * mapping.keyframe_every`, k = 1..n: where keyframes 1..n
-    /// will be) (0 = off). The flow-warp mask is fused as a keyframe's window is; in place of
-    /// the depth check (no frame ahead has a pose yet), each frame ahead gets a pose from its
-    /// flow and depth ([`rodyn_vision::pose_from_flow`]) and flags the pixels of frame 0 it sees
-    /// through ([`rodyn_vision::seen_through_mask`], any window). Frame 0 is what the
-    /// first-frame mapping bakes into the map, and without this only the network masks it; the
-    /// frames after it get these parts carried. The run starts once those frames have arrived
-    /// (a latency of `n * keyframe_every` frames at the start, nothing after).
+    /// Beyond the paper: frame 0's mask gets a depth part from the flow to this many frames
+    /// ahead of it (frames `k * mapping.keyframe_every`, k = 1..n: where keyframes 1..n will
+    /// be) (0 = off). In place of the depth check (no frame ahead has a pose yet), each frame
+    /// ahead gets a pose from its flow and depth ([`rodyn_vision::pose_from_flow`]) and flags
+    /// the pixels of frame 0 it sees through ([`rodyn_vision::seen_through_mask`]); a pixel
+    /// moves where `look_ahead_min_seen` of them do. With `look_ahead_epipolar` the flow-warp
+    /// mask against them joins, fused as a keyframe's window is. Needs `flow` on; the depth
+    /// part needs `depth_check` too. Frame 0 is what the first-frame mapping bakes into the
+    /// map, and without this only the network masks it; the frames after it get these parts
+    /// carried. The run starts once those frames have arrived (a latency of
+    /// `n * keyframe_every` frames at the start, nothing after).
     pub look_ahead: usize,
     /// The pose of each frame ahead relative to frame 0, from their flow and depths.
     pub look_ahead_pose: rodyn_vision::FlowPoseConfig,
@@ -1128,6 +1130,7 @@ mod tests {
             ("[motion]\nretract_tolerance_m = -0.1\n", "motion.retract_tolerance_m"),
             ("[motion]\nlook_ahead = 40\n", "motion.look_ahead"),
             ("[motion]\nlook_ahead_tolerance_m = 0\n", "motion.look_ahead_tolerance_m"),
+            ("[motion]\nlook_ahead_min_seen = 0\n", "motion.look_ahead_min_seen"),
             ("[motion.look_ahead_pose]\nstride_px = 0\n", "motion.look_ahead_pose"),
             ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),
             ("[motion.seen]\nvoxel_m = 0.0\n", "motion.seen.voxel_m"),

@@ -49,8 +49,9 @@ pub struct KeyframeMotion {
     flows: Vec<FlowField>,
     /// Windows used.
     pub windows: usize,
-    /// Frame 0 with frames ahead (`motion.look_ahead`): the pixels a frame ahead sees through,
-    /// under the pose its flow and depth give ([`rodyn_vision::pose_from_flow`]), any window.
+    /// Frame 0 with frames ahead (`motion.look_ahead`): the pixels at least
+    /// `motion.look_ahead_min_seen` frames ahead see through, under the poses their flows and
+    /// depths give ([`rodyn_vision::pose_from_flow`]); None with the depth check off.
     pub seen_ahead: Option<Mask>,
     /// Frames ahead that gave a pose.
     pub posed_ahead: usize,
@@ -78,8 +79,9 @@ impl MotionMasker {
         self.ahead = frames.iter().map(|(g, d)| (gray_to_f32(g), d.clone())).collect();
     }
 
-    /// Frame 0's masks from the frames ahead of it (None without frames ahead or with the flow
-    /// mask off; the frames are dropped after): what they see through under the poses their
+    /// Frame 0's masks from the frames ahead of it (None without frames ahead, with the flow
+    /// mask off, or with both the depth check and `motion.look_ahead_epipolar` off; the frames
+    /// are dropped after): what they see through (with the depth check on) under the poses their
     /// flows give, where at least `motion.look_ahead_min_seen` of them (of those posed) do;
     /// and with `motion.look_ahead_epipolar` the flow-warp mask, fused as a keyframe's window
     /// is (else empty). `semantic`: pixels known to move (kept out of every fit).
@@ -91,7 +93,8 @@ impl MotionMasker {
         semantic: &Mask,
     ) -> Result<Option<KeyframeMotion>, SlamError> {
         let ahead = std::mem::take(&mut self.ahead);
-        if !self.cfg.flow || ahead.is_empty() {
+        let seen_on = self.cfg.depth_check;
+        if !self.cfg.flow || ahead.is_empty() || !(seen_on || self.cfg.look_ahead_epipolar) {
             return Ok(None);
         }
         let grays = ahead.iter().map(|(g, _)| g);
@@ -105,7 +108,7 @@ impl MotionMasker {
         };
         let tol = (self.cfg.look_ahead_tolerance_m, LOOK_AHEAD_TOLERANCE_REL);
         let mut seen = Vec::new();
-        for (flow, (_, depth_b)) in m.flows.iter().zip(&ahead) {
+        for (flow, (_, depth_b)) in m.flows.iter().zip(&ahead).filter(|_| seen_on) {
             let pose = pose_from_flow(flow, depth_m, depth_b, camera, Some(semantic), &self.cfg.look_ahead_pose)?;
             if let Some(pose) = pose {
                 seen.push(seen_through_mask(depth_m, depth_b, camera, &pose.b_from_a, tol)?);

@@ -50,7 +50,8 @@ pub struct FrameReport {
     /// Keyframe-due frames: the flow-warp part (DIS flow to each window keyframe, the
     /// fundamental matrix and Sampson distances per window, the fusion) and the depth check,
     /// each with its depth trim, map check and the update of the usable pixels (in `mask_ms`;
-    /// 0 where the flow part did not run: other frames, frame 0, `--no-flow`), ms.
+    /// 0 where the flow part did not run: other frames, frame 0 without `motion.look_ahead`,
+    /// `--no-flow`), ms.
     pub keyframe_mask_ms: f64,
     /// Keyframes: the stored rays of earlier keyframes it saw through and so retracted from the
     /// keyframe database (`motion.retract_keyframes`; 0 on other frames).
@@ -101,7 +102,8 @@ pub struct MaskParts {
     pub network: Option<MaskPart>,
     /// Keyframes: the flow-warp mask over the keyframe window.
     pub flow: Option<MaskPart>,
-    /// Keyframes: the depth-consistency check.
+    /// Keyframes: the depth-consistency check (frame 0 with `motion.look_ahead`: what the
+    /// frames ahead see through).
     pub depth: Option<MaskPart>,
     /// Other frames: the last keyframe's flow and depth parts carried to the frame.
     pub carried: Option<MaskPart>,
@@ -210,16 +212,17 @@ impl Slam {
         self
     }
 
-    /// Gives frame 0 the frames ahead of it for its flow-warp mask (`motion.look_ahead`; see
+    /// Gives frame 0 the frames ahead of it for its mask (`motion.look_ahead`; see
     /// [`crate::config::MotionConfig::look_ahead`]): the frames at `k * mapping.keyframe_every`,
-    /// k = 1..n, in order (fewer where the sequence is shorter). Only before the first frame;
-    /// their masks are not used.
+    /// k = 1..n, in order (fewer where the sequence is shorter; none is a no-op). Only before
+    /// the first frame, at most `motion.look_ahead` of them; their masks are not used.
     pub fn look_ahead(&mut self, frames: &[Frame]) -> Result<(), SlamError> {
+        let bad = |message: String| Err(SlamError::Config { field: "motion.look_ahead".into(), message });
         if !self.frames.is_empty() {
-            return Err(SlamError::Config {
-                field: "motion.look_ahead".into(),
-                message: format!("frames ahead of frame 0 given after {} frames", self.frames.len()),
-            });
+            return bad(format!("frames ahead of frame 0 given after {} frames", self.frames.len()));
+        }
+        if frames.len() > self.cfg.motion.look_ahead {
+            return bad(format!("{} frames ahead given, {} asked for", frames.len(), self.cfg.motion.look_ahead));
         }
         let every = self.cfg.mapping.keyframe_every;
         let ahead = frames

@@ -182,7 +182,8 @@ const EDGE_PX: usize = 2;
 /// of its depth, at every pixel of the 3x3 neighbourhood of its projection. A static point
 /// cannot be seen through: the pixel shows something that moved away. Pixels b has no depth
 /// around, that leave its view, or within 2 pixels of a depth step in a (larger than the same
-/// tolerance) are not flagged: a pose error of a pixel or two at a depth edge, or on a thin
+/// tolerance) or of a hole in a's depth (0 or not finite: Kinect holes border people) are not
+/// flagged: a pose error of a pixel or two at a depth edge, or on a thin
 /// object (a table leg), would look the same. The camera must be undistorted.
 pub fn seen_through_mask(
     depth_a_m: &Image<f32>,
@@ -271,11 +272,19 @@ mod tests {
                 v[(x, y)] += 5.0;
             }
         }
-        let flow = FlowField::from_components(u, v).unwrap();
-        let found = pose_from_flow(&flow, &da, &db, &cam, None, &FlowPoseConfig::default()).unwrap().unwrap();
+        let good = FlowField::from_components(u, v).unwrap();
+        let cfg = FlowPoseConfig::default();
+        let found = pose_from_flow(&good, &da, &db, &cam, None, &cfg).unwrap().unwrap();
         let (dt, dr) = found.b_from_a.distance_to(&b_from_a);
         assert!(dt < 0.01 && dr < 0.5f64.to_radians(), "translation {dt} m, rotation {dr} rad");
         assert!(found.inliers as f64 > 0.6 * found.points as f64, "{found:?}");
+        // With the mover masked, nearly every correspondence is an inlier, and fewer are used.
+        let mover = Image::from_fn(w, h, |x, _| (60..90).contains(&x));
+        let masked = pose_from_flow(&good, &da, &db, &cam, Some(&mover), &cfg).unwrap().unwrap();
+        assert!(masked.points < found.points && masked.inliers as f64 > 0.95 * masked.points as f64, "{masked:?}");
+        // Everything masked: no correspondence, no pose.
+        let all = Image::filled(w, h, true);
+        assert!(pose_from_flow(&good, &da, &db, &cam, Some(&all), &cfg).unwrap().is_none());
         // No pose from correspondences that disagree (all moved at random).
         let mut rng = SplitMix64::new(3, 1);
         let noise = |_: usize, _: usize| rng.below(40) as f32 - 20.0;
@@ -283,10 +292,10 @@ mod tests {
         let mut rng = SplitMix64::new(4, 1);
         let v = Image::from_fn(w, h, |_, _| rng.below(40) as f32 - 20.0);
         let flow = FlowField::from_components(u, v).unwrap();
-        assert!(pose_from_flow(&flow, &da, &db, &cam, None, &FlowPoseConfig::default()).unwrap().is_none());
-        // The mask keeps pixels out; too few left is no pose.
-        let all = Image::filled(w, h, true);
-        assert!(pose_from_flow(&flow, &da, &db, &cam, Some(&all), &FlowPoseConfig::default()).unwrap().is_none());
+        // (Enough correspondences to try: the random flow lands inside the image mostly.)
+        let lenient = FlowPoseConfig { min_inlier_share: 0.0, ..cfg.clone() };
+        assert!(pose_from_flow(&flow, &da, &db, &cam, None, &lenient).unwrap().is_some());
+        assert!(pose_from_flow(&flow, &da, &db, &cam, None, &cfg).unwrap().is_none(), "too few inliers");
     }
 
     #[test]
@@ -330,6 +339,14 @@ mod tests {
         }
         let m = seen_through_mask(&da, &db, &cam, &b_from_a, (0.05, 0.05)).unwrap();
         assert!(!m.data().iter().any(|&f| f), "a static scene is never seen through");
+        // A pose 4.4 cm off (2.9 px at the box): a box pixel 3 px inside its edge, past the
+        // depth-step margin, lands 1 px beyond the edge on the wall, but its 3x3 window holds
+        // the box, so nothing is flagged.
+        let off = Se3::new(So3::identity(), Vec3::new(0.044, 0.0, 0.0));
+        assert!(!seen_through_mask(&da, &da, &cam, &off, (0.05, 0.05)).unwrap().data().iter().any(|&f| f));
+        // 4 px: the box pixel 3 px inside its right edge (x = 37) lands 2 px beyond it: flagged.
+        let off = Se3::new(So3::identity(), Vec3::new(0.06, 0.0, 0.0));
+        assert!(seen_through_mask(&da, &da, &cam, &off, (0.05, 0.05)).unwrap()[(37, 30)]);
         // A pose 2 cm off (1.3 px at the box's edge) flags nothing around the box, nor on a
         // 2 px thin leg in front of the wall.
         let leg = Image::from_fn(w, h, |x, y| if (80..82).contains(&x) { 1.0 } else { da[(x, y)] });
