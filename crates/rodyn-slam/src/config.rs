@@ -779,7 +779,8 @@ pub struct MotionConfig {
     /// carried. The run starts once those frames have arrived (a latency of
     /// `n * keyframe_every` frames at the start, nothing after). walking_static with 4: ATE
     /// 0.678 cm against 0.702 (seed 3), 0.648 against 0.73 (seed 0); the TUM and BONN slices'
-    /// frame-0 masks are unchanged. Off: not yet measured on the other presets.
+    /// frame-0 masks are unchanged, but frames 1-4 then get the carried part (its new
+    /// occluders too) as after any keyframe. Off: not yet measured on the other presets.
     pub look_ahead: usize,
     /// The pose of each frame ahead relative to frame 0, from their flow and depths.
     pub look_ahead_pose: rodyn_vision::FlowPoseConfig,
