@@ -778,7 +778,8 @@ pub struct MotionConfig {
     /// map, and without this only the network masks it; the frames after it get these parts
     /// carried. The run starts once those frames have arrived (a latency of
     /// `n * keyframe_every` frames at the start, nothing after). walking_static with 4: ATE
-    /// 0.678 cm against 0.702 (seed 3), 0.648 against 0.73 (seed 0); the TUM and BONN slices'
+    /// 0.678 cm against 0.702 (seed 3), 0.648 against 0.73 (seed 0), 0.683 against 0.77 (seed
+    /// 2); the TUM and BONN slices'
     /// frame-0 masks are unchanged, but frames 1-4 then get the carried part (its new
     /// occluders too) as after any keyframe. Off: not yet measured on the other presets.
     pub look_ahead: usize,
