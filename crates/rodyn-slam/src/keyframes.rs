@@ -40,6 +40,10 @@ pub struct Keyframe {
     pub rays: Vec<StoredRay>,
 }
 
+/// A point is seen through where the depth measured behind it lies beyond it by the tolerance
+/// plus this share of its depth ([`seen_through`], and frame 0's look-ahead).
+pub(crate) const SEEN_THROUGH_REL: f64 = 0.05;
+
 /// Whether a newer keyframe sees through `ray`'s point: `new_from_old` takes the ray's keyframe
 /// to the newer one, whose `camera`, depth and motion mask are `view`; true where the point
 /// projects into the newer image at a pixel outside its mask whose depth lies beyond the point
@@ -56,7 +60,7 @@ pub fn seen_through(
     let Some((x, y)) = cam.nearest_pixel(&p) else { return false };
     let Some(&seen) = depth_m.get(x, y) else { return false };
     let seen = seen as f64;
-    seen > 0.0 && moving.get(x, y) == Some(&false) && seen > p.z + tol_m + 0.05 * p.z
+    seen > 0.0 && moving.get(x, y) == Some(&false) && seen > p.z + tol_m + SEEN_THROUGH_REL * p.z
 }
 
 /// Every keyframe of the run.

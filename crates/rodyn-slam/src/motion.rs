@@ -18,6 +18,7 @@
 //! The final mask is the OR of the parts, dilated ([`crate::config::PreprocessConfig`]).
 
 use crate::config::{MapCheckConfig, MotionConfig};
+use crate::keyframes::SEEN_THROUGH_REL;
 use crate::SlamError;
 use rodyn_field::{Engine, Field};
 use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
@@ -26,9 +27,6 @@ use rodyn_vision::{
     seen_through_mask, DisConfig, FlowField, Mask,
 };
 
-/// The frames ahead of frame 0 see through a point beyond `motion.look_ahead_tolerance_m` plus
-/// this share of its depth (as the retraction's test).
-const LOOK_AHEAD_TOLERANCE_REL: f64 = 0.05;
 use std::collections::VecDeque;
 
 /// A past keyframe as the flow windows need it.
@@ -43,8 +41,9 @@ struct WindowFrame {
 /// What the motion masker found for a keyframe.
 #[derive(Clone, Debug)]
 pub struct KeyframeMotion {
-    /// Fused flow-warp mask (before the OR with the semantic one).
-    pub flow_mask: Mask,
+    /// Fused flow-warp mask (before the OR with the semantic one); None on frame 0 without
+    /// `motion.look_ahead_epipolar`.
+    pub flow_mask: Option<Mask>,
     /// Flows from this keyframe to each window keyframe (newest first), kept for the depth check.
     flows: Vec<FlowField>,
     /// Windows used.
@@ -103,10 +102,10 @@ impl MotionMasker {
         } else {
             let a = gray_to_f32(gray);
             let flows = grays.map(|b| dis_flow(&a, b, &self.dis)).collect::<Result<Vec<_>, _>>()?;
-            let flow_mask = Image::filled(gray.width(), gray.height(), false);
-            KeyframeMotion { flow_mask, windows: flows.len(), flows, seen_ahead: None, posed_ahead: 0 }
+            KeyframeMotion { flow_mask: None, windows: flows.len(), flows, seen_ahead: None, posed_ahead: 0 }
         };
-        let tol = (self.cfg.look_ahead_tolerance_m, LOOK_AHEAD_TOLERANCE_REL);
+        // (The same share of the depth as the retraction's test.)
+        let tol = (self.cfg.look_ahead_tolerance_m, SEEN_THROUGH_REL);
         let mut seen = Vec::new();
         for (flow, (_, depth_b)) in m.flows.iter().zip(&ahead).filter(|_| seen_on) {
             let pose = pose_from_flow(flow, depth_m, depth_b, camera, Some(semantic), &self.cfg.look_ahead_pose)?;
@@ -153,7 +152,7 @@ impl MotionMasker {
         let refs: Vec<&Mask> = masks.iter().collect();
         let o_th = self.cfg.min_windows.clamp(1, refs.len());
         let flow_mask = fuse_windows(&refs, o_th)?;
-        Ok(KeyframeMotion { flow_mask, flows, windows: refs.len(), seen_ahead: None, posed_ahead: 0 })
+        Ok(KeyframeMotion { flow_mask: Some(flow_mask), flows, windows: refs.len(), seen_ahead: None, posed_ahead: 0 })
     }
 
     /// The depth-consistency mask of a keyframe (depth `depth_m`, pose `world_from_cam`) from

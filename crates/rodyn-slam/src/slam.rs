@@ -277,9 +277,8 @@ impl Slam {
         let mut own_parts = None;
         if let Some(m) = &motion {
             let predicted = self.constant_velocity();
-            // (Frame 0 has a flow-warp mask with `motion.look_ahead_epipolar` only.)
-            if index > 0 || self.cfg.motion.look_ahead_epipolar {
-                let (flow, certain) = self.keyframe_part(m.flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
+            if let Some(flow_mask) = &m.flow_mask {
+                let (flow, certain) = self.keyframe_part(flow_mask.clone(), &prepared, predicted, &mut vetoed)?;
                 self.pre.add_moving(&mut prepared, &flow.kept)?;
                 own_parts = Some(certain);
                 parts.flow = Some(flow);
@@ -380,12 +379,7 @@ impl Slam {
             let (record_ms, retracted) = self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
             seen_ms += record_ms;
             retracted_rays = retracted;
-            let slot = self.keyframes.len() - 1;
-            self.carried = own_parts.filter(|_| self.cfg.motion.carry).map(|mask| CarrySource {
-                mask,
-                depth_m: prepared.depth_m.clone(),
-                slot,
-            });
+            self.set_carried(own_parts, &prepared);
         }
         let mapping_ms = ms(t_map);
         self.record(frame.timestamp_s, world_from_cam, keyframe);
@@ -555,11 +549,7 @@ impl Slam {
         let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
         self.map = Some(map);
         let (seen_ms, _) = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
-        self.carried = own_parts.filter(|_| self.cfg.motion.carry).map(|mask| CarrySource {
-            mask,
-            depth_m: prepared.depth_m.clone(),
-            slot: 0,
-        });
+        self.set_carried(own_parts, prepared);
         self.record(frame.timestamp_s, self.first_pose, true);
         Ok(FrameReport {
             index: 0,
@@ -655,6 +645,17 @@ impl Slam {
         self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, &self.pre), n, &mut rng);
         let retracted = self.retract_seen_through(world_from_cam, prepared);
         Ok((seen_ms, retracted))
+    }
+
+    /// The newest keyframe's own mask parts become what the frames after it carry (none with
+    /// `motion.carry` off).
+    fn set_carried(&mut self, own_parts: Option<Mask>, prepared: &Prepared) {
+        let slot = self.keyframes.len() - 1;
+        self.carried = own_parts.filter(|_| self.cfg.motion.carry).map(|mask| CarrySource {
+            mask,
+            depth_m: prepared.depth_m.clone(),
+            slot,
+        });
     }
 
     /// `motion.retract_keyframes`: drops the stored rays of the keyframes before the newest

@@ -91,7 +91,6 @@ pub fn pose_from_flow(
     if let Some(m) = moving_a {
         check_size("motion mask of frame a", w, h, m.width(), m.height())?;
     }
-    let back = |x: f64, y: f64, d: f64| Vec3::new((x - camera.cx) / camera.fx * d, (y - camera.cy) / camera.fy * d, d);
     let mut pairs: Vec<(Vec3, Vec3)> = Vec::new();
     for y in (0..h).step_by(cfg.stride_px) {
         for x in (0..w).step_by(cfg.stride_px) {
@@ -108,7 +107,7 @@ pub fn pose_from_flow(
             if !(db.is_finite() && db > 0.0) {
                 continue;
             }
-            pairs.push((back(x as f64, y as f64, da), back(bx as f64, by as f64, db)));
+            pairs.push((back_project(camera, x as f64, y as f64, da), back_project(camera, bx as f64, by as f64, db)));
         }
     }
     if pairs.len() < cfg.min_points {
@@ -144,6 +143,11 @@ pub fn pose_from_flow(
         return Ok(None);
     }
     Ok(Some(FlowPose { b_from_a: pose, inliers: best_n, points: pairs.len() }))
+}
+
+/// The point at depth `d` (along z) seen at pixel `(x, y)` of an undistorted camera.
+fn back_project(camera: &PinholeCamera, x: f64, y: f64, d: f64) -> Vec3 {
+    Vec3::new((x - camera.cx) / camera.fx * d, (y - camera.cy) / camera.fy * d, d)
 }
 
 /// The rigid motion `b = R a + t` fitting the pairs best in the least-squares sense (Kabsch),
@@ -209,8 +213,7 @@ pub fn seen_through_mask(
         if !smooth {
             return false;
         }
-        let p = Vec3::new((x as f64 - camera.cx) / camera.fx * d, (y as f64 - camera.cy) / camera.fy * d, d);
-        let q = b_from_a.transform_point(&p);
+        let q = b_from_a.transform_point(&back_project(camera, x as f64, y as f64, d));
         let Some((bx, by)) = camera.nearest_pixel(&q) else { return false };
         if bx == 0 || by == 0 || bx + 1 >= w || by + 1 >= h {
             return false;
@@ -228,7 +231,7 @@ pub fn seen_through_mask(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rigid_flow;
+    use crate::{rigid_flow, RigidFlow};
     use rodyn_geom::{Distortion, Vec6};
 
     fn camera(w: usize, h: usize) -> PinholeCamera {
@@ -246,6 +249,26 @@ mod tests {
         })
     }
 
+    /// Frame b's depth where a rigid world puts a's points: splatted at the nearest pixel,
+    /// the nearest point kept, 0 where none lands.
+    fn seen_from_b(rigid: &RigidFlow) -> Image<f32> {
+        let (w, h) = (rigid.depth_in_b_m.width(), rigid.depth_in_b_m.height());
+        let mut db = Image::filled(w, h, 0.0f32);
+        for y in 0..h {
+            for x in 0..w {
+                let [u, v] = rigid.flow.at(x, y);
+                let (bx, by) = ((x as f32 + u).round(), (y as f32 + v).round());
+                if bx >= 0.0 && by >= 0.0 && (bx as usize) < w && (by as usize) < h {
+                    let (z, cur) = (rigid.depth_in_b_m[(x, y)], &mut db[(bx as usize, by as usize)]);
+                    if *cur == 0.0 || z < *cur {
+                        *cur = z;
+                    }
+                }
+            }
+        }
+        db
+    }
+
     #[test]
     fn the_pose_of_a_static_scene_comes_back_from_its_rigid_flow_and_a_mover_is_left_out() {
         let (w, h) = (120, 90);
@@ -253,17 +276,7 @@ mod tests {
         let da = depth(w, h);
         let b_from_a = Se3::exp(&Vec6::new(0.05, -0.02, 0.03, 0.02, -0.03, 0.01));
         let rigid = rigid_flow(&da, &cam, &b_from_a).unwrap();
-        // Frame b's depth: a's points seen from b, splatted (what a rigid world gives).
-        let mut db = Image::filled(w, h, 0.0f32);
-        for y in 0..h {
-            for x in 0..w {
-                let [u, v] = rigid.flow.at(x, y);
-                let (bx, by) = ((x as f32 + u).round(), (y as f32 + v).round());
-                if bx >= 0.0 && by >= 0.0 && (bx as usize) < w && (by as usize) < h {
-                    db[(bx as usize, by as usize)] = rigid.depth_in_b_m[(x, y)];
-                }
-            }
-        }
+        let db = seen_from_b(&rigid);
         // A quarter of the correspondences move 30 px sideways (a person) and are not masked.
         let (mut u, mut v) = (rigid.flow.u().clone(), rigid.flow.v().clone());
         for y in 0..h {
@@ -322,21 +335,7 @@ mod tests {
         // b moved 0.1 m to the right with the box still there: the box lands 5-7 px further
         // left; its edge pixels do not count as seen through.
         let b_from_a = Se3::new(So3::identity(), Vec3::new(-0.1, 0.0, 0.0));
-        let rigid = rigid_flow(&da, &cam, &b_from_a).unwrap();
-        let mut db = Image::filled(w, h, 0.0f32);
-        for y in 0..h {
-            for x in 0..w {
-                let [u, v] = rigid.flow.at(x, y);
-                let (bx, by) = ((x as f32 + u).round(), (y as f32 + v).round());
-                if bx >= 0.0 && by >= 0.0 && (bx as usize) < w && (by as usize) < h {
-                    let z = rigid.depth_in_b_m[(x, y)];
-                    let cur = db[(bx as usize, by as usize)];
-                    if cur == 0.0 || z < cur {
-                        db[(bx as usize, by as usize)] = z;
-                    }
-                }
-            }
-        }
+        let db = seen_from_b(&rigid_flow(&da, &cam, &b_from_a).unwrap());
         let m = seen_through_mask(&da, &db, &cam, &b_from_a, (0.05, 0.05)).unwrap();
         assert!(!m.data().iter().any(|&f| f), "a static scene is never seen through");
         // A pose 4.4 cm off (2.9 px at the box): a box pixel 3 px inside its edge, past the
