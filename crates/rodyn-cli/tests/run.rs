@@ -344,6 +344,19 @@ fn bad_input_is_a_clear_error() {
     );
     assert_clean_failure(&o, &["--first-pose gt", "no ground-truth pose"]);
     assert!(!fresh.exists(), "nothing written before the run could start");
+    // `motion.look_ahead`: a corrupt colour image among the frames ahead of frame 0 (frame 5,
+    // where keyframe 1 will be) fails the run before OUT is touched, naming the frame and file.
+    let corrupt = dir.join("corrupt");
+    copy_dir(sequence(), &corrupt);
+    let listed = std::fs::read_to_string(corrupt.join("rgb.txt")).unwrap();
+    let victim = listed.lines().filter(|l| !l.starts_with('#')).nth(5).unwrap().split_whitespace().nth(1).unwrap();
+    std::fs::write(corrupt.join(victim), b"\x89PNG garbage").unwrap();
+    let ahead = dir.join("ahead.toml");
+    std::fs::write(&ahead, std::fs::read_to_string(&cfg).unwrap() + "[motion]\nlook_ahead = 2\n").unwrap();
+    // OUT holds the earlier run that failed at frame 3 (a run's output, which a new run replaces).
+    let o = rodyn(&run_args(corrupt.to_str().unwrap(), out.to_str().unwrap(), ahead.to_str().unwrap()));
+    assert_clean_failure(&o, &["frame 5, ahead of frame 0 (motion.look_ahead)", Path::new(victim).to_str().unwrap()]);
+    assert_eq!(rodyn_io::Trajectory::read_tum(out.join("trajectory.txt")).unwrap().len(), 3, "OUT untouched");
     // rodyn mesh: a missing map, a corrupt map.toml, a corrupt field, a bad voxel.
     let ply = dir.join("m.ply");
     let mesh = |map: &Path, voxel: &str| {
