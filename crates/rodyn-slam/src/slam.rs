@@ -549,7 +549,11 @@ impl Slam {
         let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
         self.map = Some(map);
         let (seen_ms, _) = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
-        self.set_carried(own_parts, prepared);
+        // Frame 0 carries what the frames ahead found; where they found nothing, frames 1-4 are
+        // what they are without `motion.look_ahead` (no carried part, so no new-occluder rule
+        // before keyframe 1). On the TUM slice (nothing moves, nothing found ahead) that rule's
+        // false positives on frames 1-4 cost 2.58 / 2.77 cm at seeds 0 / 2 against 2.51 / 2.51.
+        self.set_carried(own_parts.filter(|m| m.data().iter().any(|&v| v)), prepared);
         self.record(frame.timestamp_s, self.first_pose, true);
         Ok(FrameReport {
             index: 0,
