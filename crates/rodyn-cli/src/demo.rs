@@ -96,6 +96,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         no_depth_check: false,
         no_edge: false,
         no_seen: false,
+        no_look_ahead: false,
         no_mask_output: false,
         mask_parts: false,
         report: true,

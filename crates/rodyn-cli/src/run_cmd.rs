@@ -85,6 +85,10 @@ pub struct RunArgs {
     /// Ablation: no seen-through part (what stands where keyframes saw through).
     #[arg(long)]
     pub no_seen: bool,
+    /// Ablation: frame 0 without the frames ahead of it (`motion.look_ahead = 0`); the run then
+    /// starts at once instead of after `look_ahead * keyframe_every` frames have been read.
+    #[arg(long)]
+    pub no_look_ahead: bool,
     /// Do not write OUT/masks/*.png.
     #[arg(long)]
     pub no_mask_output: bool,
@@ -219,6 +223,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     cfg.motion.depth_check &= !args.no_depth_check;
     cfg.edge.enabled &= !args.no_edge;
     cfg.motion.seen.enabled &= !args.no_seen;
+    if args.no_look_ahead {
+        cfg.motion.look_ahead = 0;
+    }
     let masks = match &args.masks {
         Some(dir) => Some(MaskSource::open(dir, &args.mask_labels)?),
         None => None,

@@ -223,8 +223,9 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert_eq!(count("network"), 8, "the network runs on every frame");
     assert_eq!(
         (count("flow"), count("depth")),
-        (1, 1),
-        "flow and depth check on keyframe 5 (keyframe 0 has no window)"
+        (1, 2),
+        "flow on keyframe 5 (keyframe 0 has no window); depth check on it and on frame 0 (what frame 5 sees \
+         through, motion.look_ahead)"
     );
     assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7");
     assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
@@ -688,4 +689,39 @@ fn frame_0_is_masked_by_the_frames_ahead_of_it() {
     assert!(f0["keyframe_mask_ms"].as_f64().unwrap() > 0.0, "frame 0's flow part ran: {f0}");
     assert_eq!(f0["ahead_posed"].as_u64(), Some(4), "every frame ahead has a pose: {f0}");
     assert!(timing["frames"].as_array().unwrap()[1..].iter().all(|f| f["ahead_posed"].as_u64() == Some(0)));
+}
+
+/// `motion.look_ahead` on a scene where nothing moves: the frames ahead get their poses but see
+/// through nothing, so frame 0 carries nothing and the run is the one without them
+/// (`--no-look-ahead`), trajectory and masks alike.
+#[test]
+fn look_ahead_changes_nothing_where_nothing_moves() {
+    let dir = temp_dir("ahead-static");
+    let seq = dir.join("static");
+    synth(&seq, "static", 21);
+    let cfg = dir.join("ahead.toml");
+    std::fs::write(&cfg, std::fs::read_to_string(small_config(&dir)).unwrap() + "[motion]\nlook_ahead = 4\n").unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        let mut args = run_args(seq.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap());
+        args.extend(["--no-mesh"]);
+        args.extend(extra);
+        let o = rodyn(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let timing: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+        (out, timing["frames"][0]["ahead_posed"].as_u64())
+    };
+    let (with, posed) = run("with", &[]);
+    assert_eq!(posed, Some(4), "every frame ahead has a pose");
+    let (without, posed) = run("without", &["--no-look-ahead"]);
+    assert_eq!(posed, Some(0), "--no-look-ahead: no frame ahead");
+    let read = |out: &Path| std::fs::read(out.join("trajectory.txt")).unwrap();
+    assert_eq!(read(&with), read(&without), "the same trajectory");
+    let names: Vec<_> = std::fs::read_dir(without.join("masks")).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names.len(), 21);
+    for name in names {
+        let a = std::fs::read(with.join("masks").join(&name)).unwrap();
+        assert_eq!(a, std::fs::read(without.join("masks").join(&name)).unwrap(), "mask {name:?}");
+    }
 }

@@ -215,7 +215,9 @@ impl Slam {
     /// Gives frame 0 the frames ahead of it for its mask (`motion.look_ahead`; see
     /// [`crate::config::MotionConfig::look_ahead`]): the frames at `k * mapping.keyframe_every`,
     /// k = 1..n, in order (fewer where the sequence is shorter; none is a no-op). Only before
-    /// the first frame, at most `motion.look_ahead` of them; their masks are not used.
+    /// the first frame, at most `motion.look_ahead` of them; their masks are not used. The
+    /// config asks for them (4 by default), the caller reads them: a caller that never calls
+    /// this runs as with `motion.look_ahead = 0` (`rodyn run` does, unless `--no-look-ahead`).
     pub fn look_ahead(&mut self, frames: &[Frame]) -> Result<(), SlamError> {
         let bad = |message: String| Err(SlamError::Config { field: "motion.look_ahead".into(), message });
         if !self.frames.is_empty() {
