@@ -782,6 +782,8 @@ pub struct MotionConfig {
     /// 0.648 against 0.73 (seed 0), 0.683 against 0.77 (seed 2); balloon 0.81 against 0.86 (its
     /// frame 0's mask IoU 0.78 against 0, the network does not see a balloon); the TUM and
     /// BONN slices and the `static` preset find nothing ahead, and their runs are those with 0.
+    /// walking_xyz is worse with it: 0.99 / 0.99 cm against 0.91 / 0.88 at seeds 0 / 2 (its
+    /// frame 0 gains 8 pixels, and frames 1-4 then get the carried part).
     pub look_ahead: usize,
     /// The pose of each frame ahead relative to frame 0, from their flow and depths.
     pub look_ahead_pose: rodyn_vision::FlowPoseConfig,
