@@ -776,14 +776,16 @@ pub struct MotionConfig {
     /// mask against them joins, fused as a keyframe's window is. Needs `flow` on; the depth
     /// part needs `depth_check` too. Frame 0 is what the first-frame mapping bakes into the
     /// map, and without this only the network masks it; the frames after it get these parts
-    /// carried (only where they found something: else frames 1-4 are as with 0). The run starts
+    /// carried, only where the part adds a region's worth (`min_region_share`) to the network's
+    /// mask (else frames 1-4 are as with 0). The run starts
     /// once those frames have arrived (a latency of `n * keyframe_every` frames at the start,
     /// nothing after). walking_static with 4: ATE 0.678 cm against 0.702 with 0 (seed 3),
     /// 0.648 against 0.73 (seed 0), 0.683 against 0.77 (seed 2); balloon 0.81 against 0.86 (its
     /// frame 0's mask IoU 0.78 against 0, the network does not see a balloon); the TUM and
     /// BONN slices and the `static` preset find nothing ahead, and their runs are those with 0.
-    /// walking_xyz is worse with it: 0.99 / 0.99 cm against 0.91 / 0.88 at seeds 0 / 2 (its
-    /// frame 0 gains 8 pixels, and frames 1-4 then get the carried part).
+    /// walking_xyz, with the part always carried: 0.99 / 0.99 cm against 0.91 / 0.88 at seeds
+    /// 0 / 2 (its frame 0 gains 8 pixels, and frames 1-4 got the carried part); with the
+    /// region's-worth rule, frames 0-20 are those with 0 but for frame 0's 8 pixels.
     pub look_ahead: usize,
     /// The pose of each frame ahead relative to frame 0, from their flow and depths.
     pub look_ahead_pose: rodyn_vision::FlowPoseConfig,

@@ -276,6 +276,7 @@ impl Slam {
             _ if keyframe_due => self.motion.flow_mask(&prepared.gray, &prepared.moving)?,
             _ => None,
         };
+        let found_before = (index == 0).then(|| prepared.found.clone());
         let mut own_parts = None;
         if let Some(m) = &motion {
             let predicted = self.constant_velocity();
@@ -300,7 +301,18 @@ impl Slam {
         let mut mask_ms = ms(t_seg);
         let moving_fraction =
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
-        if index == 0 {
+        if let Some(before) = found_before {
+            // Frame 0 carries its part to frames 1-4 only where it adds a region's worth
+            // (`motion.min_region_share`) to the network's (or the given) mask: else frames 1-4
+            // are what they are without `motion.look_ahead` (no carried part, so no
+            // new-occluder rule before keyframe 1). That rule's false positives on frames 1-4
+            // cost the TUM slice 2.58 / 2.77 cm at seeds 0 / 2 against 2.51 / 2.51 (nothing
+            // found ahead), and walking_xyz 0.99 / 0.99 against 0.91 / 0.88 (8 pixels found).
+            let least = self.cfg.motion.min_region_share * before.data().len() as f64;
+            let adds = |m: &Mask| {
+                m.data().iter().zip(before.data()).filter(|&(&p, &f)| p && !f).count() as f64 >= least.max(1.0)
+            };
+            own_parts = own_parts.filter(adds);
             let times = (mask_ms, segment_ms, keyframe_mask_ms, motion.as_ref().map_or(0, |m| m.posed_ahead));
             return self.initialise(frame, &prepared, moving_fraction, times, (parts, own_parts));
         }
@@ -551,11 +563,7 @@ impl Slam {
         let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
         self.map = Some(map);
         let (seen_ms, _) = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
-        // Frame 0 carries what the frames ahead found; where they found nothing, frames 1-4 are
-        // what they are without `motion.look_ahead` (no carried part, so no new-occluder rule
-        // before keyframe 1). On the TUM slice (nothing moves, nothing found ahead) that rule's
-        // false positives on frames 1-4 cost 2.58 / 2.77 cm at seeds 0 / 2 against 2.51 / 2.51.
-        self.set_carried(own_parts.filter(|m| m.data().iter().any(|&v| v)), prepared);
+        self.set_carried(own_parts, prepared);
         self.record(frame.timestamp_s, self.first_pose, true);
         Ok(FrameReport {
             index: 0,
