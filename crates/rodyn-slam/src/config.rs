@@ -785,7 +785,7 @@ pub struct MotionConfig {
     /// BONN slices and the `static` preset find nothing ahead, and their runs are those with 0.
     /// walking_xyz, with the part always carried: 0.99 / 0.99 cm against 0.91 / 0.88 at seeds
     /// 0 / 2 (its frame 0 gains 8 pixels, and frames 1-4 got the carried part); with the
-    /// region's-worth rule, frames 0-20 are those with 0 but for frame 0's 8 pixels.
+    /// region's-worth rule its trajectory is that with 0 (seed 0, byte-identical).
     pub look_ahead: usize,
     /// The pose of each frame ahead relative to frame 0, from their flow and depths.
     pub look_ahead_pose: rodyn_vision::FlowPoseConfig,
