@@ -227,7 +227,11 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         "flow on keyframe 5 (keyframe 0 has no window); depth check on it and on frame 0 (what frame 5 sees \
          through, motion.look_ahead)"
     );
-    assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7");
+    assert_eq!(
+        count("carried"),
+        2,
+        "keyframe 5's parts carried to frames 6 and 7 (frame 0's adds under a region's worth: not carried)"
+    );
     assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
     // A part that never fired has no folder. With motion.despeckle_checked no part keeps a
     // speck: regions under motion.min_region_share (0.002) of the processed 144x104 image,

@@ -769,20 +769,21 @@ pub struct MotionConfig {
     pub retract_tolerance_m: f64,
     /// Beyond the paper: frame 0's mask gets a depth part from the flow to this many frames
     /// ahead of it (frames `k * mapping.keyframe_every`, k = 1..n: where keyframes 1..n will
-    /// be) (4; 0 = off, as `--no-look-ahead`). In place of the depth check (no frame ahead has a pose yet), each frame
-    /// ahead gets a pose from its flow and depth ([`rodyn_vision::pose_from_flow`]) and flags
+    /// be) (4; 0 = off, as `--no-look-ahead`). In place of the depth check (no frame ahead has
+    /// a pose yet), each frame ahead gets a pose from its flow and depth ([`rodyn_vision::pose_from_flow`]) and flags
     /// the pixels of frame 0 it sees through ([`rodyn_vision::seen_through_mask`]); a pixel
     /// moves where `look_ahead_min_seen` of them do. With `look_ahead_epipolar` the flow-warp
     /// mask against them joins, fused as a keyframe's window is. Needs `flow` on; the depth
     /// part needs `depth_check` too. Frame 0 is what the first-frame mapping bakes into the
     /// map, and without this only the network masks it; the frames after it get these parts
     /// carried, only where the part adds a region's worth (`min_region_share`) to the network's
-    /// mask (else frames 1-4 are as with 0). The run starts
+    /// mask (else frames 1-4 get nothing carried, as with 0; frame 0 keeps what it found). The run starts
     /// once those frames have arrived (a latency of `n * keyframe_every` frames at the start,
     /// nothing after). walking_static with 4: ATE 0.678 cm against 0.702 with 0 (seed 3),
     /// 0.648 against 0.73 (seed 0), 0.683 against 0.77 (seed 2); balloon 0.81 against 0.86 (its
     /// frame 0's mask IoU 0.78 against 0, the network does not see a balloon); the TUM and
-    /// BONN slices and the `static` preset find nothing ahead, and their runs are those with 0.
+    /// BONN slices and the `static` preset find nothing ahead beyond the network's mask, and
+    /// their runs were byte-identical to those with 0 (measured, not guaranteed).
     /// walking_xyz, with the part always carried: 0.99 / 0.99 cm against 0.91 / 0.88 at seeds
     /// 0 / 2 (its frame 0 gains 8 pixels, and frames 1-4 got the carried part); with the
     /// region's-worth rule its trajectory is that with 0 (seed 0, byte-identical).

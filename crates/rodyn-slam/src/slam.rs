@@ -217,7 +217,8 @@ impl Slam {
     /// k = 1..n, in order (fewer where the sequence is shorter; none is a no-op). Only before
     /// the first frame, at most `motion.look_ahead` of them; their masks are not used. The
     /// config asks for them (4 by default), the caller reads them: a caller that never calls
-    /// this runs as with `motion.look_ahead = 0` (`rodyn run` does, unless `--no-look-ahead`).
+    /// this runs as with `motion.look_ahead = 0` (`rodyn run` calls it with the frames ahead,
+    /// none under `--no-look-ahead` or `--no-flow`).
     pub fn look_ahead(&mut self, frames: &[Frame]) -> Result<(), SlamError> {
         let bad = |message: String| Err(SlamError::Config { field: "motion.look_ahead".into(), message });
         if !self.frames.is_empty() {
@@ -304,8 +305,9 @@ impl Slam {
         if let Some(before) = found_before {
             // Frame 0 carries its part to frames 1-4 only where it adds a region's worth
             // (`motion.min_region_share`) to the network's (or the given) mask: else frames 1-4
-            // are what they are without `motion.look_ahead` (no carried part, so no
-            // new-occluder rule before keyframe 1). That rule's false positives on frames 1-4
+            // get no carried part, as without `motion.look_ahead`, so no new-occluder rule
+            // before keyframe 1 (frame 0's own mask keeps what the part found). That rule's
+            // false positives on frames 1-4
             // cost the TUM slice 2.58 / 2.77 cm at seeds 0 / 2 against 2.51 / 2.51 (nothing
             // found ahead), and walking_xyz 0.99 / 0.99 against 0.91 / 0.88 (8 pixels found).
             let least = self.cfg.motion.min_region_share * before.data().len() as f64;
