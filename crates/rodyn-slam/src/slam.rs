@@ -307,13 +307,11 @@ impl Slam {
             // (`motion.min_region_share`) to the network's (or the given) mask: else frames 1-4
             // get no carried part, as without `motion.look_ahead`, so no new-occluder rule
             // before keyframe 1 (frame 0's own mask keeps what the part found). That rule's
-            // false positives on frames 1-4
-            // cost the TUM slice 2.58 / 2.77 cm at seeds 0 / 2 against 2.51 / 2.51 (nothing
-            // found ahead), and walking_xyz 0.99 / 0.99 against 0.91 / 0.88 (8 pixels found).
-            let least = self.cfg.motion.min_region_share * before.data().len() as f64;
-            let adds = |m: &Mask| {
-                m.data().iter().zip(before.data()).filter(|&(&p, &f)| p && !f).count() as f64 >= least.max(1.0)
-            };
+            // false positives on frames 1-4 cost the TUM slice 2.58 / 2.77 cm at seeds 0 / 2
+            // against 2.51 / 2.51 (nothing found ahead), and walking_xyz 0.99 / 0.99 against
+            // 0.91 / 0.88 (8 pixels found).
+            let least = self.min_region_px(before.data().len()).max(1);
+            let adds = |m: &Mask| m.data().iter().zip(before.data()).filter(|&(&p, &f)| p && !f).count() >= least;
             own_parts = own_parts.filter(adds);
             let times = (mask_ms, segment_ms, keyframe_mask_ms, motion.as_ref().map_or(0, |m| m.posed_ahead));
             return self.initialise(frame, &prepared, moving_fraction, times, (parts, own_parts));
@@ -444,8 +442,12 @@ impl Slam {
 
     /// `mask` without its regions under `motion.min_region_share` of the image.
     fn despeckle(&self, mask: Mask) -> Mask {
-        let min_px = (self.cfg.motion.min_region_share * mask.data().len() as f64).ceil() as usize;
-        drop_small_regions(&mask, min_px).0
+        drop_small_regions(&mask, self.min_region_px(mask.data().len())).0
+    }
+
+    /// A region's worth of an image of `pixels` pixels: `motion.min_region_share` of it, rounded up.
+    fn min_region_px(&self, pixels: usize) -> usize {
+        (self.cfg.motion.min_region_share * pixels as f64).ceil() as usize
     }
 
     /// [`Self::despeckle`] with `motion.despeckle_checked` on (the network's part before the map
