@@ -292,8 +292,7 @@ mod tests {
 
     #[test]
     fn masks_and_parts_are_scored_against_the_ground_truth() {
-        let root = std::env::temp_dir().join(format!("rodyn-eval-masks-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&root);
+        let root = rodyn_testdata::TestDir::new("eval-masks");
         let (gt, est, parts) = (root.join("gt"), root.join("est"), root.join("parts"));
         // 10x10 frames; the ground truth moves in columns 0-3 (40%) of a.png, nothing in b.png.
         write(&gt, "a.png", 10, 10, |x, _| if x < 4 { 1 } else { 0 });
@@ -325,6 +324,5 @@ mod tests {
         write(&parts.join("flow"), "a.png", 5, 5, |_, _| 0);
         let err = score_parts(&parts, &gt, 0.01).unwrap_err().to_string();
         assert!(err.contains("flow/a.png") && err.contains("5x5"), "{err}");
-        std::fs::remove_dir_all(&root).unwrap();
     }
 }

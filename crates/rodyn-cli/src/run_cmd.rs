@@ -433,7 +433,7 @@ mod tests {
 
     #[test]
     fn presets_from_the_folder() {
-        let root = std::env::temp_dir().join(format!("rodyn-preset-{}", std::process::id()));
+        let root = rodyn_testdata::TestDir::new("preset");
         let make = |name: &str, files: &[(&str, &str)]| {
             let d = root.join(name);
             std::fs::create_dir_all(d.join("gt")).unwrap();
@@ -451,6 +451,5 @@ mod tests {
         assert_eq!(preset_for(&make("cb", &comp), "camera.toml"), Preset::Bonn);
         assert_eq!(preset_for(&make("bonn_crowd", &[]), "preset tum"), Preset::Bonn);
         assert_eq!(preset_for(&make("fr1", &[]), "preset tum"), Preset::Tum);
-        std::fs::remove_dir_all(&root).unwrap();
     }
 }

@@ -27,11 +27,9 @@ fn assert_clean_failure(o: &Output, expect: &[&str]) {
     }
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rodyn-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh folder for one test, removed when the test passes (kept when it fails).
+fn temp_dir(name: &str) -> rodyn_testdata::TestDir {
+    rodyn_testdata::TestDir::new(&format!("cli-{name}"))
 }
 
 /// A file of rodyn-eval's evo cross-check (see its golden/README.md).

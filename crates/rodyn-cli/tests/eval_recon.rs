@@ -5,7 +5,7 @@
 
 use rodyn_eval::{reconstruction_metrics, ReconOptions};
 use rodyn_io::PlyMesh;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn rodyn(args: &[&str]) -> Output {
@@ -29,11 +29,9 @@ fn assert_clean_failure(o: &Output, expect: &[&str]) {
     }
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rodyn-recon-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh folder for one test, removed when the test passes (kept when it fails).
+fn temp_dir(name: &str) -> rodyn_testdata::TestDir {
+    rodyn_testdata::TestDir::new(&format!("recon-{name}"))
 }
 
 /// A file of rodyn-eval's reconstruction cross-check (see its golden/README.md).
@@ -136,7 +134,6 @@ fn a_synthetic_room_against_its_own_culled_ground_truth_is_complete() {
     let resolution_cm = 100.0 * 0.5 * (j["est_area_m2"].as_f64().unwrap() / 50_000.0).sqrt();
     assert!((j["accuracy_cm"].as_f64().unwrap() / resolution_cm - 1.0).abs() < 0.05, "{j}");
     assert_eq!(PlyMesh::read(&culled).unwrap().faces.len() as u64, kept);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -181,5 +178,4 @@ fn help_and_bad_input() {
         &recon(&["--traj", &far.display().to_string(), "--camera", &golden("camera.toml")]),
         &["no face of the estimated mesh (2177 faces) is seen by any of the 1 cameras"],
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

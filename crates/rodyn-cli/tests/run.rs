@@ -5,7 +5,6 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
 fn rodyn(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rodyn")).args(args).output().unwrap()
@@ -15,11 +14,9 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rodyn-run-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh folder for one test, removed when the test passes (kept when it fails).
+fn temp_dir(name: &str) -> rodyn_testdata::TestDir {
+    rodyn_testdata::TestDir::new(&format!("run-{name}"))
 }
 
 fn assert_clean_failure(o: &Output, expect: &[&str]) {
@@ -39,14 +36,12 @@ fn synth(dir: &Path, preset: &str, frames: usize) {
     assert!(o.status.success(), "{}", stderr(&o));
 }
 
-/// A 12-frame 160x120 walking_xyz sequence (people walking; exact sensor), made once.
-fn sequence() -> &'static Path {
-    static SEQ: OnceLock<PathBuf> = OnceLock::new();
-    SEQ.get_or_init(|| {
-        let dir = temp_dir("seq").join("walking");
-        synth(&dir, "walking_xyz", 12);
-        dir
-    })
+/// A 12-frame 160x120 walking_xyz sequence (people walking; exact sensor) in `dir/walking`,
+/// made for each test that needs it (0.4 s), so it goes with the test's folder.
+fn sequence(dir: &Path) -> PathBuf {
+    let seq = dir.join("walking");
+    synth(&seq, "walking_xyz", 12);
+    seq
 }
 
 /// A quick configuration (the full loop, few iterations and rays).
@@ -70,8 +65,9 @@ fn run_args<'a>(seq: &'a str, out: &'a str, cfg: &'a str) -> Vec<&'a str> {
 fn a_run_writes_every_output_and_repeats_from_its_config() {
     let dir = temp_dir("full");
     let cfg = small_config(&dir);
-    let (seq, out) = (sequence().to_str().unwrap(), dir.join("out"));
-    let masks = sequence().join("gt/masks");
+    let walking = sequence(&dir);
+    let (seq, out) = (walking.to_str().unwrap(), dir.join("out"));
+    let masks = walking.join("gt/masks");
     let mut args = run_args(seq, out.to_str().unwrap(), cfg.to_str().unwrap());
     args.extend(["--eval", "--masks", masks.to_str().unwrap()]);
     let o = rodyn(&args);
@@ -300,7 +296,8 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
 fn bad_input_is_a_clear_error() {
     let dir = temp_dir("bad");
     let cfg = small_config(&dir);
-    let seq = sequence().to_str().unwrap();
+    let walking = sequence(&dir);
+    let seq = walking.to_str().unwrap();
     let out = dir.join("out");
     let base = run_args(seq, out.to_str().unwrap(), cfg.to_str().unwrap());
     // --frames out of range, empty.
@@ -319,11 +316,11 @@ fn bad_input_is_a_clear_error() {
     // --masks missing a frame: names the frame and the folder.
     let masks = dir.join("masks");
     std::fs::create_dir_all(&masks).unwrap();
-    for e in std::fs::read_dir(sequence().join("gt/masks")).unwrap() {
+    for e in std::fs::read_dir(walking.join("gt/masks")).unwrap() {
         let e = e.unwrap();
         std::fs::copy(e.path(), masks.join(e.file_name())).unwrap();
     }
-    let listed = std::fs::read_to_string(sequence().join("gt/masks.txt")).unwrap();
+    let listed = std::fs::read_to_string(walking.join("gt/masks.txt")).unwrap();
     std::fs::write(masks.join("masks.txt"), &listed).unwrap();
     let victim = listed.lines().filter(|l| !l.starts_with('#')).nth(3).unwrap().split_whitespace().nth(1).unwrap();
     std::fs::remove_file(masks.join(Path::new(victim).file_name().unwrap())).unwrap();
@@ -337,7 +334,7 @@ fn bad_input_is_a_clear_error() {
     assert_clean_failure(&o, &["kitti", "tum, bonn, synthetic"]);
     // --first-pose gt on a sequence without ground truth.
     let no_gt = dir.join("no_gt");
-    copy_dir(sequence(), &no_gt);
+    copy_dir(&walking, &no_gt);
     std::fs::remove_file(no_gt.join("groundtruth.txt")).unwrap();
     let fresh = dir.join("fresh");
     let o = rodyn(
@@ -352,7 +349,7 @@ fn bad_input_is_a_clear_error() {
     // `motion.look_ahead`: a corrupt colour image among the frames ahead of frame 0 (frame 5,
     // where keyframe 1 will be) fails the run before OUT is touched, naming the frame and file.
     let corrupt = dir.join("corrupt");
-    copy_dir(sequence(), &corrupt);
+    copy_dir(&walking, &corrupt);
     let listed = std::fs::read_to_string(corrupt.join("rgb.txt")).unwrap();
     let victim = listed.lines().filter(|l| !l.starts_with('#')).nth(5).unwrap().split_whitespace().nth(1).unwrap();
     std::fs::write(corrupt.join(victim), b"\x89PNG garbage").unwrap();
@@ -389,7 +386,7 @@ fn a_frame_without_depth_is_flagged_and_the_run_goes_on() {
     let cfg = small_config(&dir);
     // A copy of the sequence with frame 4's depth all zero.
     let seq = dir.join("seq");
-    copy_dir(sequence(), &seq);
+    copy_dir(&sequence(&dir), &seq);
     let depth_list = std::fs::read_to_string(seq.join("depth.txt")).unwrap();
     let name = depth_list.lines().filter(|l| !l.starts_with('#')).nth(4).unwrap().split_whitespace().nth(1).unwrap();
     let img = rodyn_io::image_io::read_depth_raw(&seq.join(name)).unwrap();
@@ -426,8 +423,9 @@ fn ctrl_c_keeps_the_trajectory_so_far() {
     let dir = temp_dir("sigint");
     let cfg = small_config(&dir);
     let out = dir.join("out");
+    let walking = sequence(&dir);
     let child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
-        .args(run_args(sequence().to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap()))
+        .args(run_args(walking.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap()))
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -504,7 +502,8 @@ fn chromium_check(page: &Path) -> Option<String> {
 fn the_report_shows_the_run_in_a_browser() {
     let dir = temp_dir("report");
     let cfg = small_config(&dir);
-    let seq = sequence().to_str().unwrap();
+    let walking = sequence(&dir);
+    let seq = walking.to_str().unwrap();
     // Its own masks (no --masks): the report overlays them, --eval scores them.
     let (a, b) = (dir.join("a"), dir.join("b"));
     let mut args = run_args(seq, a.to_str().unwrap(), cfg.to_str().unwrap());
@@ -609,7 +608,7 @@ fn keyframe_masks_are_carried_to_the_frames_between_keyframes() {
 #[test]
 fn people_where_the_keyframes_saw_through_are_masked_without_any_other_part() {
     let dir = temp_dir("seen");
-    let seq = sequence();
+    let seq = sequence(&dir);
     let base = std::fs::read_to_string(small_config(&dir)).unwrap()
         + "[motion]\ncarry = false\nflow = false\ndepth_check = false\n";
     let on = dir.join("on.toml");
@@ -645,7 +644,8 @@ fn keyframes_retract_the_rays_of_earlier_ones_they_see_through() {
     let text = std::fs::read_to_string(small_config(&dir)).unwrap() + "[motion]\nretract_keyframes = 4\n";
     std::fs::write(&cfg, text).unwrap();
     let out = dir.join("out");
-    let mut args = run_args(sequence().to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap());
+    let walking = sequence(&dir);
+    let mut args = run_args(walking.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap());
     args.extend(["--no-seg", "--no-mesh"]);
     let o = rodyn(&args);
     assert!(o.status.success(), "{}", stderr(&o));

@@ -3,7 +3,7 @@
 //! error, non-zero exit, no panic).
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn rodyn(args: &[&str]) -> Output {
@@ -14,11 +14,9 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rodyn-cli-seg-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh folder for one test, removed when the test passes (kept when it fails).
+fn temp_dir(name: &str) -> rodyn_testdata::TestDir {
+    rodyn_testdata::TestDir::new(&format!("cli-seg-{name}"))
 }
 
 fn assert_clean_failure(o: &Output, expect: &[&str]) {

@@ -218,8 +218,7 @@ mod tests {
         let bound = SceneBox { min: [-1.0, -1.0, -1.0], max: [1.0, 2.0, 1.5] };
         let cfg = FieldConfig { log2_table_size: 12, seed: 3, ..Default::default() };
         let f = Field::new(cfg, bound).unwrap();
-        let dir = std::env::temp_dir().join(format!("rodyn-field-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = rodyn_testdata::TestDir::new("field");
         let p = dir.join("map.field");
         f.save(&p).unwrap();
         assert_eq!(Field::load(&p).unwrap(), f);

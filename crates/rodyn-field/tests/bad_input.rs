@@ -103,8 +103,7 @@ proptest! {
         insert in proptest::option::of((any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16))),
     ) {
         let field = Field::new(FieldConfig { log2_table_size: 6, finest_voxel_m: 0.5, seed: 2, ..Default::default() }, small_box()).unwrap();
-        let dir = std::env::temp_dir().join(format!("rodyn-field-fuzz-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = rodyn_testdata::TestDir::new("field-fuzz");
         let path = dir.join("map.field");
         field.save(&path).unwrap();
         let mut bytes = std::fs::read(&path).unwrap();

@@ -240,8 +240,7 @@ mod tests {
 
     #[test]
     fn camera_file_round_trip_and_errors() {
-        let dir = std::env::temp_dir().join(format!("rodyn-cam-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = rodyn_testdata::TestDir::new("cam");
         let path = dir.join("camera.toml");
         let cfg = CameraPreset::Fr1.config();
         std::fs::write(&path, cfg.to_toml()).unwrap();
@@ -258,6 +257,5 @@ mod tests {
         std::fs::write(&path, "width = 640\nheight = 480\nfx = 5\nfy = 500\ncx = 320\ncy = 240\ndepth_scale = 0\n")
             .unwrap();
         assert!(CameraConfig::read_toml(&path).unwrap_err().to_string().contains("depth_scale"));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -181,24 +181,25 @@ pub fn write_gray16_png(path: &Path, img: &Image<u16>) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn tmp(name: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("rodyn-img-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        dir.join(name)
+    /// `name` in a fresh folder of its own, removed when the returned guard drops.
+    fn tmp(name: &str) -> (rodyn_testdata::TestDir, std::path::PathBuf) {
+        let dir = rodyn_testdata::TestDir::new(&format!("img-{name}"));
+        let path = dir.join(name);
+        (dir, path)
     }
 
     #[test]
     fn png_round_trips() {
         let rgb = Image::from_fn(7, 5, |x, y| [x as u8 * 30, y as u8 * 40, 7]);
-        let p = tmp("rgb.png");
+        let (_dir_p, p) = tmp("rgb.png");
         write_rgb_png(&p, &rgb).unwrap();
         assert_eq!(read_rgb(&p).unwrap(), rgb);
         let depth = Image::from_fn(7, 5, |x, y| (x * 1000 + y) as u16);
-        let p = tmp("depth.png");
+        let (_dir_p, p) = tmp("depth.png");
         write_gray16_png(&p, &depth).unwrap();
         assert_eq!(read_depth_raw(&p).unwrap(), depth);
         let mask = Image::from_fn(7, 5, |x, y| (x + 7 * y) as u8);
-        let pm = tmp("mask.png");
+        let (_dir_pm, pm) = tmp("mask.png");
         write_gray8_png(&pm, &mask).unwrap();
         assert_eq!(read_gray8(&pm).unwrap(), mask);
         assert!(read_gray8(&p).unwrap_err().to_string().contains("expected 8-bit"));
@@ -224,7 +225,7 @@ mod tests {
     fn a_header_claiming_a_huge_image_is_an_error_not_an_abort() {
         // Found by tests/fuzz_readers.rs (a mutated IHDR with a valid CRC): the reader allocated
         // the claimed 57 GB before reading the data, and the failed allocation aborted the process.
-        let p = tmp("huge.png");
+        let (_dir_p, p) = tmp("huge.png");
         write_rgb_png(&p, &Image::filled(2, 2, [9u8, 9, 9])).unwrap();
         let mut bytes = std::fs::read(&p).unwrap();
         // IHDR data starts at byte 16 (8 signature, 4 length, 4 type): width, height; 300 GB of
@@ -244,7 +245,7 @@ mod tests {
     fn a_bad_depth_scale_is_an_error_naming_the_file() {
         // Seen while writing tests/fuzz_readers.rs: a scale of 1e-300 gave infinite depths,
         // 0 or NaN gave inf/NaN depths without an error.
-        let p = tmp("scale.png");
+        let (_dir_p, p) = tmp("scale.png");
         write_gray16_png(&p, &Image::filled(2, 2, 60000u16)).unwrap();
         for scale in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e-300] {
             let e = read_depth_m(&p, scale, None).unwrap_err().to_string();
@@ -255,22 +256,22 @@ mod tests {
 
     #[test]
     fn bad_images_are_named_errors() {
-        let p = tmp("gray8.png");
+        let (_dir_p, p) = tmp("gray8.png");
         write_gray8_png(&p, &Image::filled(4, 4, 9u8)).unwrap();
         let e = read_depth_raw(&p).unwrap_err().to_string();
         assert!(e.contains("gray8.png") && e.contains("8-bit") && e.contains("16-bit"), "{e}");
         // Truncated PNG.
         let rgb = Image::from_fn(64, 64, |x, y| [(x * y) as u8, x as u8, y as u8]);
-        let p = tmp("trunc.png");
+        let (_dir_p, p) = tmp("trunc.png");
         write_rgb_png(&p, &rgb).unwrap();
         let bytes = std::fs::read(&p).unwrap();
         std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
         let e = read_rgb(&p).unwrap_err().to_string();
         assert!(e.contains("trunc.png"), "{e}");
-        let p = tmp("garbage.png");
+        let (_dir_p, p) = tmp("garbage.png");
         std::fs::write(&p, b"hello").unwrap();
         assert!(read_rgb(&p).unwrap_err().to_string().contains("not a PNG or JPEG"));
-        let e = read_rgb(&tmp("missing.png")).unwrap_err().to_string();
+        let e = read_rgb(&tmp("missing.png").1).unwrap_err().to_string();
         assert!(e.contains("missing.png"), "{e}");
     }
 }

@@ -295,10 +295,11 @@ fn as_index(v: f64) -> Option<usize> {
 mod tests {
     use super::*;
 
-    fn tmp(name: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("rodyn-ply-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        dir.join(name)
+    /// `name` in a fresh folder of its own, removed when the returned guard drops.
+    fn tmp(name: &str) -> (rodyn_testdata::TestDir, std::path::PathBuf) {
+        let dir = rodyn_testdata::TestDir::new(&format!("ply-{name}"));
+        let path = dir.join(name);
+        (dir, path)
     }
 
     #[test]
@@ -309,7 +310,7 @@ mod tests {
             colors: vec![[255, 0, 7]; 3],
             faces: vec![[0, 1, 2]],
         };
-        let p = tmp("m.ply");
+        let (_dir_p, p) = tmp("m.ply");
         mesh.write(&p).unwrap();
         assert_eq!(PlyMesh::read(&p).unwrap(), mesh);
     }
@@ -319,7 +320,7 @@ mod tests {
         let text = "ply\nformat ascii 1.0\ncomment x\nelement vertex 4\nproperty double x\nproperty double y\n\
                     property double z\nproperty float confidence\nelement face 1\nproperty list uchar uint vertex_index\n\
                     end_header\n0 0 0 1\n1 0 0 1\n1 1 0 1\n0 1 0 1\n4 0 1 2 3\n";
-        let p = tmp("a.ply");
+        let (_dir_p, p) = tmp("a.ply");
         std::fs::write(&p, text).unwrap();
         let m = PlyMesh::read(&p).unwrap();
         assert_eq!(m.vertices.len(), 4);
@@ -329,7 +330,7 @@ mod tests {
 
     #[test]
     fn bad_files_are_named() {
-        let p = tmp("bad.ply");
+        let (_dir_p, p) = tmp("bad.ply");
         std::fs::write(&p, "hello").unwrap();
         assert!(PlyMesh::read(&p).unwrap_err().to_string().contains("bad.ply"));
         let text = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n\
@@ -346,7 +347,7 @@ mod tests {
     fn an_element_without_properties_and_a_huge_count_is_skipped_at_once() {
         // Seen while writing tests/fuzz_readers.rs (its random headers hung on it): this looped
         // 2^64 - 1 times.
-        let p = tmp("huge.ply");
+        let (_dir_p, p) = tmp("huge.ply");
         let text = "ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
                     property float z\nelement extra 18446744073709551615\nend_header\n";
         std::fs::write(&p, [text.as_bytes(), &[0u8; 12]].concat()).unwrap();
@@ -356,7 +357,7 @@ mod tests {
     #[test]
     fn negative_and_fractional_face_indices_are_errors() {
         // Seen while writing tests/fuzz_readers.rs: `-1 as u32` saturated to 0, a silently wrong face.
-        let p = tmp("neg.ply");
+        let (_dir_p, p) = tmp("neg.ply");
         for (face, what) in [("3 0 1 -1", "index -1"), ("3 0 1.5 2", "index 1.5"), ("-3 0 1 2", "length -3")] {
             let text = format!(
                 "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\

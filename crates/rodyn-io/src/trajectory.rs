@@ -100,8 +100,7 @@ mod tests {
 
     #[test]
     fn write_read_round_trip_is_exact() {
-        let dir = std::env::temp_dir().join(format!("rodyn-traj-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = rodyn_testdata::TestDir::new("traj");
         let path = dir.join("t.txt");
         let traj = Trajectory::new(
             (0..20)
@@ -118,6 +117,5 @@ mod tests {
             assert_eq!(a.timestamp_s, b.timestamp_s);
             assert_eq!(a.world_from_cam.to_tum(), b.world_from_cam.to_tum());
         }
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -3,14 +3,11 @@
 
 use rodyn_geom::Image;
 use rodyn_io::image_io::{write_gray16_png, write_rgb_png};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// A fresh empty temporary folder.
-pub fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rodyn-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh folder for one test, removed when the test passes (kept when it fails).
+pub fn temp_dir(name: &str) -> rodyn_testdata::TestDir {
+    rodyn_testdata::TestDir::new(&format!("io-{name}"))
 }
 
 /// Writes a small valid TUM-layout sequence of `n` frames (`w x h`, fr3 camera file).

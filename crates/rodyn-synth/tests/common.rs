@@ -1,13 +1,8 @@
 #![allow(dead_code, clippy::unwrap_used)]
 
-use std::path::PathBuf;
-
-/// A fresh temporary folder for one test.
-pub fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rodyn-synth-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh folder for one test, removed when the test passes (kept when it fails).
+pub fn temp_dir(name: &str) -> rodyn_testdata::TestDir {
+    rodyn_testdata::TestDir::new(&format!("synth-{name}"))
 }
 
 type V = [f64; 3];

@@ -5,6 +5,7 @@
 //!
 //! - [`data_dir`]: `$RODYN_DATA`, else `../shared/data` beside the workspace root.
 //! - [`tum_slice`], [`bonn_slice`]: a slice folder, or `None` when it is absent.
+//! - [`TestDir`]: a fresh folder for one test's files, removed when the test passes.
 //!
 //! When a slice is absent:
 //! - with `RODYN_REQUIRE_DATA=1` (as `.ci/run` sets), the call panics, naming the folder and the
@@ -19,6 +20,7 @@
 //! ```
 
 use std::io::Write;
+use std::ops::Deref;
 use std::path::{Path, PathBuf};
 
 /// The variable that overrides where the data folder is.
@@ -62,6 +64,70 @@ fn slice(name: &str) -> Option<PathBuf> {
             None
         }
         Decision::Fail(message) => panic!("{message}"),
+    }
+}
+
+/// A fresh, empty folder for one test's files: `<temp>/rodyn-<label>-<pid>` (the process id
+/// keeps concurrent `cargo test` runs apart; within one test binary each test gives its own
+/// label). Dropped, it is removed with everything in it, unless the thread is panicking: a
+/// failed test keeps its files for a look, and the path is written to stderr. Reads as a
+/// [`Path`] (`dir.join("rgb")`, `&dir` where a `&Path` is wanted).
+///
+/// ```no_run
+/// let dir = rodyn_testdata::TestDir::new("ply-round-trip");
+/// std::fs::write(dir.join("a.txt"), "x").unwrap();
+/// // removed here if the test got this far
+/// ```
+#[derive(Debug)]
+pub struct TestDir {
+    path: PathBuf,
+}
+
+impl TestDir {
+    /// Creates the folder, emptying what an earlier run with the same process id left.
+    ///
+    /// # Panics
+    /// When the folder cannot be created (this is for tests: the panic fails the test, naming
+    /// the folder).
+    pub fn new(label: &str) -> TestDir {
+        let path = std::env::temp_dir().join(format!("rodyn-{label}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&path);
+        if let Err(e) = std::fs::create_dir_all(&path) {
+            panic!("cannot create the test folder {}: {e}", path.display());
+        }
+        TestDir { path }
+    }
+
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Deref for TestDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl AsRef<Path> for TestDir {
+    fn as_ref(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for TestDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            // Straight to stderr, as the SKIPPED lines: the failing test's output is shown anyway,
+            // but the line must not depend on libtest's capture.
+            let _ = writeln!(std::io::stderr(), "test files kept in {}", self.path.display());
+        } else {
+            // A test that removed its folder itself, or a file still held open on a platform that
+            // forbids removing it, is not a failure of the test.
+            let _ = std::fs::remove_dir_all(&self.path);
+        }
     }
 }
 
@@ -121,6 +187,37 @@ mod tests {
         // A misspelt requirement ("true") must not silently skip.
         let Decision::Fail(m) = decide(Path::new("/d/tum"), false, Some("true")) else { panic!("should fail") };
         assert!(m.contains("RODYN_REQUIRE_DATA=true") && m.contains("neither 0 nor 1"), "{m}");
+    }
+
+    #[test]
+    fn a_test_dir_is_fresh_and_removed_on_drop() {
+        let kept;
+        {
+            let dir = TestDir::new("testdata-drop");
+            assert!(dir.is_dir() && std::fs::read_dir(&dir).unwrap().next().is_none());
+            std::fs::create_dir_all(dir.join("a/b")).unwrap();
+            std::fs::write(dir.join("a/b/c.txt"), "x").unwrap();
+            kept = dir.path().to_path_buf();
+        }
+        assert!(!kept.exists(), "{} should be gone", kept.display());
+    }
+
+    #[test]
+    fn a_test_dir_stays_when_its_test_panics() {
+        let label = "testdata-panic";
+        let path = std::thread::spawn(move || {
+            let dir = TestDir::new(label);
+            std::fs::write(dir.join("evidence.txt"), "x").unwrap();
+            let path = dir.path().to_path_buf();
+            // The panic payload carries the path out; `dir` drops while the thread panics.
+            std::panic::panic_any(path);
+        })
+        .join()
+        .unwrap_err()
+        .downcast::<PathBuf>()
+        .unwrap();
+        assert!(path.join("evidence.txt").is_file(), "{} should be kept", path.display());
+        std::fs::remove_dir_all(&*path).unwrap();
     }
 
     #[test]

@@ -180,12 +180,10 @@ mod tests {
         assert_eq!(f32::from_le_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]), 1.5);
         let back = FlowField::from_flo_bytes(&bytes, Path::new("mem.flo")).unwrap();
         assert_eq!(back, f);
-        let dir = std::env::temp_dir().join(format!("rodyn_vision_flo_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = rodyn_testdata::TestDir::new("vision-flo");
         let p = dir.join("a.flo");
         f.write_flo(&p).unwrap();
         assert_eq!(FlowField::read_flo(&p).unwrap(), f);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -388,12 +388,12 @@ mod tests {
     use super::onnx::tests::{model, node, tensor_f32, tensor_i64, value_info};
     use super::*;
 
-    fn write_temp(name: &str, bytes: &[u8]) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("rodyn_segment_{}_{name}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+    /// `bytes` as `name` in a fresh folder of its own, removed when the returned guard drops.
+    fn write_temp(name: &str, bytes: &[u8]) -> (rodyn_testdata::TestDir, PathBuf) {
+        let dir = rodyn_testdata::TestDir::new(&format!("segment-{name}"));
         let p = dir.join(name);
         std::fs::write(&p, bytes).unwrap();
-        p
+        (dir, p)
     }
 
     /// A 3-class "network": a 1x1 conv whose class 2 score is the red channel minus blue,
@@ -414,7 +414,7 @@ mod tests {
 
     #[test]
     fn a_generic_onnx_model_runs_with_its_dynamic_classes() {
-        let path = write_temp("three_class.onnx", &three_class_model());
+        let (_dir, path) = write_temp("three_class.onnx", &three_class_model());
         let cfg = SegmentConfig {
             model: SegModel::Onnx(OnnxModel {
                 path: path.clone(),
@@ -466,11 +466,12 @@ mod tests {
         let e = Segmenter::new(&onnx(missing)).unwrap_err().to_string();
         assert!(e.contains("rodyn_no_such_model.onnx"), "{e}");
 
-        let junk = write_temp("junk.onnx", b"this is not a protobuf \xff\xff\xff\xff");
+        let (_junk_dir, junk) = write_temp("junk.onnx", b"this is not a protobuf \xff\xff\xff\xff");
         let e = Segmenter::new(&onnx(junk)).unwrap_err().to_string();
         assert!(e.contains("junk.onnx") && e.contains("not ONNX"), "{e}");
 
-        let truncated = write_temp("truncated.onnx", &SELFIE_GENERAL_ONNX[..SELFIE_GENERAL_ONNX.len() / 2]);
+        let (_truncated_dir, truncated) =
+            write_temp("truncated.onnx", &SELFIE_GENERAL_ONNX[..SELFIE_GENERAL_ONNX.len() / 2]);
         let e = Segmenter::new(&onnx(truncated)).unwrap_err().to_string();
         assert!(e.contains("truncated.onnx"), "{e}");
 
@@ -480,7 +481,7 @@ mod tests {
             value_info("image", &[1, 3, 8, 8]),
             value_info("y", &[1, 1, 8, 8]),
         );
-        let e = Segmenter::new(&onnx(write_temp("lstm.onnx", &lstm))).unwrap_err().to_string();
+        let e = Segmenter::new(&onnx(write_temp("lstm.onnx", &lstm).1)).unwrap_err().to_string();
         assert!(e.contains("lstm.onnx") && e.contains("operator LSTM is not supported"), "{e}");
 
         let dynamic = model(
@@ -489,7 +490,7 @@ mod tests {
             value_info("image", &[1, 3, 0, 0]),
             value_info("y", &[1, 3, 8, 8]),
         );
-        let e = Segmenter::new(&onnx(write_temp("dyn.onnx", &dynamic))).unwrap_err().to_string();
+        let e = Segmenter::new(&onnx(write_temp("dyn.onnx", &dynamic).1)).unwrap_err().to_string();
         assert!(e.contains("dyn.onnx") && e.contains("fixed [1, C, H, W]"), "{e}");
 
         let bad_threshold = SegmentConfig { threshold: f32::NAN, ..SegmentConfig::default() };
