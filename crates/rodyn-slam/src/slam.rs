@@ -311,8 +311,7 @@ impl Slam {
             // against 2.51 / 2.51 (nothing found ahead), and walking_xyz 0.99 / 0.99 against
             // 0.91 / 0.88 (8 pixels found).
             let least = self.min_region_px(before.data().len()).max(1);
-            let adds = |m: &Mask| m.data().iter().zip(before.data()).filter(|&(&p, &f)| p && !f).count() >= least;
-            own_parts = own_parts.filter(adds);
+            own_parts = own_parts.filter(|part| adds_at_least(part, &before, least));
             let times = (mask_ms, segment_ms, keyframe_mask_ms, motion.as_ref().map_or(0, |m| m.posed_ahead));
             return self.initialise(frame, &prepared, moving_fraction, times, (parts, own_parts));
         }
@@ -447,7 +446,7 @@ impl Slam {
 
     /// A region's worth of an image of `pixels` pixels: `motion.min_region_share` of it, rounded up.
     fn min_region_px(&self, pixels: usize) -> usize {
-        (self.cfg.motion.min_region_share * pixels as f64).ceil() as usize
+        region_px(self.cfg.motion.min_region_share, pixels)
     }
 
     /// [`Self::despeckle`] with `motion.despeckle_checked` on (the network's part before the map
@@ -791,5 +790,49 @@ fn fraction(a: usize, b: usize) -> f64 {
         0.0
     } else {
         a as f64 / b as f64
+    }
+}
+
+/// `share` of `pixels`, rounded up: the pixel count of a region's worth.
+fn region_px(share: f64, pixels: usize) -> usize {
+    (share * pixels as f64).ceil() as usize
+}
+
+/// Whether `part` has at least `least` pixels that `before` lacks (frame 0's look-ahead gate).
+fn adds_at_least(part: &Mask, before: &Mask, least: usize) -> bool {
+    part.data().iter().zip(before.data()).filter(|&(&p, &b)| p && !b).count() >= least
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_regions_worth_is_the_share_rounded_up() {
+        // 0.2% of 160x120 = 38.4 pixels: 39; of 640x480: 614.4 -> 615; an exact product stays.
+        assert_eq!(region_px(0.002, 160 * 120), 39);
+        assert_eq!(region_px(0.002, 640 * 480), 615);
+        assert_eq!(region_px(0.25, 100), 25);
+        assert_eq!(region_px(0.0, 100), 0);
+    }
+
+    /// The look-ahead gate at its threshold: only pixels the network's mask lacks count, and
+    /// exactly `least` of them carry.
+    #[test]
+    fn frame_0_carries_its_part_from_a_regions_worth_added_on() {
+        let (w, h) = (20, 10);
+        // The network's mask: columns 0-9. The part: all of columns 0-9 (adds nothing) plus
+        // `extra` pixels of row 0 from column 10 on.
+        let before = Mask::from_fn(w, h, |x, _| x < 10);
+        let part = |extra: usize| Mask::from_fn(w, h, |x, y| x < 10 || (y == 0 && x - 10 < extra));
+        let least = region_px(0.04, w * h); // 8 pixels
+        assert_eq!(least, 8);
+        assert!(!adds_at_least(&part(0), &before, least), "a part inside the network's mask adds nothing");
+        assert!(!adds_at_least(&part(7), &before, least), "one pixel short of a region's worth");
+        assert!(adds_at_least(&part(8), &before, least), "a region's worth carries");
+        assert!(adds_at_least(&part(10), &before, least));
+        // With no network mask every pixel of the part counts.
+        let none = Mask::filled(w, h, false);
+        assert!(adds_at_least(&part(0), &none, least));
     }
 }
