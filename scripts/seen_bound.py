@@ -16,10 +16,12 @@ the point (by 2% + 5 cm, the seen-through record's margins). Only such pixels ha
 evidence that something moved there: the seen-through part and the depth check need it, the
 flow-warp mask aside. The rest must come from the segmentation network (or the flow warp).
 
-Prints, per band of cover, the share of moving pixels an earlier keyframe had in view and the
-share one saw through (means over frames). Distortion is ignored (the points are projected
-with the pinhole intrinsics of camera.toml), which moves a pixel by at most a few pixels at the
-TUM camera's border.
+Prints, per band of cover, the share of moving pixels (of those with depth, every --stride-th)
+an earlier keyframe had in view and the share one saw through, each a mean over frames. It is
+an upper bound on what the seen-through record can find: one keyframe is enough here (the record
+needs two, `motion.seen.min_keyframes`), poses and depth are exact, and no voxel rounding.
+Pixels are undistorted with camera.toml's k1 k2 p1 p2 k3 before back-projection and points
+distorted again when projected (fr1's distortion moves a corner pixel by ~30 px).
 """
 import argparse
 import os
@@ -42,6 +44,29 @@ def listing(path):
     return rows
 
 
+def fail(message):
+    sys.exit(f"seen_bound.py: {message}")
+
+
+def distort(x, y, k):
+    k1, k2, p1, p2, k3 = k
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    return (
+        x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+        y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y,
+    )
+
+
+def undistort(xd, yd, k):
+    """Inverts `distort` by fixed-point steps (enough for the TUM cameras' field of view)."""
+    x, y = xd.copy(), yd.copy()
+    for _ in range(40):
+        ex, ey = distort(x, y, k)
+        x, y = x - (ex - xd), y - (ey - yd)
+    return x, y
+
+
 def rotation(qx, qy, qz, qw):
     n = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     x, y, z, w = qx / n, qy / n, qz / n, qw / n
@@ -62,18 +87,30 @@ def main():
     ap.add_argument("--min-cover", type=float, default=0.01)
     ap.add_argument("--stride", type=int, default=2, help="every n-th pixel in x and y")
     a = ap.parse_args()
+    if a.stride < 1 or a.keyframe_every < 1:
+        fail("--stride and --keyframe-every must be at least 1")
     seq = a.seq
     for need in ["camera.toml", "rgb.txt", "depth.txt", "groundtruth.txt", "gt/masks"]:
         if not os.path.exists(os.path.join(seq, need)):
-            sys.exit(f"seen_bound.py: {os.path.join(seq, need)} not found (not a `rodyn synth` sequence?)")
-    with open(os.path.join(seq, "camera.toml"), "rb") as f:
-        cam = tomllib.load(f)
-    fx, fy, cx, cy = cam["fx"], cam["fy"], cam["cx"], cam["cy"]
-    scale = cam.get("depth_scale", 5000.0)
-    rgb = listing(os.path.join(seq, "rgb.txt"))
-    depth_rows = listing(os.path.join(seq, "depth.txt"))
+            fail(f"{os.path.join(seq, need)} not found (not a `rodyn synth` sequence?)")
+    cam_path = os.path.join(seq, "camera.toml")
+    try:
+        with open(cam_path, "rb") as f:
+            cam = tomllib.load(f)
+        fx, fy, cx, cy = (float(cam[key]) for key in ("fx", "fy", "cx", "cy"))
+        dist = tuple(float(cam.get(key, 0.0)) for key in ("k1", "k2", "p1", "p2", "k3"))
+        scale = float(cam.get("depth_scale", 5000.0))
+    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as e:
+        fail(f"{cam_path}: {e!r} (needs fx, fy, cx, cy)")
+    try:
+        rgb = listing(os.path.join(seq, "rgb.txt"))
+        depth_rows = listing(os.path.join(seq, "depth.txt"))
+        gt = np.loadtxt(os.path.join(seq, "groundtruth.txt"), comments="#", ndmin=2)
+    except ValueError as e:
+        fail(f"{seq}: a list file is malformed: {e}")
+    if not rgb or not depth_rows or gt.shape[0] == 0 or gt.shape[1] != 8:
+        fail(f"{seq}: rgb.txt, depth.txt and groundtruth.txt (8 columns) must each have rows")
     depth_t = np.array([t for t, _ in depth_rows])
-    gt = np.loadtxt(os.path.join(seq, "groundtruth.txt"), comments="#")
 
     def pose(t):
         g = gt[np.argmin(np.abs(gt[:, 0] - t))]
@@ -86,20 +123,30 @@ def main():
 
     def depth(k):
         if k not in cache:
-            name = depth_rows[int(np.argmin(np.abs(depth_t - rgb[k][0])))][1]
-            cache[k] = np.asarray(Image.open(os.path.join(seq, name)), dtype=np.float64) / scale
+            path = os.path.join(seq, depth_rows[int(np.argmin(np.abs(depth_t - rgb[k][0])))][1])
+            try:
+                cache[k] = np.asarray(Image.open(path), dtype=np.float64) / scale
+            except OSError as e:
+                fail(f"{path}: {e}")
         return cache[k]
 
     poses = [pose(t) for t, _ in rgb]
     h, w = depth(0).shape
     s = a.stride
     vv, uu = np.mgrid[0:h:s, 0:w:s]
+    # Undistorted normalised coordinates of the sampled pixels.
+    ray_x, ray_y = undistort((uu - cx) / fx, (vv - cy) / fy, dist)
     rows = []
     for k, (_, name) in enumerate(rgb):
         mask_path = os.path.join(seq, "gt/masks", os.path.basename(name))
         if not os.path.exists(mask_path):
             continue
-        g = np.asarray(Image.open(mask_path)) > 0
+        try:
+            g = np.asarray(Image.open(mask_path)) > 0
+        except OSError as e:
+            fail(f"{mask_path}: {e}")
+        if g.shape != (h, w):
+            fail(f"{mask_path}: {g.shape[1]}x{g.shape[0]}, the depth images are {w}x{h}")
         if g.mean() < a.min_cover:
             continue
         d = depth(k)[::s, ::s]
@@ -107,7 +154,7 @@ def main():
         if not m.any():
             continue
         z = d[m]
-        pts = poses[k] @ np.stack([(uu[m] - cx) / fx * z, (vv[m] - cy) / fy * z, z, np.ones_like(z)])
+        pts = poses[k] @ np.stack([ray_x[m] * z, ray_y[m] * z, z, np.ones_like(z)])
         keyframes = list(range(0, k, a.keyframe_every))
         if a.window > 0:
             keyframes = keyframes[-a.window :]
@@ -118,8 +165,12 @@ def main():
             zc = pc[2]
             ok = zc > 0.1
             zs = np.where(ok, zc, 1.0)
-            u = np.round(pc[0] / zs * fx + cx).astype(int)
-            v = np.round(pc[1] / zs * fy + cy).astype(int)
+            # Distort only inside a sane field of view (the polynomial folds back far outside).
+            xn, yn = pc[0] / zs, pc[1] / zs
+            ok &= xn * xn + yn * yn < 1.0
+            xd, yd = distort(np.where(ok, xn, 0.0), np.where(ok, yn, 0.0), dist)
+            u = np.round(xd * fx + cx).astype(int)
+            v = np.round(yd * fy + cy).astype(int)
             ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
             dj = np.zeros(z.size)
             dj[ok] = depth(j)[v[ok], u[ok]]
@@ -127,7 +178,7 @@ def main():
             seen |= ok & (dj > 0) & (dj > zc * 1.02 + 0.05)
         rows.append((g.mean(), in_view.mean(), seen.mean()))
     if not rows:
-        sys.exit(f"seen_bound.py: no frame of {seq} has moving objects over {a.min_cover:.0%} of the image")
+        fail(f"no frame of {seq} has moving objects over {a.min_cover:.0%} of the image")
     r = np.array(rows)
     window = "all keyframes" if a.window <= 0 else f"the last {a.window} keyframes"
     print(f"{seq}: {len(r)} frames with >= {a.min_cover:.0%} moving; looking back at {window}")

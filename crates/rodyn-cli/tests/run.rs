@@ -493,7 +493,7 @@ fn chromium_check(page: &Path) -> Option<String> {
         .output()
         .unwrap();
     assert!(o.status.success() && shot.is_file(), "chromium screenshot failed: {}", stderr(&o));
-    eprintln!("report screenshot: {}", shot.display());
+    eprintln!("report screenshot: {} (removed with the test's folder when the test passes)", shot.display());
     let start = dom.find("<pre id=\"rodyn-check\">").expect("the check ran in the page") + 22;
     Some(dom[start..].split('<').next().unwrap().to_string())
 }

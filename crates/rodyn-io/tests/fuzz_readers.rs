@@ -211,7 +211,7 @@ fn valid_scale(s: f64) -> bool {
     s.is_finite() && s >= 1e-6
 }
 
-/// A fresh file path for one case (cases of one test run one after another, so one per test).
+/// A file in the case's folder (`temp_dir` gives each case an empty one, removed after it).
 fn case_file(dir: &Path, name: &str) -> PathBuf {
     dir.join(name)
 }

@@ -310,7 +310,7 @@ impl Slam {
             // false positives on frames 1-4 cost the TUM slice 2.58 / 2.77 cm at seeds 0 / 2
             // against 2.51 / 2.51 (nothing found ahead), and walking_xyz 0.99 / 0.99 against
             // 0.91 / 0.88 (8 pixels found).
-            let least = self.min_region_px(before.data().len()).max(1);
+            let least = carry_least(self.cfg.motion.min_region_share, before.data().len());
             own_parts = own_parts.filter(|part| adds_at_least(part, &before, least));
             let times = (mask_ms, segment_ms, keyframe_mask_ms, motion.as_ref().map_or(0, |m| m.posed_ahead));
             return self.initialise(frame, &prepared, moving_fraction, times, (parts, own_parts));
@@ -798,6 +798,12 @@ fn region_px(share: f64, pixels: usize) -> usize {
     (share * pixels as f64).ceil() as usize
 }
 
+/// How many pixels frame 0's look-ahead part must add to carry: a region's worth, at least one
+/// (`motion.min_region_share = 0` is valid, and an empty part must not carry).
+fn carry_least(share: f64, pixels: usize) -> usize {
+    region_px(share, pixels).max(1)
+}
+
 /// Whether `part` has at least `least` pixels that `before` lacks (frame 0's look-ahead gate).
 fn adds_at_least(part: &Mask, before: &Mask, least: usize) -> bool {
     part.data().iter().zip(before.data()).filter(|&(&p, &b)| p && !b).count() >= least
@@ -825,7 +831,7 @@ mod tests {
         // `extra` pixels of row 0 from column 10 on.
         let before = Mask::from_fn(w, h, |x, _| x < 10);
         let part = |extra: usize| Mask::from_fn(w, h, |x, y| x < 10 || (y == 0 && x - 10 < extra));
-        let least = region_px(0.04, w * h); // 8 pixels
+        let least = carry_least(0.04, w * h); // 8 pixels
         assert_eq!(least, 8);
         assert!(!adds_at_least(&part(0), &before, least), "a part inside the network's mask adds nothing");
         assert!(!adds_at_least(&part(7), &before, least), "one pixel short of a region's worth");
@@ -834,5 +840,9 @@ mod tests {
         // With no network mask every pixel of the part counts.
         let none = Mask::filled(w, h, false);
         assert!(adds_at_least(&part(0), &none, least));
+        // With `min_region_share = 0` one pixel is still needed: an empty part never carries.
+        assert_eq!(carry_least(0.0, w * h), 1);
+        assert!(!adds_at_least(&none, &none, carry_least(0.0, w * h)));
+        assert!(adds_at_least(&part(1), &before, carry_least(0.0, w * h)));
     }
 }

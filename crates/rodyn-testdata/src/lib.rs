@@ -70,7 +70,9 @@ fn slice(name: &str) -> Option<PathBuf> {
 /// A fresh, empty folder for one test's files: `<temp>/rodyn-<label>-<pid>` (the process id
 /// keeps concurrent `cargo test` runs apart; within one test binary each test gives its own
 /// label). Dropped, it is removed with everything in it, unless the thread is panicking: a
-/// failed test keeps its files for a look, and the path is written to stderr. Reads as a
+/// failed test keeps its files for a look, and the path is written to stderr. Not so in a
+/// proptest case: a failed `prop_assert!` returns instead of panicking, and the shrinking
+/// cases that follow reuse the label (proptest prints the failing input instead). Reads as a
 /// [`Path`] (`dir.join("rgb")`, `&dir` where a `&Path` is wanted).
 ///
 /// ```no_run
@@ -191,9 +193,14 @@ mod tests {
 
     #[test]
     fn a_test_dir_is_fresh_and_removed_on_drop() {
+        // What an earlier run with the same process id left is emptied.
+        let stale = std::env::temp_dir().join(format!("rodyn-testdata-drop-{}", std::process::id()));
+        std::fs::create_dir_all(&stale).unwrap();
+        std::fs::write(stale.join("left.txt"), "x").unwrap();
         let kept;
         {
             let dir = TestDir::new("testdata-drop");
+            assert_eq!(dir.path(), stale);
             assert!(dir.is_dir() && std::fs::read_dir(&dir).unwrap().next().is_none());
             std::fs::create_dir_all(dir.join("a/b")).unwrap();
             std::fs::write(dir.join("a/b/c.txt"), "x").unwrap();
