@@ -154,6 +154,10 @@ pub fn bundle_adjust(
         let mut rng = Rng::for_(cfg.seed, Purpose::MapRays, frame, it);
         batch.rays = db.sample(mp.rays, &mut rng);
         batch.rays.extend(frame_rays(prepared, pre, &prepared.map_pixels, frame_n, n_kf as u32, &mut rng));
+        if batch.rays.is_empty() {
+            // Keyframes whose rays were all masked or retracted, and a frame masked whole.
+            break;
+        }
         batch.world_from_cam.clear();
         batch.world_from_cam.extend(params.iter().map(PoseParam::pose));
         batch.world_from_cam.push(current_pose);

@@ -347,10 +347,15 @@ impl Slam {
         }
         // SPEC 4: a non-keyframe may keep the edge pose alone (the paper) instead of refining it.
         let edge_only = edge.is_some() && !keyframe_due && self.cfg.tracking.non_keyframe_pose == NonKeyframePose::Edge;
-        let tracking = if usable && !edge_only { Some(self.track(&prepared, start, index)?) } else { None };
+        // The seen-through and carried parts may have masked what was usable: a pose far off
+        // (the composite with `--no-edge`, 25 cm at frame 185) puts the static surfaces in
+        // carved space. Render tracking then has no rays to draw; the frame keeps the edge pose
+        // if edge tracking ran, else the constant-velocity guess.
+        let trackable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
+        let tracking = if trackable && !edge_only { Some(self.track(&prepared, start, index)?) } else { None };
         let world_from_cam = match tracking {
             Some(t) => t.world_from_cam,
-            None if edge_only => start,
+            None if edge.is_some() => start,
             None => self.constant_velocity(),
         };
         let tracking_ms = ms(t_track) - carry_ms - seen_ms;

@@ -116,6 +116,51 @@ fn a_frame_without_depth_is_carried_by_constant_velocity() {
     assert!(!reports[8].no_depth && reports[8].tracking.is_some(), "the run goes on");
 }
 
+/// A frame whose static pixels all stand where the keyframes saw through is masked whole by
+/// the seen-through part after it was found usable: render tracking has no ray left and bundle
+/// adjustment none of the frame's. The frame keeps its edge pose (here edge tracking finds
+/// too few edges: the constant-velocity guess) and the run goes on. It stopped with "invalid
+/// ray batch: no rays", as the TUM composite did at frame 185 with `--no-edge --fast` after
+/// the pose went 25 cm off. Frame 7 sees the room at half its depth; a first run tells which
+/// of its pixels the part masks, and in the second its given mask covers all the others.
+#[test]
+fn a_frame_masked_whole_after_the_usable_check_keeps_its_pose_guess() {
+    let (mut frames, gt) = sequence(9, 0.3);
+    frames[7].depth_m.data_mut().iter_mut().for_each(|d| *d *= 0.5);
+    // Given masks (empty) keep the network off, as in the static runs above.
+    for f in &mut frames {
+        f.motion_mask = Some(Image::filled(160, 120, false));
+    }
+    let mut cfg = small_config();
+    cfg.mapping.first_frame_iterations = 60;
+    cfg.tracking.iterations = 4;
+    cfg.mapping.iterations = 4;
+    let run = |frames: &[rodyn_slam::Frame]| {
+        let mut slam = Slam::new(cfg.clone(), camera()).unwrap().with_first_pose(gt[0]);
+        let reports = frames.iter().map(|f| slam.process(f)).collect::<Result<Vec<_>, _>>();
+        (slam, reports)
+    };
+    let (slam, first) = run(&frames);
+    let seen = first.unwrap()[7].parts.seen.clone().expect("the seen-through part fired on frame 7").kept;
+    let masked = seen.data().iter().filter(|&&m| m).count();
+    let seen = slam.mask_at_input_size(&seen);
+    frames[7].motion_mask = Some(Image::from_fn(160, 120, |x, y| !seen[(x, y)]));
+    let (slam, reports) = run(&frames);
+    let reports = reports.expect("the run goes on");
+    let r = &reports[7];
+    eprintln!("frame 7: the part masks {masked} pixels; moving share {:.3}", r.moving_fraction);
+    assert!(masked >= 100 && !r.no_depth, "usable before the part: {masked} pixels");
+    assert_eq!(r.moving_fraction, 1.0);
+    assert!(r.tracking.is_none(), "no ray left to render-track");
+    let traj = slam.trajectory();
+    let guess = match r.edge {
+        Some(e) => e.world_from_cam,
+        None => traj[6].1 * (traj[5].1.inverse() * traj[6].1),
+    };
+    assert!(traj[7].1.distance_to(&guess).0 < 1e-9, "{:?} vs {guess:?}", traj[7].1);
+    assert!(reports[8].tracking.is_some());
+}
+
 #[test]
 fn bundle_adjustment_pulls_perturbed_keyframes_towards_the_truth() {
     let (frames, gt) = sequence(16, 0.3);
