@@ -24,7 +24,7 @@ use rodyn_field::{Engine, Field};
 use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
 use rodyn_vision::{
     depth_consistency, dis_flow, epipolar_motion_mask, fuse_windows, gray_to_f32, or_masks, pose_from_flow,
-    seen_through_mask, DisConfig, FlowField, Mask,
+    seen_through_mask, DisConfig, FlowField, Mask, VisionError,
 };
 
 use std::collections::VecDeque;
@@ -145,8 +145,17 @@ impl MotionMasker {
         let mut flows = Vec::with_capacity(others.len());
         for other in others {
             let flow = dis_flow(&a, other, &self.dis)?;
-            let m = epipolar_motion_mask(&flow, Some(&valid), &self.cfg.epipolar)?;
-            masks.push(m.moving);
+            let moving = match epipolar_motion_mask(&flow, Some(&valid), &self.cfg.epipolar) {
+                Ok(m) => m.moving,
+                // Too few pixels outside the known movers for a fundamental matrix (a person at
+                // the lens, a mask over the whole frame), or all of them on a line: this window
+                // flags nothing (the depth check still has its flow).
+                Err(VisionError::TooFewCorrespondences { .. } | VisionError::Degenerate { .. }) => {
+                    Image::filled(gray.width(), gray.height(), false)
+                }
+                Err(e) => return Err(e.into()),
+            };
+            masks.push(moving);
             flows.push(flow);
         }
         let refs: Vec<&Mask> = masks.iter().collect();

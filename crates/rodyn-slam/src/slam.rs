@@ -63,7 +63,9 @@ pub struct FrameReport {
     pub tracking: Option<TrackOutcome>,
     /// Mapping details, if the frame was mapped.
     pub mapping: Option<MapOutcome>,
-    /// The frame had too little usable depth: its pose is the constant-velocity prediction.
+    /// The frame had too few usable pixels (without depth, or masked whole, perhaps only by
+    /// the parts that run after edge tracking): its pose is the edge pose, else the
+    /// constant-velocity prediction, and it neither maps nor becomes a keyframe.
     pub no_depth: bool,
     /// Share of the tracking rays whose depth lies beyond the map box (dropped from the loss).
     pub rays_outside_box: f64,
@@ -175,13 +177,24 @@ impl Slam {
     /// first frame defines the world at the identity ([`Slam::with_first_pose`] to change it).
     pub fn new(config: SlamConfig, camera: PinholeCamera) -> Result<Self, SlamError> {
         config.validate()?;
-        if config.edge.enabled && !config.preprocess.undistort && !camera.distortion.is_none() {
-            return Err(SlamError::Config {
-                field: "edge.enabled".into(),
-                message: "edge tracking projects with the pinhole model: it needs undistorted images \
-                          (preprocess.undistort = true) for a camera with lens distortion"
-                    .into(),
-            });
+        if !config.preprocess.undistort && !camera.distortion.is_none() {
+            // These parts project with the pinhole model; found here, not at keyframe 5 or
+            // frame 6 (look-ahead's poses come with the depth check, which is checked).
+            let m = &config.motion;
+            let pinhole = [
+                ("edge.enabled", "edge tracking", config.edge.enabled),
+                ("motion.depth_check", "the depth-consistency check", m.flow && m.depth_check),
+                ("motion.carry", "the carried mask", m.flow && m.carry),
+            ];
+            if let Some((field, what, _)) = pinhole.iter().find(|p| p.2) {
+                return Err(SlamError::Config {
+                    field: (*field).into(),
+                    message: format!(
+                        "{what} projects with the pinhole model: it needs undistorted images \
+                         (preprocess.undistort = true) for a camera with lens distortion, or turn it off"
+                    ),
+                });
+            }
         }
         let pre = Preprocessor::new(&config, &camera)?;
         let segmenter = (config.motion.semantic && config.motion.segment)
@@ -382,6 +395,9 @@ impl Slam {
             fraction(prepared.moving.data().iter().filter(|&&m| m).count(), prepared.moving.data().len());
         // SPEC 5: global bundle adjustment every `every` frames, then the keyframe.
         let t_map = Instant::now();
+        // A frame the parts masked whole after the usable check has only a guessed pose: it
+        // neither maps nor becomes a keyframe (as a frame without depth).
+        let usable = usable && trackable;
         let mapping = if usable && index.is_multiple_of(self.cfg.mapping.every) {
             Some(self.bundle_adjust(&prepared, world_from_cam, index)?)
         } else {
@@ -817,6 +833,43 @@ fn adds_at_least(part: &Mask, before: &Mask, least: usize) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Without undistortion, a distorted camera is refused at the start, naming the first part
+    /// that projects with the pinhole model (they used to fail at keyframe 5 or frame 6).
+    #[test]
+    fn a_distorted_camera_without_undistortion_is_refused_up_front() {
+        let d = rodyn_geom::Distortion { k1: 0.26, k2: -0.95, p1: -0.005, p2: 0.003, k3: 1.16 };
+        let camera = PinholeCamera::new(64, 48, 50.0, 50.0, 32.0, 24.0, d).unwrap();
+        let mut cfg = SlamConfig::default();
+        cfg.preprocess.undistort = false;
+        cfg.preprocess.scale = 1.0;
+        cfg.tracking.border_px = 4;
+        cfg.motion.semantic = false;
+        let refused = |cfg: &SlamConfig| match Slam::new(cfg.clone(), camera) {
+            Err(SlamError::Config { field, message }) => {
+                assert!(message.contains("preprocess.undistort = true"), "{message}");
+                Some(field)
+            }
+            Err(e) => panic!("{e}"),
+            Ok(_) => None,
+        };
+        assert_eq!(refused(&cfg).as_deref(), Some("edge.enabled"));
+        cfg.edge.enabled = false;
+        assert_eq!(refused(&cfg).as_deref(), Some("motion.depth_check"));
+        cfg.motion.depth_check = false;
+        assert_eq!(refused(&cfg).as_deref(), Some("motion.carry"));
+        cfg.motion.carry = false;
+        assert_eq!(refused(&cfg), None, "the flow-warp mask alone works on distorted pixels");
+        let mut with_flow_off = SlamConfig { edge: cfg.edge.clone(), ..SlamConfig::default() };
+        with_flow_off.preprocess = cfg.preprocess.clone();
+        with_flow_off.tracking.border_px = 4;
+        with_flow_off.motion.semantic = false;
+        with_flow_off.motion.flow = false;
+        assert_eq!(refused(&with_flow_off), None, "depth check, carry and look-ahead need the flow");
+        cfg.preprocess.undistort = true;
+        cfg.edge.enabled = true;
+        assert_eq!(refused(&cfg), None);
+    }
 
     #[test]
     fn a_regions_worth_is_the_share_rounded_up() {

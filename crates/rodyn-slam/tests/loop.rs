@@ -117,16 +117,16 @@ fn a_frame_without_depth_is_carried_by_constant_velocity() {
 }
 
 /// A frame whose static pixels all stand where the keyframes saw through is masked whole by
-/// the seen-through part after it was found usable: render tracking has no ray left and bundle
-/// adjustment none of the frame's. The frame keeps its edge pose (here edge tracking finds
-/// too few edges: the constant-velocity guess) and the run goes on. It stopped with "invalid
-/// ray batch: no rays", as the TUM composite did at frame 185 with `--no-edge --fast` after
-/// the pose went 25 cm off. Frame 7 sees the room at half its depth; a first run tells which
-/// of its pixels the part masks, and in the second its given mask covers all the others.
+/// the seen-through part after it was found usable: render tracking has no ray left. The frame
+/// keeps its edge pose (here edge tracking finds too few edges: the constant-velocity guess),
+/// neither maps nor becomes a keyframe, and the run goes on. It stopped with "invalid ray
+/// batch: no rays", as the TUM composite did at frame 185 with `--no-edge --fast` after the
+/// pose went 25 cm off. Keyframe-due frame 10 sees the room at half its depth; a first run tells
+/// which of its pixels the part masks, and in the second its given mask covers all the others.
 #[test]
 fn a_frame_masked_whole_after_the_usable_check_keeps_its_pose_guess() {
-    let (mut frames, gt) = sequence(9, 0.3);
-    frames[7].depth_m.data_mut().iter_mut().for_each(|d| *d *= 0.5);
+    let (mut frames, gt) = sequence(12, 0.3);
+    frames[10].depth_m.data_mut().iter_mut().for_each(|d| *d *= 0.5);
     // Given masks (empty) keep the network off, as in the static runs above.
     for f in &mut frames {
         f.motion_mask = Some(Image::filled(160, 120, false));
@@ -141,24 +141,43 @@ fn a_frame_masked_whole_after_the_usable_check_keeps_its_pose_guess() {
         (slam, reports)
     };
     let (slam, first) = run(&frames);
-    let seen = first.unwrap()[7].parts.seen.clone().expect("the seen-through part fired on frame 7").kept;
+    let seen = first.unwrap()[10].parts.seen.clone().expect("the seen-through part fired on frame 10").kept;
     let masked = seen.data().iter().filter(|&&m| m).count();
-    let seen = slam.mask_at_input_size(&seen);
-    frames[7].motion_mask = Some(Image::from_fn(160, 120, |x, y| !seen[(x, y)]));
+    frames[10].motion_mask =
+        Some(slam.mask_at_input_size(&Image::from_fn(seen.width(), seen.height(), |x, y| !seen[(x, y)])));
     let (slam, reports) = run(&frames);
     let reports = reports.expect("the run goes on");
-    let r = &reports[7];
-    eprintln!("frame 7: the part masks {masked} pixels; moving share {:.3}", r.moving_fraction);
-    assert!(masked >= 100 && !r.no_depth, "usable before the part: {masked} pixels");
+    let r = &reports[10];
+    eprintln!("frame 10: the part masks {masked} pixels; moving share {:.3}", r.moving_fraction);
+    assert!(masked >= 100, "usable before the part: {masked} pixels");
     assert_eq!(r.moving_fraction, 1.0);
-    assert!(r.tracking.is_none(), "no ray left to render-track");
+    assert!(r.parts.seen.is_some() && r.tracking.is_none(), "no ray left to render-track");
+    assert!(r.no_depth && r.mapping.is_none() && !r.keyframe);
+    assert_eq!(slam.keyframes().keyframes().iter().map(|k| k.frame).collect::<Vec<_>>(), [0, 5]);
     let traj = slam.trajectory();
     let guess = match r.edge {
         Some(e) => e.world_from_cam,
-        None => traj[6].1 * (traj[5].1.inverse() * traj[6].1),
+        None => traj[9].1 * (traj[8].1.inverse() * traj[9].1),
     };
-    assert!(traj[7].1.distance_to(&guess).0 < 1e-9, "{:?} vs {guess:?}", traj[7].1);
-    assert!(reports[8].tracking.is_some());
+    assert!(traj[10].1.distance_to(&guess).0 < 1e-9, "{:?} vs {guess:?}", traj[10].1);
+    assert!(reports[11].tracking.is_some());
+}
+
+/// A keyframe masked whole (a person at the lens) leaves the fundamental matrix no
+/// correspondence: its windows flag nothing, and the run goes on without it.
+#[test]
+fn a_keyframe_masked_whole_does_not_stop_the_run() {
+    let (mut frames, gt) = sequence(7, 0.3);
+    frames[5].motion_mask = Some(Image::filled(160, 120, true));
+    let mut cfg = small_config();
+    cfg.mapping.first_frame_iterations = 60;
+    cfg.tracking.iterations = 4;
+    cfg.mapping.iterations = 4;
+    let mut slam = Slam::new(cfg, camera()).unwrap().with_first_pose(gt[0]);
+    for (i, f) in frames.iter().enumerate() {
+        let r = slam.process(f).unwrap_or_else(|e| panic!("frame {i}: {e}"));
+        assert_eq!(r.no_depth, i == 5, "frame {i}");
+    }
 }
 
 #[test]
