@@ -49,7 +49,10 @@ fn run(args: &[String]) -> Result<()> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(input)
         .with_context(|| format!("listing {}", input.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "png" || e == "jpg"))
+        .filter(|p| {
+            let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+            matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg"))
+        })
         .collect();
     files.sort();
     if files.is_empty() {

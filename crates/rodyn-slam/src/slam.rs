@@ -860,12 +860,9 @@ mod tests {
         assert_eq!(refused(&cfg).as_deref(), Some("motion.carry"));
         cfg.motion.carry = false;
         assert_eq!(refused(&cfg), None, "the flow-warp mask alone works on distorted pixels");
-        let mut with_flow_off = SlamConfig { edge: cfg.edge.clone(), ..SlamConfig::default() };
-        with_flow_off.preprocess = cfg.preprocess.clone();
-        with_flow_off.tracking.border_px = 4;
-        with_flow_off.motion.semantic = false;
-        with_flow_off.motion.flow = false;
-        assert_eq!(refused(&with_flow_off), None, "depth check, carry and look-ahead need the flow");
+        let mut flow_off = cfg.clone();
+        (flow_off.motion.depth_check, flow_off.motion.carry, flow_off.motion.flow) = (true, true, false);
+        assert_eq!(refused(&flow_off), None, "depth check, carry and look-ahead need the flow");
         cfg.preprocess.undistort = true;
         cfg.edge.enabled = true;
         assert_eq!(refused(&cfg), None);
