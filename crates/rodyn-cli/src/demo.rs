@@ -91,6 +91,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         no_mesh: false,
         force: true,
         threads: None,
+        seed: None,
         no_seg: false,
         no_flow: false,
         no_depth_check: false,

@@ -1,5 +1,6 @@
 //! `rodyn`: dense RGB-D SLAM for dynamic scenes. See `rodyn --help`.
 
+mod bench;
 mod demo;
 mod eval_cmd;
 mod eval_masks;
@@ -58,6 +59,12 @@ enum Command {
     Flow(flow_cmd::FlowArgs),
     /// Person segmentation of an image (or a folder of images) into mask PNGs (255 = person).
     Segment(segment_cmd::SegmentArgs),
+    /// Run a suite (sequences x variants x seeds) and tabulate ATE mean ± std over the seeds;
+    /// resumable, on local workers or a Slurm job array.
+    Bench(bench::BenchArgs),
+    /// One job of a `rodyn bench` Slurm array (run by the array's script).
+    #[command(hide = true)]
+    BenchTask(bench::TaskArgs),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -72,6 +79,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Report(a) => report::run(&a),
         Command::Flow(a) => flow_cmd::run(&a),
         Command::Segment(a) => segment_cmd::run(&a),
+        Command::Bench(a) => bench::run(&a),
+        Command::BenchTask(a) => bench::run_task(&a),
     }
 }
 

@@ -2,7 +2,7 @@
 //! metrics.json. Every file is written atomically (a failure never leaves half a file).
 
 use anyhow::{Context, Result};
-use rodyn_eval::{ate, AteOptions};
+use rodyn_eval::{ate, rpe, AteOptions};
 use rodyn_io::{write_atomic, StampedPose, Trajectory};
 use rodyn_slam::{FrameReport, Preset, Slam, SlamConfig};
 use serde_json::{json, Value};
@@ -277,7 +277,13 @@ impl RunOutputs {
         recon: Option<&rodyn_eval::ReconResult>,
         masks: Option<&crate::eval_masks::MaskScore>,
     ) -> Result<Value> {
-        let r = ate(gt, &Trajectory::new(est.to_vec()), &AteOptions::default()).context("ATE of the run")?;
+        let est = Trajectory::new(est.to_vec());
+        let opts = AteOptions::default();
+        let r = ate(gt, &est, &opts).context("ATE of the run")?;
+        // Frame-to-frame jitter, which the ATE hides: RPE at one frame, and the path's length
+        // against the true one (null with fewer than two associated frames).
+        let rel = rpe(gt, &est, 1, opts.max_time_diff_s).ok();
+        let path_ratio = path_length(&r.est_positions_aligned) / path_length(&r.gt_positions);
         let later: Vec<&FrameTiming> = self.timings.iter().skip(1).collect();
         let mean = |f: &dyn Fn(&FrameTiming) -> f64| {
             if later.is_empty() {
@@ -305,6 +311,9 @@ impl RunOutputs {
             "ate_std_m": r.stats.std,
             "ate_max_m": r.stats.max,
             "pairs": r.stats.count,
+            "rpe_trans_m": num(rel.as_ref().map_or(f64::NAN, |e| e.translation.rmse)),
+            "rpe_rot_deg": num(rel.as_ref().map_or(f64::NAN, |e| e.rotation_deg.rmse)),
+            "path_length_ratio": num(path_ratio),
             "frames": self.timings.len(),
             "seconds_per_frame": mean(&|t| (t.tracking_ms + t.mapping_ms + t.mask_ms) / 1e3),
             "tracking_ms_mean": mean(&|t| t.tracking_ms),
@@ -404,12 +413,15 @@ pub fn metrics_text(m: &Value) -> String {
         String::new()
     };
     format!(
-        "ATE RMSE {:.2} cm (mean {:.2}, median {:.2}, max {:.2} cm; {} pairs)\n{:.3} s per frame after frame 0 (tracking {:.0} ms, mapping {:.0} ms), frame 0 {:.1} s, peak memory {:.0} MB{recon}{masks}",
+        "ATE RMSE {:.2} cm (mean {:.2}, median {:.2}, max {:.2} cm; {} pairs)\nRPE {:.2} mm, {:.3} deg per frame; path {:.2}x the true length\n{:.3} s per frame after frame 0 (tracking {:.0} ms, mapping {:.0} ms), frame 0 {:.1} s, peak memory {:.0} MB{recon}{masks}",
         100.0 * f("ate_rmse_m"),
         100.0 * f("ate_mean_m"),
         100.0 * f("ate_median_m"),
         100.0 * f("ate_max_m"),
         m["pairs"],
+        1000.0 * f("rpe_trans_m"),
+        f("rpe_rot_deg"),
+        f("path_length_ratio"),
         f("seconds_per_frame"),
         f("tracking_ms_mean"),
         f("mapping_ms_mean"),
@@ -429,4 +441,9 @@ fn peak_rss_mb() -> f64 {
                 .and_then(|kb| kb.parse::<f64>().ok())
         })
         .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Length of a polyline, metres.
+fn path_length(points: &[rodyn_geom::Vec3]) -> f64 {
+    points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
 }

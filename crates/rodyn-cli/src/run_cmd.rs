@@ -70,6 +70,9 @@ pub struct RunArgs {
     /// Map-engine worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Seed of every random choice of the run (overrides the config's `seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Ablation: no semantic masks (neither --masks nor the segmentation network).
     #[arg(long)]
     pub no_seg: bool,
@@ -217,6 +220,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut cfg = SlamConfig::resolve(preset, args.fast, user.as_deref().map(|t| (t, origin.as_str())))?;
     if let Some(t) = args.threads {
         cfg.threads = t;
+    }
+    if let Some(seed) = args.seed {
+        cfg.seed = seed;
+        cfg.validate().context("--seed")?;
     }
     cfg.motion.semantic &= !args.no_seg;
     cfg.motion.flow &= !args.no_flow;

@@ -79,6 +79,12 @@ fn print_summary(s: &SynthSummary, json: bool) -> Result<()> {
 }
 
 pub fn run(args: &SynthArgs) -> Result<()> {
+    let summary = make(args)?;
+    print_summary(&summary, args.json)
+}
+
+/// Writes the sequence `args` describe; returns its summary.
+pub fn make(args: &SynthArgs) -> Result<SynthSummary> {
     let Some(preset) = Preset::from_name(&args.preset) else {
         bail!("--preset {:?} is not a preset; choose one of: {}", args.preset, Preset::names());
     };
@@ -111,5 +117,5 @@ pub fn run(args: &SynthArgs) -> Result<()> {
         eprintln!("synth: {} frames of {} at {width}x{height} -> {}", cfg.frames, preset.name(), out.display());
         generate(&cfg, out, args.preview, &mut progress)?
     };
-    print_summary(&summary, args.json)
+    Ok(summary)
 }

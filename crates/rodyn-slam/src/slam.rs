@@ -200,9 +200,13 @@ impl Slam {
         let segmenter = (config.motion.semantic && config.motion.segment)
             .then(|| Segmenter::new(&config.motion.segmenter))
             .transpose()?;
+        // The masker's RANSAC draws follow the run's seed (seed 0 keeps the estimators' defaults).
+        let mut motion_cfg = config.motion.clone();
+        motion_cfg.epipolar.fundamental.seed ^= config.seed;
+        motion_cfg.look_ahead_pose.seed ^= config.seed;
         Ok(Self {
             segmenter,
-            motion: MotionMasker::new(&config.motion),
+            motion: MotionMasker::new(&motion_cfg),
             engine: Engine::new(config.threads),
             cfg: config,
             pre,

@@ -151,7 +151,8 @@ pub struct FundamentalConfig {
     /// best inlier ratio so far. Default 0.999.
     pub confidence: f64,
     /// Seed of the sampling (hypothesis `i` uses its own stream: results do not depend on the
-    /// thread count).
+    /// thread count). Not a setting: a SLAM run derives it from its own seed.
+    #[serde(skip)]
     pub seed: u64,
     /// Least-squares re-fits on the inliers after the search (each followed by re-scoring).
     /// Default 2.

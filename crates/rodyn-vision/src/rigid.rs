@@ -28,7 +28,8 @@ pub struct FlowPoseConfig {
     pub min_inlier_share: f64,
     /// No pose from fewer correspondences (100).
     pub min_points: usize,
-    /// RANSAC seed.
+    /// RANSAC seed. Not a setting: a SLAM run derives it from its own seed.
+    #[serde(skip)]
     pub seed: u64,
 }
 
