@@ -16,19 +16,19 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// A suite of one 8-frame synthetic sequence (and, with `broken`, one whose masks are missing,
+/// A suite of one 12-frame synthetic sequence (and, with `broken`, one whose masks are missing,
 /// so its jobs fail), two variants, with a small configuration.
 fn suite(dir: &Path, broken: bool) -> PathBuf {
     let mut text = String::from(
         "seeds = \"0..2\"\nmesh = false\n\
          [settings]\nthreads = 1\n[settings.preprocess]\nscale = 1.0\n[settings.map]\nlog2_table_size = 14\n\
-         [settings.tracking]\niterations = 4\nrays = 256\nborder_px = 8\n\
-         [settings.mapping]\niterations = 4\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 30\nfirst_frame_rays = 512\nsmoothness_every = 5\n\
-         [[sequence]]\nname = \"walking\"\nsynth = { preset = \"walking_xyz\", frames = 8, size = \"160x120\", exact = true }\n",
+         [settings.tracking]\niterations = 6\nrays = 256\nborder_px = 8\n\
+         [settings.mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_rays = 512\nsmoothness_every = 5\n\
+         [[sequence]]\nname = \"walking\"\nsynth = { preset = \"walking_xyz\", frames = 12, size = \"160x120\", exact = true }\n",
     );
     if broken {
         text += "[[sequence]]\nname = \"broken\"\nmasks = \"no/such/masks\"\n\
-                 synth = { preset = \"walking_xyz\", frames = 8, size = \"160x120\", exact = true }\n";
+                 synth = { preset = \"walking_xyz\", frames = 12, size = \"160x120\", exact = true }\n";
     }
     text += "[[variant]]\nname = \"base\"\n[[variant]]\nname = \"few_rays\"\n[variant.settings.tracking]\nrays = 128\n";
     let p = dir.join("suite.toml");
@@ -177,8 +177,8 @@ fn bad_suites_and_flags_are_refused() {
     assert!(stderr(&missing).contains("none.toml"), "{}", stderr(&missing));
 }
 
-/// Through Debian's slurm-wlm on this machine (scripts/slurm-local.sh starts it; the README
-/// test command does, and a missing Slurm fails this test there).
+/// suites/smoke.toml through Debian's slurm-wlm on this machine (scripts/slurm-local.sh starts
+/// it; the README test command does, and a missing Slurm fails this test there).
 #[test]
 fn a_suite_runs_as_a_slurm_job_array() {
     let have = Command::new("sinfo").arg("-h").output().is_ok_and(|o| o.status.success());
@@ -191,29 +191,42 @@ fn a_suite_runs_as_a_slurm_job_array() {
         return;
     }
     let dir = rodyn_testdata::TestDir::new("bench-slurm");
-    let suite = suite(&dir, false);
+    let suite = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../suites/smoke.toml");
     let out = dir.join("out");
     let (s, o) = (suite.to_str().unwrap(), out.to_str().unwrap());
     let dry =
         rodyn(&["bench", s, "--out", o, "--backend", "slurm", "--jobs", "2", "--cpus-per-task", "1", "--dry-run"]);
     assert!(dry.status.success(), "{}", stderr(&dry));
     let script = std::fs::read_to_string(out.join("slurm/bench.sbatch")).unwrap();
-    assert!(script.contains("#SBATCH --array=0-3%2") && script.contains("bench-task"), "{script}");
+    assert!(script.contains("#SBATCH --array=0-7%2") && script.contains("bench-task"), "{script}");
     assert!(!out.join("slurm/submitted.json").exists());
     let run = rodyn(&["bench", s, "--out", o, "--backend", "slurm", "--jobs", "2", "--cpus-per-task", "1"]);
     let err = stderr(&run);
     assert!(run.status.success(), "{err}");
     assert!(err.contains("submitted Slurm array"), "{err}");
     let rows = results(&out);
-    assert_eq!(rows.len(), 4);
+    assert_eq!(rows.len(), 8);
     assert!(rows.iter().all(|r| r["status"] == "ok"), "{rows:?}\n{err}");
     // Each task ran with the array's CPUs and wrote its log where the script says.
     let logs = std::fs::read_dir(out.join("slurm"))
         .unwrap()
         .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".out"));
-    assert_eq!(logs.count(), 4);
-    let result = std::fs::read_to_string(out.join("runs/walking/base/seed1/bench.json")).unwrap();
-    assert!(result.contains("\"threads\": 1"), "{result}");
+    assert_eq!(logs.count(), 8);
+    let job = out.join("runs/walking/default/seed1");
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(job.join("bench.json")).unwrap()).unwrap();
+    assert_eq!(result["threads"], 1, "{result}");
+    // The same job run by hand (same seed) gives the same trajectory.
+    let again = dir.join("again");
+    let mut args: Vec<String> =
+        result["args"].as_array().unwrap().iter().map(|a| a.as_str().unwrap().to_owned()).collect();
+    let at = args.iter().position(|a| a == "--out").unwrap();
+    args[at + 1] = again.display().to_string();
+    args.extend(["--threads".into(), "1".into()]);
+    let o = Command::new(env!("CARGO_BIN_EXE_rodyn")).args(&args).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let traj = |p: &Path| std::fs::read_to_string(p.join("trajectory.txt")).unwrap();
+    assert_eq!(traj(&job), traj(&again));
 }
 
 /// Every suite the project ships is valid against the real data (`--dry-run` lists its jobs).

@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SlamConfig {
-    /// Seed of every random choice (ray sampling, jitter, lattices, map initialisation).
+    /// Seed of every random choice (ray sampling, jitter, lattices, map initialisation, the
+    /// motion mask's RANSAC fits).
     pub seed: u64,
     /// Worker threads of the map engine (0: all of rayon's pool).
     pub threads: usize,

@@ -13,7 +13,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use serde_json::{json, Value};
 use std::collections::VecDeque;
-use std::io::IsTerminal as _;
+use std::io::{IsTerminal as _, Write as _};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -590,8 +590,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     };
     let all = jobs(&suite, &out, &seq_dirs, &seeds)?;
     if listing {
+        let mut stdout = std::io::stdout().lock();
         for j in all.iter().filter(|j| args.only.as_deref().is_none_or(|p| matches(p, &j.id))) {
-            println!("{}\t{:?}\trodyn {}", j.id, job_state(j), j.args.join(" "));
+            // A closed pipe (`| head`) ends the listing.
+            if writeln!(stdout, "{}\t{:?}\trodyn {}", j.id, job_state(j), j.args.join(" ")).is_err() {
+                break;
+            }
         }
         return Ok(());
     }
