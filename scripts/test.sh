@@ -1,23 +1,36 @@
 #!/usr/bin/env bash
 # The README's test command: installs what the tests need beyond a Rust toolchain (Debian's
-# chromium, for the test that loads the HTML report in a headless browser; Debian's slurm-wlm,
-# started on this machine, for `rodyn bench --backend slurm`), then runs every test with the
-# real data, the browser and Slurm required (a missing one fails instead of skipping).
+# chromium, for the test that loads the HTML report in a headless browser; the DejaVu font the
+# plots label with; Debian's slurm-wlm, started on this machine, for `rodyn bench --backend
+# slurm`), then runs every test with the real data, the browser and Slurm required (a missing
+# one fails instead of skipping).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+packages=()
 if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then
-    echo "scripts/test.sh: installing Debian's chromium (headless browser for the report test)" >&2
+    packages+=(chromium)
+fi
+if [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]; then
+    packages+=(fonts-dejavu-core)
+fi
+if [ ${#packages[@]} -gt 0 ]; then
+    echo "scripts/test.sh: installing Debian's ${packages[*]}" >&2
     if [ "$(id -u)" = 0 ]; then
         as_root=(env)
     elif command -v sudo >/dev/null 2>&1; then
         as_root=(sudo -n env)
     else
-        echo "scripts/test.sh: chromium is missing and installing it needs root or sudo" >&2
+        echo "scripts/test.sh: ${packages[*]} missing and installing needs root or sudo" >&2
         exit 1
     fi
     "${as_root[@]}" DEBIAN_FRONTEND=noninteractive apt-get update -qq
     "${as_root[@]}" DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-        chromium fonts-dejavu-core >/dev/null
+        "${packages[@]}" >/dev/null
 fi
 scripts/slurm-local.sh
-RODYN_REQUIRE_DATA=1 RODYN_REQUIRE_CHROMIUM=1 RODYN_REQUIRE_SLURM=1 cargo test --workspace --locked "$@"
+# The field's SIMD twin tests must test the SIMD kernel where the CPU has one.
+simd=0
+if [ "$(uname -m)" = aarch64 ] || { grep -qw avx2 /proc/cpuinfo && grep -qw fma /proc/cpuinfo; } 2>/dev/null; then
+    simd=1
+fi
+RODYN_REQUIRE_SIMD=$simd RODYN_REQUIRE_DATA=1 RODYN_REQUIRE_CHROMIUM=1 RODYN_REQUIRE_SLURM=1 cargo test --workspace --locked "$@"

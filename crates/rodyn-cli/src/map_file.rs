@@ -61,6 +61,14 @@ pub struct SavedMap {
 pub fn read_map(path: &Path) -> Result<SavedMap> {
     let dir = if path.join("map.toml").is_file() { path.to_path_buf() } else { path.join("map") };
     let toml_path = dir.join("map.toml");
+    let aside = dir.with_file_name("map.old");
+    if !dir.exists() && aside.join("map.toml").is_file() {
+        bail!(
+            "{}: missing; the run stopped while replacing its map: {} holds the one before (rename it to map)",
+            dir.display(),
+            aside.display()
+        );
+    }
     let text = std::fs::read_to_string(&toml_path).with_context(|| {
         format!("reading {} (a rodyn map folder holds map.toml and field.rfld)", toml_path.display())
     })?;

@@ -253,10 +253,26 @@ impl RunOutputs {
     /// OUT/map/: the field (field.rfld) and map.toml (version, processed camera, keyframes).
     pub fn write_map(&self, slam: &Slam) -> Result<()> {
         let Some(field) = slam.field() else { return Ok(()) };
-        let dir = self.dir.join("map");
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        field.save(&dir.join("field.rfld")).with_context(|| format!("writing the map in {}", dir.display()))?;
-        write_text(&dir.join("map.toml"), &crate::map_file::map_toml(slam))
+        // Both files are written into map.partial, which then replaces map (the old one moved
+        // aside first): a crash leaves a whole map, old or new, never the field of one beside
+        // the map.toml of the other.
+        let (dir, new, old) = (self.dir.join("map"), self.dir.join("map.partial"), self.dir.join("map.old"));
+        for d in [&new, &old] {
+            if d.exists() {
+                std::fs::remove_dir_all(d).with_context(|| format!("removing {}", d.display()))?;
+            }
+        }
+        std::fs::create_dir_all(&new).with_context(|| format!("creating {}", new.display()))?;
+        field.save(&new.join("field.rfld")).with_context(|| format!("writing the map in {}", new.display()))?;
+        write_text(&new.join("map.toml"), &crate::map_file::map_toml(slam))?;
+        if dir.exists() {
+            std::fs::rename(&dir, &old).with_context(|| format!("moving {} aside", dir.display()))?;
+        }
+        std::fs::rename(&new, &dir).with_context(|| format!("moving {} to {}", new.display(), dir.display()))?;
+        if old.exists() {
+            std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+        }
+        Ok(())
     }
 
     /// OUT/mesh.ply from the map and its preview OUT/mesh_preview.png.

@@ -143,6 +143,9 @@ pub fn depth_picture(d: &Image<f32>) -> Image<Rgb8> {
 }
 
 pub fn run(args: &RenderArgs) -> Result<()> {
+    if let Some(why) = crate::run_cmd::incomplete(&args.run) {
+        eprintln!("rodyn render: warning: {} is an incomplete run ({why})", args.run.display());
+    }
     let map = read_map(&args.run)?;
     let traj_path = args.poses.clone().unwrap_or_else(|| args.run.join("trajectory.txt"));
     let traj = Trajectory::read_tum(&traj_path).with_context(|| format!("reading poses {}", traj_path.display()))?;

@@ -109,6 +109,10 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
     let mut html = String::new();
     let name = run.display().to_string();
     let _ = write!(html, "<section><h2>{}</h2>", escape(&name));
+    if let Some(why) = crate::run_cmd::incomplete(run) {
+        eprintln!("rodyn report: warning: {} is an incomplete run ({why})", run.display());
+        let _ = write!(html, "<p class=\"warn\">An incomplete run: {}</p>", escape(&why));
+    }
     if let Some(i) = &info {
         let _ = write!(
             html,
@@ -229,6 +233,9 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
 }
 
 pub fn run(args: &ReportArgs) -> Result<()> {
+    if args.views > 100 || args.mask_frames > 100 {
+        bail!("--views {} / --mask-frames {}: at most 100 per run", args.views, args.mask_frames);
+    }
     for r in &args.runs {
         if !r.join("trajectory.txt").is_file() {
             bail!("{}: not a rodyn run folder (no trajectory.txt)", r.display());
@@ -251,7 +258,7 @@ pub fn run(args: &ReportArgs) -> Result<()> {
          body{font-family:sans-serif;margin:24px;color:#222;max-width:1450px}\
          table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}\
          th{background:#eef}td:first-child{text-align:left}img{max-width:100%;margin:4px 0;display:block}\
-         .row{display:flex;gap:6px}.row img{width:24%}.info{color:#555}section{border-top:2px solid #ccd;margin-top:24px}\
+         .row{display:flex;gap:6px}.row img{width:24%}.info{color:#555}.warn{color:#a00;font-weight:bold}section{border-top:2px solid #ccd;margin-top:24px}\
          </style></head><body><h1>rodyn report</h1>",
     );
     if rows.len() > 1 {

@@ -7,7 +7,7 @@ use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use rodyn_io::{StampedPose, TumSequence};
-use rodyn_slam::{Frame, Preset, Slam, SlamConfig};
+use rodyn_slam::{Frame, FrameReport, Preset, Slam, SlamConfig};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -150,7 +150,10 @@ fn preset_for(dir: &Path, camera_origin: &str) -> Preset {
 
 /// What a run writes into OUT (removed from an earlier run's folder before a new run, so no
 /// stale output sits beside the new ones).
-const OUTPUTS: [&str; 13] = [
+const OUTPUTS: [&str; 16] = [
+    INCOMPLETE,
+    "map.partial",
+    "map.old",
     "config.toml",
     "run.json",
     "trajectory.txt",
@@ -166,29 +169,61 @@ const OUTPUTS: [&str; 13] = [
     "report.html",
 ];
 
-/// Refuses an OUT that holds something other than an earlier run (unless forced), clears an
-/// earlier run's outputs, then marks it.
-fn prepare_out(out: &Path, force: bool) -> Result<()> {
+/// Marks OUT as a run that did not finish (what stopped it inside); removed when it finishes.
+pub const INCOMPLETE: &str = ".rodyn-incomplete";
+
+/// Why the run in `dir` is incomplete, if it is.
+pub fn incomplete(dir: &Path) -> Option<String> {
+    std::fs::read_to_string(dir.join(INCOMPLETE)).ok().map(|t| t.trim().to_owned())
+}
+
+fn mark_incomplete(out: &Path, why: &str) -> Result<()> {
+    let p = out.join(INCOMPLETE);
+    rodyn_io::write_atomic(&p, |w| writeln!(w, "{why}")).with_context(|| format!("writing {}", p.display()))?;
+    Ok(())
+}
+
+/// Refuses an OUT that holds something other than an earlier run (unless forced) or cannot be
+/// written; changes nothing in it.
+fn check_out(out: &Path, force: bool) -> Result<()> {
     if out.exists() {
         if !out.is_dir() {
             bail!("--out {}: exists and is not a folder", out.display());
         }
         let mut entries = std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))?;
-        let earlier_run = out.join(MARKER).exists();
-        if entries.next().is_some() && !earlier_run && !force {
+        if entries.next().is_some() && !out.join(MARKER).exists() && !force {
             bail!(
                 "--out {}: the folder is not empty and not an earlier rodyn run; choose another or pass --force",
                 out.display()
             );
         }
-        if earlier_run {
-            for name in OUTPUTS {
-                let p = out.join(name);
-                let removed = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
-                if let Err(e) = removed {
-                    if e.kind() != std::io::ErrorKind::NotFound {
-                        return Err(e).with_context(|| format!("removing the earlier run's {}", p.display()));
-                    }
+    }
+    // The nearest folder that exists must take a new file.
+    let mut dir = out;
+    while !dir.exists() {
+        dir = match dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+    }
+    let probe = dir.join(format!(".rodyn-probe-{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("--out {}: cannot write in {}", out.display(), dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Checks OUT, clears an earlier run's outputs, then marks it as a run (incomplete until it
+/// finishes).
+fn prepare_out(out: &Path, force: bool) -> Result<()> {
+    check_out(out, force)?;
+    if out.join(MARKER).exists() {
+        for name in OUTPUTS {
+            let p = out.join(name);
+            let removed = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+            if let Err(e) = removed {
+                if e.kind() != std::io::ErrorKind::NotFound {
+                    return Err(e).with_context(|| format!("removing the earlier run's {}", p.display()));
                 }
             }
         }
@@ -196,7 +231,7 @@ fn prepare_out(out: &Path, force: bool) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::write(out.join(MARKER), "written by rodyn run\n")
         .with_context(|| format!("writing in {}", out.display()))?;
-    Ok(())
+    mark_incomplete(out, "did not finish (still running, killed, or stopped by an error after its frames)")
 }
 
 pub fn run(args: &RunArgs) -> Result<()> {
@@ -247,6 +282,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     let gt = seq.ground_truth();
     let out = &args.out;
+    // OUT is checked (a folder rodyn may write) before the long work, but changed only once
+    // frame 0 has been read and processed.
+    check_out(out, args.force)?;
     // The run is set up (config, camera, segmentation network) before OUT is touched.
     let mut slam = Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose);
     // The resolved worker count, so OUT/config.toml repeats the run on another machine too.
@@ -262,19 +300,6 @@ pub fn run(args: &RunArgs) -> Result<()> {
         })
         .collect::<Result<Vec<_>>>()?;
     slam.look_ahead(&ahead).context("motion.look_ahead")?;
-    prepare_out(out, args.force)?;
-    let mut outputs = RunOutputs::new(out, &cfg, preset, args.fast)?;
-    let seq_dir = std::fs::canonicalize(seq.dir()).unwrap_or_else(|_| seq.dir().to_path_buf());
-    outputs.write_run_info(&serde_json::json!({
-        "sequence": seq_dir.display().to_string(),
-        "preset": preset.name(),
-        "fast": args.fast,
-        "frames": [range.start, range.end],
-        "stride": args.stride,
-        "masks": args.masks.as_ref().map(|m| m.display().to_string()),
-        "first_pose": format!("{:?}", args.first_pose).to_lowercase(),
-        "rodyn": env!("CARGO_PKG_VERSION"),
-    }))?;
     eprintln!(
         "rodyn run: {} frames of {} ({} preset{}), {}x{} -> {}x{}, into {}",
         indices.len(),
@@ -294,16 +319,39 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut progress = Progress::new(indices.len(), !gt.is_empty());
     let started = Instant::now();
     let mut interrupted = false;
-    let mut step = |k: usize, i: usize, slam: &mut Slam, outputs: &mut RunOutputs| -> Result<()> {
+    let process = |i: usize, slam: &mut Slam| -> Result<FrameReport> {
         let entry = &seq.entries()[i];
-        let rec = seq.frame(i)?;
+        let rec = seq.frame(i).with_context(|| format!("frame {i}"))?;
         let motion_mask = match &masks {
             Some(m) => Some(m.mask(i, entry, rec.rgb.width(), rec.rgb.height())?),
             None => None,
         };
         let frame = Frame { timestamp_s: rec.timestamp_s, rgb: rec.rgb, depth_m: rec.depth_m, motion_mask };
-        let report = slam.process(&frame).with_context(|| format!("frame {i} ({:.6})", rec.timestamp_s))?;
-        outputs.record(FrameTiming::of(i, &report));
+        slam.process(&frame).with_context(|| format!("frame {i} ({:.6})", frame.timestamp_s))
+    };
+    // Frame 0 before OUT is touched: an unreadable first frame, a depth image of another size or
+    // a camera that does not fit the images leaves an earlier run in OUT as it was.
+    let first_report = process(indices[0], &mut slam)?;
+    if stop.load(Ordering::Relaxed) {
+        eprintln!("\nrodyn run: interrupted during frame 0; {} untouched", out.display());
+        std::process::exit(130);
+    }
+    prepare_out(out, args.force)?;
+    let mut outputs = RunOutputs::new(out, &cfg, preset, args.fast)?;
+    let seq_dir = std::fs::canonicalize(seq.dir()).unwrap_or_else(|_| seq.dir().to_path_buf());
+    outputs.write_run_info(&serde_json::json!({
+        "sequence": seq_dir.display().to_string(),
+        "preset": preset.name(),
+        "fast": args.fast,
+        "frames": [range.start, range.end],
+        "stride": args.stride,
+        "masks": args.masks.as_ref().map(|m| m.display().to_string()),
+        "first_pose": format!("{:?}", args.first_pose).to_lowercase(),
+        "rodyn": env!("CARGO_PKG_VERSION"),
+    }))?;
+    let mut record = |k: usize, i: usize, report: &FrameReport, slam: &Slam, outputs: &mut RunOutputs| -> Result<()> {
+        let entry = &seq.entries()[i];
+        outputs.record(FrameTiming::of(i, report));
         if !args.no_mask_output {
             outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.found))?;
         }
@@ -314,21 +362,31 @@ pub fn run(args: &RunArgs) -> Result<()> {
         if report.keyframe || k + 1 == indices.len() {
             outputs.write_trajectory(&trajectory)?;
         }
-        progress.update(k + 1, &report, &gt, &trajectory);
+        progress.update(k + 1, report, &gt, &trajectory);
         Ok(())
     };
+    let mut first_report = Some(first_report);
     for (k, &i) in indices.iter().enumerate() {
-        if stop.load(Ordering::Relaxed) {
+        if k > 0 && stop.load(Ordering::Relaxed) {
             interrupted = true;
             break;
         }
-        if let Err(e) = step(k, i, &mut slam, &mut outputs) {
+        let done = match first_report.take() {
+            Some(r) => Ok(r),
+            None => process(i, &mut slam),
+        }
+        .and_then(|r| record(k, i, &r, &slam, &mut outputs));
+        if let Err(e) = done {
             // Keep what was done: the trajectory, timing and map so far, then the error.
             let _ = outputs.write_trajectory(&stamped(&slam));
             let _ = outputs.write_timing();
             let _ = outputs.write_map(&slam);
+            let _ = mark_incomplete(out, &format!("stopped at frame {i}: {e:#}"));
             eprintln!();
-            return Err(e.context(format!("trajectory, timing and map of the frames before are in {}", out.display())));
+            return Err(e.context(format!(
+                "the run is incomplete; trajectory, timing and map of the {k} frames before are in {}",
+                out.display()
+            )));
         }
     }
     progress.finish();
@@ -405,6 +463,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
     }
     if interrupted {
+        mark_incomplete(out, &format!("interrupted after {} of {} frames", trajectory.len(), indices.len()))?;
         eprintln!(
             "rodyn run: interrupted after {} frames; trajectory, timing and map so far are in {}",
             trajectory.len(),
@@ -412,6 +471,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
         );
         std::process::exit(130);
     }
+    std::fs::remove_file(out.join(INCOMPLETE))
+        .with_context(|| format!("removing {}", out.join(INCOMPLETE).display()))?;
     eprintln!("rodyn run: {} frames in {:.1} s; outputs in {}", trajectory.len(), wall_s, out.display());
     Ok(())
 }

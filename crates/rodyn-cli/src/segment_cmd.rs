@@ -111,8 +111,52 @@ fn segment_one(seg: &Segmenter, input: &Path, out: &Path, prob_out: Option<&Path
     Ok((ms, person))
 }
 
+/// `p` made absolute through its nearest existing ancestor (links resolved), for comparing
+/// paths that may not exist yet.
+fn resolved(p: &Path) -> PathBuf {
+    let mut rest = Vec::new();
+    let mut head = p.to_path_buf();
+    loop {
+        if let Ok(c) = std::fs::canonicalize(&head) {
+            return rest.iter().rev().fold(c, |acc: PathBuf, part| acc.join(part));
+        }
+        match (head.file_name().map(|n| n.to_owned()), head.parent()) {
+            (Some(name), Some(parent)) => {
+                rest.push(name);
+                head = if parent.as_os_str().is_empty() { PathBuf::from(".") } else { parent.to_path_buf() };
+            }
+            _ => return p.to_path_buf(),
+        }
+    }
+}
+
+/// Refuses outputs that would overwrite the input: the input file itself, or (for a folder) a
+/// folder that is the input or inside it.
+fn check_outputs(args: &SegmentArgs) -> Result<()> {
+    let input = resolved(&args.input);
+    let outs = std::iter::once(("--out", &args.out)).chain(args.probability.iter().map(|p| ("--probability", p)));
+    for (flag, out) in outs {
+        let o = resolved(out);
+        if args.input.is_dir() && o.starts_with(&input) {
+            bail!(
+                "{flag} {}: inside the input folder {}; the masks would overwrite or mix with its images (choose another folder)",
+                out.display(),
+                args.input.display()
+            );
+        }
+        if o == input {
+            bail!("{flag} {}: is the input image; choose another file", out.display());
+        }
+    }
+    if args.probability.as_ref().is_some_and(|p| resolved(p) == resolved(&args.out)) {
+        bail!("--probability {}: the same as --out", args.out.display());
+    }
+    Ok(())
+}
+
 /// Runs `rodyn segment`.
 pub fn run(args: &SegmentArgs) -> Result<()> {
+    check_outputs(args)?;
     let seg = Segmenter::new(&config(args)?).context("loading the segmentation model")?;
     let (nw, nh) = seg.input_size();
     if args.input.is_dir() {
@@ -124,6 +168,19 @@ pub fn run(args: &SegmentArgs) -> Result<()> {
         files.sort();
         if files.is_empty() {
             bail!("{}: no PNG or JPEG images", args.input.display());
+        }
+        // Masks are named as the images with .png: two images of one stem would share a mask.
+        let mut stems = std::collections::BTreeMap::new();
+        for f in &files {
+            let stem = f.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            if let Some(other) = stems.insert(stem.clone(), f) {
+                bail!(
+                    "{}: {} and {} would both give the mask {stem}.png; rename one",
+                    args.input.display(),
+                    other.display(),
+                    f.display()
+                );
+            }
         }
         std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
         if let Some(p) = &args.probability {

@@ -4,6 +4,7 @@
 //! suite through a real Slurm job array.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
@@ -187,7 +188,8 @@ fn a_suite_runs_as_a_slurm_job_array() {
             std::env::var_os("RODYN_REQUIRE_SLURM").is_none(),
             "Slurm is required (RODYN_REQUIRE_SLURM) but does not answer; run scripts/slurm-local.sh"
         );
-        eprintln!("skipped: no Slurm (scripts/slurm-local.sh starts one)");
+        // Straight to stderr: libtest captures `eprintln!` of a passing test.
+        let _ = writeln!(std::io::stderr(), "SKIPPED: no Slurm answers (scripts/slurm-local.sh starts one)");
         return;
     }
     let dir = rodyn_testdata::TestDir::new("bench-slurm");

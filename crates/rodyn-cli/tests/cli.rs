@@ -113,22 +113,67 @@ fn eval_rpe_json_matches_evo_rpe() {
     }
 }
 
+/// The subcommands a help text lists under `Commands:` (without `help`).
+fn commands(help: &str) -> Vec<String> {
+    help.lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .filter(|c| c != "help")
+        .collect()
+}
+
 #[test]
 fn help_is_complete_for_every_subcommand() {
-    for args in [
-        vec!["--help"],
-        vec!["info", "--help"],
-        vec!["eval", "ate", "--help"],
-        vec!["eval", "rpe", "--help"],
-        vec!["demo", "--help"],
-    ] {
-        let o = rodyn(&args);
-        assert!(o.status.success());
-        assert!(stdout(&o).contains("Usage"), "{args:?}");
-    }
     let top = stdout(&rodyn(&["--help"]));
-    for sub in ["info", "eval", "demo", "synth"] {
-        assert!(top.contains(sub));
+    let mut subs: Vec<Vec<String>> = Vec::new();
+    for c in commands(&top) {
+        let nested = commands(&stdout(&rodyn(&[c.as_str(), "--help"])));
+        if nested.is_empty() {
+            subs.push(vec![c]);
+        } else {
+            subs.extend(nested.into_iter().map(|n| vec![c.clone(), n]));
+        }
+    }
+    let names: Vec<String> = subs.iter().map(|s| s.join(" ")).collect();
+    for want in [
+        "info",
+        "eval ate",
+        "eval rpe",
+        "eval recon",
+        "eval masks",
+        "demo",
+        "run",
+        "mesh",
+        "render",
+        "report",
+        "synth",
+        "flow",
+        "segment",
+        "bench",
+    ] {
+        assert!(names.iter().any(|n| n == want), "`rodyn {want}` is not in the help: {names:?}");
+    }
+    for sub in &subs {
+        let args: Vec<&str> = sub.iter().map(String::as_str).chain(["-h"]).collect();
+        let o = rodyn(&args);
+        assert!(o.status.success(), "{args:?}");
+        let text = stdout(&o);
+        assert!(text.contains(&format!("Usage: rodyn {}", sub.join(" "))), "{args:?}: {text}");
+        // Every option and argument says what it is: text after the flag's column, or on the
+        // next line, indented deeper (clap wraps long ones).
+        let lines: Vec<&str> = text.lines().collect();
+        let indent = |l: &str| l.len() - l.trim_start().len();
+        for (i, line) in lines.iter().enumerate() {
+            let t = line.trim_start();
+            if !(t.starts_with('-') || t.starts_with('<')) || indent(line) == 0 {
+                continue;
+            }
+            let same = line.trim().split_once("  ").is_some_and(|(_, d)| !d.trim().is_empty());
+            let next = lines.get(i + 1).is_some_and(|n| indent(n) > indent(line) && !n.trim().is_empty());
+            assert!(same || next, "{args:?}: `{line}` has no description");
+        }
     }
     let ate = stdout(&rodyn(&["eval", "ate", "--help"]));
     for flag in ["--gt", "--est", "--json", "--plot", "--align", "--max-time-diff"] {
@@ -183,6 +228,15 @@ fn bad_inputs_fail_cleanly() {
     );
     assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--depth-scale", "0"]), &["depth_scale"]);
     assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--max-time-diff=-1"]), &["max_time_diff_s"]);
+    assert_clean_failure(&rodyn(&["info", d.to_str().unwrap(), "--max-time-diff", "1e9"]), &["0..=1 seconds"]);
+    // A camera file of absurd size is refused when read, not when memory runs out.
+    let cam = dir.join("huge_camera.toml");
+    std::fs::write(&cam, "width = 4000000000\nheight = 4000000000\nfx = 500.0\nfy = 500.0\ncx = 320.0\ncy = 240.0\n")
+        .unwrap();
+    assert_clean_failure(
+        &rodyn(&["info", d.to_str().unwrap(), "--camera", cam.to_str().unwrap()]),
+        &["width", "1..=32768"],
+    );
 }
 
 #[test]

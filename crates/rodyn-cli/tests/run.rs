@@ -74,6 +74,18 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("ATE RMSE") && text.contains("s per frame"), "{text}");
+    // The printed figures are metrics.json's, and the run tracked: people walk through these
+    // 12 frames, masked by their ground truth (about 1.5 cm; a lost track is tens of cm).
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let ate = m["ate_rmse_m"].as_f64().unwrap();
+    assert!(text.contains(&format!("ATE RMSE {:.2} cm", 100.0 * ate)), "{text}\n{m}");
+    assert!(ate < 0.05, "ATE {ate} m");
+    for k in ["rpe_trans_m", "rpe_rot_deg", "path_length_ratio"] {
+        let v = m[k].as_f64().unwrap_or_else(|| panic!("{k}: {m}"));
+        assert!(v.is_finite() && v > 0.0, "{k} = {v}");
+    }
+    assert!(text.contains(&format!("RPE {:.2} mm", 1000.0 * m["rpe_trans_m"].as_f64().unwrap())), "{text}");
     // Trajectory (TUM, every frame), timing, metrics, map, mesh, resolved config.
     let traj = rodyn_io::Trajectory::read_tum(out.join("trajectory.txt")).unwrap();
     assert_eq!(traj.len(), 12);
@@ -105,7 +117,9 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
             .sum();
         let start = f["tracking_start_loss"].as_f64().unwrap();
         assert!((sum - start).abs() <= 1e-6 * start.max(1e-9), "{f}");
-        assert!(f["tracking_moved_cm"].as_f64().unwrap() >= 0.0 && f["tracking_moved_deg"].as_f64().unwrap() >= 0.0);
+        // A refinement of the edge pose: millimetres, not a jump (and never NaN).
+        let (cm, deg) = (f["tracking_moved_cm"].as_f64().unwrap(), f["tracking_moved_deg"].as_f64().unwrap());
+        assert!((0.0..5.0).contains(&cm) && (0.0..5.0).contains(&deg), "{f}");
         // (Valid rays at the kept pose, outliers and rays without a surface at the start.)
         let count = |k: &str| f[k].as_u64().unwrap_or_else(|| panic!("{k} missing: {f}"));
         let valid = count("tracking_valid_rays");
@@ -460,7 +474,11 @@ fn chromium_check(page: &Path) -> Option<String> {
             std::env::var("RODYN_REQUIRE_CHROMIUM").as_deref() != Ok("1"),
             "RODYN_REQUIRE_CHROMIUM=1 but no chromium on PATH (scripts/test.sh installs Debian's)"
         );
-        eprintln!("SKIPPED: no chromium on PATH; the report page is not loaded in a browser");
+        // Straight to stderr: libtest captures `eprintln!` of a passing test.
+        let _ = std::io::Write::write_all(
+            &mut std::io::stderr(),
+            b"SKIPPED: no chromium on PATH; the report page is not loaded in a browser\n",
+        );
         return None;
     };
     let check = page.with_file_name("check.html");
@@ -513,7 +531,8 @@ fn the_report_shows_the_run_in_a_browser() {
     let metrics: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.join("metrics.json")).unwrap()).unwrap();
     let iou = metrics["mask_iou_mean"].as_f64().unwrap();
-    assert!((0.0..=1.0).contains(&iou) && metrics["mask_iou_frames"].as_u64().unwrap() >= 1, "{metrics}");
+    // Its own masks find the people (about 0.8 here; no mask scores 0, all moving ~0.1).
+    assert!(iou > 0.5 && iou <= 1.0 && metrics["mask_iou_frames"].as_u64().unwrap() >= 1, "{metrics}");
     let page = std::fs::read_to_string(a.join("report.html")).unwrap();
     for heading in ["Trajectory and error", "Time per frame", "Motion masks", "The map rendered", "Mesh"] {
         assert!(page.contains(heading), "the page lacks `{heading}`");
@@ -728,4 +747,94 @@ fn look_ahead_changes_nothing_where_nothing_moves() {
         let a = std::fs::read(with.join("masks").join(&name)).unwrap();
         assert_eq!(a, std::fs::read(without.join("masks").join(&name)).unwrap(), "mask {name:?}");
     }
+}
+
+/// The first data line's file of a TUM list (`rgb.txt`, `depth.txt`).
+fn first_listed(seq: &Path, list: &str) -> PathBuf {
+    let text = std::fs::read_to_string(seq.join(list)).unwrap();
+    let line = text.lines().find(|l| !l.starts_with('#') && !l.trim().is_empty()).unwrap();
+    seq.join(line.split_whitespace().nth(1).unwrap())
+}
+
+/// Everything in OUT with its bytes, for comparing before and after.
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut all = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                all.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    all.sort();
+    all
+}
+
+#[test]
+fn an_earlier_run_survives_a_bad_first_frame() {
+    let dir = temp_dir("survives");
+    let cfg = small_config(&dir);
+    let walking = dir.join("walking");
+    synth(&walking, "walking_xyz", 6);
+    let out = dir.join("out");
+    let (o, c) = (out.to_str().unwrap(), cfg.to_str().unwrap());
+    let first = rodyn(&[&run_args(walking.to_str().unwrap(), o, c)[..], &["--no-mesh"]].concat());
+    assert!(first.status.success(), "{}", stderr(&first));
+    assert!(!out.join(".rodyn-incomplete").exists(), "a finished run is not marked incomplete");
+    let before = snapshot(&out);
+    let small = dir.join("small");
+    let args = ["synth", "--preset", "static", "--frames", "1", "--size", "80x60", "--exact", "--out"];
+    assert!(rodyn(&[&args[..], &[small.to_str().unwrap()]].concat()).status.success());
+    // A corrupt colour image at frame 0, a depth image of another size, a camera that does not
+    // fit the images: each fails before OUT is touched.
+    type Spoil<'a> = &'a dyn Fn(&Path);
+    let cases: [(&str, Spoil, &str); 3] = [
+        ("corrupt", &|s| std::fs::write(first_listed(s, "rgb.txt"), b"\x89PNG garbage").unwrap(), "frame 0"),
+        (
+            "depth_size",
+            &|s| {
+                std::fs::copy(first_listed(&small, "depth.txt"), first_listed(s, "depth.txt")).unwrap();
+            },
+            "80x60",
+        ),
+        (
+            "camera",
+            &|s| {
+                let cam = std::fs::read_to_string(s.join("camera.toml")).unwrap();
+                let cam = cam.replace("width = 160", "width = 320").replace("height = 120", "height = 240");
+                std::fs::write(s.join("camera.toml"), cam).unwrap();
+            },
+            "320x240",
+        ),
+    ];
+    for (name, spoil, want) in cases {
+        let seq = dir.join(name);
+        copy_dir(&walking, &seq);
+        spoil(&seq);
+        let r = rodyn(&[&run_args(seq.to_str().unwrap(), o, c)[..], &["--no-mesh"]].concat());
+        assert_clean_failure(&r, &[want]);
+        assert!(snapshot(&out) == before, "{name}: the earlier run in OUT changed");
+    }
+    // A bad frame later: the run says which, keeps the frames before and is marked incomplete,
+    // which `rodyn report` says.
+    let late = dir.join("late");
+    copy_dir(&walking, &late);
+    let listed = std::fs::read_to_string(late.join("rgb.txt")).unwrap();
+    let victim = listed.lines().filter(|l| !l.starts_with('#')).nth(4).unwrap().split_whitespace().nth(1).unwrap();
+    std::fs::write(late.join(victim), b"\x89PNG garbage").unwrap();
+    let r = rodyn(&[&run_args(late.to_str().unwrap(), o, c)[..], &["--no-mesh"]].concat());
+    assert_clean_failure(&r, &["frame 4", victim, "incomplete"]);
+    let why = std::fs::read_to_string(out.join(".rodyn-incomplete")).unwrap();
+    assert!(why.contains("stopped at frame 4"), "{why}");
+    assert_eq!(rodyn_io::Trajectory::read_tum(out.join("trajectory.txt")).unwrap().len(), 4);
+    let report = rodyn(&["report", o, "--views", "0", "--mask-frames", "0"]);
+    assert!(report.status.success(), "{}", stderr(&report));
+    assert!(stderr(&report).contains("incomplete run"), "{}", stderr(&report));
+    assert!(std::fs::read_to_string(out.join("report.html"))
+        .unwrap()
+        .contains("An incomplete run: stopped at frame 4"));
 }

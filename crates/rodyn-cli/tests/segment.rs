@@ -114,3 +114,30 @@ fn segment_refuses_bad_input_clearly() {
     let o = rodyn(&["segment", s(&img), "--out", s(&out), "--threshold", "1.5"]);
     assert_clean_failure(&o, &["threshold"]);
 }
+
+#[test]
+fn segment_never_writes_over_its_input() {
+    let dir = temp_dir("own");
+    let imgs = dir.join("imgs");
+    std::fs::create_dir_all(&imgs).unwrap();
+    let png = imgs.join("a.png");
+    rodyn_io::image_io::write_rgb_png(&png, &rodyn_geom::Image::from_fn(8, 6, |x, y| [x as u8 * 30, y as u8 * 40, 90]))
+        .unwrap();
+    let before = std::fs::read(&png).unwrap();
+    // The input folder itself, a folder inside it, the input image.
+    for out in [imgs.clone(), imgs.join("masks"), imgs.join(".").join("sub")] {
+        let o = rodyn(&["segment", s(&imgs), "--out", s(&out)]);
+        assert_clean_failure(&o, &["inside the input folder"]);
+    }
+    let o = rodyn(&["segment", s(&png), "--out", s(&png)]);
+    assert_clean_failure(&o, &["is the input image"]);
+    let o = rodyn(&["segment", s(&imgs), "--out", s(&dir.join("m")), "--probability", s(&imgs)]);
+    assert_clean_failure(&o, &["--probability", "inside the input folder"]);
+    assert_eq!(std::fs::read(&png).unwrap(), before, "the input image is unchanged");
+    assert!(!imgs.join("masks").exists() && !imgs.join("sub").exists());
+    // a.png and a.jpg would share the mask a.png.
+    std::fs::write(imgs.join("a.jpg"), b"x").unwrap();
+    let o = rodyn(&["segment", s(&imgs), "--out", s(&dir.join("m"))]);
+    assert_clean_failure(&o, &["a.png", "a.jpg", "rename one"]);
+    assert!(!dir.join("m").exists(), "nothing written");
+}

@@ -91,13 +91,22 @@ impl FieldConfig {
                 Err(FieldError::Config { field, message: format!("{v} must be a positive number") })
             }
         };
-        if !(self.base_resolution.is_finite() && self.base_resolution >= 2.0) {
+        if !(self.base_resolution.is_finite() && (2.0..=65536.0).contains(&self.base_resolution)) {
             return Err(FieldError::Config {
                 field: "base_resolution",
-                message: format!("{} must be at least 2 (cells per side of the coarsest level)", self.base_resolution),
+                message: format!(
+                    "{} must be in 2..=65536 (cells per side of the coarsest level)",
+                    self.base_resolution
+                ),
             });
         }
         pos("finest_voxel_m", self.finest_voxel_m)?;
+        if self.finest_voxel_m < 1e-4 {
+            return Err(FieldError::Config {
+                field: "finest_voxel_m",
+                message: format!("{} m: at least 1e-4 (0.1 mm, finer than any depth sensor)", self.finest_voxel_m),
+            });
+        }
         pos("truncation_m", self.truncation_m)
     }
 }

@@ -148,8 +148,14 @@ impl Field {
         }
         let sum = fnv1a(&buf);
         buf.extend_from_slice(&sum.to_le_bytes());
+        // Written beside, flushed to disk, then renamed over: a crash leaves the old file or the new.
         let tmp = path.with_extension("tmp-write");
-        let res = std::fs::write(&tmp, &buf).and_then(|_| std::fs::rename(&tmp, path));
+        let res = (|| {
+            let mut f = std::fs::File::create(&tmp)?;
+            std::io::Write::write_all(&mut f, &buf)?;
+            f.sync_all()?;
+            std::fs::rename(&tmp, path)
+        })();
         if res.is_err() {
             let _ = std::fs::remove_file(&tmp);
         }
@@ -186,7 +192,8 @@ impl Field {
         }
         let n = u64_of(take(8)?) as usize;
         // Size and checksum first: nothing from a corrupt header is acted upon (allocated).
-        let body_end = n.checked_mul(4).and_then(|b| b.checked_add(at)).filter(|&e| e + 8 == buf.len());
+        let body_end =
+            n.checked_mul(4).and_then(|b| b.checked_add(at)).filter(|&e| e.checked_add(8) == Some(buf.len()));
         let Some(body_end) = body_end else {
             return Err(err(format!("file is {} bytes, but its header announces {n} parameters", buf.len())));
         };

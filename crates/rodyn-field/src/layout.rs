@@ -44,8 +44,9 @@ impl GridLayout {
         let levels = (0..LEVELS)
             .map(|l| {
                 let scale = n_min * b.powi(l as i32) - 1.0;
-                let resolution = scale.ceil() as u32 + 1;
-                let cells = (resolution as u64).pow(3);
+                // Saturating: a level finer than u32 cells per side is hashed like any other.
+                let resolution = (scale.ceil().clamp(0.0, (u32::MAX - 1) as f64) as u32).saturating_add(1);
+                let cells = (resolution as u64).saturating_pow(3);
                 let dense = cells <= t as u64;
                 let size = if dense { (cells as usize).div_ceil(8) * 8 } else { t }.min(t);
                 let level = Level { scale, resolution, dense, offset, size };
@@ -76,7 +77,7 @@ impl GridLayout {
                     format!("offset {} size {} (expected offset {at}, size 1..={table_size})", lv.offset, lv.size),
                 );
             }
-            if lv.dense && (lv.resolution < 2 || (lv.resolution as u64).pow(3) > lv.size as u64) {
+            if lv.dense && (lv.resolution < 2 || (lv.resolution as u64).saturating_pow(3) > lv.size as u64) {
                 return bad(l, format!("dense with resolution {} in {} entries", lv.resolution, lv.size));
             }
             if !lv.dense && !lv.size.is_power_of_two() {
@@ -127,7 +128,7 @@ mod tests {
         let dense: Vec<bool> = g.levels.iter().map(|l| l.dense).collect();
         assert_eq!(
             dense.iter().filter(|&&d| d).count(),
-            g.levels.iter().filter(|l| (l.resolution as u64).pow(3) <= 65536).count()
+            g.levels.iter().filter(|l| (l.resolution as u64).saturating_pow(3) <= 65536).count()
         );
         assert_eq!(g.entries, g.levels.iter().map(|l| l.size).sum::<usize>());
         // Hash of tiny-cuda-nn: x*1 ^ y*2654435761 ^ z*805459861 (mod 2^32), mod T.

@@ -7,6 +7,22 @@ use rodyn_field::*;
 
 /// Cases per property: enough to hit every branch of the validators, cheap in CI.
 const CASES: u32 = 128;
+/// Seed of the cases, so a run is reproducible (`PROPTEST_RNG_SEED` overrides).
+const SEED: u64 = 29;
+
+fn config() -> ProptestConfig {
+    let mut c = ProptestConfig { failure_persistence: None, ..ProptestConfig::with_cases(CASES) };
+    if std::env::var_os("PROPTEST_RNG_SEED").is_none() {
+        c.rng_seed = proptest::test_runner::RngSeed::Fixed(SEED);
+    }
+    c
+}
+
+/// The file's checksum (FNV-1a, 64 bit, over everything before it), to forge headers that
+/// pass it and reach the checks behind it.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
 
 /// Floats a user could write in a config: ordinary, zero, negative, huge, tiny, non-finite.
 fn any_value() -> impl Strategy<Value = f64> {
@@ -29,7 +45,7 @@ fn small_box() -> SceneBox {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(CASES))]
+    #![proptest_config(config())]
 
     #[test]
     fn field_configs_are_validated(
@@ -122,6 +138,46 @@ proptest! {
         match Field::load(&path) {
             Ok(f) => prop_assert_eq!(f, field, "a changed file loaded as a different field"),
             Err(e) => prop_assert!(e.to_string().contains("map.field"), "{e}"),
+        }
+    }
+
+    /// Header fields rewritten with a valid checksum: the checks behind the checksum (config,
+    /// box, parameter count) refuse them; nothing panics or allocates what the header claims.
+    #[test]
+    fn forged_headers_are_refused_behind_the_checksum(
+        field_at in 0usize..13, value in any::<u64>(), special in any_value(), as_float in any::<bool>(),
+    ) {
+        let field = Field::new(FieldConfig { log2_table_size: 6, finest_voxel_m: 0.5, seed: 2, ..Default::default() }, small_box()).unwrap();
+        let dir = rodyn_testdata::TestDir::new("field-forge");
+        let path = dir.join("map.field");
+        field.save(&path).unwrap();
+        let mut bytes = std::fs::read(&path).unwrap();
+        // Layout after the 8-byte magic: version u32, log2 u32, three f64, seed u64, six f64
+        // corners, parameter count u64.
+        let (at, width) = match field_at {
+            0 => (8, 4),
+            1 => (12, 4),
+            k @ 2..=4 => (16 + 8 * (k - 2), 8),
+            5 => (40, 8),
+            k @ 6..=11 => (48 + 8 * (k - 6), 8),
+            _ => (96, 8),
+        };
+        let new = if as_float && width == 8 { special.to_bits() } else { value };
+        let old = bytes[at..at + width].to_vec();
+        bytes[at..at + width].copy_from_slice(&new.to_le_bytes()[..width]);
+        let body = bytes.len() - 8;
+        let sum = fnv1a(&bytes[..body]);
+        bytes[body..].copy_from_slice(&sum.to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let seed_only = field_at == 5;
+        match Field::load(&path) {
+            Ok(f) if bytes[at..at + width] == old[..] => prop_assert_eq!(f, field),
+            // A new seed is a valid header: the parameters are the file's, only the seed differs.
+            Ok(f) => prop_assert!(seed_only || f.params() == field.params(), "forged field {field_at} loaded"),
+            Err(e) => {
+                prop_assert!(!seed_only, "a seed alone was refused: {e}");
+                prop_assert!(e.to_string().contains("map.field"), "{e}");
+            }
         }
     }
 }

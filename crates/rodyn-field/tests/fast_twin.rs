@@ -287,3 +287,16 @@ fn rays_without_a_surface_are_outliers_under_the_rule() {
     // (Under the code's test the roles of these rays are ill-conditioned, ratios over a
     // variance of ~0, so f32 and f64 disagree near the threshold: not compared.)
 }
+
+/// The twin tests above compare the SIMD kernel only where the CPU runs it; on a machine that
+/// should (scripts/test.sh sets RODYN_REQUIRE_SIMD=1 where /proc/cpuinfo lists avx2 and fma,
+/// or on aarch64), a detection that fell back to the portable kernel fails here instead of
+/// passing the twins silently.
+#[test]
+fn the_simd_kernel_runs_where_required() {
+    let name = Engine::new(1).kernel_name();
+    if std::env::var("RODYN_REQUIRE_SIMD").as_deref() == Ok("1") {
+        assert_ne!(name, "portable", "RODYN_REQUIRE_SIMD=1 but the engine runs the portable kernel");
+    }
+    assert_eq!(name, simd_level());
+}

@@ -47,10 +47,16 @@ fn parameter_gradients_match_finite_differences() {
         let mut idx: Vec<usize> = (0..g.len()).collect();
         idx.sort_by(|&a, &b| g[b].abs().total_cmp(&g[a].abs()));
         let mut chosen: Vec<usize> = idx[..12].to_vec();
+        // Not 0 against 0: the largest entries carry a gradient (every block of them for all
+        // terms together; the colour decoder has none under a geometry term alone).
+        assert!(chosen.iter().all(|&i| g[i].abs() > 1e-9), "{name}: vanishing largest gradients");
         let lay = field.layout();
         for r in [&lay.w1, &lay.w2, &lay.c1, &lay.c2] {
             let mut best: Vec<usize> = r.clone().collect();
             best.sort_by(|&a, &b| g[b].abs().total_cmp(&g[a].abs()));
+            if name == "all" {
+                assert!(g[best[0]].abs() > 1e-9, "{name}: no gradient in decoder block {r:?}");
+            }
             chosen.extend_from_slice(&best[..3]);
             chosen.push(r.start + (r.end - r.start) / 3);
         }
@@ -74,6 +80,8 @@ fn pose_gradients_match_finite_differences() {
     for (name, loss) in term_configs() {
         let base = reference_pass(&field, &params, &batch, &render, &loss, Mode::Track).unwrap();
         for pose in 0..batch.world_from_cam.len() {
+            let largest = base.pose_grad[pose].iter().fold(0.0f64, |m, g| m.max(g.abs()));
+            assert!(largest > 1e-9, "{name} pose {pose}: no pose gradient");
             for k in 0..6 {
                 let mut d = Vec6::zeros();
                 d[k] = H;
@@ -115,6 +123,7 @@ fn smoothness_gradient_matches_finite_differences() {
     assert!(grad[lay.decoders()].iter().all(|&g| g == 0.0), "no decoder gradient");
     let mut idx: Vec<usize> = lay.grid.clone().collect();
     idx.sort_by(|&a, &b| grad[b].abs().total_cmp(&grad[a].abs()));
+    assert!(idx[..16].iter().all(|&i| grad[i].abs() > 1e-9), "vanishing largest smoothness gradients");
     let mut chosen = idx[..16].to_vec();
     chosen.extend(idx.iter().step_by(idx.len() / 8).take(8));
     for &i in &chosen {

@@ -92,6 +92,9 @@ impl Distortion {
     }
 }
 
+/// The largest image side a camera may have (pixels): sizes stay far from overflowing `w * h`.
+pub const MAX_IMAGE_SIDE: usize = 32768;
+
 /// A pinhole camera: `u = fx * x_d + cx`, `v = fy * y_d + cy`, where `(x_d, y_d)` are the
 /// distorted normalised coordinates of a point in the camera frame (x right, y down, z forward).
 /// Pixel centres are at integer coordinates.
@@ -147,8 +150,12 @@ impl PinholeCamera {
             }
         }
         for (field, value) in [("width", width), ("height", height)] {
-            if value == 0 {
-                return Err(CameraError::InvalidParameter { field, value: 0.0, expected: "a positive image size" });
+            if value == 0 || value > MAX_IMAGE_SIDE {
+                return Err(CameraError::InvalidParameter {
+                    field,
+                    value: value as f64,
+                    expected: "an image size in 1..=32768 pixels",
+                });
             }
         }
         Ok(Self { width, height, fx, fy, cx, cy, distortion })

@@ -96,12 +96,15 @@ impl<T> Image<T> {
 impl<T> std::ops::Index<(usize, usize)> for Image<T> {
     type Output = T;
     fn index(&self, (x, y): (usize, usize)) -> &T {
+        // x is bounded on its own: the flat index alone would read the next row's pixel.
+        assert!(x < self.width, "pixel ({x}, {y}) outside the {}x{} image", self.width, self.height);
         &self.data[y * self.width + x]
     }
 }
 
 impl<T> std::ops::IndexMut<(usize, usize)> for Image<T> {
     fn index_mut(&mut self, (x, y): (usize, usize)) -> &mut T {
+        assert!(x < self.width, "pixel ({x}, {y}) outside the {}x{} image", self.width, self.height);
         &mut self.data[y * self.width + x]
     }
 }
@@ -162,6 +165,13 @@ mod tests {
         assert_eq!(img.sample_bilinear(4.01, 1.0), None);
         assert_eq!(img.sample_bilinear(-0.01, 1.0), None);
         assert_eq!(img.sample_bilinear(f64::NAN, 1.0), None);
+    }
+
+    #[test]
+    #[should_panic(expected = "pixel (3, 0) outside the 3x2 image")]
+    fn a_column_past_the_width_is_not_the_next_row() {
+        let img = Image::from_fn(3, 2, |x, y| x + 3 * y);
+        let _ = img[(3, 0)];
     }
 
     #[test]

@@ -37,7 +37,7 @@ mod marching_cubes;
 mod se3;
 mod so3;
 
-pub use camera::{CameraError, Distortion, PinholeCamera, UndistortMap};
+pub use camera::{CameraError, Distortion, PinholeCamera, UndistortMap, MAX_IMAGE_SIDE};
 pub use image::{Image, ImageError, Rgb8};
 pub use marching_cubes::{marching_cubes, marching_cubes_slab, merge_slabs, MeshError, MeshSlab, TriMesh};
 pub use se3::Se3;

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used)]
 
 use proptest::prelude::*;
-use rodyn_geom::{CameraError, Distortion, PinholeCamera, Vec3};
+use rodyn_geom::{CameraError, Distortion, PinholeCamera, Vec3, MAX_IMAGE_SIDE};
 
 /// Cases per property: a few hundred random parameter sets, in well under a second.
 const CASES: u32 = 256;
@@ -60,7 +60,7 @@ proptest! {
             .into_iter()
             .chain(coeffs.iter().map(|&(n, v)| (n, v.is_finite())))
             .chain([("fx", fx.is_finite() && fx > 0.0), ("fy", fy.is_finite() && fy > 0.0)])
-            .chain([("width", width > 0), ("height", height > 0)])
+            .chain([("width", (1..=MAX_IMAGE_SIDE).contains(&width)), ("height", (1..=MAX_IMAGE_SIDE).contains(&height))])
             .filter(|(_, ok)| !ok)
             .map(|(n, _)| n)
             .collect();
@@ -79,7 +79,10 @@ proptest! {
         let cam = PinholeCamera::new(640, 480, 517.3, 516.5, 318.6, 255.3, Distortion::none()).unwrap();
         match cam.scaled(new_w, new_h) {
             Ok(s) => prop_assert!(s.fx > 0.0 && s.fy > 0.0 && s.cx.is_finite() && (s.width, s.height) == (new_w, new_h)),
-            Err(e) => prop_assert!(new_w == 0 || new_h == 0, "{e}"),
+            Err(e) => prop_assert!(
+                !(1..=MAX_IMAGE_SIDE).contains(&new_w) || !(1..=MAX_IMAGE_SIDE).contains(&new_h),
+                "{e}"
+            ),
         }
         match cam.cropped(border) {
             Ok(c) => prop_assert!(c.width == 640 - 2 * border && c.height == 480 - 2 * border),

@@ -19,6 +19,8 @@ const MAX_DECODED_BYTES: usize = 1 << 30;
 /// Deflate's largest compression ratio is about 1032:1, so a PNG of `n` bytes cannot decode to
 /// more than ~1032 n bytes; a header claiming more is corrupt (checked before allocating).
 const DEFLATE_MAX_RATIO: usize = 1100;
+/// A JPEG of `n` bytes decodes to well under 4096 n bytes (8x8 blocks cost a few bits at least).
+const JPEG_MAX_RATIO: usize = 4096;
 
 /// Decoded PNG: size, colour type, bit depth and raw (big-endian for 16-bit) samples.
 struct RawPng {
@@ -27,6 +29,27 @@ struct RawPng {
     color: png::ColorType,
     bits: png::BitDepth,
     data: Vec<u8>,
+}
+
+/// Refuses a header whose decoded size (`w`, `h`, bytes) the file's `len` bytes cannot hold
+/// at `max_ratio`, or above rodyn's limit: checked before the decoder allocates.
+fn check_claimed_size(
+    path: &Path,
+    kind: &str,
+    (w, h, size): (usize, usize, usize),
+    len: usize,
+    max_ratio: usize,
+) -> Result<()> {
+    if size > MAX_DECODED_BYTES || size / max_ratio > len {
+        return Err(image_err(
+            path,
+            format!(
+                "header claims {w}x{h} pixels ({size} bytes decoded), more than {len} bytes of {kind} can hold \
+                 (or above rodyn's limit of {MAX_DECODED_BYTES} bytes)"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn decode_png(path: &Path, bytes: &[u8], expand: bool) -> Result<RawPng> {
@@ -38,17 +61,8 @@ fn decode_png(path: &Path, bytes: &[u8], expand: bool) -> Result<RawPng> {
     }
     let mut reader = decoder.read_info().map_err(|e| image_err(path, e))?;
     let size = reader.output_buffer_size();
-    if size > MAX_DECODED_BYTES || size / DEFLATE_MAX_RATIO > bytes.len() {
-        let (w, h) = (reader.info().width, reader.info().height);
-        return Err(image_err(
-            path,
-            format!(
-                "header claims {w}x{h} pixels ({size} bytes decoded), more than {} bytes of PNG can hold \
-                 (or above rodyn's limit of {MAX_DECODED_BYTES} bytes)",
-                bytes.len()
-            ),
-        ));
-    }
+    let (w, h) = (reader.info().width as usize, reader.info().height as usize);
+    check_claimed_size(path, "PNG", (w, h, size), bytes.len(), DEFLATE_MAX_RATIO)?;
     let mut data = vec![0; size];
     let info = reader.next_frame(&mut data).map_err(|e| image_err(path, e))?;
     data.truncate(info.buffer_size());
@@ -86,6 +100,11 @@ fn decode_jpeg(path: &Path, bytes: &[u8]) -> Result<Image<Rgb8>> {
     let options = zune_jpeg::zune_core::options::DecoderOptions::default()
         .jpeg_set_out_colorspace(zune_jpeg::zune_core::colorspace::ColorSpace::RGB);
     let mut decoder = zune_jpeg::JpegDecoder::new_with_options(bytes, options);
+    // The header's size is checked before anything is decoded, as for PNG: a JPEG holds at most
+    // about a thousand decoded bytes per byte (a flat 16x16 block costs a few bits).
+    decoder.decode_headers().map_err(|e| image_err(path, format!("{e:?}")))?;
+    let (w, h) = decoder.dimensions().ok_or_else(|| image_err(path, "JPEG without dimensions"))?;
+    check_claimed_size(path, "JPEG", (w, h, w.saturating_mul(h).saturating_mul(3)), bytes.len(), JPEG_MAX_RATIO)?;
     let data = decoder.decode().map_err(|e| image_err(path, format!("{e:?}")))?;
     let (w, h) = decoder.dimensions().ok_or_else(|| image_err(path, "JPEG without dimensions"))?;
     // A grayscale JPEG decodes to one channel whatever output colour space is asked for.

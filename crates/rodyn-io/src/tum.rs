@@ -104,10 +104,11 @@ impl TumSequence {
     /// read here.
     pub fn open(dir: impl AsRef<Path>, options: &TumOptions) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
-        if !(options.max_time_diff_s.is_finite() && options.max_time_diff_s >= 0.0) {
+        // Bounded: the association's candidates grow with it (n x m at 1e9 s).
+        if !(options.max_time_diff_s.is_finite() && (0.0..=1.0).contains(&options.max_time_diff_s)) {
             return Err(IoError::Config {
                 path: "option max_time_diff_s".into(),
-                message: format!("{} must be a non-negative number of seconds", options.max_time_diff_s),
+                message: format!("{} must be in 0..=1 seconds", options.max_time_diff_s),
             });
         }
         if !dir.is_dir() {

@@ -182,3 +182,20 @@ fn bad_tolerance() {
         .to_string();
     assert!(e.contains("max_time_diff_s"), "{e}");
 }
+
+#[test]
+fn a_jpeg_header_claiming_a_huge_image_is_refused_before_decoding() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let dir = temp_dir("huge-jpeg");
+    for name in ["tiny.jpg", "tiny_progressive.jpg"] {
+        let mut bytes = std::fs::read(data.join(name)).unwrap();
+        // The frame header (SOF0 baseline / SOF2 progressive): FF Cn, length, precision,
+        // height, width.
+        let sof = bytes.windows(2).position(|w| w[0] == 0xFF && (w[1] == 0xC0 || w[1] == 0xC2)).unwrap();
+        bytes[sof + 5..sof + 9].copy_from_slice(&[0x40, 0x00, 0x40, 0x00]);
+        let path = dir.join(name);
+        std::fs::write(&path, &bytes).unwrap();
+        let err = rodyn_io::image_io::read_rgb(&path).unwrap_err().to_string();
+        assert!(err.contains(name) && err.contains("16384x16384"), "{err}");
+    }
+}

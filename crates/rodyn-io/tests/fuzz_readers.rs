@@ -518,7 +518,7 @@ proptest! {
         let options = TumOptions { max_time_diff_s: max_diff, depth_scale: scale, ..Default::default() };
         match TumSequence::open(&dir, &options) {
             Ok(seq) => {
-                prop_assert!(max_diff.is_finite() && max_diff >= 0.0);
+                prop_assert!(max_diff.is_finite() && (0.0..=1.0).contains(&max_diff));
                 prop_assert!(scale.is_none_or(valid_scale));
                 for i in 0..seq.len() {
                     let f = seq.frame(i).unwrap();
@@ -528,7 +528,7 @@ proptest! {
             Err(e) => {
                 let m = e.to_string();
                 prop_assert!(m.contains("max_time_diff_s") || m.contains("depth_scale") || m.contains(&dir.display().to_string()), "{m}");
-                prop_assert!(!(max_diff.is_finite() && max_diff >= 0.0 && scale.is_none_or(valid_scale))
+                prop_assert!(!(max_diff.is_finite() && (0.0..=1.0).contains(&max_diff) && scale.is_none_or(valid_scale))
                     || m.contains("no colour frame has a depth frame"), "valid options refused: {m}");
             }
         }

@@ -149,6 +149,15 @@ impl SlamConfig {
         }
         positive("map.base_resolution", m.base_resolution)?;
         positive("map.finest_voxel_m", m.finest_voxel_m)?;
+        if !(2.0..=65536.0).contains(&m.base_resolution) {
+            return Err(bad(
+                "map.base_resolution",
+                format!("{}: cells per side of the coarsest level, 2..=65536", m.base_resolution),
+            ));
+        }
+        if m.finest_voxel_m < 1e-4 {
+            return Err(bad("map.finest_voxel_m", format!("{} m: at least 1e-4 (0.1 mm)", m.finest_voxel_m)));
+        }
         positive("map.truncation_m", m.truncation_m)?;
         non_negative("map.box_margin_m", m.box_margin_m)?;
         non_negative("map.box_reach_m", m.box_reach_m)?;
@@ -1142,6 +1151,8 @@ mod tests {
             ("[motion]\nlook_ahead_tolerance_m = 0\n", "motion.look_ahead_tolerance_m"),
             ("[motion]\nlook_ahead_min_seen = 0\n", "motion.look_ahead_min_seen"),
             ("[motion.look_ahead_pose]\nstride_px = 0\n", "motion.look_ahead_pose"),
+            ("[map]\nfinest_voxel_m = 1e-7\n", "map.finest_voxel_m"),
+            ("[map]\nbase_resolution = 1e9\n", "map.base_resolution"),
             ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),
             ("[motion.seen]\nvoxel_m = 0.0\n", "motion.seen.voxel_m"),
             ("[motion.seen]\nmin_keyframes = 300\n", "motion.seen.min_keyframes"),
