@@ -163,26 +163,9 @@ fn matches(pattern: &str, text: &str) -> bool {
     true
 }
 
-/// The commit of the source this binary was built from (`+dirty` with uncommitted changes).
+/// The commit this binary was built from (`+dirty` with uncommitted changes; build.rs).
 fn commit() -> String {
-    let git = |args: &[&str]| {
-        Command::new("git")
-            .arg("-C")
-            .arg(env!("CARGO_MANIFEST_DIR"))
-            .args(args)
-            .stderr(Stdio::null())
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
-    };
-    match git(&["rev-parse", "--short", "HEAD"]) {
-        Some(c) if git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty()) => {
-            format!("{c}+dirty")
-        }
-        Some(c) => c,
-        None => "unknown".into(),
-    }
+    env!("RODYN_COMMIT").to_owned()
 }
 
 /// Generates the suite's synthetic sequences into OUT/data (once; reused while their table is
