@@ -150,8 +150,7 @@ fn preset_for(dir: &Path, camera_origin: &str) -> Preset {
 
 /// What a run writes into OUT (removed from an earlier run's folder before a new run, so no
 /// stale output sits beside the new ones).
-const OUTPUTS: [&str; 16] = [
-    INCOMPLETE,
+const OUTPUTS: [&str; 15] = [
     "map.partial",
     "map.old",
     "config.toml",
@@ -218,6 +217,8 @@ fn check_out(out: &Path, force: bool) -> Result<()> {
 fn prepare_out(out: &Path, force: bool) -> Result<()> {
     check_out(out, force)?;
     if out.join(MARKER).exists() {
+        // Marked first: a run killed while clearing leaves a folder that says so.
+        mark_incomplete(out, "did not finish (still running, killed, or stopped by an error after its frames)")?;
         for name in OUTPUTS {
             let p = out.join(name);
             let removed = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };

@@ -118,7 +118,17 @@ fn resolved(p: &Path) -> PathBuf {
     let mut head = p.to_path_buf();
     loop {
         if let Ok(c) = std::fs::canonicalize(&head) {
-            return rest.iter().rev().fold(c, |acc: PathBuf, part| acc.join(part));
+            // The parts that do not exist yet, `.` and `..` resolved by hand.
+            return rest.iter().rev().fold(c, |mut acc: PathBuf, part: &std::ffi::OsString| {
+                match part.to_str() {
+                    Some(".") => {}
+                    Some("..") => {
+                        acc.pop();
+                    }
+                    _ => acc.push(part),
+                }
+                acc
+            });
         }
         match (head.file_name().map(|n| n.to_owned()), head.parent()) {
             (Some(name), Some(parent)) => {

@@ -101,6 +101,18 @@ fn a_suite_runs_each_job_once_and_tabulates_mean_and_spread() {
         assert!(line.contains(&format!("| 2/2 | {mean:.2} ± {std:.2} |")), "{line}");
         let worst = ate[0].max(ate[1]);
         assert!(line.contains(&format!("| {worst:.2} |")), "{line}");
+        if v == "few_rays" {
+            // Compared with the baseline: a difference, a p-value and a verdict.
+            let base: Vec<f64> = rows
+                .iter()
+                .filter(|r| r["sequence"] == "walking" && r["variant"] == "base")
+                .map(|r| 100.0 * r["ate_rmse_m"].parse::<f64>().unwrap())
+                .collect();
+            let diff = mean - (base[0] + base[1]) / 2.0;
+            assert!(line.contains(&format!("| {diff:+.2} |")), "{line}");
+            let verdicts = ["| better |", "| worse |", "| within spread |", "| no spread |"];
+            assert!(verdicts.iter().any(|v| line.ends_with(v)), "{line}");
+        }
     }
     assert!(md.contains("| broken | base | 0/2 |"), "{md}");
     assert!(md.contains("Welch"), "{md}");
@@ -111,10 +123,14 @@ fn a_suite_runs_each_job_once_and_tabulates_mean_and_spread() {
 
     // Again: the finished jobs are not run again, the failed ones are.
     let before: Vec<_> = ["base", "few_rays"].iter().flat_map(|v| [0, 1].map(|k| metrics_mtime(&run(v, k)))).collect();
+    let broken = out.join("runs/broken/base/seed0/bench.json");
+    let failed_at = std::fs::read_to_string(&broken).unwrap();
+    std::thread::sleep(Duration::from_millis(1100));
     let again = rodyn(&["bench", s, "--out", o, "--jobs", "2"]);
     let err = stderr(&again);
     assert!(again.status.success(), "{err}");
-    assert!(err.contains("4 finished earlier, 4 failed earlier"), "{err}");
+    assert!(err.contains("; 4 finished earlier, 4 failed earlier"), "{err}");
+    assert_ne!(std::fs::read_to_string(&broken).unwrap(), failed_at, "the failed job ran again");
     let after: Vec<_> = ["base", "few_rays"].iter().flat_map(|v| [0, 1].map(|k| metrics_mtime(&run(v, k)))).collect();
     assert_eq!(before, after);
     // --collect runs nothing and gives the same table.
@@ -147,12 +163,23 @@ fn a_killed_bench_resumes_without_running_a_job_twice() {
     bench.kill().unwrap();
     bench.wait().unwrap();
     let done_at = metrics_mtime(&first);
+    // The killed bench's run of the second job goes on, an orphan.
+    let orphan: u32 = std::fs::read_to_string(second.join("bench.pid")).unwrap().trim().parse().unwrap();
+    let proc_dir = PathBuf::from(format!("/proc/{orphan}"));
+    let alive_before = proc_dir.exists();
     // The run the killed bench left behind is stopped, the finished job kept, the rest run.
     let resumed = rodyn(&["bench", s, "--out", o, "--jobs", "1"]);
     let err = stderr(&resumed);
     assert!(resumed.status.success(), "{err}");
-    assert!(err.contains("1 finished earlier"), "{err}");
+    assert!(err.contains("; 1 finished earlier"), "{err}");
     assert_eq!(metrics_mtime(&first), done_at, "the finished job ran again");
+    if alive_before {
+        assert!(err.contains(&format!("(pid {orphan}), left running by an earlier bench")), "{err}");
+    }
+    assert!(
+        !proc_dir.exists()
+            || !std::fs::read_to_string(proc_dir.join("cmdline")).unwrap_or_default().contains("few_rays")
+    );
     let rows = results(&out);
     assert_eq!(rows.len(), 4);
     assert!(rows.iter().all(|r| r["status"] == "ok"), "{rows:?}");

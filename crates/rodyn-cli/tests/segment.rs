@@ -125,7 +125,7 @@ fn segment_never_writes_over_its_input() {
         .unwrap();
     let before = std::fs::read(&png).unwrap();
     // The input folder itself, a folder inside it, the input image.
-    for out in [imgs.clone(), imgs.join("masks"), imgs.join(".").join("sub")] {
+    for out in [imgs.clone(), imgs.join("masks"), imgs.join(".").join("sub"), imgs.join("new/../sub")] {
         let o = rodyn(&["segment", s(&imgs), "--out", s(&out)]);
         assert_clean_failure(&o, &["inside the input folder"]);
     }

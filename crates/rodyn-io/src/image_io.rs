@@ -19,7 +19,8 @@ const MAX_DECODED_BYTES: usize = 1 << 30;
 /// Deflate's largest compression ratio is about 1032:1, so a PNG of `n` bytes cannot decode to
 /// more than ~1032 n bytes; a header claiming more is corrupt (checked before allocating).
 const DEFLATE_MAX_RATIO: usize = 1100;
-/// A JPEG of `n` bytes decodes to well under 4096 n bytes (8x8 blocks cost a few bits at least).
+/// A JPEG of `n` bytes decodes to well under 4096 n bytes: even a flat 16x16 block of 768
+/// decoded bytes costs a byte or two.
 const JPEG_MAX_RATIO: usize = 4096;
 
 /// Decoded PNG: size, colour type, bit depth and raw (big-endian for 16-bit) samples.
@@ -100,8 +101,7 @@ fn decode_jpeg(path: &Path, bytes: &[u8]) -> Result<Image<Rgb8>> {
     let options = zune_jpeg::zune_core::options::DecoderOptions::default()
         .jpeg_set_out_colorspace(zune_jpeg::zune_core::colorspace::ColorSpace::RGB);
     let mut decoder = zune_jpeg::JpegDecoder::new_with_options(bytes, options);
-    // The header's size is checked before anything is decoded, as for PNG: a JPEG holds at most
-    // about a thousand decoded bytes per byte (a flat 16x16 block costs a few bits).
+    // The header's size is checked before anything is decoded, as for PNG (JPEG_MAX_RATIO).
     decoder.decode_headers().map_err(|e| image_err(path, format!("{e:?}")))?;
     let (w, h) = decoder.dimensions().ok_or_else(|| image_err(path, "JPEG without dimensions"))?;
     check_claimed_size(path, "JPEG", (w, h, w.saturating_mul(h).saturating_mul(3)), bytes.len(), JPEG_MAX_RATIO)?;

@@ -69,10 +69,12 @@ fn cell(rows: &[&Row]) -> Cell {
         let v: Vec<f64> = ok.iter().filter_map(|m| m[key].as_f64()).map(|x| x * scale).collect();
         summary(&v)
     };
+    let ate_cm = of("ate_rmse_m", 100.0);
     Cell {
-        ok: ok.len(),
+        // The seeds the figures stand on (finished jobs with an ATE).
+        ok: ate_cm.map_or(0, |s| s.n),
         total: rows.len(),
-        ate_cm: of("ate_rmse_m", 100.0),
+        ate_cm,
         rpe_mm: of("rpe_trans_m", 1000.0),
         rpe_deg: of("rpe_rot_deg", 1.0),
         path: of("path_length_ratio", 1.0),
@@ -97,11 +99,13 @@ fn versus(c: &Cell, base: &Cell) -> Option<(f64, Option<f64>, f64, &'static str)
     let diff = a.mean - b.mean;
     let p = welch(a, b).map(|w| w.p);
     let verdict = match p {
+        _ if a.std == 0.0 && b.std == 0.0 => "no spread",
         Some(p) if p < 0.05 && diff < 0.0 => "better",
         Some(p) if p < 0.05 => "worse",
         Some(_) => "within spread",
         None => "too few seeds",
     };
+    let p = p.filter(|_| verdict != "no spread");
     Some((diff, p, diff / pooled_std(a, b), verdict))
 }
 
@@ -218,7 +222,8 @@ pub fn collect(suite: &Suite, out: &Path, jobs: &[Job], seeds: &[u64], baseline:
                 match versus(c, &row[b]) {
                     Some((d, p, z, verdict)) if suite.variants[b].name != v.name => {
                         let p = p.map_or_else(|| "-".into(), |p| format!("{p:.3}"));
-                        let _ = write!(md, " {d:+.2} | {p} | {z:+.2} | {verdict} |");
+                        let z = if z.is_finite() { format!("{z:+.2}") } else { "-".into() };
+                        let _ = write!(md, " {d:+.2} | {p} | {z} | {verdict} |");
                     }
                     _ => md += " | | | |",
                 }

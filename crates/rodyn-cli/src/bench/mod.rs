@@ -13,7 +13,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use serde_json::{json, Value};
 use std::collections::VecDeque;
-use std::io::{IsTerminal as _, Write as _};
+use std::io::{IsTerminal as _, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -84,12 +84,14 @@ pub struct Job {
     pub dir: PathBuf,
     /// Arguments of `rodyn` (without --threads, which depends on where it runs).
     pub args: Vec<String>,
+    /// The arguments relative to the bench folder (see [`spec`]).
+    pub spec: Vec<String>,
 }
 
 impl Job {
     fn to_json(&self) -> Value {
         json!({"id": self.id, "sequence": self.sequence, "variant": self.variant, "seed": self.seed,
-               "dir": self.dir.display().to_string(), "args": self.args})
+               "dir": self.dir.display().to_string(), "args": self.args, "spec": self.spec})
     }
 
     fn from_json(v: &Value) -> Option<Self> {
@@ -99,9 +101,14 @@ impl Job {
             variant: v["variant"].as_str()?.into(),
             seed: v["seed"].as_u64()?,
             dir: PathBuf::from(v["dir"].as_str()?),
-            args: v["args"].as_array()?.iter().map(|a| a.as_str().map(str::to_owned)).collect::<Option<_>>()?,
+            args: strings(&v["args"])?,
+            spec: strings(&v["spec"])?,
         })
     }
+}
+
+fn strings(v: &Value) -> Option<Vec<String>> {
+    v.as_array()?.iter().map(|a| a.as_str().map(str::to_owned)).collect()
 }
 
 /// What a job left in its folder.
@@ -123,7 +130,7 @@ const PID: &str = "bench.pid";
 /// The state of `job` from its folder.
 pub fn job_state(job: &Job) -> JobState {
     let Some(r) = read_json(&job.dir.join(RESULT)) else { return JobState::Pending };
-    if r["args"] != json!(job.args) {
+    if r["spec"] != json!(job.spec) {
         return JobState::Pending;
     }
     match r["status"].as_str() {
@@ -161,6 +168,18 @@ fn matches(pattern: &str, text: &str) -> bool {
         }
     }
     true
+}
+
+/// FNV-1a (64 bit): a stable name for a text.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// A job's arguments with the bench folder written as `$BENCH`: what identifies the job, so
+/// a bench folder moved elsewhere keeps its finished jobs.
+fn spec(args: &[String], out: &Path) -> Vec<String> {
+    let out = out.display().to_string();
+    args.iter().map(|a| a.strip_prefix(&out).map_or_else(|| a.clone(), |rest| format!("$BENCH{rest}"))).collect()
 }
 
 /// The commit this binary was built from (`+dirty` with uncommitted changes; build.rs).
@@ -233,8 +252,9 @@ fn jobs(suite: &Suite, out: &Path, seq_dirs: &[PathBuf], seeds: &[u64]) -> Resul
             overlay.push(None);
             continue;
         }
-        let p = variants.join(format!("{}.toml", v.name));
+        // Named by its content: changed settings are other jobs, not the finished ones.
         let text = format!("# rodyn bench: the settings of variant {}\n{}", v.name, v.settings);
+        let p = variants.join(format!("{}-{:016x}.toml", v.name, fnv1a(text.as_bytes())));
         if std::fs::read_to_string(&p).ok().as_deref() != Some(text.as_str()) {
             rodyn_io::write_atomic(&p, |w| w.write_all(text.as_bytes()))
                 .with_context(|| format!("writing {}", p.display()))?;
@@ -267,7 +287,9 @@ fn jobs(suite: &Suite, out: &Path, seq_dirs: &[PathBuf], seeds: &[u64]) -> Resul
                 if !suite.mesh {
                     args.push("--no-mesh".into());
                 }
+                let spec = spec(&args, out);
                 all.push(Job {
+                    spec,
                     id: format!("{}/{}/seed{seed}", s.name, v.name),
                     sequence: s.name.clone(),
                     variant: v.name.clone(),
@@ -321,19 +343,28 @@ pub fn run_job(exe: &Path, job: &Job, threads: usize, commit: &str, stop: &Atomi
         .spawn()
         .with_context(|| format!("starting {}", exe.display()))?;
     let pid_path = job.dir.join(PID);
-    std::fs::write(&pid_path, format!("{}\n", child.id()))
-        .with_context(|| format!("writing {}", pid_path.display()))?;
-    let status = loop {
-        if stop.load(Ordering::Relaxed) {
+    // From here on the child is stopped on every way out but its own end.
+    let waited = (|| -> Result<Option<std::process::ExitStatus>> {
+        std::fs::write(&pid_path, format!("{}\n", child.id()))
+            .with_context(|| format!("writing {}", pid_path.display()))?;
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(None);
+            }
+            if let Some(s) = child.try_wait().context("waiting for the run")? {
+                return Ok(Some(s));
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    })();
+    let status = match waited {
+        Ok(Some(s)) => s,
+        other => {
             let _ = child.kill();
             let _ = child.wait();
             let _ = std::fs::remove_file(&pid_path);
-            return Ok(Outcome::Interrupted);
+            return other.map(|_| Outcome::Interrupted);
         }
-        if let Some(s) = child.try_wait()? {
-            break s;
-        }
-        std::thread::sleep(Duration::from_millis(100));
     };
     let _ = std::fs::remove_file(&pid_path);
     if stop.load(Ordering::Relaxed) {
@@ -360,7 +391,7 @@ pub fn run_job(exe: &Path, job: &Job, threads: usize, commit: &str, stop: &Atomi
     write_json(
         &result,
         &json!({"status": status_text, "error": error, "exit_code": status.code(), "job_wall_s": started.elapsed().as_secs_f64(),
-                "threads": threads, "commit": commit, "finished_unix_s": finished, "args": job.args}),
+                "threads": threads, "commit": commit, "finished_unix_s": finished, "args": job.args, "spec": job.spec}),
     )?;
     Ok(outcome)
 }
@@ -379,13 +410,25 @@ struct Lock(PathBuf);
 impl Lock {
     fn take(out: &Path) -> Result<Self> {
         let p = out.join("bench.lock");
-        if let Some(pid) = std::fs::read_to_string(&p).ok().and_then(|t| t.trim().parse::<u32>().ok()) {
-            if pid != std::process::id() && alive_with(pid, "bench") {
-                bail!("{}: another rodyn bench (pid {pid}) works in this folder", out.display());
+        for _ in 0..2 {
+            // Created only if absent (O_EXCL): of two benches started at once, one gets it.
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&p) {
+                Ok(mut f) => {
+                    writeln!(f, "{}", std::process::id()).with_context(|| format!("writing {}", p.display()))?;
+                    return Ok(Self(p));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let pid = std::fs::read_to_string(&p).ok().and_then(|t| t.trim().parse::<u32>().ok());
+                    if let Some(pid) = pid.filter(|&pid| alive_with(pid, "bench")) {
+                        bail!("{}: another rodyn bench (pid {pid}) works in this folder", out.display());
+                    }
+                    // Left by a bench that was killed: taken over.
+                    let _ = std::fs::remove_file(&p);
+                }
+                Err(e) => return Err(e).with_context(|| format!("creating {}", p.display())),
             }
         }
-        std::fs::write(&p, format!("{}\n", std::process::id())).with_context(|| format!("writing {}", p.display()))?;
-        Ok(Self(p))
+        bail!("{}: could not take the bench lock", p.display())
     }
 }
 
@@ -557,6 +600,18 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let out = std::fs::canonicalize(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     let lock = Lock::take(&out)?;
+    if let Some(p) = &args.only {
+        // Checked on the jobs' names before anything is generated.
+        let any = seeds.iter().any(|k| {
+            suite
+                .sequences
+                .iter()
+                .any(|s| suite.variants.iter().any(|v| matches(p, &format!("{}/{}/seed{k}", s.name, v.name))))
+        });
+        if !any {
+            bail!("--only {p}: no job matches (jobs are named SEQ/VARIANT/seedK)");
+        }
+    }
     let listing = args.dry_run && args.backend == Backend::Local;
     let seq_dirs = if args.collect || listing {
         // Nothing is generated: the folders the jobs were run on.
@@ -564,7 +619,14 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             .sequences
             .iter()
             .map(|s| match &s.source {
-                Source::Folder(d) => std::fs::canonicalize(d).unwrap_or_else(|_| d.clone()),
+                Source::Folder(d) => std::fs::canonicalize(d).unwrap_or_else(|_| {
+                    eprintln!(
+                        "rodyn bench: warning: sequence {} is not at {}; its jobs count as not run",
+                        s.name,
+                        d.display()
+                    );
+                    d.clone()
+                }),
                 Source::Synth(_) => out.join("data").join(&s.name),
             })
             .collect()
@@ -607,7 +669,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             match args.backend {
                 Backend::Local => {
                     reap_orphans(&pending);
-                    interrupted = run_local(pending, args.jobs.min(chosen.len()), &commit, &stop)?;
+                    let workers = args.jobs.min(pending.len());
+                    interrupted = run_local(pending, workers, &commit, &stop)?;
                 }
                 Backend::Slurm => {
                     let opts = slurm::Options {
@@ -649,7 +712,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
 /// Arguments of the hidden `rodyn bench-task`: one job of a Slurm array.
 #[derive(Args, Debug)]
 pub struct TaskArgs {
-    /// The job list (OUT/slurm/jobs.json).
+    /// The job list (OUT/slurm/jobs-N.json).
     pub jobs: PathBuf,
     /// The job's index in it (`$SLURM_ARRAY_TASK_ID`).
     pub index: usize,
@@ -664,6 +727,11 @@ pub fn run_task(args: &TaskArgs) -> Result<()> {
     let threads = std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|c| c.parse().ok()).unwrap_or_else(cores);
     let exe = std::env::current_exe().context("finding the rodyn binary")?;
     let commit = list["commit"].as_str().unwrap_or("unknown").to_owned();
+    if job_state(&job) == JobState::Done {
+        // A task rerun by Slurm (requeue) after its job finished.
+        eprintln!("rodyn bench-task: {} finished earlier", job.id);
+        return Ok(());
+    }
     eprintln!("rodyn bench-task: {} with {threads} thread(s)", job.id);
     match run_job(&exe, &job, threads, &commit, &stop_flag())? {
         Outcome::Ok => Ok(()),

@@ -78,65 +78,14 @@ fn active(id: &str) -> Result<bool> {
     Ok(!String::from_utf8_lossy(&o.stdout).trim().is_empty())
 }
 
-/// Submits `pending` as one array (or waits for the array an earlier bench submitted that still
-/// runs), waits for it and records tasks that left no result as failed.
-pub fn run(out: &Path, pending: &[Job], o: &Options, dry_run: bool, stop: &AtomicBool) -> Result<Ended> {
-    let dir = out.join("slurm");
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let submitted = dir.join("submitted.json");
-    let earlier = super::read_json(&submitted);
-    let earlier_id = earlier.as_ref().and_then(|v| v["job_id"].as_str().map(str::to_owned));
-    let (id, jobs) = match earlier_id {
-        Some(id) if !dry_run && active(&id)? => {
-            eprintln!("rodyn bench: Slurm array {id} of an earlier bench still runs; waiting for it");
-            let list = super::read_json(&dir.join("jobs.json")).context("reading the earlier job list")?;
-            let jobs: Vec<Job> = list["jobs"].as_array().into_iter().flatten().filter_map(Job::from_json).collect();
-            (id, jobs)
-        }
-        _ => {
-            let exe = std::env::current_exe().context("finding the rodyn binary")?;
-            let jobs_json = dir.join("jobs.json");
-            let list: Vec<_> = pending.iter().map(Job::to_json).collect();
-            write_json(&jobs_json, &json!({"commit": super::commit(), "jobs": list}))?;
-            let path = dir.join("bench.sbatch");
-            let text = script(&exe, &jobs_json, &dir, pending.len(), o);
-            rodyn_io::write_atomic(&path, |w| w.write_all(text.as_bytes()))
-                .with_context(|| format!("writing {}", path.display()))?;
-            if dry_run {
-                eprintln!(
-                    "rodyn bench: --dry-run: {} ({} array tasks); submit with `sbatch {}`",
-                    path.display(),
-                    pending.len(),
-                    path.display()
-                );
-                return Ok(Ended::DryRun);
-            }
-            let sub = tool("sbatch").arg("--parsable").arg(&path).output().with_context(|| {
-                "running sbatch (is Slurm installed? scripts/slurm-local.sh starts a one-node Slurm)".to_string()
-            })?;
-            if !sub.status.success() {
-                bail!("sbatch {}: {}", path.display(), String::from_utf8_lossy(&sub.stderr).trim());
-            }
-            let text = String::from_utf8_lossy(&sub.stdout);
-            let id = text.trim().split(';').next().unwrap_or("").to_owned();
-            if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
-                bail!("sbatch {}: unexpected answer {:?}", path.display(), text.trim());
-            }
-            write_json(&submitted, &json!({"job_id": id, "tasks": pending.len()}))?;
-            eprintln!(
-                "rodyn bench: submitted Slurm array {id}: {} tasks, {} at once, {} CPU(s) each",
-                pending.len(),
-                o.tasks_at_once,
-                o.cpus_per_task
-            );
-            (id, pending.to_vec())
-        }
-    };
+/// Waits for array `id` running `jobs` (cancelled on `stop`), then records the tasks that
+/// left no result as failed (node failure, time limit, out of memory).
+fn wait(id: &str, jobs: &[Job], dir: &Path, stop: &AtomicBool) -> Result<Ended> {
     let started = Instant::now();
     let mut last: Option<Instant> = None;
-    while active(&id)? {
+    while active(id)? {
         if stop.load(Ordering::Relaxed) {
-            let _ = tool("scancel").arg(&id).status();
+            let _ = tool("scancel").arg(id).status();
             eprintln!("rodyn bench: cancelled Slurm array {id}");
             return Ok(Ended::Interrupted);
         }
@@ -157,17 +106,97 @@ pub fn run(out: &Path, pending: &[Job], o: &Options, dry_run: bool, stop: &Atomi
     if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
         eprintln!();
     }
-    // A task that died before writing its result (node failure, time limit, out of memory).
     for (i, j) in jobs.iter().enumerate() {
         if job_state(j) == JobState::Pending {
             let log = dir.join(format!("{id}_{i}.out"));
+            let error = format!("the Slurm task left no result; see {}", log.display());
             write_json(
                 &j.dir.join(RESULT),
-                &json!({"status": "failed", "error": format!("the Slurm task left no result; see {}", log.display()), "args": j.args}),
+                &json!({"status": "failed", "error": error, "args": j.args, "spec": j.spec}),
             )?;
         }
     }
     Ok(Ended::Finished)
+}
+
+/// Values that go into `#SBATCH` lines as they are: no spaces or line breaks.
+fn check_value(what: &str, v: &str) -> Result<()> {
+    if v.is_empty() || v.chars().any(|c| c.is_whitespace() || c == '\'' || c == '"') {
+        bail!("{what} {v:?}: an #SBATCH value takes no spaces or quotes");
+    }
+    Ok(())
+}
+
+/// Submits `pending` as one array (first waiting for the array an earlier bench submitted, if it
+/// still runs, then submitting what it left), waits for it and records tasks that left no
+/// result as failed.
+pub fn run(out: &Path, pending: &[Job], o: &Options, dry_run: bool, stop: &AtomicBool) -> Result<Ended> {
+    let dir = out.join("slurm");
+    for (what, v) in [("slurm.partition", &o.partition), ("slurm.mem", &o.mem), ("slurm.time", &o.time)] {
+        if let Some(v) = v {
+            check_value(what, v)?;
+        }
+    }
+    check_value("the bench folder", &out.display().to_string())?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let submitted = dir.join("submitted.json");
+    if !dry_run {
+        if let Some(earlier) = super::read_json(&submitted) {
+            if let (Some(id), Some(list)) = (earlier["job_id"].as_str(), earlier["list"].as_str()) {
+                if active(id)? {
+                    eprintln!("rodyn bench: Slurm array {id} of an earlier bench still runs; waiting for it");
+                    let list = super::read_json(Path::new(list)).context("reading the earlier job list")?;
+                    let jobs: Vec<Job> =
+                        list["jobs"].as_array().into_iter().flatten().filter_map(Job::from_json).collect();
+                    if wait(id, &jobs, &dir, stop)? == Ended::Interrupted {
+                        return Ok(Ended::Interrupted);
+                    }
+                }
+            }
+        }
+    }
+    let pending: Vec<Job> = pending.iter().filter(|j| job_state(j) != JobState::Done).cloned().collect();
+    if pending.is_empty() {
+        return Ok(Ended::Finished);
+    }
+    let exe = std::env::current_exe().context("finding the rodyn binary")?;
+    // Each submission its own list: a queued task of an earlier array never reads a newer one.
+    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
+    let jobs_json = dir.join(format!("jobs-{stamp}.json"));
+    let list: Vec<_> = pending.iter().map(Job::to_json).collect();
+    write_json(&jobs_json, &json!({"commit": super::commit(), "jobs": list}))?;
+    let path = dir.join("bench.sbatch");
+    let text = script(&exe, &jobs_json, &dir, pending.len(), o);
+    rodyn_io::write_atomic(&path, |w| w.write_all(text.as_bytes()))
+        .with_context(|| format!("writing {}", path.display()))?;
+    if dry_run {
+        eprintln!(
+            "rodyn bench: --dry-run: {} ({} array tasks); submit with `sbatch {}`",
+            path.display(),
+            pending.len(),
+            path.display()
+        );
+        return Ok(Ended::DryRun);
+    }
+    let sub = tool("sbatch").arg("--parsable").arg(&path).output().with_context(|| {
+        "running sbatch (is Slurm installed? scripts/slurm-local.sh starts a one-node Slurm)".to_string()
+    })?;
+    if !sub.status.success() {
+        bail!("sbatch {}: {}", path.display(), String::from_utf8_lossy(&sub.stderr).trim());
+    }
+    let text = String::from_utf8_lossy(&sub.stdout);
+    let id = text.trim().split(';').next().unwrap_or("").to_owned();
+    if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
+        bail!("sbatch {}: unexpected answer {:?}", path.display(), text.trim());
+    }
+    write_json(&submitted, &json!({"job_id": id, "tasks": pending.len(), "list": jobs_json.display().to_string()}))?;
+    eprintln!(
+        "rodyn bench: submitted Slurm array {id}: {} tasks, {} at once, {} CPU(s) each",
+        pending.len(),
+        o.tasks_at_once,
+        o.cpus_per_task
+    );
+    wait(&id, &pending, &dir, stop)
 }
 
 #[cfg(test)]

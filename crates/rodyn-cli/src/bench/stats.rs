@@ -185,6 +185,17 @@ mod tests {
         assert!((w.p - 0.080_553).abs() < 1e-4, "{w:?}");
         assert!((pooled_std(&a, &b) - 2.5f64.sqrt()).abs() < 1e-12);
         assert!(welch(&a, &summary(&[1.0]).unwrap()).is_none());
+        // Unequal sizes and variances, where Welch's df differs from Student's: by hand,
+        // va = (5/3)/4, vb = 14/6, t = -4.5 / sqrt(va + vb), df = (va + vb)^2 / (va^2/3 + vb^2/5).
+        let a = summary(&[1.0, 2.0, 3.0, 4.0]).unwrap();
+        let b = summary(&[2.0, 4.0, 6.0, 8.0, 10.0, 12.0]).unwrap();
+        let (va, vb): (f64, f64) = (5.0 / 12.0, 14.0 / 6.0);
+        let w = welch(&a, &b).unwrap();
+        assert!((w.t + 4.5 / (va + vb).sqrt()).abs() < 1e-12, "{w:?}");
+        let df = (va + vb).powi(2) / (va * va / 3.0 + vb * vb / 5.0);
+        assert!((w.df - df).abs() < 1e-9 && (w.df - 6.5946).abs() < 1e-3, "{w:?}");
+        // |t| = 2.714 at df 6.59 lies between the 5% (2.40) and 2% (3.04) critical values.
+        assert!(w.p > 0.02 && w.p < 0.05, "{w:?}");
         let flat = summary(&[1.0, 1.0]).unwrap();
         assert_eq!(welch(&flat, &flat).unwrap().p, 1.0);
         assert_eq!(welch(&flat, &summary(&[2.0, 2.0]).unwrap()).unwrap().p, 0.0);
