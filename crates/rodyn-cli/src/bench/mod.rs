@@ -130,7 +130,9 @@ const PID: &str = "bench.pid";
 /// The state of `job` from its folder.
 pub fn job_state(job: &Job) -> JobState {
     let Some(r) = read_json(&job.dir.join(RESULT)) else { return JobState::Pending };
-    if r["spec"] != json!(job.spec) {
+        // (Results written before the spec was recorded are matched by their arguments.)
+    let same = if r["spec"].is_null() { r["args"] == json!(job.args) } else { r["spec"] == json!(job.spec) };
+    if !same {
         return JobState::Pending;
     }
     match r["status"].as_str() {
