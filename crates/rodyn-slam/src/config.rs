@@ -636,22 +636,15 @@ pub struct TrackingConfig {
     pub mask_margin_px: usize,
     /// Start of the optimisation.
     pub start: PoseStart,
-    /// The outlier test of iteration k > 0 uses the rays' render of iteration k - 1 (the same
-    /// rays, a pose one step away) instead of a render of its own: no probe pass. The code
-    /// renders anew; measured on the TUM fr1/rpy slice (edge tracking on, 250 frames) this is
-    /// both faster and no less accurate: tracking 458 ms instead of 1100 ms per frame, ATE
-    /// 2.57 cm instead of 2.96 cm. Default true.
+        /// The outlier test of iteration k > 0 uses the rays' render of iteration k - 1 (the same
+    /// rays, a pose one step away) instead of a probe pass of its own (the code renders anew).
+    /// True (docs/DECISIONS.md).
     pub reuse_outlier_ratios: bool,
     /// What non-keyframes keep (keyframes are always render-tracked from the edge pose).
     pub non_keyframe_pose: NonKeyframePose,
-    /// Rays along which the map has no surface (no sign change of the SDF: space not mapped
-    /// yet) are outliers of the tracking loss and stay out of the outlier test's median
-    /// (`rodyn_field::LossConfig::no_surface_outliers`; mapping keeps the code's test). The
-    /// code (false) ranks them by their huge ratio, so when they are over half of the rays the
-    /// median lands among them and no ray is an outlier: on the TUM fr1/rpy slice that happens
-    /// at frames 34-45, where the camera first sees the room's far side (50-75% of the rays
-    /// without a surface, the loss 20x its usual level), and render tracking moved the pose
-    /// up to 8.6 cm away from the edge pose there. Default true.
+        /// Rays along which the map has no surface (no SDF sign change: space not mapped yet) are
+    /// outliers of the tracking loss and stay out of the outlier test's median (the code, false,
+    /// ranks them by their huge ratio). True (docs/DECISIONS.md).
     pub no_surface_outliers: bool,
 }
 
@@ -759,10 +752,8 @@ pub struct MotionConfig {
     /// smaller than this share of the image are dropped before the map check (0: keep all).
     /// 0.002: ~370 px of the 496x368 TUM image, a person across the room covers ~2%.
     pub min_region_share: f64,
-    /// Also drop the network part's specks before the map check, and every part's after it
-    /// (what the check left of regions it dropped in part) (false). TUM composite (full
-    /// profile, seed 0): mask IoU 0.407 -> 0.421, ATE 3.05 -> 2.64 cm; but the clean slice
-    /// 2.51 -> 2.72 cm and Bonn crowd 2.85 -> 3.01 cm in the same seed, so off by default.
+        /// Also drop the network part's specks before the map check, and every part's after it
+    /// (what the check left of regions it dropped in part). False (docs/DECISIONS.md).
     pub despeckle_checked: bool,
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].
@@ -771,9 +762,8 @@ pub struct MotionConfig {
     /// keyframes whose points it sees through (its depth at the point's pixel, outside its
     /// motion mask, lies beyond the point by `retract_tolerance_m` plus 5% of the point's depth)
     /// leave the keyframe database, so bundle adjustment stops fitting what an earlier
-    /// keyframe's mask missed, above all keyframe 0's, made before any flow window (0 = off).
-    /// walking_static (seed 3) with 8: 0.713 cm against 0.702 cm, 2744 rays retracted over 60
-    /// keyframes (of 14476 each): too few to matter, so off.
+        /// keyframe's mask missed, above all keyframe 0's, made before any flow window (0 = off,
+    /// the default; docs/DECISIONS.md).
     pub retract_keyframes: usize,
     /// See `retract_keyframes`, metres (0.05).
     pub retract_tolerance_m: f64,
@@ -787,16 +777,9 @@ pub struct MotionConfig {
     /// part needs `depth_check` too. Frame 0 is what the first-frame mapping bakes into the
     /// map, and without this only the network masks it; the frames after it get these parts
     /// carried, only where the part adds a region's worth (`min_region_share`) to the network's
-    /// mask (else frames 1-4 get nothing carried, as with 0; frame 0 keeps what it found). The run starts
+        /// mask (else frames 1-4 get nothing carried, as with 0; frame 0 keeps what it found). The run starts
     /// once those frames have arrived (a latency of `n * keyframe_every` frames at the start,
-    /// nothing after). walking_static with 4: ATE 0.678 cm against 0.702 with 0 (seed 3),
-    /// 0.648 against 0.73 (seed 0), 0.683 against 0.77 (seed 2); balloon 0.81 against 0.86 (its
-    /// frame 0's mask IoU 0.78 against 0, the network does not see a balloon); the TUM and
-    /// BONN slices and the `static` preset find nothing ahead beyond the network's mask, and
-    /// their runs were byte-identical to those with 0 (measured, not guaranteed).
-    /// walking_xyz, with the part always carried: 0.99 / 0.99 cm against 0.91 / 0.88 at seeds
-    /// 0 / 2 (its frame 0 gains 8 pixels, and frames 1-4 got the carried part); with the
-    /// region's-worth rule its trajectory is that with 0 (seed 0, byte-identical).
+    /// nothing after): not causal. docs/DECISIONS.md has how 4 was chosen.
     pub look_ahead: usize,
     /// The pose of each frame ahead relative to frame 0, from their flow and depths.
     pub look_ahead_pose: rodyn_vision::FlowPoseConfig,
