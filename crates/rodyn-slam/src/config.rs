@@ -636,13 +636,13 @@ pub struct TrackingConfig {
     pub mask_margin_px: usize,
     /// Start of the optimisation.
     pub start: PoseStart,
-        /// The outlier test of iteration k > 0 uses the rays' render of iteration k - 1 (the same
+    /// The outlier test of iteration k > 0 uses the rays' render of iteration k - 1 (the same
     /// rays, a pose one step away) instead of a probe pass of its own (the code renders anew).
     /// True (docs/DECISIONS.md).
     pub reuse_outlier_ratios: bool,
     /// What non-keyframes keep (keyframes are always render-tracked from the edge pose).
     pub non_keyframe_pose: NonKeyframePose,
-        /// Rays along which the map has no surface (no SDF sign change: space not mapped yet) are
+    /// Rays along which the map has no surface (no SDF sign change: space not mapped yet) are
     /// outliers of the tracking loss and stay out of the outlier test's median (the code, false,
     /// ranks them by their huge ratio). True (docs/DECISIONS.md).
     pub no_surface_outliers: bool,
@@ -752,7 +752,7 @@ pub struct MotionConfig {
     /// smaller than this share of the image are dropped before the map check (0: keep all).
     /// 0.002: ~370 px of the 496x368 TUM image, a person across the room covers ~2%.
     pub min_region_share: f64,
-        /// Also drop the network part's specks before the map check, and every part's after it
+    /// Also drop the network part's specks before the map check, and every part's after it
     /// (what the check left of regions it dropped in part). False (docs/DECISIONS.md).
     pub despeckle_checked: bool,
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
@@ -762,7 +762,7 @@ pub struct MotionConfig {
     /// keyframes whose points it sees through (its depth at the point's pixel, outside its
     /// motion mask, lies beyond the point by `retract_tolerance_m` plus 5% of the point's depth)
     /// leave the keyframe database, so bundle adjustment stops fitting what an earlier
-        /// keyframe's mask missed, above all keyframe 0's, made before any flow window (0 = off,
+    /// keyframe's mask missed, above all keyframe 0's, made before any flow window (0 = off,
     /// the default; docs/DECISIONS.md).
     pub retract_keyframes: usize,
     /// See `retract_keyframes`, metres (0.05).
@@ -777,7 +777,7 @@ pub struct MotionConfig {
     /// part needs `depth_check` too. Frame 0 is what the first-frame mapping bakes into the
     /// map, and without this only the network masks it; the frames after it get these parts
     /// carried, only where the part adds a region's worth (`min_region_share`) to the network's
-        /// mask (else frames 1-4 get nothing carried, as with 0; frame 0 keeps what it found). The run starts
+    /// mask (else frames 1-4 get nothing carried, as with 0; frame 0 keeps what it found). The run starts
     /// once those frames have arrived (a latency of `n * keyframe_every` frames at the start,
     /// nothing after): not causal. docs/DECISIONS.md has how 4 was chosen.
     pub look_ahead: usize,

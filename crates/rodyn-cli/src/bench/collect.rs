@@ -110,7 +110,15 @@ fn versus(c: &Cell, base: &Cell) -> Option<(f64, Option<f64>, f64, &'static str)
 }
 
 /// Writes results.csv, summary.md and report.html into `out`; returns the summary's text.
-pub fn collect(suite: &Suite, out: &Path, jobs: &[Job], seeds: &[u64], baseline: Option<&str>) -> Result<String> {
+/// `again` is the command that writes the tables again (said in summary.md).
+pub fn collect(
+    suite: &Suite,
+    out: &Path,
+    jobs: &[Job],
+    seeds: &[u64],
+    baseline: Option<&str>,
+    again: &str,
+) -> Result<String> {
     let rows: Vec<Row> = jobs
         .iter()
         .map(|j| Row {
@@ -184,6 +192,7 @@ pub fn collect(suite: &Suite, out: &Path, jobs: &[Job], seeds: &[u64], baseline:
     let mut md = String::new();
     let seeds_text: Vec<String> = seeds.iter().map(u64::to_string).collect();
     let _ = writeln!(md, "# rodyn bench: {}\n", suite.path.display());
+    let _ = writeln!(md, "Written by `{again}` (which writes it again).\n");
     let _ = writeln!(
         md,
         "Seeds {}; commit {}. ATE RMSE over the seeds: mean ± sample std, median, worst; RPE at one frame (RMSE); path = estimated over true length; s/frame after frame 0 and frame 0 in seconds (medians over the seeds).\n",

@@ -130,7 +130,7 @@ const PID: &str = "bench.pid";
 /// The state of `job` from its folder.
 pub fn job_state(job: &Job) -> JobState {
     let Some(r) = read_json(&job.dir.join(RESULT)) else { return JobState::Pending };
-        // (Results written before the spec was recorded are matched by their arguments.)
+    // (Results written before the spec was recorded are matched by their arguments.)
     let same = if r["spec"].is_null() { r["args"] == json!(job.args) } else { r["spec"] == json!(job.spec) };
     if !same {
         return JobState::Pending;
@@ -695,7 +695,14 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             }
         }
     }
-    let table = collect::collect(&suite, &out, &all, &seeds, args.baseline.as_deref())?;
+    let mut again = format!("rodyn bench {} --out {} --collect", args.suite.display(), args.out.display());
+    if let Some(s) = &args.seeds {
+        again += &format!(" --seeds {s}");
+    }
+    if let Some(b) = &args.baseline {
+        again += &format!(" --baseline {b}");
+    }
+    let table = collect::collect(&suite, &out, &all, &seeds, args.baseline.as_deref(), &again)?;
     println!("{table}");
     eprintln!(
         "rodyn bench: results in {}, {} and {}",
