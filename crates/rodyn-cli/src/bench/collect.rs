@@ -53,6 +53,8 @@ fn value_text(v: &Value) -> String {
 struct Cell {
     ok: usize,
     total: usize,
+    /// Jobs that ran (finished or failed).
+    ran: usize,
     ate_cm: Option<Summary>,
     rpe_mm: Option<Summary>,
     rpe_deg: Option<Summary>,
@@ -74,6 +76,7 @@ fn cell(rows: &[&Row]) -> Cell {
         // The seeds the figures stand on (finished jobs with an ATE).
         ok: ate_cm.map_or(0, |s| s.n),
         total: rows.len(),
+        ran: rows.iter().filter(|r| r.state != JobState::Pending).count(),
         ate_cm,
         rpe_mm: of("rpe_trans_m", 1000.0),
         rpe_deg: of("rpe_rot_deg", 1.0),
@@ -210,6 +213,10 @@ pub fn collect(
     let _ = writeln!(md, "{head}\n{rule}");
     for (s, row) in suite.sequences.iter().zip(&cells) {
         for (v, c) in suite.variants.iter().zip(row) {
+            // A sequence x variant none of whose jobs has run yet is only counted below.
+            if c.ran == 0 {
+                continue;
+            }
             let _ = write!(
                 md,
                 "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",

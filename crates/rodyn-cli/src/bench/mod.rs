@@ -601,7 +601,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let out = std::fs::canonicalize(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
-    let lock = Lock::take(&out)?;
+    // --collect only reads the jobs (and writes the tables atomically): allowed beside a bench.
+    let lock = if args.collect { None } else { Some(Lock::take(&out)?) };
     if let Some(p) = &args.only {
         // Checked on the jobs' names before anything is generated.
         let any = seeds.iter().any(|k| {
