@@ -137,6 +137,17 @@ fn attr_str(n: &NodeProto, name: &str, default: &str) -> String {
 }
 
 /// Dims of rank <= 4 with a batch of 1 as `(c, h, w)` (missing leading dims are 1).
+/// Largest side of any value's (C, H, W) and largest value size a model may have: a crafted
+/// model must not make rodyn allocate without bound (MediaPipe's largest is 16x256x256).
+const MAX_SIDE: usize = 16384;
+const MAX_ELEMENTS: usize = 1 << 28;
+/// Largest kernel, stride, dilation and pad an attribute may give.
+const MAX_ATTR: i64 = 4096;
+
+fn shape_fits((c, h, w): (usize, usize, usize)) -> bool {
+    c.max(h).max(w) <= MAX_SIDE && c.checked_mul(h).and_then(|v| v.checked_mul(w)).is_some_and(|v| v <= MAX_ELEMENTS)
+}
+
 fn chw(dims: &[usize]) -> Option<(usize, usize, usize)> {
     if dims.len() > 4 || (dims.len() == 4 && dims[0] != 1) {
         return None;
@@ -181,6 +192,9 @@ impl Compiler<'_> {
     }
 
     fn push(&mut self, n: &NodeProto, step: Step, shape: (usize, usize, usize)) -> Result<()> {
+        if !shape_fits(shape) {
+            return Err(self.bad(n, format!("output of {shape:?} (C, H, W) is larger than rodyn runs ({MAX_SIDE} per side, {MAX_ELEMENTS} values)")));
+        }
         let id = self.shapes.len();
         self.shapes.push(shape);
         self.steps.push((step, id));
@@ -216,18 +230,20 @@ impl Compiler<'_> {
     fn spatial_attr(&self, n: &NodeProto, name: &str, default: [usize; 2]) -> Result<[usize; 2]> {
         match attr_ints(n, name) {
             None => Ok(default),
-            Some(v) if v.len() == 2 && v.iter().all(|&x| x >= 1) => Ok([v[0] as usize, v[1] as usize]),
-            Some(v) => Err(self.bad(n, format!("{name} {v:?}: expected two positive values (2D)"))),
+            Some(v) if v.len() == 2 && v.iter().all(|&x| (1..=MAX_ATTR).contains(&x)) => {
+                Ok([v[0] as usize, v[1] as usize])
+            }
+            Some(v) => Err(self.bad(n, format!("{name} {v:?}: expected two values in 1..={MAX_ATTR} (2D)"))),
         }
     }
 
     fn pads_attr(&self, n: &NodeProto) -> Result<[usize; 4]> {
         match attr_ints(n, "pads") {
             None => Ok([0; 4]),
-            Some(v) if v.len() == 4 && v.iter().all(|&x| x >= 0) => {
+            Some(v) if v.len() == 4 && v.iter().all(|&x| (0..=MAX_ATTR).contains(&x)) => {
                 Ok([v[0] as usize, v[1] as usize, v[2] as usize, v[3] as usize])
             }
-            Some(v) => Err(self.bad(n, format!("pads {v:?}: expected four non-negative values"))),
+            Some(v) => Err(self.bad(n, format!("pads {v:?}: expected four values in 0..={MAX_ATTR}"))),
         }
     }
 
@@ -243,7 +259,13 @@ impl Compiler<'_> {
             return Err(self.bad(n, format!("weight of shape {wd:?}: only 2D convolutions are supported")));
         }
         let group = attr_int(n, "group", 1);
-        let group = usize::try_from(group).ok().filter(|&g| g >= 1).ok_or_else(|| self.bad(n, "group < 1"))?;
+        let group = usize::try_from(group)
+            .ok()
+            .filter(|&g| (1..=c.max(1)).contains(&g))
+            .ok_or_else(|| self.bad(n, format!("group {group}: expected 1..={c} (the input's channels)")))?;
+        if group.checked_mul(wd[1]) != Some(c) {
+            return Err(self.bad(n, format!("weight {wd:?} with group {group} does not fit an input of {c} channels")));
+        }
         let kernel = self.spatial_attr(n, "kernel_shape", [wd[2], wd[3]])?;
         if kernel != [wd[2], wd[3]] {
             return Err(self.bad(n, format!("kernel_shape {kernel:?} differs from the weight's {:?}", &wd[2..])));
@@ -340,7 +362,9 @@ impl Compiler<'_> {
             dilation: self.spatial_attr(n, "dilations", [1, 1])?,
             output_padding: match attr_ints(n, "output_padding") {
                 None => [0, 0],
-                Some(v) if v.len() == 2 && v.iter().all(|&p| p >= 0) => [v[0] as usize, v[1] as usize],
+                Some(v) if v.len() == 2 && v.iter().all(|&p| (0..=MAX_ATTR).contains(&p)) => {
+                    [v[0] as usize, v[1] as usize]
+                }
                 Some(v) => return Err(self.bad(n, format!("output_padding {v:?}"))),
             },
         };
@@ -556,8 +580,12 @@ impl Network {
             .as_deref()
             .filter(|d| d.len() == 4 && d[0] == 1 && d[1..].iter().all(|&v| v > 0))
             .and_then(chw)
+            .filter(|&s| shape_fits(s))
             .ok_or_else(|| {
-                bad(format!("input `{}` has shape {:?}; a fixed [1, C, H, W] was expected", input.name, input.dims))
+                bad(format!(
+                    "input `{}` has shape {:?}; a fixed [1, C, H, W] was expected (at most {MAX_SIDE} per side, {MAX_ELEMENTS} values)",
+                    input.name, input.dims
+                ))
             })?;
         let [output] = g.outputs.as_slice() else {
             return Err(bad(format!("{} graph outputs; one score map was expected", g.outputs.len())));

@@ -493,6 +493,30 @@ mod tests {
         let e = Segmenter::new(&onnx(write_temp("dyn.onnx", &dynamic).1)).unwrap_err().to_string();
         assert!(e.contains("dyn.onnx") && e.contains("fixed [1, C, H, W]"), "{e}");
 
+        // Sizes a crafted model claims are refused before anything is allocated: a Resize to
+        // 1e9 x 1e9, an input of 100000 x 100000, a stride of 2^40, a group the input cannot hold.
+        let huge = tensor_i64("sizes", &[1, 3, 1_000_000_000, 1_000_000_000]);
+        let up = node("Resize", &["image", "", "", "sizes"], &["y"], &[], &[]);
+        let resize = model(&[up], &[huge], value_info("image", &[1, 3, 8, 8]), value_info("y", &[1, 3, 8, 8]));
+        let e = Segmenter::new(&onnx(write_temp("huge_resize.onnx", &resize).1)).unwrap_err().to_string();
+        assert!(e.contains("huge_resize.onnx") && e.contains("larger than rodyn runs"), "{e}");
+        let relu = node("Relu", &["image"], &["y"], &[], &[]);
+        let big = model(&[relu], &[], value_info("image", &[1, 3, 100_000, 100_000]), value_info("y", &[1, 3, 8, 8]));
+        let e = Segmenter::new(&onnx(write_temp("big_input.onnx", &big).1)).unwrap_err().to_string();
+        assert!(e.contains("big_input.onnx") && e.contains("at most 16384 per side"), "{e}");
+        let kernel: (&str, &[i64]) = ("kernel_shape", &[1, 1]);
+        let stride: (&str, &[i64]) = ("strides", &[1 << 40, 1]);
+        for (name, ints, int) in
+            [("strides", vec![kernel, stride], vec![]), ("group", vec![kernel], vec![("group", 1i64 << 40)])]
+        {
+            let w = tensor_f32("w", &[3, 3, 1, 1], &[0.0; 9]);
+            let conv = node("Conv", &["image", "w"], &["y"], &ints, &int);
+            let m = model(&[conv], &[w], value_info("image", &[1, 3, 8, 8]), value_info("y", &[1, 3, 8, 8]));
+            let file = format!("bad_{name}.onnx");
+            let e = Segmenter::new(&onnx(write_temp(&file, &m).1)).unwrap_err().to_string();
+            assert!(e.contains(&file) && e.contains(name), "{e}");
+        }
+
         let bad_threshold = SegmentConfig { threshold: f32::NAN, ..SegmentConfig::default() };
         assert!(Segmenter::new(&bad_threshold).unwrap_err().to_string().contains("threshold"));
     }
