@@ -533,6 +533,10 @@ fn the_report_shows_the_run_in_a_browser() {
     let iou = metrics["mask_iou_mean"].as_f64().unwrap();
     // Its own masks find the people (about 0.8 here; no mask scores 0, all moving ~0.1).
     assert!(iou > 0.5 && iou <= 1.0 && metrics["mask_iou_frames"].as_u64().unwrap() >= 1, "{metrics}");
+    // And it tracks through the people with them, the whole method in the loop (the network,
+    // flow and the other parts on): centimetres, where a track the people drag is tens.
+    let ate = metrics["ate_rmse_m"].as_f64().unwrap();
+    assert!(ate < 0.05, "ATE {ate} m with the run's own masks");
     let page = std::fs::read_to_string(a.join("report.html")).unwrap();
     for heading in ["Trajectory and error", "Time per frame", "Motion masks", "The map rendered", "Mesh"] {
         assert!(page.contains(heading), "the page lacks `{heading}`");
