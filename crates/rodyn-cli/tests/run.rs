@@ -437,7 +437,11 @@ fn ctrl_c_keeps_the_trajectory_so_far() {
     let dir = temp_dir("sigint");
     let cfg = small_config(&dir);
     let out = dir.join("out");
-    let walking = sequence(&dir);
+    // The handler is registered before frame 0 is processed and OUT written, so the signal,
+    // sent once the first trajectory is in OUT, cannot beat it; 40 frames keep the run's end
+    // far (39 more frames to go) from the signal on any machine.
+    let walking = dir.join("long");
+    synth(&walking, "walking_xyz", 40);
     let child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
         .args(run_args(walking.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap()))
         .stderr(std::process::Stdio::piped())
@@ -455,7 +459,7 @@ fn ctrl_c_keeps_the_trajectory_so_far() {
     assert_eq!(o.status.code(), Some(130), "{err}");
     assert!(err.contains("interrupted") && !err.contains("panicked"), "{err}");
     let traj = rodyn_io::Trajectory::read_tum(out.join("trajectory.txt")).unwrap();
-    assert!(!traj.is_empty() && traj.len() < 12, "{} poses", traj.len());
+    assert!(!traj.is_empty() && traj.len() < 40, "{} poses", traj.len());
     let timing: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
     assert_eq!(timing["frames"].as_array().unwrap().len(), traj.len());
