@@ -220,6 +220,8 @@ fn bad_inputs_fail_cleanly() {
         &["max_time_diff_s"],
     );
     assert_clean_failure(&rodyn(&["eval", "rpe", "--gt", g, "--est", e, "--delta", "0"]), &["delta"]);
+    // Bounded: the association lists every candidate pair within the tolerance.
+    assert_clean_failure(&rodyn(&["eval", "ate", "--gt", g, "--est", e, "--max-time-diff", "1e9"]), &["0..=1 seconds"]);
     // Options of `info` on the real slice.
     let Some(d) = rodyn_testdata::tum_slice() else { return };
     assert_clean_failure(

@@ -60,12 +60,16 @@ pub struct RpeResult {
     pub delta: usize,
 }
 
+/// Largest association tolerance, seconds (as the sequence reader's).
+pub const MAX_TIME_DIFF_S: f64 = 1.0;
+
 /// Associated (gt, est) pose pairs.
 fn pairs(gt: &Trajectory, est: &Trajectory, max_diff_s: f64) -> Result<Vec<(usize, usize)>, EvalError> {
-    if !(max_diff_s.is_finite() && max_diff_s >= 0.0) {
+    // Bounded: the association lists every candidate pair within the tolerance (n x m at 1e9 s).
+    if !(max_diff_s.is_finite() && (0.0..=MAX_TIME_DIFF_S).contains(&max_diff_s)) {
         return Err(EvalError::InvalidOption {
             field: "max_time_diff_s",
-            message: format!("{max_diff_s} is not a non-negative number"),
+            message: format!("{max_diff_s} must be in 0..={MAX_TIME_DIFF_S} seconds"),
         });
     }
     let p = associate(&gt.timestamps(), &est.timestamps(), max_diff_s);

@@ -76,13 +76,13 @@ proptest! {
     fn ate_gives_a_result_or_a_named_error(gt in trajectory(), est in trajectory(), tol in tolerance(), alignment in alignment()) {
         match ate(&gt, &est, &AteOptions { max_time_diff_s: tol, alignment }) {
             Ok(r) => {
-                prop_assert!(tol.is_finite() && tol >= 0.0, "accepted max_time_diff_s {tol}");
+                prop_assert!(tol.is_finite() && (0.0..=1.0).contains(&tol), "accepted max_time_diff_s {tol}");
                 prop_assert_eq!(r.errors_m.len(), r.stats.count);
                 prop_assert!(r.stats.count >= 1 && r.stats.count <= gt.len().min(est.len()));
             }
             Err(EvalError::InvalidOption { field, .. }) => {
                 prop_assert_eq!(field, "max_time_diff_s");
-                prop_assert!(!(tol.is_finite() && tol >= 0.0));
+                prop_assert!(!(tol.is_finite() && (0.0..=1.0).contains(&tol)));
             }
             Err(e @ (EvalError::NoPairs { .. } | EvalError::TooFewPairs { .. })) => {
                 prop_assert!(!e.to_string().is_empty());
@@ -96,13 +96,13 @@ proptest! {
     fn rpe_gives_a_result_or_a_named_error(gt in trajectory(), est in trajectory(), d in delta(), tol in tolerance()) {
         match rpe(&gt, &est, d, tol) {
             Ok(r) => {
-                prop_assert!(d >= 1 && tol.is_finite() && tol >= 0.0);
+                prop_assert!(d >= 1 && tol.is_finite() && (0.0..=1.0).contains(&tol));
                 prop_assert_eq!(r.translation.count, r.rotation_deg.count);
                 prop_assert!(r.rotation_deg.max <= 180.0 + 1e-9 || r.rotation_deg.max.is_nan());
             }
             Err(EvalError::InvalidOption { field, message }) => {
                 prop_assert!(
-                    (field == "delta" && d == 0) || (field == "max_time_diff_s" && !(tol.is_finite() && tol >= 0.0)),
+                    (field == "delta" && d == 0) || (field == "max_time_diff_s" && !(tol.is_finite() && (0.0..=1.0).contains(&tol))),
                     "{field}: {message} (delta {d}, tolerance {tol})"
                 );
             }
