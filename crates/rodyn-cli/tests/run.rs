@@ -390,6 +390,13 @@ fn bad_input_is_a_clear_error() {
     .unwrap();
     std::fs::write(map.join("field.rfld"), b"RODYNFLD garbage").unwrap();
     assert_clean_failure(&mesh(&map, "0.05"), &["field.rfld"]);
+    // A map.toml camera of absurd size is refused when read (it overflowed w * h in render).
+    let huge = "version = 1\n[camera]\nwidth = 1e10\nheight = 12\nfx = 10.0\nfy = 10.0\ncx = 8.0\ncy = 6.0\n";
+    std::fs::write(map.join("map.toml"), huge).unwrap();
+    assert_clean_failure(&mesh(&map, "0.05"), &["map.toml", "width", "1..=32768"]);
+    // rodyn report --views beyond any use (it overflowed 2 * views).
+    let o = rodyn(&["report", out.to_str().unwrap(), "--views", "9223372036854775808"]);
+    assert_clean_failure(&o, &["--views"]);
     assert_clean_failure(&mesh(&map, "0"), &["--voxel"]);
     assert!(!ply.exists());
 }

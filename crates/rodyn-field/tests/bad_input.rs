@@ -181,3 +181,24 @@ proptest! {
         }
     }
 }
+
+/// A header announcing n = 2^62 - 27 parameters puts the body's end 3 bytes short of
+/// `usize::MAX`, where adding the 8-byte checksum overflowed (a panic in debug builds).
+#[test]
+fn a_parameter_count_at_the_edge_of_usize_is_an_error() {
+    let field =
+        Field::new(FieldConfig { log2_table_size: 6, finest_voxel_m: 0.5, seed: 2, ..Default::default() }, small_box())
+            .unwrap();
+    let dir = rodyn_testdata::TestDir::new("field-edge");
+    let path = dir.join("map.field");
+    field.save(&path).unwrap();
+    let mut bytes = std::fs::read(&path).unwrap();
+    let n: u64 = (1 << 62) - 27;
+    bytes[96..104].copy_from_slice(&n.to_le_bytes());
+    let body = bytes.len() - 8;
+    let sum = fnv1a(&bytes[..body]);
+    bytes[body..].copy_from_slice(&sum.to_le_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    let e = Field::load(&path).unwrap_err().to_string();
+    assert!(e.contains("map.field") && e.contains("announces"), "{e}");
+}
