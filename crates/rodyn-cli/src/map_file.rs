@@ -179,3 +179,20 @@ pub fn run_mesh(args: &MeshArgs) -> Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn a_map_left_aside_by_a_stopped_swap_is_named() {
+        // `write_map` moves OUT/map to OUT/map.old before OUT/map.partial takes its place; a
+        // run stopped between the two leaves no map, and reading it says where the old one is.
+        let out = rodyn_testdata::TestDir::new("map-aside");
+        std::fs::create_dir_all(out.join("map.old")).unwrap();
+        std::fs::write(out.join("map.old/map.toml"), "version = 1\n").unwrap();
+        let e = format!("{:#}", read_map(&out).err().unwrap());
+        assert!(e.contains("map.old") && e.contains("rename it to map"), "{e}");
+    }
+}
