@@ -62,7 +62,8 @@ pub(crate) fn escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
-fn read_json(path: &Path) -> Option<Value> {
+/// A JSON file, or `None` if it is missing or not JSON.
+pub(crate) fn read_json(path: &Path) -> Option<Value> {
     std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok())
 }
 

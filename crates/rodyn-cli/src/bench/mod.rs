@@ -8,6 +8,7 @@ mod slurm;
 mod stats;
 mod suite;
 
+use crate::report::read_json;
 use crate::synth::SynthArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
@@ -142,10 +143,6 @@ pub fn job_state(job: &Job) -> JobState {
     }
 }
 
-fn read_json(path: &Path) -> Option<Value> {
-    std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok())
-}
-
 fn write_json(path: &Path, v: &Value) -> Result<()> {
     let text = serde_json::to_string_pretty(v)? + "\n";
     rodyn_io::write_atomic(path, |w| w.write_all(text.as_bytes()))
@@ -170,6 +167,11 @@ fn matches(pattern: &str, text: &str) -> bool {
         }
     }
     true
+}
+
+/// A job's name: `SEQ/VARIANT/seedK` (what `--only` matches).
+fn job_id(sequence: &str, variant: &str, seed: u64) -> String {
+    format!("{sequence}/{variant}/seed{seed}")
 }
 
 /// FNV-1a (64 bit): a stable name for a text.
@@ -292,7 +294,7 @@ fn jobs(suite: &Suite, out: &Path, seq_dirs: &[PathBuf], seeds: &[u64]) -> Resul
                 let spec = spec(&args, out);
                 all.push(Job {
                     spec,
-                    id: format!("{}/{}/seed{seed}", s.name, v.name),
+                    id: job_id(&s.name, &v.name, seed),
                     sequence: s.name.clone(),
                     variant: v.name.clone(),
                     seed,
@@ -606,10 +608,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     if let Some(p) = &args.only {
         // Checked on the jobs' names before anything is generated.
         let any = seeds.iter().any(|k| {
-            suite
-                .sequences
-                .iter()
-                .any(|s| suite.variants.iter().any(|v| matches(p, &format!("{}/{}/seed{k}", s.name, v.name))))
+            suite.sequences.iter().any(|s| suite.variants.iter().any(|v| matches(p, &job_id(&s.name, &v.name, *k))))
         });
         if !any {
             bail!("--only {p}: no job matches (jobs are named SEQ/VARIANT/seedK)");
