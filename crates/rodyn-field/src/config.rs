@@ -336,4 +336,17 @@ pub enum Mode {
     Track,
     /// Mapping: loss and every gradient (table, decoders, poses).
     Map,
+    /// Mapping on the free-space and SDF band terms alone (the truncated signed distance
+    /// along each ray is known from its depth): every gradient of those terms, no rendering,
+    /// no colour, no outlier test; only samples in front of `D + tr` are evaluated. The
+    /// results are those of [`Mode::Map`] with `rgb = depth = 0` and `outlier_factor = None`;
+    /// renders are zeros.
+    Fit,
+}
+
+impl Mode {
+    /// Whether the pass fills the parameter gradient (Map and Fit).
+    pub fn updates_map(self) -> bool {
+        matches!(self, Mode::Map | Mode::Fit)
+    }
 }

@@ -448,6 +448,13 @@ pub fn reference_pass(
     batch.validate()?;
     render.validate()?;
     loss_cfg.validate()?;
+    if mode == Mode::Fit {
+        // Fit is Map on the free-space and SDF terms alone, with nothing rendered.
+        let sdf_only = LossConfig { rgb: 0.0, depth: 0.0, outlier_factor: None, ..loss_cfg.clone() };
+        let mut pass = reference_pass(field, params, batch, render, &sdf_only, Mode::Map)?;
+        pass.renders.iter_mut().for_each(|r| *r = ([0.0; 3], 0.0, 0.0));
+        return Ok(pass);
+    }
     let tr = field.config().truncation_m;
     let rendered: Vec<Rendered> = (0..batch.rays.len()).map(|i| render_ray(field, params, batch, i, render)).collect();
     let parts = parts(field, batch, render, loss_cfg, &rendered);

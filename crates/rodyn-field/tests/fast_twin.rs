@@ -125,6 +125,82 @@ fn fast_equals_reference_with_every_ray_role() {
     compare_batch(&base, &no_filters, 2, Kernel::Auto, &batch);
 }
 
+/// Fit mode (the SDF terms alone, nothing rendered) against the reference twin's Fit, on a
+/// batch with every ray role, both kernels: the outlier test a Map pass would run is ignored.
+#[test]
+fn fit_mode_equals_reference() {
+    let mut batch = test_batch(96, 3, 8);
+    for (i, r) in batch.rays.iter_mut().enumerate() {
+        match i % 12 {
+            3 => r.weight = 0.0,
+            5 => r.depth_m = 2.6,
+            7 => r.depth_m = 0.0,
+            _ => {}
+        }
+    }
+    let field = test_field(4);
+    let params: Vec<f64> = field.params().iter().map(|&p| p as f64).collect();
+    let render = RenderConfig { near_m: 0.1, far_m: 1.85, jitter: true, seed: 3, ..Default::default() };
+    let loss = LossConfig { outlier_factor: Some(2.0), ..Default::default() };
+    let r = reference_pass(&field, &params, &batch, &render, &loss, Mode::Fit).unwrap();
+    assert!(r.loss.free_space > 0.0 && r.loss.sdf_middle > 0.0 && r.loss.sdf_tail > 0.0);
+    assert_eq!((r.loss.rgb, r.loss.depth), (0.0, 0.0));
+    for (workers, kernel) in [(2, Kernel::Auto), (3, Kernel::Portable)] {
+        let mut e = Engine::new(workers);
+        e.set_kernel(kernel);
+        let s = e.run(&field, &batch, &render, &loss, Mode::Fit).unwrap();
+        assert_eq!(e.ray_valid().collect::<Vec<_>>(), r.full, "{kernel:?}: ray roles");
+        assert_eq!((s.outlier_rays, s.colour_samples, s.probe_samples), (0, 0, 0), "{s:?}");
+        for (name, x, y) in [
+            ("total", s.loss.total, r.loss.total),
+            ("fs", s.loss.free_space, r.loss.free_space),
+            ("mid", s.loss.sdf_middle, r.loss.sdf_middle),
+            ("tail", s.loss.sdf_tail, r.loss.sdf_tail),
+        ] {
+            assert!(rel(x, y) < TWIN_REL_TOL, "{kernel:?} loss {name}: fast {x} vs reference {y}");
+        }
+        assert!(e.renders.iter().all(|x| *x == [0.0; 5]));
+        let lay = field.layout();
+        for (name, range) in [("grid", &lay.grid), ("w1", &lay.w1), ("w2", &lay.w2)] {
+            let err = group_rel(&e.grad[range.clone()], &r.param_grad[range.clone()]);
+            assert!(err < TWIN_REL_TOL, "{kernel:?} {name} gradient: relative error {err:e}");
+        }
+        // No colour term: the colour decoder gets nothing, in both.
+        for range in [&lay.c1, &lay.c2] {
+            assert!(e.grad[range.clone()].iter().all(|g| *g == 0.0));
+            assert!(r.param_grad[range.clone()].iter().all(|g| *g == 0.0));
+        }
+        for (p, (f, rf)) in e.pose_grad.iter().zip(&r.pose_grad).enumerate() {
+            let diff: f64 = (0..6).map(|k| (f[k] - rf[k]).powi(2)).sum::<f64>().sqrt();
+            let norm: f64 = (0..6).map(|k| rf[k] * rf[k]).sum::<f64>().sqrt();
+            assert!(diff / norm < TWIN_REL_TOL, "{kernel:?} pose {p}: {f:?} vs {rf:?}");
+        }
+    }
+}
+
+/// On a field without a surface (a map not fitted yet) a Map pass evaluates every sample of a
+/// ray; Fit stops at `D + tr`, with the gradient of Map on the same terms.
+#[test]
+fn fit_mode_skips_what_only_the_render_needs() {
+    let batch = test_batch(64, 2, 8);
+    let render = RenderConfig { near_m: 0.1, far_m: 1.9, ..Default::default() };
+    let mut empty = test_field(4);
+    let w2 = empty.layout().w2.clone();
+    for j in 0..HIDDEN {
+        let w = &mut empty.params_mut()[w2.start + j * GEO_OUT];
+        *w = w.abs() + 0.5;
+    }
+    let sdf_only = LossConfig { rgb: 0.0, depth: 0.0, outlier_factor: None, ..Default::default() };
+    let mut e = Engine::new(2);
+    let map = e.run(&empty, &batch, &render, &sdf_only, Mode::Map).unwrap();
+    let map_grad = e.grad.clone();
+    let fit = e.run(&empty, &batch, &render, &LossConfig::default(), Mode::Fit).unwrap();
+    assert!(fit.samples < map.samples * 3 / 4 && fit.colour_samples == 0, "fit {fit:?} vs map {map:?}");
+    assert!(rel(fit.loss.total, map.loss.total) < TWIN_REL_TOL, "{fit:?} vs {map:?}");
+    let err = group_rel(&e.grad, &map_grad.iter().map(|&g| g as f64).collect::<Vec<_>>());
+    assert!(err < TWIN_REL_TOL, "gradient: relative error {err:e}");
+}
+
 #[test]
 fn portable_kernel_equals_reference() {
     // On an AVX2 machine Auto runs the SIMD kernel; this checks the path other CPUs take.

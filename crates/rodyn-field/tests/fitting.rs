@@ -85,3 +85,41 @@ fn field_fits_a_sphere_in_a_box() {
     // Moving +2 cm along x: the gradient pushes back (positive d/drho_x).
     assert!(g_moved[0] > 0.0 && g_moved[0].abs() > 3.0 * g_true[0].abs(), "{g_true:?} vs {g_moved:?}");
 }
+
+/// Fit mode (the SDF terms alone, nothing rendered) learns the same geometry: rendered depth on
+/// held-out rays (dense sampler) within 1 cm after as many iterations as the Map fit above, for
+/// fewer field evaluations (no probe, no colour, rays stop at `D + tr` from the start).
+#[test]
+fn fit_mode_learns_the_geometry() {
+    let cfg = FieldConfig { log2_table_size: 16, finest_voxel_m: 0.02, seed: 1, ..Default::default() };
+    let mut field = Field::new(cfg, SceneBox { min: [-1.1; 3], max: [1.1; 3] }).unwrap();
+    let scene = SphereInBox::default();
+    let poses = scene.cameras(8);
+    let render =
+        RenderConfig { n_uniform: 32, n_surface: 11, near_m: 0.05, far_m: 3.0, jitter: true, ..Default::default() };
+    let loss = LossConfig::default();
+    let mut engine = Engine::new(0);
+    let mut adam = Adam::for_map(&field, 0.01);
+    let (mut samples, mut colour) = (0, 0);
+    for it in 0..400u64 {
+        let batch = scene.rays(512, 1000 + it, &poses);
+        let r = RenderConfig { seed: it, ..render.clone() };
+        let s = engine.run(&field, &batch, &r, &loss, Mode::Fit).unwrap();
+        samples += s.samples + s.probe_samples;
+        colour += s.colour_samples;
+        adam.step(field.params_mut(), &engine.grad).unwrap();
+    }
+    let per_ray = samples as f64 / (400 * 512) as f64;
+    assert!(colour == 0 && per_ray < 0.75 * render.samples_per_ray() as f64, "{per_ray} samples per ray");
+    let test = scene.rays(600, 7, &poses);
+    let dense = RenderConfig { jitter: false, n_uniform: 480, n_surface: 0, ..render };
+    engine.run(&field, &test, &dense, &loss, Mode::Render).unwrap();
+    let mut errs: Vec<f64> =
+        engine.renders.iter().zip(&test.rays).map(|(r, ray)| (r[3] as f64 - ray.depth_m as f64).abs()).collect();
+    errs.sort_by(f64::total_cmp);
+    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+    let outliers = errs.iter().filter(|&&e| e > 0.05).count() as f64 / errs.len() as f64;
+    eprintln!("fit mode: {per_ray:.1} samples per ray; dense depth error median {:.5} m, mean {mean:.4} m", errs[300]);
+    assert!(errs[300] < DEPTH_ERR_TARGET_M && mean < DEPTH_ERR_TARGET_M, "median {} m, mean {mean} m", errs[300]);
+    assert!(outliers < OUTLIER_SHARE_MAX, "{outliers} of rays > 5 cm off");
+}

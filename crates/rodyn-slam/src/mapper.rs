@@ -35,6 +35,11 @@ pub struct MapOutcome {
     pub outside_box: usize,
     /// Largest keyframe translation change, metres.
     pub max_keyframe_move_m: f64,
+    /// Field evaluations of the geometry decoder over every iteration (the outlier test's
+    /// probe included): the call's cost in samples.
+    pub samples: usize,
+    /// Of those, samples whose colour decoder ran.
+    pub colour_samples: usize,
 }
 
 /// `n` rays of `prepared`'s map pixels (pose index `pose`).
@@ -57,20 +62,30 @@ pub fn frame_rays(
         .collect()
 }
 
-/// One Map pass and an optimiser step; returns the pass's loss (None if not finite: no step).
+/// What one mapping step runs: the pass's mode, its jitter seed and the smoothness term
+/// (lattice and weight) if any.
+struct Step {
+    mode: Mode,
+    seed: u64,
+    smoothness: Option<(Lattice, f64)>,
+}
+
+/// One pass and an optimiser step; returns the pass's loss (None if not finite: no step).
 fn map_step(
     engine: &mut Engine,
     map: &mut Map,
     cfg: &SlamConfig,
     batch: &RayBatch,
-    seed: u64,
-    smoothness: Option<(Lattice, f64)>,
+    step: Step,
     out: &mut MapOutcome,
 ) -> Result<Option<f64>, SlamError> {
     let Map { field, adam } = map;
-    let stats = engine.run(field, batch, &cfg.render_config(seed), &cfg.loss_config(), Mode::Map)?;
+    let Step { mode, seed, smoothness } = step;
+    let stats = engine.run(field, batch, &cfg.render_config(seed), &cfg.loss_config(), mode)?;
     out.iterations += 1;
     out.outside_box = stats.dropped_rays;
+    out.samples += stats.samples + stats.probe_samples;
+    out.colour_samples += stats.colour_samples;
     let mut loss = stats.loss.total;
     if let Some((lattice, weight)) = smoothness {
         let s = engine.smoothness(field, &lattice, weight)?;
@@ -90,10 +105,12 @@ fn map_step(
     Ok(Some(loss))
 }
 
-/// The first frame (SPEC 10): `first_frame_iterations` Map passes of `first_frame_rays` rays
-/// from the frame at `world_from_cam`, no smoothness. (The code draws from the whole image; its
-/// rays without depth add only to the colour term's denominator. Here they come from the static
-/// pixels with depth, as every other mapping ray.)
+/// The first frame (SPEC 10): `first_frame_fit_iterations` Fit passes (the SDF terms alone:
+/// no rendering, so a blank map costs samples up to the depth only), then
+/// `first_frame_iterations` Map passes, each of `first_frame_rays` rays from the frame at
+/// `world_from_cam`, no smoothness. (The code draws from the whole image; its rays without
+/// depth add only to the colour term's denominator. Here they come from the static pixels with
+/// depth, as every other mapping ray.)
 pub fn first_frame(
     engine: &mut Engine,
     map: &mut Map,
@@ -105,14 +122,16 @@ pub fn first_frame(
     let mp = &cfg.mapping;
     let mut out = MapOutcome::default();
     let mut batch = RayBatch { rays: Vec::new(), world_from_cam: vec![world_from_cam] };
-    for it in 0..mp.first_frame_iterations {
+    let fit = mp.first_frame_fit_iterations;
+    for it in 0..fit + mp.first_frame_iterations {
         let mut rng = Rng::for_(cfg.seed, Purpose::MapRays, 0, it);
         batch.rays = frame_rays(prepared, pre, &prepared.map_pixels, mp.first_frame_rays, 0, &mut rng);
         if batch.rays.is_empty() {
             break;
         }
         let seed = Rng::for_(cfg.seed, Purpose::MapJitter, 0, it).next_u64();
-        map_step(engine, map, cfg, &batch, seed, None, &mut out)?;
+        let mode = if it < fit { Mode::Fit } else { Mode::Map };
+        map_step(engine, map, cfg, &batch, Step { mode, seed, smoothness: None }, &mut out)?;
     }
     Ok(out)
 }
@@ -168,7 +187,7 @@ pub fn bundle_adjust(
             .transpose()?
             .map(|l| (l, smooth_cfg.weight));
         let seed = Rng::for_(cfg.seed, Purpose::MapJitter, frame, it).next_u64();
-        let stepped = map_step(engine, map, cfg, &batch, seed, smoothness, &mut out)?;
+        let stepped = map_step(engine, map, cfg, &batch, Step { mode: Mode::Map, seed, smoothness }, &mut out)?;
         if !optimise_poses {
             continue;
         }

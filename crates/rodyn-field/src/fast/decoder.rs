@@ -262,7 +262,7 @@ pub(super) fn backward_sample<I: Isa>(
     let Sinks { grad, log, rg } = sinks;
     let lay = ctx.field.layout();
     let prm = ctx.params;
-    let map = ctx.mode == Mode::Map;
+    let map = ctx.mode.updates_map();
     let mut d_blob = [0.0f32; 9];
     let mut dout = [0.0f32; GEO_OUT];
     dout[0] = ds;

@@ -87,19 +87,20 @@ pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: s
         let derivs = active && ctx.mode != Mode::Render;
         let (n, cross) = forward_ray(isa, ctx, ray, ri, active, derivs, scratch);
         stats.samples += n;
-        let r = render_ray::<I>(ctx, scratch, n, cross, stats);
+        let fit = ctx.mode == Mode::Fit;
+        let r = if fit { no_render(scratch, n) } else { render_ray::<I>(ctx, scratch, n, cross, stats) };
         renders.push([r.col[0], r.col[1], r.col[2], r.depth, r.var]);
         surfaces.push(cross.is_some());
         if !active {
             continue;
         }
-        let dl = ray_loss(ctx, ray, &r, stats);
+        let dl = if fit { RayLossGrad { col: [0.0; 3], depth: 0.0, var: 0.0 } } else { ray_loss(ctx, ray, &r, stats) };
         let pg = backward_ray::<I>(ctx, ray, scratch, &r, &dl, stats, &mut Sinks { grad, log, rg });
         let g = &mut pose_grad[ray.pose as usize];
         for k in 0..6 {
             g[k] += pg[k];
         }
-        if ctx.mode == Mode::Map {
+        if ctx.mode.updates_map() {
             rg.flush::<I>(ctx.field, &scratch.samples, grad);
         }
     }
@@ -138,10 +139,11 @@ pub(super) fn ray_depths<'s>(ctx: &Ctx, ray: &Ray, index: usize, sc: &'s mut Ray
 }
 
 /// Samples the ray and runs the geometry forward in depth order, stopping once a sample is past
-/// both the truncation (first sign change + tr) and, if its loss is `active`, every loss band
-/// (behind D + tr, or no depth): it and all later samples (sorted) have zero weight, zero loss
-/// and zero gradient, so the results are those of evaluating all of them. Returns the number
-/// evaluated and the depth of the sample before the first sign change of the SDF, if any.
+/// both the truncation (first sign change + tr; in Fit mode, which renders nothing, at once)
+/// and, if its loss is `active`, every loss band (behind D + tr, or no depth): it and all later
+/// samples (sorted) have zero weight, zero loss and zero gradient, so the results are those of
+/// evaluating all of them. Returns the number evaluated and the depth of the sample before the
+/// first sign change of the SDF, if any.
 #[inline(always)]
 fn forward_ray<I: Isa>(
     isa: I,
@@ -174,7 +176,7 @@ fn forward_ray<I: Isa>(
         // and the tail test, and later samples are back in the band.)
         let behind_bands =
             !active || d_obs <= 0.0 || (z[i] > d_obs && band(z[i], d_obs, tr, ctx.loss.middle_band) == Band::None);
-        if behind_bands && cross.is_some_and(|zc| z[i] >= zc + tr) {
+        if behind_bands && (ctx.mode == Mode::Fit || cross.is_some_and(|zc| z[i] >= zc + tr)) {
             return (i, cross);
         }
         forward_geometry_with(isa, ctx, sc.points[i], &mut sc.samples[i], derivs);
@@ -212,6 +214,14 @@ fn render_ray<I: Isa>(ctx: &Ctx, sc: &mut RayScratch, n: usize, cross: Option<f6
         a_sum = I::madd(w, dz, a_sum);
     }
     Rendered { n, inv_total, col, depth, var, a_sum }
+}
+
+/// Fit mode's render: zero weights for the `n` samples evaluated, nothing rendered.
+#[inline(always)]
+fn no_render(sc: &mut RayScratch, n: usize) -> Rendered {
+    sc.bell[..n].fill(0.0);
+    sc.keep[..n].fill(false);
+    Rendered { n, inv_total: 0.0, col: [0.0; 3], depth: 0.0, var: 0.0, a_sum: 0.0 }
 }
 
 /// The bell weights of the first `n` samples with the truncation after the first sign change

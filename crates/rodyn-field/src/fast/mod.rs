@@ -179,7 +179,7 @@ impl Engine {
         self.workers.len()
     }
 
-    /// Runs one pass over `batch`. Map mode fills [`Engine::grad`]; Track and Map fill
+    /// Runs one pass over `batch`. Map and Fit modes fill [`Engine::grad`]; Track, Map and Fit fill
     /// [`Engine::pose_grad`]; every mode fills [`Engine::renders`] (every ray, whatever its role).
     ///
     /// Two phases: a probe gives every ray its role (see [`LossConfig`]: dropped, counted or
@@ -272,7 +272,7 @@ impl Engine {
         let dec = field.layout().decoders();
         let isa = self.isa;
         // Phase 1: roles before the outlier test, outlier ratios, band counts.
-        let probe = loss.outlier_factor.is_some();
+        let probe = loss.outlier_factor.is_some() && mode != Mode::Fit;
         self.workers.par_iter_mut().enumerate().for_each(|(w, worker)| {
             let range = (w * chunk).min(n_rays)..((w + 1) * chunk).min(n_rays);
             worker.stats = PassStats::default();
@@ -342,7 +342,7 @@ impl Engine {
             worker.pose_grad.resize(n_poses, [0.0; 6]);
             worker.renders.clear();
             worker.surfaces.clear();
-            if mode == Mode::Map {
+            if mode.updates_map() {
                 if worker.grad.len() == n_params {
                     worker.grad[dec.clone()].fill(0.0);
                 } else {
@@ -374,7 +374,7 @@ impl Engine {
             self.renders.extend_from_slice(&wk.renders);
             self.surfaces.extend_from_slice(&wk.surfaces);
         }
-        if mode == Mode::Map {
+        if mode.updates_map() {
             self.grad.resize(n_params, 0.0);
             let workers = &self.workers;
             let (table, decoders) = self.grad.split_at_mut(dec.start);
