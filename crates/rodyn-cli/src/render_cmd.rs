@@ -175,10 +175,11 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         let (rgb, depth) = render_view(&mut engine, &map.field, &camera, &p.world_from_cam)?;
         let name = format!("{:06}", k);
         rodyn_io::image_io::write_rgb_png(&out.join(format!("{name}_rgb.png")), &rgb)?;
-        let mm = Image::from_fn(depth.width(), depth.height(), |x, y| {
+        // TUM's depth units (1/5000 m), so the PNG reads as the sequence's own depth images.
+        let units = Image::from_fn(depth.width(), depth.height(), |x, y| {
             (depth[(x, y)] * 5000.0).round().clamp(0.0, 65535.0) as u16
         });
-        rodyn_io::image_io::write_gray16_png(&out.join(format!("{name}_depth.png")), &mm)?;
+        rodyn_io::image_io::write_gray16_png(&out.join(format!("{name}_depth.png")), &units)?;
         // The sheet: input colour (nearest frame in time, resized) | render | rendered depth.
         let input = match &seq {
             Some(s) => input_frame(s, p.timestamp_s, f64::INFINITY, camera.width, camera.height)?,
