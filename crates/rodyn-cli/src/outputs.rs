@@ -46,10 +46,8 @@ pub struct FrameTiming {
     keyframe_mask_ms: f64,
     /// The segmentation network ran on the frame.
     segmented: bool,
-    /// The flow-warp part ran on the frame (a keyframe-due frame after the first; frame 0 with
-    /// `motion.look_ahead_epipolar`).
+    /// The flow-warp part ran on the frame (a keyframe-due frame after the first).
     flowed: bool,
-    retracted_rays: usize,
     ahead_posed: usize,
     /// The pose kept when the frame was processed (bundle adjustment may move it later).
     pose: [f64; 7],
@@ -95,7 +93,6 @@ impl FrameTiming {
             keyframe_mask_ms: r.keyframe_mask_ms,
             segmented: r.parts.network.is_some(),
             flowed: r.parts.flow.is_some(),
-            retracted_rays: r.retracted_rays,
             ahead_posed: r.ahead_posed,
             pose: r.world_from_cam.to_tum(),
             edge_pose: r.edge.map(|e| e.world_from_cam.to_tum()),
@@ -113,7 +110,6 @@ impl FrameTiming {
             "segment_ms": num(self.segment_ms),
             "seen_ms": num(self.seen_ms),
             "keyframe_mask_ms": num(self.keyframe_mask_ms),
-            "retracted_rays": self.retracted_rays,
             "ahead_posed": self.ahead_posed,
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,

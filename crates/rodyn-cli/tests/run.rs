@@ -153,8 +153,6 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         let keyframe = f["keyframe"].as_bool().unwrap();
         assert!(if keyframe { k > 0.0 && k <= all } else { k == 0.0 }, "{f}");
     }
-    // Off by default: no keyframe retracts an earlier one's rays.
-    assert!(frames.iter().all(|f| f["retracted_rays"].as_u64() == Some(0)), "retracted_rays");
     for k in ["edge_ms_median_non_keyframes", "keyframe_mask_ms_median"] {
         assert!(metrics[k].as_f64().is_some_and(|v| v > 0.0), "metrics.json lacks {k}: {metrics}");
     }
@@ -222,10 +220,7 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     // --mask-parts, with the network, the flow window and the depth check: a PNG per part and
     // frame; what a part kept (255) is in the run's mask.
     let parts = dir.join("parts");
-    let despeckled = dir.join("despeckled.toml");
-    let text = std::fs::read_to_string(&cfg).unwrap() + "[motion]\ndespeckle_checked = true\n";
-    std::fs::write(&despeckled, text).unwrap();
-    let mut args = run_args(seq, parts.to_str().unwrap(), despeckled.to_str().unwrap());
+    let mut args = run_args(seq, parts.to_str().unwrap(), cfg.to_str().unwrap());
     args.extend(["--frames", "0..8", "--no-mesh", "--mask-parts"]);
     let o = rodyn(&args);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -243,10 +238,10 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         "keyframe 5's parts carried to frames 6 and 7 (frame 0's adds under a region's worth: not carried)"
     );
     assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
-    // A part that never fired has no folder. With motion.despeckle_checked no part keeps a
-    // speck: regions under motion.min_region_share (0.002) of the processed 144x104 image,
-    // before the map check or left by it, are dropped (the input-size PNGs repeat each
-    // processed pixel at least once).
+    // A part that never fired has no folder. The parts other than the network's have no speck
+    // after their trim: regions under motion.min_region_share (0.002) of the processed 144x104
+    // image are dropped before the map check (kept or vetoed: 255 or 170; the input-size PNGs
+    // repeat each processed pixel at least once).
     let min_px = (0.002f64 * 144.0 * 104.0).ceil() as usize;
     let mut kept_regions = 0;
     for part in rodyn_slam::MaskParts::NAMES.into_iter().filter(|&p| count(p) > 0) {
@@ -259,10 +254,13 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
                 assert!([0, 85, 170, 255].contains(&v), "{}: value {v}", p.display());
                 assert!(v != 255 || m == 255, "{}: kept but not in the run's mask", p.display());
             }
-            let kept = rodyn_geom::Image::from_fn(img.width(), img.height(), |x, y| img[(x, y)] == 255);
-            let (_, specks) = rodyn_slam::motion::drop_small_regions(&kept, min_px);
-            assert_eq!(specks, 0, "{}: kept regions under {min_px} px", p.display());
-            kept_regions += usize::from(kept.data().iter().any(|&k| k));
+            kept_regions += usize::from(img.data().iter().any(|&v| v == 255));
+            if part == "network" {
+                continue;
+            }
+            let trimmed = rodyn_geom::Image::from_fn(img.width(), img.height(), |x, y| img[(x, y)] >= 170);
+            let (_, specks) = rodyn_slam::motion::drop_small_regions(&trimmed, min_px);
+            assert_eq!(specks, 0, "{}: regions under {min_px} px after the trim", p.display());
         }
     }
     assert!(kept_regions > 0, "some part kept something");
@@ -666,34 +664,6 @@ fn people_where_the_keyframes_saw_through_are_masked_without_any_other_part() {
     let resolved = std::fs::read_to_string(dir.join("off").join("config.toml")).unwrap();
     let resolved = rodyn_slam::SlamConfig::from_toml(&resolved, "off/config.toml").unwrap();
     assert!(!resolved.motion.seen.enabled, "--no-seen is in the resolved config");
-}
-
-/// `motion.retract_keyframes`: keyframes 5 and 10 see through where people stood in the earlier
-/// keyframes' stored rays (the network is off, so keyframe 0's mask is empty: every person in it
-/// is in the database until then).
-#[test]
-fn keyframes_retract_the_rays_of_earlier_ones_they_see_through() {
-    let dir = temp_dir("retract");
-    let cfg = dir.join("retract.toml");
-    let text = std::fs::read_to_string(small_config(&dir)).unwrap() + "[motion]\nretract_keyframes = 4\n";
-    std::fs::write(&cfg, text).unwrap();
-    let out = dir.join("out");
-    let walking = sequence(&dir);
-    let mut args = run_args(walking.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap());
-    args.extend(["--no-seg", "--no-mesh"]);
-    let o = rodyn(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let timing: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
-    let retracted: Vec<(bool, u64)> = timing["frames"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|f| (f["keyframe"].as_bool().unwrap(), f["retracted_rays"].as_u64().unwrap()))
-        .collect();
-    assert!(retracted.iter().all(|&(k, n)| k || n == 0), "only keyframes retract: {retracted:?}");
-    assert_eq!(retracted[0].1, 0, "keyframe 0 has nothing before it");
-    assert!(retracted.iter().map(|r| r.1).sum::<u64>() > 0, "{retracted:?}");
 }
 
 /// `motion.look_ahead`: frame 0 gets a mask from the four frames where keyframes 1-4 will be

@@ -297,26 +297,6 @@ impl UndistortMap {
             .collect();
         Image::from_vec(self.width, self.height, data).ok()
     }
-
-    /// Undistorts a depth image with nearest-neighbour lookup (bilinear blending would invent
-    /// depths across discontinuities); 0 (invalid) outside. `None` on a size mismatch.
-    pub fn apply_depth(&self, img: &Image<f32>) -> Option<Image<f32>> {
-        if !self.check(img) {
-            return None;
-        }
-        let data = self
-            .source
-            .iter()
-            .map(|&(u, v)| {
-                if u.is_nan() {
-                    return 0.0;
-                }
-                let (x, y) = (u.round().max(0.0) as usize, v.round().max(0.0) as usize);
-                img.get(x.min(self.width - 1), y.min(self.height - 1)).copied().unwrap_or(0.0)
-            })
-            .collect();
-        Image::from_vec(self.width, self.height, data).ok()
-    }
 }
 
 /// Clamps a source coordinate in the half-pixel border onto the outermost pixel centre.
@@ -461,9 +441,5 @@ mod tests {
             }
         }
         assert!(agree as f64 > 0.99 * total as f64, "{agree}/{total}");
-        let depth = Image::filled(cam.width, cam.height, 1.5f32);
-        let d = map.apply_depth(&depth).unwrap();
-        assert_eq!(d[(320, 240)], 1.5);
-        assert!(map.apply_depth(&Image::filled(10, 10, 0.0)).is_none());
     }
 }

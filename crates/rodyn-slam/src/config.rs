@@ -223,7 +223,6 @@ impl SlamConfig {
         positive("mapping.smoothness_spacing_m", mp.smoothness_spacing_m)?;
         positive_usize("motion.window", self.motion.window)?;
         positive_usize("motion.min_windows", self.motion.min_windows)?;
-        positive("motion.retract_tolerance_m", self.motion.retract_tolerance_m)?;
         positive("motion.look_ahead_tolerance_m", self.motion.look_ahead_tolerance_m)?;
         positive_usize("motion.look_ahead_min_seen", self.motion.look_ahead_min_seen)?;
         self.motion.look_ahead_pose.validate().map_err(|err| bad("motion.look_ahead_pose", err.to_string()))?;
@@ -252,12 +251,6 @@ impl SlamConfig {
         if !(mc.witness_abs_m.is_finite() && mc.witness_abs_m >= 0.0) {
             return Err(bad("motion.map_check.witness_abs_m", format!("{} must be metres >= 0", mc.witness_abs_m)));
         }
-        if !(0.0..=255.0).contains(&mc.witness_gray_tol) {
-            return Err(bad(
-                "motion.map_check.witness_gray_tol",
-                format!("{} must be in 0..=255", mc.witness_gray_tol),
-            ));
-        }
         positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
         let sc = &self.motion.seen;
         if !(sc.voxel_m.is_finite() && sc.voxel_m >= 0.005) {
@@ -268,9 +261,6 @@ impl SlamConfig {
         positive_usize("motion.seen.min_points", sc.min_points)?;
         beta("motion.seen.margin_rel", sc.margin_rel)?;
         non_negative("motion.seen.margin_m", sc.margin_m)?;
-        if !(sc.grazing_cos_min > 0.0 && sc.grazing_cos_min <= 1.0) {
-            return Err(bad("motion.seen.grazing_cos_min", format!("{} must be in (0, 1]", sc.grazing_cos_min)));
-        }
         non_negative("motion.seen.depth_step_rel", sc.depth_step_rel)?;
         keyframe_count("motion.seen.min_keyframes", sc.min_keyframes)?;
         keyframe_count("motion.seen.static_keyframes", sc.static_keyframes)?;
@@ -424,10 +414,6 @@ fn beta(field: &str, v: f64) -> Result<(), SlamError> {
 pub struct PreprocessConfig {
     /// Undistort the colour image (the code: colour only; depth is used as recorded).
     pub undistort: bool,
-    /// Undistort the depth image too (nearest neighbour), so colour and depth stay registered
-    /// and depth pixels get their true rays (the code: false; with fr1's k1 = 0.26 the
-    /// corners move by ~25 px).
-    pub undistort_depth: bool,
     /// Resize factor before cropping (0.8: 640x480 -> 512x384, the code).
     pub scale: f64,
     /// Pixels cropped from every side after resizing (8).
@@ -438,7 +424,7 @@ pub struct PreprocessConfig {
 
 impl Default for PreprocessConfig {
     fn default() -> Self {
-        Self { undistort: true, undistort_depth: false, scale: 0.8, crop_px: 8, mask_dilation_px: 4 }
+        Self { undistort: true, scale: 0.8, crop_px: 8, mask_dilation_px: 4 }
     }
 }
 
@@ -687,9 +673,6 @@ pub struct EdgeConfig {
     pub max_residual_px: f64,
     /// Edge pixels this close to a moving pixel (in either frame) are dropped, pixels (6).
     pub mask_margin_px: usize,
-    /// At most this many of a keyframe's edge points are used, evenly spread over them in
-    /// raster order (0: all, the code's).
-    pub max_points: usize,
 }
 
 impl Default for EdgeConfig {
@@ -703,7 +686,6 @@ impl Default for EdgeConfig {
             huber_delta_px: 0.3,
             max_residual_px: 10.0,
             mask_margin_px: 6,
-            max_points: 0,
         }
     }
 }
@@ -752,29 +734,15 @@ pub struct MotionConfig {
     /// smaller than this share of the image are dropped before the map check (0: keep all).
     /// 0.002: ~370 px of the 496x368 TUM image, a person across the room covers ~2%.
     pub min_region_share: f64,
-    /// Also drop the network part's specks before the map check, and every part's after it
-    /// (what the check left of regions it dropped in part). False (docs/DECISIONS.md).
-    pub despeckle_checked: bool,
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].
     pub seen: SeenConfig,
-    /// Beyond the paper: when a keyframe is added, the stored rays of the previous this many
-    /// keyframes whose points it sees through (its depth at the point's pixel, outside its
-    /// motion mask, lies beyond the point by `retract_tolerance_m` plus 5% of the point's depth)
-    /// leave the keyframe database, so bundle adjustment stops fitting what an earlier
-    /// keyframe's mask missed, above all keyframe 0's, made before any flow window (0 = off,
-    /// the default; docs/DECISIONS.md).
-    pub retract_keyframes: usize,
-    /// See `retract_keyframes`, metres (0.05).
-    pub retract_tolerance_m: f64,
     /// Beyond the paper: frame 0's mask gets a depth part from the flow to this many frames
     /// ahead of it (frames `k * mapping.keyframe_every`, k = 1..n: where keyframes 1..n will
     /// be) (4; 0 = off, as `--no-look-ahead`). In place of the depth check (no frame ahead has
     /// a pose yet), each frame ahead gets a pose from its flow and depth ([`rodyn_vision::pose_from_flow`]) and flags
     /// the pixels of frame 0 it sees through ([`rodyn_vision::seen_through_mask`]); a pixel
-    /// moves where `look_ahead_min_seen` of them do. With `look_ahead_epipolar` the flow-warp
-    /// mask against them joins, fused as a keyframe's window is. Needs `flow` on; the depth
-    /// part needs `depth_check` too. Frame 0 is what the first-frame mapping bakes into the
+    /// moves where `look_ahead_min_seen` of them do. Needs `flow` and `depth_check` on. Frame 0 is what the first-frame mapping bakes into the
     /// map, and without this only the network masks it; the frames after it get these parts
     /// carried, only where the part adds a region's worth (`min_region_share`) to the network's
     /// mask (else frames 1-4 get nothing carried, as with 0; frame 0 keeps what it found). The run starts
@@ -791,9 +759,6 @@ pub struct MotionConfig {
     /// flagged along chair edges; with 2 nothing. walking_static frame 0's mask IoU
     /// 0.701 without frames ahead, 0.771 with 1, 0.745 with 2.
     pub look_ahead_min_seen: usize,
-    /// Frame 0 gets the flow-warp (Sampson) mask against the frames ahead too (false: on the
-    /// BONN crowd slice it flagged 2.5% of frame 0, where no one is, on a white wall).
-    pub look_ahead_epipolar: bool,
 }
 
 /// The seen-through part ([`crate::seen::SeenSpace`]): each keyframe's rays carve a voxel
@@ -815,18 +780,6 @@ pub struct SeenConfig {
     pub margin_rel: f64,
     /// See `margin_rel`, metres.
     pub margin_m: f64,
-    /// Below 1, the margin is a distance from the surface: along a ray it is the margin over
-    /// the cosine of the ray's incidence on the surface (its normal from the depth image), the
-    /// cosine taken at least this (0.2: at most 5 margins; at a depth edge, where the normal is
-    /// unknown, this). 1 (default): the margin along every ray. Along the ray, a ceiling seen at
-    /// a grazing angle is carved through at its own height and points on it become seeds: on
-    /// the static synthetic room (fast profile) the part covers 0.72% of the image, a strip
-    /// along the ceiling; 0 with 0.2. But on the TUM composite (fast profile) 0.2 gave the same
-    /// mask IoU (0.375 against 0.377) and a worse ATE (3.87 against 2.73 cm): after the pose
-    /// went 8.6 cm off on the blurred frames 58-70, the part covered 10-22% of the static
-    /// background there, against under 1% with 1. So 1 stays the default until the part has a
-    /// guard against pose error.
-    pub grazing_cos_min: f64,
     /// Seeds: seen through by at least this many keyframes (2).
     pub min_keyframes: usize,
     /// A voxel is a static surface where this many keyframes measured it outside their motion
@@ -853,7 +806,6 @@ impl Default for SeenConfig {
             carve_stride_px: 2,
             margin_rel: 0.02,
             margin_m: 0.05,
-            grazing_cos_min: 1.0,
             min_keyframes: 2,
             static_keyframes: 2,
             static_after: 8,
@@ -882,18 +834,11 @@ pub struct TrimConfig {
     pub radius_px: usize,
     /// Depth behind the local foreground still kept, metres (0.4: a body's depth relief).
     pub tolerance_m: f64,
-    /// Keep mask pixels without depth that have no mask pixel with depth within `radius_px`
-    /// (true, the default). False drops them: nothing can judge them, and pixels without depth
-    /// take no part in tracking or mapping; on the TUM slice the selfie network paints a strip
-    /// in the sensor's blind band (the image's right ~35 columns). TUM composite (full profile,
-    /// seed 0, with `motion.despeckle_checked`): mask IoU 0.421 -> 0.438, but ATE 2.64 -> 3.67
-    /// cm, and the clean slice 2.72 -> 2.97 cm, Bonn crowd 3.01 -> 3.09 cm.
-    pub lone_without_depth: bool,
 }
 
 impl Default for TrimConfig {
     fn default() -> Self {
-        Self { enabled: true, radius_px: 24, tolerance_m: 0.4, lone_without_depth: true }
+        Self { enabled: true, radius_px: 24, tolerance_m: 0.4 }
     }
 }
 
@@ -941,15 +886,6 @@ pub struct MapCheckConfig {
     pub witness_rel: f64,
     /// Absolute depth tolerance of the keyframe witness, metres (0.03).
     pub witness_abs_m: f64,
-    /// Grey-level tolerance of the keyframe witness (0-255 levels; 255: off, the default): a
-    /// keyframe confirms a point static only where its grey level at the point's pixel is
-    /// within this of the frame's own. Depth alone cannot tell a person who moved sideways, his
-    /// chest where it was a keyframe ago at the same depth, from a wall; his shirt's pattern
-    /// moved, the wall's did not. TUM composite (full profile, seed 0, with
-    /// `motion.despeckle_checked` on and `motion.trim.lone_without_depth` off): 25 gave mask
-    /// IoU 0.409 against 0.438 and ATE 3.10 against 3.67 cm; on the blurred frames the static
-    /// scene's grey levels disagree too, and the network's blobs there stay.
-    pub witness_gray_tol: f64,
     /// In a region found static, a cluster of at least this many checked points in free space
     /// (the map's SDF above 0.5 there and a flow-window keyframe saw through the point;
     /// 4-connected on the check grid, not on the surface, not witnessed) stays moving (32, ~500
@@ -976,7 +912,6 @@ impl Default for MapCheckConfig {
             keyframe_witness: true,
             witness_rel: 0.05,
             witness_abs_m: 0.03,
-            witness_gray_tol: 255.0,
             free_cluster_points: 32,
         }
     }
@@ -1000,15 +935,11 @@ impl Default for MotionConfig {
             map_check: MapCheckConfig::default(),
             trim: TrimConfig::default(),
             min_region_share: 0.002,
-            despeckle_checked: false,
             seen: SeenConfig::default(),
-            retract_keyframes: 0,
-            retract_tolerance_m: 0.05,
             look_ahead: 4,
             look_ahead_pose: rodyn_vision::FlowPoseConfig::default(),
             look_ahead_tolerance_m: 0.05,
             look_ahead_min_seen: 2,
-            look_ahead_epipolar: false,
         }
     }
 }
@@ -1128,12 +1059,9 @@ mod tests {
             ("[motion.map_check]\ndepth_step_rel = -1.0\n", "motion.map_check.depth_step_rel"),
             ("[motion.map_check]\nwitness_rel = nan\n", "motion.map_check.witness_rel"),
             ("[motion.map_check]\nwitness_abs_m = -0.1\n", "motion.map_check.witness_abs_m"),
-            ("[motion.map_check]\nwitness_gray_tol = 300\n", "motion.map_check.witness_gray_tol"),
-            ("[motion.map_check]\nwitness_gray_tol = nan\n", "motion.map_check.witness_gray_tol"),
             ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
             ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
             ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),
-            ("[motion]\nretract_tolerance_m = -0.1\n", "motion.retract_tolerance_m"),
             ("[motion]\nlook_ahead = 40\n", "motion.look_ahead"),
             ("[motion]\nlook_ahead_tolerance_m = 0\n", "motion.look_ahead_tolerance_m"),
             ("[motion]\nlook_ahead_min_seen = 0\n", "motion.look_ahead_min_seen"),
@@ -1145,7 +1073,6 @@ mod tests {
             ("[motion.seen]\nmin_keyframes = 300\n", "motion.seen.min_keyframes"),
             ("[motion.seen]\nmargin_rel = 1.0\n", "motion.seen.margin_rel"),
             ("[motion.seen]\nmargin_m = -0.1\n", "motion.seen.margin_m"),
-            ("[motion.seen]\ngrazing_cos_min = 0.0\n", "motion.seen.grazing_cos_min"),
             ("[motion.seen]\ncarve_stride_px = 0\n", "motion.seen.carve_stride_px"),
             ("[motion.seen]\ncheck_stride_px = 0\n", "motion.seen.check_stride_px"),
             ("[motion.seen]\nmin_points = 0\n", "motion.seen.min_points"),

@@ -4,8 +4,7 @@
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::rng::Rng;
 use rodyn_field::Ray;
-use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
-use rodyn_vision::Mask;
+use rodyn_geom::Se3;
 
 /// A stored ray: camera-frame direction (z = 1), colour, depth.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -16,8 +15,6 @@ pub struct StoredRay {
     pub rgb: [f32; 3],
     /// Observed depth, metres (> 0).
     pub depth_m: f32,
-    /// Its pixel in the processed image (`x + width y`).
-    pub pixel: u32,
 }
 
 impl StoredRay {
@@ -40,28 +37,9 @@ pub struct Keyframe {
     pub rays: Vec<StoredRay>,
 }
 
-/// A point is seen through where the depth measured behind it lies beyond it by the tolerance
-/// plus this share of its depth ([`seen_through`], and frame 0's look-ahead).
+/// A point is seen through where the depth measured behind it lies beyond it by a tolerance
+/// plus this share of its depth (frame 0's look-ahead).
 pub(crate) const SEEN_THROUGH_REL: f64 = 0.05;
-
-/// Whether a newer keyframe sees through `ray`'s point: `new_from_old` takes the ray's keyframe
-/// to the newer one, whose `camera`, depth and motion mask are `view`; true where the point
-/// projects into the newer image at a pixel outside its mask whose depth lies beyond the point
-/// by `tol_m` plus 5% of the point's depth (what stood there has gone).
-pub fn seen_through(
-    ray: &StoredRay,
-    new_from_old: &Se3,
-    view: (&PinholeCamera, &Image<f32>, &Mask),
-    tol_m: f64,
-) -> bool {
-    let (cam, depth_m, moving) = view;
-    let d = ray.depth_m as f64;
-    let p = new_from_old.transform_point(&Vec3::new(ray.dir_cam[0] as f64 * d, ray.dir_cam[1] as f64 * d, d));
-    let Some((x, y)) = cam.nearest_pixel(&p) else { return false };
-    let Some(&seen) = depth_m.get(x, y) else { return false };
-    let seen = seen as f64;
-    seen > 0.0 && moving.get(x, y) == Some(&false) && seen > p.z + tol_m + SEEN_THROUGH_REL * p.z
-}
 
 /// Every keyframe of the run.
 #[derive(Clone, Debug, Default)]
@@ -116,7 +94,6 @@ impl KeyframeDb {
                     dir_cam: pre.dir(i),
                     rgb: prepared.rgb[(x, y)],
                     depth_m: prepared.depth_m[(x, y)],
-                    pixel: i,
                 }
             })
             .collect();
@@ -149,16 +126,6 @@ impl KeyframeDb {
         if let Some(kf) = self.keyframes.get_mut(k) {
             kf.world_from_cam = world_from_cam;
         }
-    }
-
-    /// Removes keyframe `k`'s stored rays for which `drop` is true; returns how many.
-    pub fn retract(&mut self, k: usize, drop: impl Fn(&StoredRay) -> bool) -> usize {
-        let Some(kf) = self.keyframes.get_mut(k) else { return 0 };
-        let before = kf.rays.len();
-        kf.rays.retain(|r| !drop(r));
-        let removed = before - kf.rays.len();
-        self.total_rays -= removed;
-        removed
     }
 
     /// `n` rays drawn uniformly without replacement from every stored ray, each with its
@@ -204,71 +171,5 @@ mod tests {
             let c = a.iter().filter(|&&i| i / 100 == cell).count();
             assert!((30..=70).contains(&c), "cell {cell}: {c}");
         }
-    }
-
-    #[test]
-    fn a_newer_keyframe_that_sees_through_a_point_retracts_it() {
-        use rodyn_geom::{Distortion, Vec6};
-        let cam = PinholeCamera::new(80, 60, 70.0, 70.0, 40.0, 30.0, Distortion::none()).unwrap();
-        // A point 2 m ahead through pixel (50, 40) of the old keyframe.
-        let ray = |depth_m: f32| StoredRay {
-            dir_cam: [10.0 / 70.0, 10.0 / 70.0, 1.0],
-            rgb: [0.5; 3],
-            depth_m,
-            pixel: 50 + 80 * 40,
-        };
-        let same = Se3::identity();
-        let moving = Image::filled(80, 60, false);
-        let wall = |d: f32| Image::filled(80, 60, d);
-        let (far, near, none) = (wall(3.0), wall(2.12), wall(0.0));
-        // Seen through: 3 m > 2 + 0.05 + 0.1; not beyond the tolerance at 2.12 m; no depth.
-        assert!(seen_through(&ray(2.0), &same, (&cam, &far, &moving), 0.05));
-        assert!(!seen_through(&ray(2.0), &same, (&cam, &near, &moving), 0.05));
-        assert!(!seen_through(&ray(2.0), &same, (&cam, &none, &moving), 0.05));
-        // Not where the newer keyframe's own mask lies.
-        let mut masked = moving.clone();
-        masked[(50, 40)] = true;
-        assert!(!seen_through(&ray(2.0), &same, (&cam, &far, &masked), 0.05));
-        // The point moves with the pose: 1 m to the camera's right it projects 35 px left, to
-        // pixel (15, 40); behind the newer camera or outside its image it is not judged.
-        let right = Se3::exp(&Vec6::new(-1.0, 0.0, 0.0, 0.0, 0.0, 0.0));
-        let mut hole = near.clone();
-        hole[(15, 40)] = 3.0;
-        assert!(seen_through(&ray(2.0), &right, (&cam, &hole, &moving), 0.05));
-        assert!(!seen_through(&ray(2.0), &same, (&cam, &hole, &moving), 0.05));
-        let back = Se3::exp(&Vec6::new(0.0, 0.0, -3.0, 0.0, 0.0, 0.0));
-        assert!(!seen_through(&ray(2.0), &back, (&cam, &far, &moving), 0.05));
-        let aside = Se3::exp(&Vec6::new(-5.0, 0.0, 0.0, 0.0, 0.0, 0.0));
-        assert!(!seen_through(&ray(2.0), &aside, (&cam, &far, &moving), 0.05));
-    }
-
-    #[test]
-    fn retracted_rays_leave_the_draws() {
-        let kf = |frame: usize, n: usize| Keyframe {
-            frame,
-            timestamp_s: frame as f64,
-            world_from_cam: Se3::identity(),
-            rays: (0..n)
-                .map(|i| StoredRay {
-                    dir_cam: [0.0, 0.0, 1.0],
-                    rgb: [0.0; 3],
-                    depth_m: 1.0 + i as f32,
-                    pixel: i as u32,
-                })
-                .collect(),
-        };
-        let mut db = KeyframeDb::default();
-        for (f, n) in [(0, 10), (5, 6)] {
-            let k = kf(f, n);
-            db.total_rays += k.rays.len();
-            db.keyframes.push(k);
-        }
-        assert_eq!(db.retract(0, |r| r.pixel % 2 == 0), 5);
-        assert_eq!(db.retract(7, |_| true), 0);
-        // Every remaining ray, and none of the retracted, is drawn.
-        let all = db.sample(100, &mut Rng::new(1, 1));
-        assert_eq!(all.len(), 11);
-        assert!(all.iter().filter(|r| r.pose == 0).all(|r| (r.depth_m as usize - 1) % 2 == 1));
-        assert_eq!(all.iter().filter(|r| r.pose == 1).count(), 6);
     }
 }

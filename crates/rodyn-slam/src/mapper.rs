@@ -174,7 +174,7 @@ pub fn bundle_adjust(
         batch.rays = db.sample(mp.rays, &mut rng);
         batch.rays.extend(frame_rays(prepared, pre, &prepared.map_pixels, frame_n, n_kf as u32, &mut rng));
         if batch.rays.is_empty() {
-            // Keyframes whose rays were all masked or retracted, and a frame masked whole.
+            // Keyframes whose rays were all masked, and a frame masked whole.
             break;
         }
         batch.world_from_cam.clear();

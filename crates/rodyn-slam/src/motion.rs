@@ -41,8 +41,8 @@ struct WindowFrame {
 /// What the motion masker found for a keyframe.
 #[derive(Clone, Debug)]
 pub struct KeyframeMotion {
-    /// Fused flow-warp mask (before the OR with the semantic one); None on frame 0 without
-    /// `motion.look_ahead_epipolar`.
+    /// Fused flow-warp mask (before the OR with the semantic one); None on frame 0 (its
+    /// look-ahead flags what the frames ahead see through, not their flow-warp mask).
     pub flow_mask: Option<Mask>,
     /// Flows from this keyframe to each window keyframe (newest first), kept for the depth check.
     flows: Vec<FlowField>,
@@ -79,11 +79,9 @@ impl MotionMasker {
     }
 
     /// Frame 0's masks from the frames ahead of it (None without frames ahead, with the flow
-    /// mask off, or with both the depth check and `motion.look_ahead_epipolar` off; the frames
-    /// are dropped after): what they see through (with the depth check on) under the poses their
-    /// flows give, where at least `motion.look_ahead_min_seen` of them (of those posed) do;
-    /// and with `motion.look_ahead_epipolar` the flow-warp mask, fused as a keyframe's window
-    /// is (else empty). `semantic`: pixels known to move (kept out of every fit).
+    /// mask or the depth check off; the frames are dropped after): what they see through under
+    /// the poses their flows give, where at least `motion.look_ahead_min_seen` of them (of those
+    /// posed) do. `semantic`: pixels known to move (kept out of every fit).
     pub fn flow_mask_ahead(
         &mut self,
         gray: &Image<u8>,
@@ -92,22 +90,16 @@ impl MotionMasker {
         semantic: &Mask,
     ) -> Result<Option<KeyframeMotion>, SlamError> {
         let ahead = std::mem::take(&mut self.ahead);
-        let seen_on = self.cfg.depth_check;
-        if !self.cfg.flow || ahead.is_empty() || !(seen_on || self.cfg.look_ahead_epipolar) {
+        if !self.cfg.flow || !self.cfg.depth_check || ahead.is_empty() {
             return Ok(None);
         }
-        let grays = ahead.iter().map(|(g, _)| g);
-        let mut m = if self.cfg.look_ahead_epipolar {
-            self.flow_against(gray, semantic, grays)?
-        } else {
-            let a = gray_to_f32(gray);
-            let flows = grays.map(|b| dis_flow(&a, b, &self.dis)).collect::<Result<Vec<_>, _>>()?;
-            KeyframeMotion { flow_mask: None, windows: flows.len(), flows, seen_ahead: None, posed_ahead: 0 }
-        };
-        // (The same share of the depth as the retraction's test.)
+        let a = gray_to_f32(gray);
+        let flows = ahead.iter().map(|(b, _)| dis_flow(&a, b, &self.dis)).collect::<Result<Vec<_>, _>>()?;
+        let mut m = KeyframeMotion { flow_mask: None, windows: flows.len(), flows, seen_ahead: None, posed_ahead: 0 };
+        // (The same share of the depth as a keyframe's seen-through test.)
         let tol = (self.cfg.look_ahead_tolerance_m, SEEN_THROUGH_REL);
         let mut seen = Vec::new();
-        for (flow, (_, depth_b)) in m.flows.iter().zip(&ahead).filter(|_| seen_on) {
+        for (flow, (_, depth_b)) in m.flows.iter().zip(&ahead) {
             let pose = pose_from_flow(flow, depth_m, depth_b, camera, Some(semantic), &self.cfg.look_ahead_pose)?;
             if let Some(pose) = pose {
                 seen.push(seen_through_mask(depth_m, depth_b, camera, &pose.b_from_a, tol)?);
@@ -238,7 +230,6 @@ impl MotionMasker {
             .map(|w| WitnessFrame {
                 cam_from_world: w.world_from_cam.inverse(),
                 depth_m: &w.depth_m,
-                gray: &w.gray,
                 moving: &w.moving,
             })
             .collect();
@@ -248,8 +239,6 @@ impl MotionMasker {
             rel: cfg.witness_rel,
             abs_m: cfg.witness_abs_m,
             confirms: cfg.keyframe_witness,
-            gray: None,
-            gray_tol: cfg.witness_gray_tol as f32,
         })
     }
 }
@@ -355,17 +344,11 @@ pub struct KeyframeWitness<'a> {
     /// The map check takes its word for static points ([`KeyframeWitness::is_static`]); else
     /// it asks only where a keyframe saw through a point.
     confirms: bool,
-    /// The checked frame's grey image, for the grey-level agreement a confirmation needs
-    /// ([`KeyframeWitness::with_gray`]; None: depth alone).
-    gray: Option<&'a Image<u8>>,
-    /// Its tolerance ([`MapCheckConfig::witness_gray_tol`]; 255: off).
-    gray_tol: f32,
 }
 
 struct WitnessFrame<'a> {
     cam_from_world: Se3,
     depth_m: &'a Image<f32>,
-    gray: &'a Image<f32>,
     /// The keyframe's motion mask: where it marked a pixel moving, it measured the person (or
     /// the object) and confirms nothing. A person walking is where he was a frame ago, and the
     /// keyframe a frame ago saw him there; it had him masked.
@@ -379,13 +362,6 @@ impl<'a> KeyframeWitness<'a> {
         Self { confirms: false, ..self }
     }
 
-    /// The same keyframes, confirming a point only where their grey level at it agrees with
-    /// `gray`'s at the checked pixel (within [`MapCheckConfig::witness_gray_tol`]; with 255,
-    /// the default, depth alone decides). `gray`: the checked frame's, processed size.
-    pub fn with_gray(self, gray: &'a Image<u8>) -> Self {
-        Self { gray: (self.gray_tol < 255.0).then_some(gray), ..self }
-    }
-
     /// Whether the map check takes the keyframes' word for static points.
     pub fn confirms(&self) -> bool {
         self.confirms
@@ -395,7 +371,7 @@ impl<'a> KeyframeWitness<'a> {
     /// beyond `p`'s by more than the tolerance. Direct evidence that `p` was free space when
     /// that keyframe was taken (the map's SDF also reads free in space it never saw).
     pub fn saw_through(&self, p: &Vec3) -> bool {
-        self.look(p, None).saw_through
+        self.look(p).saw_through
     }
 
     /// Whether world point `p` is static by the keyframes' depth: a keyframe measured it (its
@@ -404,19 +380,11 @@ impl<'a> KeyframeWitness<'a> {
     /// something in front of `p` (an occluder) or nothing there say nothing. This is the
     /// keyframes' own answer: whether the map check takes it is [`Self::confirms`].
     pub fn is_static(&self, p: &Vec3) -> bool {
-        self.look(p, None).is_static()
+        self.look(p).is_static()
     }
 
-    /// [`Self::is_static`] for the point measured at pixel `at` of the checked frame: with
-    /// [`Self::with_gray`], a keyframe confirms it only where the grey levels agree too.
-    pub fn is_static_at(&self, p: &Vec3, at: usize) -> bool {
-        self.look(p, Some(at)).is_static()
-    }
-
-    /// What the keyframes saw at world point `p`, in one pass over them; `pixel`: where the
-    /// checked frame measured it (for the grey-level agreement).
-    fn look(&self, p: &Vec3, pixel: Option<usize>) -> Look {
-        let own = self.gray.zip(pixel).and_then(|(g, i)| g.data().get(i).map(|&v| v as f32));
+    /// What the keyframes saw at world point `p`, in one pass over them.
+    fn look(&self, p: &Vec3) -> Look {
         let mut look = Look::default();
         for f in &self.frames {
             let q = f.cam_from_world.transform_point(p);
@@ -428,8 +396,7 @@ impl<'a> KeyframeWitness<'a> {
             }
             let tolerance = self.rel * q.z + self.abs_m;
             look.saw_through |= d > q.z + tolerance;
-            let same_grey = own.is_none_or(|g| (f.gray[at] - g).abs() <= self.gray_tol);
-            look.confirmed |= !f.moving[at] && (d - q.z).abs() <= tolerance && same_grey;
+            look.confirmed |= !f.moving[at] && (d - q.z).abs() <= tolerance;
         }
         look
     }
@@ -608,9 +575,8 @@ pub fn map_veto(
                 points.push([p.x as f32, p.y as f32, p.z as f32]);
                 points.push([front.x as f32, front.y as f32, front.z as f32]);
                 owner.push(label[i]);
-                let look = witness
-                    .filter(|w| w.confirms || cfg.free_cluster_points > 0)
-                    .map(|w| (w.confirms, w.look(&p, Some(i))));
+                let look =
+                    witness.filter(|w| w.confirms || cfg.free_cluster_points > 0).map(|w| (w.confirms, w.look(&p)));
                 witnessed.push(look.is_some_and(|(confirms, l)| confirms && l.is_static()));
                 through.push(cfg.free_cluster_points > 0 && look.is_some_and(|(_, l)| l.saw_through));
                 at.push(i);
@@ -772,41 +738,6 @@ mod tests {
         assert!(w.saw_through(&Vec3::new(0.0, 0.0, 1.5)) && !w.saw_through(&Vec3::new(0.0, 0.0, 2.0)));
         assert!(!w.saw_through(&Vec3::new(0.9, 0.0, 3.0)) && !w.saw_through(&Vec3::new(50.0, 0.0, 1.0)));
         assert!(!w.without_confirming().confirms());
-    }
-
-    #[test]
-    fn with_a_grey_tolerance_a_keyframe_confirms_only_what_looks_the_same() {
-        use rodyn_geom::Distortion;
-        let cam = PinholeCamera::new(40, 30, 40.0, 40.0, 19.5, 14.5, Distortion::none()).unwrap();
-        let cfg = MotionConfig::default();
-        // A striped shirt at 1.5 m filling the keyframe (stripes 4 px wide: 0 and 200).
-        let stripes = |x: usize, shift: usize| if ((x + shift) / 4).is_multiple_of(2) { 0u8 } else { 200 };
-        let gray = Image::from_fn(40, 30, |x, _| stripes(x, 0));
-        let mut masker = MotionMasker::new(&cfg);
-        masker
-            .push_keyframe(&gray, &Image::filled(40, 30, 1.5f32), &Image::filled(40, 30, false), Se3::identity())
-            .unwrap();
-        // The point on the optical axis, seen at pixel (20, 15) of the checked frame (the same
-        // camera pose); the keyframe's grey there is stripes(20, 0) = 200.
-        let p = Vec3::new(0.0, 0.0, 1.5);
-        let at = 20 + 40 * 15;
-        let same = Image::from_fn(40, 30, |x, _| stripes(x, 0));
-        // The shirt moved 4 px sideways: the same depth, the other stripe.
-        let moved = Image::from_fn(40, 30, |x, _| stripes(x, 4));
-        let tol = MapCheckConfig { witness_gray_tol: 25.0, ..MapCheckConfig::default() };
-        let w = masker.witness(&cam, &tol).unwrap();
-        assert!(w.is_static(&p), "depth alone confirms it");
-        assert!(masker.witness(&cam, &tol).unwrap().with_gray(&same).is_static_at(&p, at));
-        assert!(!masker.witness(&cam, &tol).unwrap().with_gray(&moved).is_static_at(&p, at));
-        // Within the tolerance (190 against 200) it still confirms; with 255 (the default) the
-        // grey levels are not compared at all.
-        let close = Image::from_fn(40, 30, |x, _| stripes(x, 0).saturating_sub(10));
-        assert!(masker.witness(&cam, &tol).unwrap().with_gray(&close).is_static_at(&p, at));
-        let default = MapCheckConfig::default();
-        assert!(masker.witness(&cam, &default).unwrap().with_gray(&moved).is_static_at(&p, at));
-        // Without the pixel (is_static) or with a pixel out of the image, depth alone decides.
-        let w = masker.witness(&cam, &tol).unwrap().with_gray(&moved);
-        assert!(w.is_static(&p) && w.is_static_at(&p, 40 * 30));
     }
 
     #[test]

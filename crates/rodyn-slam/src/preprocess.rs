@@ -47,7 +47,6 @@ pub struct Preprocessor {
     input: PinholeCamera,
     processed: PinholeCamera,
     undistort: Option<UndistortMap>,
-    undistort_depth: bool,
     resized: (usize, usize),
     crop: usize,
     dilation: usize,
@@ -89,7 +88,6 @@ impl Preprocessor {
             input: *camera,
             processed,
             undistort,
-            undistort_depth: p.undistort_depth,
             resized: (w, h),
             crop: p.crop_px,
             dilation: p.mask_dilation_px,
@@ -152,22 +150,12 @@ impl Preprocessor {
             Some(map) => map.apply_rgb(&frame.rgb).ok_or_else(|| size_err("colour image", iw, ih))?,
             None => frame.rgb.clone(),
         };
-        let (depth, mask) = match (&self.undistort, self.undistort_depth) {
-            (Some(map), true) => {
-                let depth = map.apply_depth(&frame.depth_m).ok_or_else(|| size_err("depth image", iw, ih))?;
-                // The mask follows the depth (labels are nearest-neighbour like depth).
-                let mask = frame.motion_mask.as_ref().map(|m| {
-                    let as_depth = Image::from_fn(iw, ih, |x, y| if m[(x, y)] { 1.0f32 } else { 0.0 });
-                    map.apply_depth(&as_depth).map(|d| Image::from_fn(iw, ih, |x, y| d[(x, y)] > 0.5))
-                });
-                (depth, mask.flatten())
-            }
-            _ => (frame.depth_m.clone(), frame.motion_mask.clone()),
-        };
+        // Depth as recorded (the code): only the colour image is undistorted.
+        let (depth, mask) = (&frame.depth_m, frame.motion_mask.as_ref());
         let (w, h) = self.resized;
         let rgb = resize_bilinear_rgb(&rgb, w, h)?;
-        let depth = resize_nearest(&depth, w, h)?;
-        let moving = match &mask {
+        let depth = resize_nearest(depth, w, h)?;
+        let moving = match mask {
             Some(m) => resize_nearest(m, w, h)?,
             None => Image::filled(w, h, false),
         };

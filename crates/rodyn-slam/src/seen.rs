@@ -63,26 +63,6 @@ pub struct View<'a, D: Fn(u32) -> [f32; 3]> {
 }
 
 impl<D: Fn(u32) -> [f32; 3]> View<'_, D> {
-    /// |cos| of the angle between the ray of pixel (`x`, `y`) and the surface normal there
-    /// (from the points of its four neighbours; None at the border, without depth there, or at
-    /// a depth step of more than 10%).
-    fn incidence(&self, x: usize, y: usize) -> Option<f64> {
-        let (w, h) = (self.depth_m.width(), self.depth_m.height());
-        if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
-            return None;
-        }
-        let c = self.depth_m.data()[x + w * y];
-        let at = |u: usize, v: usize| {
-            let d = self.depth_m.data()[u + w * v];
-            ((d - c).abs() <= 0.1 * c).then(|| self.point(u + w * v)).flatten()
-        };
-        let (l, r, u, d) = (at(x - 1, y)?, at(x + 1, y)?, at(x, y - 1)?, at(x, y + 1)?);
-        let n = (r - l).cross(&(d - u));
-        let ray = self.point(x + w * y)? - self.world_from_cam.translation;
-        let norm = n.norm() * ray.norm();
-        (norm > 0.0).then(|| (n.dot(&ray) / norm).abs())
-    }
-
     fn point(&self, i: usize) -> Option<Vec3> {
         let d = self.depth_m.data()[i];
         if !(d > 0.0 && d.is_finite()) {
@@ -142,10 +122,10 @@ impl SeenSpace {
         Some(c)
     }
 
-    /// Adds a keyframe: every `cfg.carve_stride_px`-th pixel's ray is free up to a margin from
-    /// the surface it ends on (along the ray: the margin over the cosine of its incidence, at
-    /// least `cfg.grazing_cos_min`; the voxel holding that end point included, so free space may reach up to a
-    /// voxel diagonal beyond it; a static surface's own voxel is protected by its static mark); every pixel with depth marks its voxel, as a static surface where `moving`
+    /// Adds a keyframe: every `cfg.carve_stride_px`-th pixel's ray is free up to a margin along
+    /// it before the surface it ends on (the voxel holding that end point included, so free
+    /// space may reach up to a voxel diagonal beyond it; a static surface's own voxel is
+    /// protected by its static mark); every pixel with depth marks its voxel, as a static surface where `moving`
     /// leaves it in `cfg.static_keyframes` keyframes (or `cfg.static_after` keyframes measured it
     /// under their masks).
     pub fn carve<D: Fn(u32) -> [f32; 3]>(
@@ -170,13 +150,7 @@ impl SeenSpace {
                 let i = x + w * y;
                 let Some(p) = view.point(i) else { continue };
                 let d = view.depth_m.data()[i] as f64;
-                // The margin as a distance from the surface: along a grazing ray it is longer.
-                let keep = if cfg.grazing_cos_min >= 1.0 {
-                    d * (1.0 - cfg.margin_rel) - cfg.margin_m
-                } else {
-                    let c = view.incidence(x, y).unwrap_or(0.0).clamp(cfg.grazing_cos_min, 1.0);
-                    d - (d * cfg.margin_rel + cfg.margin_m) / c
-                };
+                let keep = d * (1.0 - cfg.margin_rel) - cfg.margin_m;
                 if keep <= 0.0 {
                     continue;
                 }
@@ -503,37 +477,6 @@ mod tests {
         seen.clear();
         s.walk(&Vec3::new(f64::NAN, 0.0, 0.0), &Vec3::new(0.5, 0.5, 0.5), |_, v| seen.push(v));
         assert!(seen.is_empty());
-    }
-
-    /// A floor 0.5 m below the camera, seen at grazing angles near the horizon: along the ray,
-    /// the margin leaves the rays that end far away a centimetre or two above the floor, inside
-    /// its own voxel; measured from the surface, they stop well above it.
-    #[test]
-    fn a_floor_seen_at_a_grazing_angle_is_not_carved_through_at_its_own_height() {
-        let floor = Image::from_fn(64, 48, |_, y| {
-            let dy = (y as f32 - 23.5) / 50.0;
-            if dy > 0.12 {
-                0.5 / dy
-            } else {
-                0.0
-            }
-        });
-        let none = Image::filled(64, 48, false);
-        // The floor (y = 0.5) in the middle of its voxel layer (0.45-0.55).
-        let b = SceneBox { min: [-2.0, -2.05, -1.0], max: [2.0, 2.0, 4.0] };
-        let above = Vec3::new(0.0, 0.47, 3.15);
-        let through = |cos_min: f64| {
-            let cfg = SeenConfig { grazing_cos_min: cos_min, carve_stride_px: 1, ..SeenConfig::default() };
-            let mut seen = SeenSpace::new(&b, 0.1);
-            for k in 0..2 {
-                let view =
-                    View { depth_m: &floor, dir: dirs, world_from_cam: at(Vec3::new(0.0, 0.0, 0.01 * k as f64)) };
-                seen.carve(&view, &none, &cfg).unwrap();
-            }
-            seen.at(&above).unwrap().0
-        };
-        assert_eq!(through(1.0), 2, "the margin along the ray");
-        assert_eq!(through(0.2), 0, "the margin from the surface");
     }
 
     #[test]

@@ -2,7 +2,7 @@
 
 use crate::config::{NonKeyframePose, PoseStart, SlamConfig};
 use crate::edge::{edge_track, keyframe_edges, EdgeOutcome, EdgePoints, EdgeTarget};
-use crate::keyframes::{seen_through, KeyframeDb};
+use crate::keyframes::KeyframeDb;
 use crate::mapper::{bundle_adjust, first_frame, frame_rays, Map, MapOutcome};
 use crate::motion::{drop_small_regions, map_veto, MotionMasker};
 use crate::preprocess::{Frame, Prepared, Preprocessor};
@@ -53,9 +53,6 @@ pub struct FrameReport {
     /// 0 where the flow part did not run: other frames, frame 0 without `motion.look_ahead`,
     /// `--no-flow`), ms.
     pub keyframe_mask_ms: f64,
-    /// Keyframes: the stored rays of earlier keyframes it saw through and so retracted from the
-    /// keyframe database (`motion.retract_keyframes`; 0 on other frames).
-    pub retracted_rays: usize,
     /// Frame 0 with frames ahead (`motion.look_ahead`): how many of them gave a pose from their
     /// flow and depth (0 on other frames).
     pub ahead_posed: usize,
@@ -88,11 +85,10 @@ pub struct FrameReport {
 pub struct MaskPart {
     /// As its source gave it.
     pub raw: Mask,
-    /// After the depth trim and (flow, depth check, carried and seen-through parts; the
-    /// network's with `motion.despeckle_checked`) the speck filter.
+    /// After the depth trim and (flow, depth check, carried and seen-through parts) the speck
+    /// filter.
     pub trimmed: Mask,
-    /// What joined the motion mask: `trimmed` after the map-consistency veto (and the speck
-    /// filter again with `motion.despeckle_checked`).
+    /// What joined the motion mask: `trimmed` after the map-consistency veto.
     pub kept: Mask,
 }
 
@@ -278,10 +274,8 @@ impl Slam {
             });
             let raw = seg.mask(&rgb8)?;
             let trimmed = self.trim(raw.clone(), &prepared)?;
-            let trimmed = self.despeckle_checked(trimmed);
             let predicted = self.constant_velocity();
             let (kept, _) = self.veto(trimmed.clone(), &prepared, predicted, true, &mut vetoed)?;
-            let kept = self.despeckle_checked(kept);
             self.pre.add_moving(&mut prepared, &kept)?;
             parts.network = Some(MaskPart { raw, trimmed, kept });
         }
@@ -412,11 +406,8 @@ impl Slam {
             self.motion.set_poses(newest_first);
         }
         let keyframe = usable && keyframe_due;
-        let mut retracted_rays = 0;
         if keyframe {
-            let (record_ms, retracted) = self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
-            seen_ms += record_ms;
-            retracted_rays = retracted;
+            seen_ms += self.add_keyframe(index, frame.timestamp_s, world_from_cam, &prepared)?;
             self.set_carried(own_parts, &prepared);
         }
         let mapping_ms = ms(t_map);
@@ -434,7 +425,6 @@ impl Slam {
             segment_ms,
             seen_ms,
             keyframe_mask_ms,
-            retracted_rays,
             ahead_posed: 0,
             tracking,
             mapping,
@@ -455,7 +445,7 @@ impl Slam {
         if !t.enabled || !mask.data().iter().any(|&m| m) {
             return Ok(mask);
         }
-        Ok(trim_mask_by_depth(&mask, &prepared.depth_m, t.radius_px, t.tolerance_m as f32, t.lone_without_depth)?)
+        Ok(trim_mask_by_depth(&mask, &prepared.depth_m, t.radius_px, t.tolerance_m as f32)?)
     }
 
     /// A mask part trimmed by depth, its specks (regions under `motion.min_region_share` of the
@@ -474,16 +464,6 @@ impl Slam {
         region_px(self.cfg.motion.min_region_share, pixels)
     }
 
-    /// [`Self::despeckle`] with `motion.despeckle_checked` on (the network's part before the map
-    /// check, every part after it), else `mask` as it is.
-    fn despeckle_checked(&self, mask: Mask) -> Mask {
-        if self.cfg.motion.despeckle_checked {
-            self.despeckle(mask)
-        } else {
-            mask
-        }
-    }
-
     /// A keyframe's flow-warp or depth-check mask as it joins the motion mask: trimmed by depth,
     /// its specks (regions under `motion.min_region_share` of the image) dropped, then the map
     /// check at `pose`. Returns the part (its `kept` mask joins the motion mask) and the mask
@@ -498,7 +478,7 @@ impl Slam {
     ) -> Result<(MaskPart, Mask), SlamError> {
         let trimmed = self.trim_and_despeckle(raw.clone(), prepared)?;
         let (kept, certain) = self.veto(trimmed.clone(), prepared, pose, false, vetoed)?;
-        Ok((MaskPart { raw, trimmed, kept: self.despeckle_checked(kept) }, certain))
+        Ok((MaskPart { raw, trimmed, kept }, certain))
     }
 
     /// The last keyframe's own mask parts carried to this frame at pose `world_from_cam`, then
@@ -552,13 +532,8 @@ impl Slam {
         let Some(map) = self.map.as_ref().filter(|_| cfg.enabled) else { return Ok((mask.clone(), mask)) };
         let pre = &self.pre;
         let truncation_m = self.cfg.map.truncation_m;
-        let witness = self.motion.witness(pre.camera(), cfg).map(|w| {
-            if witnessed {
-                w.with_gray(&prepared.gray)
-            } else {
-                w.without_confirming()
-            }
-        });
+        let witness =
+            self.motion.witness(pre.camera(), cfg).map(|w| if witnessed { w } else { w.without_confirming() });
         let v = map_veto(
             &mut self.engine,
             &map.field,
@@ -590,7 +565,7 @@ impl Slam {
         let mut map = Map { field, adam };
         let outcome = first_frame(&mut self.engine, &mut map, &self.cfg, prepared, &self.pre, self.first_pose)?;
         self.map = Some(map);
-        let (seen_ms, _) = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
+        let seen_ms = self.add_keyframe(0, frame.timestamp_s, self.first_pose, prepared)?;
         self.set_carried(own_parts, prepared);
         self.record(frame.timestamp_s, self.first_pose, true);
         Ok(FrameReport {
@@ -606,7 +581,6 @@ impl Slam {
             segment_ms,
             seen_ms,
             keyframe_mask_ms,
-            retracted_rays: 0,
             ahead_posed,
             tracking: None,
             mapping: Some(outcome),
@@ -659,15 +633,14 @@ impl Slam {
     }
 
     /// Adds a keyframe (the flow window, its edges, the database, the seen-through record).
-    /// Returns the time the seen-through record took, ms, and the rays it retracted from
-    /// earlier keyframes (`motion.retract_keyframes`).
+    /// Returns the time the seen-through record took, ms.
     fn add_keyframe(
         &mut self,
         index: usize,
         timestamp_s: f64,
         world_from_cam: Se3,
         prepared: &Prepared,
-    ) -> Result<(f64, usize), SlamError> {
+    ) -> Result<f64, SlamError> {
         self.motion.push_keyframe(&prepared.gray, &prepared.depth_m, &prepared.moving, world_from_cam)?;
         let sc = &self.cfg.motion.seen;
         let mut seen_ms = 0.0;
@@ -685,8 +658,7 @@ impl Slam {
         let mut rng = Rng::for_(self.cfg.seed, Purpose::Keyframe, index, 0);
         let n = self.cfg.mapping.keyframe_rays;
         self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, &self.pre), n, &mut rng);
-        let retracted = self.retract_seen_through(world_from_cam, prepared);
-        Ok((seen_ms, retracted))
+        Ok(seen_ms)
     }
 
     /// The newest keyframe's own mask parts become what the frames after it carry (none with
@@ -698,27 +670,6 @@ impl Slam {
             depth_m: prepared.depth_m.clone(),
             slot,
         });
-    }
-
-    /// `motion.retract_keyframes`: drops the stored rays of the keyframes before the newest
-    /// (at `world_from_cam`, `prepared`) whose points it sees through; returns how many.
-    fn retract_seen_through(&mut self, world_from_cam: Se3, prepared: &Prepared) -> usize {
-        let n = self.cfg.motion.retract_keyframes;
-        let newest = self.keyframes.len().saturating_sub(1);
-        if n == 0 || newest == 0 {
-            return 0;
-        }
-        let tol = self.cfg.motion.retract_tolerance_m;
-        let cam = self.pre.camera();
-        let cam_from_world = world_from_cam.inverse();
-        let mut removed = 0;
-        for k in newest.saturating_sub(n)..newest {
-            let Some(kf) = self.keyframes.keyframes().get(k) else { continue };
-            let new_from_old = cam_from_world * kf.world_from_cam;
-            let view = (cam, &prepared.depth_m, &prepared.moving);
-            removed += self.keyframes.retract(k, |r| seen_through(r, &new_from_old, view, tol));
-        }
-        removed
     }
 
     /// Stores the frame's pose relative to the newest keyframe (itself if it is one).

@@ -278,20 +278,10 @@ pub fn distance_to_mask(mask: &Mask) -> Image<f32> {
 /// blobby: it spills over the background around the silhouette. A mask pixel with depth is
 /// dropped when it lies more than `tolerance_m` behind the nearest mask depth within a square
 /// window of radius `radius_px` (the local foreground: the person in front of that background).
-/// Mask pixels without depth (`<= 0` or not finite) are kept; with `lone_without_depth` false,
-/// only where a mask pixel with depth lies in their window (a person's hair, the dropouts on a
-/// dark shirt), not where none does: nothing can judge them, and pixels without depth take no
-/// part in tracking or mapping. On the TUM fr1 slice the sensor has no depth in the image's
-/// right ~35 columns, where the selfie network often paints a strip. Every pixel of a mask on a
-/// single surface is kept (a false detection on a wall keeps its extent, for the map check to
-/// judge).
-pub fn trim_mask_by_depth(
-    mask: &Mask,
-    depth_m: &Image<f32>,
-    radius_px: usize,
-    tolerance_m: f32,
-    lone_without_depth: bool,
-) -> Result<Mask> {
+/// Mask pixels without depth (`<= 0` or not finite: a person's hair, the dropouts on a dark
+/// shirt) are kept: nothing can judge them. Every pixel of a mask on a single surface is kept
+/// (a false detection on a wall keeps its extent, for the map check to judge).
+pub fn trim_mask_by_depth(mask: &Mask, depth_m: &Image<f32>, radius_px: usize, tolerance_m: f32) -> Result<Mask> {
     let (w, h) = (mask.width(), mask.height());
     check_size("depth image", w, h, depth_m.width(), depth_m.height())?;
     check_config("trim tolerance_m", tolerance_m as f64, "> 0", tolerance_m > 0.0)?;
@@ -307,7 +297,7 @@ pub fn trim_mask_by_depth(
         .iter()
         .zip(depth_m.data())
         .zip(&front)
-        .map(|((&m, &d), &f)| m && trim_keeps(d, f, tolerance_m, lone_without_depth))
+        .map(|((&m, &d), &f)| m && trim_keeps(d, f, tolerance_m))
         .collect();
     Ok(image_from(w, h, kept))
 }
@@ -320,12 +310,8 @@ fn valid_depth(d: f32) -> bool {
 /// The trim's rule for one mask pixel of depth `d` (valid: > 0 and finite), `front` the nearest
 /// mask depth in its window (infinite where the window holds none); shared by
 /// [`trim_mask_by_depth`] and its twin, which differ in how they find `front`.
-fn trim_keeps(d: f32, front: f32, tolerance_m: f32, lone_without_depth: bool) -> bool {
-    if valid_depth(d) {
-        d <= front + tolerance_m
-    } else {
-        lone_without_depth || front.is_finite()
-    }
+fn trim_keeps(d: f32, front: f32, tolerance_m: f32) -> bool {
+    !valid_depth(d) || d <= front + tolerance_m
 }
 
 /// The plain twin of [`trim_mask_by_depth`]: the window minimum by brute force. For tests.
@@ -334,7 +320,6 @@ pub fn trim_mask_by_depth_reference(
     depth_m: &Image<f32>,
     radius_px: usize,
     tolerance_m: f32,
-    lone_without_depth: bool,
 ) -> Result<Mask> {
     let (w, h) = (mask.width(), mask.height());
     check_size("depth image", w, h, depth_m.width(), depth_m.height())?;
@@ -356,7 +341,7 @@ pub fn trim_mask_by_depth_reference(
                 }
             }
         }
-        trim_keeps(d, front, tolerance_m, lone_without_depth)
+        trim_keeps(d, front, tolerance_m)
     }))
 }
 
@@ -591,40 +576,28 @@ mod tests {
                 0 => 0.0,
                 k => 0.5 + 0.3 * k as f32,
             });
-            for lone in [false, true] {
-                let fast = trim_mask_by_depth(&m, &d, r, 0.4, lone).unwrap();
-                assert_eq!(fast, trim_mask_by_depth_reference(&m, &d, r, 0.4, lone).unwrap(), "{w}x{h} r {r} {lone}");
-            }
+            let fast = trim_mask_by_depth(&m, &d, r, 0.4).unwrap();
+            assert_eq!(fast, trim_mask_by_depth_reference(&m, &d, r, 0.4).unwrap(), "{w}x{h} r {r}");
         }
         // A person at 1.5 m in front of a wall at 3 m; the mask spills 5 px over the wall.
         let (w, h) = (60, 40);
         let person = |x: usize, y: usize| (20..35).contains(&x) && y >= 8;
         let depth = Image::from_fn(w, h, |x, y| if person(x, y) { 1.5 } else { 3.0 });
         let mask = Image::from_fn(w, h, |x, y| (15..40).contains(&x) && y >= 3);
-        let trimmed = trim_mask_by_depth(&mask, &depth, 8, 0.4, true).unwrap();
+        let trimmed = trim_mask_by_depth(&mask, &depth, 8, 0.4).unwrap();
         assert_eq!(trimmed, Image::from_fn(w, h, person), "exactly the person is left");
-        // Mask pixels without depth stay next to mask pixels with depth; without
-        // lone_without_depth they go where the window holds none (a band without depth, as at
-        // the TUM image's right edge). A mask on one surface stays whole.
+        // Mask pixels without depth stay, next to mask pixels with depth or not (a band without
+        // depth, as at the TUM image's right edge). A mask on one surface stays whole.
         let holes = Image::from_fn(w, h, |x, y| if x == 16 { 0.0 } else { depth[(x, y)] });
-        assert!(trim_mask_by_depth(&mask, &holes, 8, 0.4, true).unwrap()[(16, 20)]);
+        assert!(trim_mask_by_depth(&mask, &holes, 8, 0.4).unwrap()[(16, 20)]);
         let band = Image::from_fn(w, h, |x, y| if x >= 25 { 0.0 } else { depth[(x, y)] });
-        let trimmed = trim_mask_by_depth(&mask, &band, 8, 0.4, false).unwrap();
-        for x in 25..40 {
-            assert_eq!(trimmed[(x, 20)], x <= 24 + 8, "x {x}: mask depth at x 24 at most, radius 8");
-        }
-        assert!(trim_mask_by_depth(&mask, &Image::filled(w, h, 0.0f32), 8, 0.4, false)
-            .unwrap()
-            .data()
-            .iter()
-            .all(|&m| !m));
-        // With lone_without_depth (the default) they all stay.
-        let kept = trim_mask_by_depth(&mask, &band, 8, 0.4, true).unwrap();
+        let kept = trim_mask_by_depth(&mask, &band, 8, 0.4).unwrap();
         assert!((25..40).all(|x| kept[(x, 20)]));
+        assert_eq!(trim_mask_by_depth(&mask, &Image::filled(w, h, 0.0f32), 8, 0.4).unwrap(), mask);
         let wall = Image::filled(w, h, 3.0f32);
-        assert_eq!(trim_mask_by_depth(&mask, &wall, 8, 0.4, true).unwrap(), mask);
-        assert!(trim_mask_by_depth(&mask, &Image::filled(5, 5, 1.0), 8, 0.4, true).is_err());
-        assert!(trim_mask_by_depth(&mask, &depth, 8, 0.0, true).is_err());
+        assert_eq!(trim_mask_by_depth(&mask, &wall, 8, 0.4).unwrap(), mask);
+        assert!(trim_mask_by_depth(&mask, &Image::filled(5, 5, 1.0), 8, 0.4).is_err());
+        assert!(trim_mask_by_depth(&mask, &depth, 8, 0.0).is_err());
     }
 
     #[test]

@@ -82,17 +82,7 @@ pub fn keyframe_edges(
         let dir = pre.dir(i as u32);
         points.push(Vec3::new(dir[0] as f64 * d, dir[1] as f64 * d, d));
     }
-    Ok(EdgePoints { points: spread(points, cfg.max_points) })
-}
-
-/// At most `max` of `points` (all if `max` is 0), evenly spaced: point `floor(k n / max)` for
-/// `k < max`.
-fn spread(points: Vec<Vec3>, max: usize) -> Vec<Vec3> {
-    let n = points.len();
-    if max == 0 || n <= max {
-        return points;
-    }
-    (0..max).map(|k| points[k * n / max]).collect()
+    Ok(EdgePoints { points })
 }
 
 impl EdgeTarget {
@@ -333,16 +323,6 @@ mod tests {
             points.push(Vec3::new(1.8, -1.5 + 3.0 * s, 4.0));
         }
         EdgePoints { points }
-    }
-
-    #[test]
-    fn spread_keeps_at_most_max_points_evenly() {
-        let pts: Vec<Vec3> = (0..10).map(|i| Vec3::new(i as f64, 0.0, 1.0)).collect();
-        let xs = |v: Vec<Vec3>| v.iter().map(|p| p.x as usize).collect::<Vec<_>>();
-        assert_eq!(xs(spread(pts.clone(), 0)), (0..10).collect::<Vec<_>>());
-        assert_eq!(xs(spread(pts.clone(), 12)), (0..10).collect::<Vec<_>>());
-        assert_eq!(xs(spread(pts.clone(), 4)), vec![0, 2, 5, 7]);
-        assert_eq!(xs(spread(pts, 1)), vec![0]);
     }
 
     #[test]
