@@ -254,7 +254,7 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
                 assert!([0, 85, 170, 255].contains(&v), "{}: value {v}", p.display());
                 assert!(v != 255 || m == 255, "{}: kept but not in the run's mask", p.display());
             }
-            kept_regions += usize::from(img.data().iter().any(|&v| v == 255));
+            kept_regions += usize::from(img.data().contains(&255));
             if part == "network" {
                 continue;
             }
