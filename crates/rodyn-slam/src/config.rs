@@ -188,7 +188,6 @@ impl SlamConfig {
             return Err(bad("render.far_m", format!("{} must exceed near_m ({})", r.far_m, r.near_m)));
         }
         non_negative("render.surface_range_m", r.surface_range_m)?;
-        positive("render.bell_sharpness", r.bell_sharpness)?;
         let l = &self.loss;
         for (f, v) in [
             ("loss.rgb", l.rgb),
@@ -207,7 +206,6 @@ impl SlamConfig {
         beta("tracking.beta1", t.beta1)?;
         beta("tracking.beta2", t.beta2)?;
         let mp = &self.mapping;
-        positive_usize("mapping.every", mp.every)?;
         positive_usize("mapping.keyframe_every", mp.keyframe_every)?;
         positive_usize("mapping.rays", mp.rays)?;
         positive_usize("mapping.keyframe_rays", mp.keyframe_rays)?;
@@ -319,7 +317,8 @@ impl SlamConfig {
                 NoCrossingRule::FirstSamples => rodyn_field::NoCrossing::FirstSamples,
                 NoCrossingRule::AllSamples => rodyn_field::NoCrossing::AllSamples,
             },
-            bell_sharpness: r.bell_sharpness,
+            // The weight bell's sharpness is 1 / truncation (the code's).
+            bell_sharpness: 1.0 / self.map.truncation_m,
         }
     }
 
@@ -505,8 +504,6 @@ pub struct RenderSettings {
     pub far_m: f64,
     /// Half width of the near-surface samples, metres (0.25).
     pub surface_range_m: f64,
-    /// Sharpness of the weight bell (20 = 1/truncation, the code).
-    pub bell_sharpness: f64,
     /// Jitter every sample, a new draw every iteration (the code: true).
     pub jitter: bool,
     /// Rays without a sign change.
@@ -521,7 +518,6 @@ impl Default for RenderSettings {
             near_m: 0.0,
             far_m: 5.0,
             surface_range_m: 0.25,
-            bell_sharpness: 20.0,
             jitter: true,
             no_crossing: NoCrossingRule::FirstSamples,
         }
@@ -697,8 +693,6 @@ pub struct MotionConfig {
     /// Semantic masks: each frame's own mask (precomputed labels) if it has one, else the
     /// segmentation network's; `--no-seg` turns both off.
     pub semantic: bool,
-    /// Run the segmentation network on frames that come without a mask.
-    pub segment: bool,
     /// The network (default: MediaPipe selfie segmentation, embedded) and its threshold.
     pub segmenter: rodyn_vision::SegmentConfig,
     /// Flow-warp mask on keyframes (the paper; the released TUM config has `motion_mask: False`);
@@ -921,7 +915,6 @@ impl Default for MotionConfig {
     fn default() -> Self {
         Self {
             semantic: true,
-            segment: true,
             segmenter: rodyn_vision::SegmentConfig::default(),
             flow: true,
             depth_check: true,
@@ -948,9 +941,7 @@ impl Default for MotionConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MappingConfig {
-    /// Bundle adjustment every this many frames (5).
-    pub every: usize,
-    /// A keyframe every this many frames (5).
+    /// A keyframe and a bundle adjustment every this many frames (5).
     pub keyframe_every: usize,
     /// BA iterations (30).
     pub iterations: usize,
@@ -989,7 +980,6 @@ pub struct MappingConfig {
 impl Default for MappingConfig {
     fn default() -> Self {
         Self {
-            every: 5,
             keyframe_every: 5,
             iterations: 30,
             rays: 2048,

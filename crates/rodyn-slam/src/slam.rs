@@ -193,7 +193,7 @@ impl Slam {
             }
         }
         let pre = Preprocessor::new(&config, &camera)?;
-        let segmenter = (config.motion.semantic && config.motion.segment)
+        let segmenter = config.motion.semantic
             .then(|| Segmenter::new(&config.motion.segmenter))
             .transpose()?;
         // The masker's RANSAC draws follow the run's seed (seed 0 keeps the estimators' defaults).
@@ -250,8 +250,8 @@ impl Slam {
         Ok(())
     }
 
-    /// Processes the next frame: preprocess, track, map every `mapping.every` frames, add a
-    /// keyframe every `mapping.keyframe_every` frames.
+    /// Processes the next frame: preprocess, track, and every `mapping.keyframe_every` frames
+    /// bundle adjustment and a keyframe.
     pub fn process(&mut self, frame: &Frame) -> Result<FrameReport, SlamError> {
         let index = self.frames.len();
         // SPEC 7/10: undistort, resize, crop; the semantic mask removes moving pixels.
@@ -396,7 +396,7 @@ impl Slam {
         // A frame the parts masked whole after the usable check has only a guessed pose: it
         // neither maps nor becomes a keyframe (as a frame without depth).
         let usable = usable && trackable;
-        let mapping = if usable && index.is_multiple_of(self.cfg.mapping.every) {
+        let mapping = if usable && keyframe_due {
             Some(self.bundle_adjust(&prepared, world_from_cam, index)?)
         } else {
             None
