@@ -90,11 +90,7 @@ impl KeyframeDb {
             .map(|k| {
                 let i = prepared.map_pixels[k];
                 let (x, y) = (i as usize % w, i as usize / w);
-                StoredRay {
-                    dir_cam: pre.dir(i),
-                    rgb: prepared.rgb[(x, y)],
-                    depth_m: prepared.depth_m[(x, y)],
-                }
+                StoredRay { dir_cam: pre.dir(i), rgb: prepared.rgb[(x, y)], depth_m: prepared.depth_m[(x, y)] }
             })
             .collect();
         self.total_rays += rays.len();

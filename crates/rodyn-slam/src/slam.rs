@@ -193,9 +193,7 @@ impl Slam {
             }
         }
         let pre = Preprocessor::new(&config, &camera)?;
-        let segmenter = config.motion.semantic
-            .then(|| Segmenter::new(&config.motion.segmenter))
-            .transpose()?;
+        let segmenter = config.motion.semantic.then(|| Segmenter::new(&config.motion.segmenter)).transpose()?;
         // The masker's RANSAC draws follow the run's seed (seed 0 keeps the estimators' defaults).
         let mut motion_cfg = config.motion.clone();
         motion_cfg.epipolar.fundamental.seed ^= config.seed;
@@ -396,11 +394,8 @@ impl Slam {
         // A frame the parts masked whole after the usable check has only a guessed pose: it
         // neither maps nor becomes a keyframe (as a frame without depth).
         let usable = usable && trackable;
-        let mapping = if usable && keyframe_due {
-            Some(self.bundle_adjust(&prepared, world_from_cam, index)?)
-        } else {
-            None
-        };
+        let mapping =
+            if usable && keyframe_due { Some(self.bundle_adjust(&prepared, world_from_cam, index)?) } else { None };
         if mapping.is_some() {
             let newest_first = self.keyframes.keyframes().iter().rev().map(|k| k.world_from_cam);
             self.motion.set_poses(newest_first);

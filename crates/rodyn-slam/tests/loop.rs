@@ -56,6 +56,33 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     assert!(moved);
 }
 
+/// A first frame that starts with Fit iterations (the SDF terms alone, no rendering) tracks the
+/// static scene within the same bound, for fewer field samples on frame 0 than the rendered
+/// iterations it replaces.
+#[test]
+fn a_first_frame_fitted_on_the_sdf_terms_first_tracks_the_scene() {
+    let (frames, gt) = sequence(21, 0.3);
+    let mut cfg = small_config();
+    cfg.motion.semantic = false;
+    let rendered = run(cfg.clone(), &frames[..1], gt[0]).1[0].mapping.unwrap();
+    cfg.mapping.first_frame_fit_iterations = 100;
+    cfg.mapping.first_frame_iterations = 50;
+    let (slam, reports) = run(cfg, &frames, gt[0]);
+    let fitted = reports[0].mapping.unwrap();
+    assert_eq!((rendered.iterations, fitted.iterations), (150, 150));
+    assert!(fitted.samples < rendered.samples * 3 / 4, "{} against {} samples", fitted.samples, rendered.samples);
+    assert!(fitted.colour_samples < rendered.colour_samples / 2, "{fitted:?} against {rendered:?}");
+    let est: Vec<Se3> = slam.trajectory().iter().map(|p| p.1).collect();
+    let ate = ate_rmse(&est, &gt);
+    eprintln!(
+        "first frame 100 Fit + 50 rendered: ATE {:.2} cm; frame 0 {} samples against {} rendered",
+        100.0 * ate,
+        fitted.samples,
+        rendered.samples
+    );
+    assert!(ate < ATE_BOUND_M, "ATE {ate} m");
+}
+
 /// The paper's rule: non-keyframes keep the edge pose, without render tracking.
 #[test]
 fn non_keyframes_can_keep_the_edge_pose_alone() {
