@@ -32,8 +32,10 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Describe an RGB-D sequence (TUM layout): frames, timing, camera, depth and
-    /// ground-truth coverage, association gaps.
+    /// Describe and check an RGB-D sequence (TUM layout) before a run: frames, timing, dropped
+    /// frames, camera and depth scale with where they came from, a depth histogram, ground-truth
+    /// coverage, and a warning for what looks wrong (e.g. depth in the wrong units)
+    #[command(visible_alias = "check")]
     Info(info::InfoArgs),
     /// Evaluate a trajectory (ATE, RPE) or a reconstruction (mesh metrics) against ground truth.
     #[command(subcommand)]

@@ -65,6 +65,60 @@ fn info_on_the_real_slice() {
     assert!(stdout(&text).contains("fx 517.3 fy 516.5 cx 318.6 cy 255.3"), "{}", stdout(&text));
 }
 
+/// `rodyn check` (info's alias): the depth histogram and a clean bill on the real slice; a
+/// depth scale in the wrong units and dropped frames are warned about (exit 0: the run could go
+/// on), in the text and the JSON.
+#[test]
+fn check_warns_of_a_wrong_depth_scale_and_dropped_frames() {
+    let Some(d) = rodyn_testdata::tum_slice() else { return };
+    let o = rodyn(&["check", d.to_str().unwrap(), "--sample-frames", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    for want in ["depth histogram", "0.5-1 m", "from the camera: preset fr1", "nothing looks wrong"] {
+        assert!(text.contains(want), "{want}: {text}");
+    }
+    assert!(!stderr(&o).contains("warning"), "{}", stderr(&o));
+    // Depth read as if in units of 1/50 m: a room at ~111 m.
+    let o = rodyn(&["check", d.to_str().unwrap(), "--sample-frames", "3", "--depth-scale", "50"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("warning: median depth") && stderr(&o).contains("--depth-scale"), "{}", stderr(&o));
+    assert!(stdout(&o).contains("from --depth-scale"), "{}", stdout(&o));
+    // Frames 100-104 missing from a copy of the slice's lists (the images linked).
+    let dir = temp_dir("check");
+    let seq = dir.join("tum_fr1_rpy_gap");
+    std::fs::create_dir_all(&seq).unwrap();
+    for sub in ["rgb", "depth"] {
+        std::os::unix::fs::symlink(d.join(sub), seq.join(sub)).unwrap();
+    }
+    std::fs::copy(d.join("depth.txt"), seq.join("depth.txt")).unwrap();
+    std::fs::copy(d.join("groundtruth.txt"), seq.join("groundtruth.txt")).unwrap();
+    let rgb = std::fs::read_to_string(d.join("rgb.txt")).unwrap();
+    let mut k = 0;
+    let kept: Vec<&str> = rgb
+        .lines()
+        .filter(|l| {
+            if l.starts_with('#') {
+                return true;
+            }
+            k += 1;
+            !(101..=105).contains(&k)
+        })
+        .collect();
+    std::fs::write(seq.join("rgb.txt"), kept.join("\n") + "\n").unwrap();
+    let o = rodyn(&["check", seq.to_str().unwrap(), "--sample-frames", "3", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(
+        (j["frames"].as_u64(), j["dropped_gaps"].as_u64(), j["dropped_frames"].as_u64()),
+        (Some(245), Some(1), Some(5)),
+        "{j}"
+    );
+    let warnings = j["warnings"].as_array().unwrap();
+    assert!(warnings.iter().any(|w| w.as_str().unwrap().contains("5 frame(s) dropped")), "{j}");
+    let hist: f64 = j["depth_histogram"].as_array().unwrap().iter().map(|b| b["share"].as_f64().unwrap()).sum();
+    assert!((hist - 1.0).abs() < 1e-9, "{hist}");
+}
+
 #[test]
 fn eval_ate_json_matches_evo_and_plot_is_a_png() {
     let dir = temp_dir("ate");
