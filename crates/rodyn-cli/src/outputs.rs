@@ -342,6 +342,8 @@ impl RunOutputs {
             "keyframe_mask_ms_median": num(median(&|t| t.flowed, &|t| t.keyframe_mask_ms)),
             "segment_ms_median": num(median(&|t| t.segmented, &|t| t.segment_ms)),
             "first_frame_s": first_s,
+            // Field evaluations of frame 0's mapping: its cost, free of the machine's load.
+            "first_frame_samples": self.timings.first().map_or(0, |t| t.mapping_samples),
             "wall_s": wall_s,
             "peak_rss_mb": peak_rss_mb(),
             "frames_without_depth": self.timings.iter().filter(|t| t.no_depth).count(),

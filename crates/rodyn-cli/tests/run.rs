@@ -141,10 +141,13 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
         "tracking_ms_mean",
         "mapping_ms_mean",
         "first_frame_s",
+        "first_frame_samples",
         "peak_rss_mb",
     ] {
         assert!(metrics[k].as_f64().is_some(), "metrics.json lacks {k}: {metrics}");
     }
+    // Frame 0's cost in field samples: at least one per first-frame ray and iteration.
+    assert!(metrics["first_frame_samples"].as_f64().unwrap() >= 60.0 * 512.0, "{metrics}");
     assert_eq!(metrics["pairs"].as_f64(), Some(12.0));
     // The speed figures: a keyframe's flow-warp and depth-check time is part of its mask time
     // and 0 elsewhere; with given masks the network never ran, so its median is null.

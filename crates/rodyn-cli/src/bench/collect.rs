@@ -61,6 +61,7 @@ struct Cell {
     path: Option<Summary>,
     spf: Option<Summary>,
     first_s: Option<Summary>,
+    first_samples: Option<Summary>,
     iou: Option<Summary>,
 }
 
@@ -83,6 +84,7 @@ fn cell(rows: &[&Row]) -> Cell {
         path: of("path_length_ratio", 1.0),
         spf: of("seconds_per_frame", 1.0),
         first_s: of("first_frame_s", 1.0),
+        first_samples: of("first_frame_samples", 1e-6),
         iou: of("mask_iou_mean", 1.0),
     }
 }
@@ -198,14 +200,14 @@ pub fn collect(
     let _ = writeln!(md, "Written by `{again}` (which writes it again).\n");
     let _ = writeln!(
         md,
-        "Seeds {}; commit {}. ATE RMSE over the seeds: mean ± sample std, median, worst; RPE at one frame (RMSE); path = estimated over true length; s/frame after frame 0 and frame 0 in seconds (medians over the seeds).\n",
+        "Seeds {}; commit {}. ATE RMSE over the seeds: mean ± sample std, median, worst; RPE at one frame (RMSE); path = estimated over true length; s/frame after frame 0 and frame 0 in seconds (medians over the seeds); frame 0's field samples in millions (its cost whatever the machine's load).\n",
         seeds_text.join(", "),
         if commits.is_empty() { "-".into() } else { commits.into_iter().collect::<Vec<_>>().join(", ") }
     );
     let mut head = String::from(
-        "| sequence | variant | n | ATE [cm] | median | worst | RPE [mm] | RPE [deg] | path | s/frame | frame 0 [s] | mask IoU |",
+        "| sequence | variant | n | ATE [cm] | median | worst | RPE [mm] | RPE [deg] | path | s/frame | frame 0 [s] | frame 0 [M samples] | mask IoU |",
     );
-    let mut rule = String::from("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let mut rule = String::from("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     if let Some(b) = base {
         let _ = write!(head, " vs {} [cm] | Welch p | diff / pooled std | verdict |", suite.variants[b].name);
         rule += "---|---|---|---|";
@@ -219,7 +221,7 @@ pub fn collect(
             }
             let _ = write!(
                 md,
-                "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 s.name,
                 v.name,
                 c.ok,
@@ -232,6 +234,7 @@ pub fn collect(
                 f(&c.path, |s| s.mean, 2),
                 f(&c.spf, |s| s.median, 3),
                 f(&c.first_s, |s| s.median, 1),
+                f(&c.first_samples, |s| s.median, 1),
                 f(&c.iou, |s| s.mean, 3),
             );
             if let Some(b) = base {
