@@ -24,6 +24,32 @@ fn group_rel(fast: &[f32], reference: &[f64]) -> f64 {
     diff / norm.max(1e-30)
 }
 
+/// Every loss term of a fast pass against the reference's (terms the reference has as 0 are
+/// not compared: relative error is undefined there).
+fn assert_losses_close(label: &str, fast: &LossBreakdown, reference: &LossBreakdown) {
+    for (name, x, y) in [
+        ("total", fast.total, reference.total),
+        ("rgb", fast.rgb, reference.rgb),
+        ("depth", fast.depth, reference.depth),
+        ("fs", fast.free_space, reference.free_space),
+        ("mid", fast.sdf_middle, reference.sdf_middle),
+        ("tail", fast.sdf_tail, reference.sdf_tail),
+    ] {
+        if y != 0.0 {
+            assert!(rel(x, y) < TWIN_REL_TOL, "{label} loss {name}: fast {x} vs reference {y}");
+        }
+    }
+}
+
+/// Each pose's gradient of a fast pass against the reference's, by the relative L2 error.
+fn assert_pose_grads_close(label: &str, fast: &[[f64; 6]], reference: &[[f64; 6]]) {
+    for (p, (f, rf)) in fast.iter().zip(reference).enumerate() {
+        let diff: f64 = (0..6).map(|k| (f[k] - rf[k]).powi(2)).sum::<f64>().sqrt();
+        let norm: f64 = (0..6).map(|k| rf[k] * rf[k]).sum::<f64>().sqrt();
+        assert!(diff / norm < TWIN_REL_TOL, "{label} pose {p}: {f:?} vs {rf:?}");
+    }
+}
+
 fn compare(render: &RenderConfig, loss: &LossConfig, workers: usize) {
     compare_kernel(render, loss, workers, Kernel::Auto);
 }
@@ -41,19 +67,7 @@ fn compare_batch(render: &RenderConfig, loss: &LossConfig, workers: usize, kerne
     engine.set_kernel(kernel);
     let stats = engine.run(&field, &batch, render, loss, Mode::Map).unwrap();
     assert_eq!(engine.ray_valid().collect::<Vec<_>>(), r.full, "ray roles");
-    let (a, b) = (stats.loss, r.loss);
-    for (name, x, y) in [
-        ("total", a.total, b.total),
-        ("rgb", a.rgb, b.rgb),
-        ("depth", a.depth, b.depth),
-        ("fs", a.free_space, b.free_space),
-        ("mid", a.sdf_middle, b.sdf_middle),
-        ("tail", a.sdf_tail, b.sdf_tail),
-    ] {
-        if y != 0.0 {
-            assert!(rel(x, y) < TWIN_REL_TOL, "loss {name}: fast {x} vs reference {y}");
-        }
-    }
+    assert_losses_close("map", &stats.loss, &r.loss);
     for (i, (fr, rr)) in engine.renders.iter().zip(&r.renders).enumerate() {
         for k in 0..3 {
             assert!(
@@ -69,11 +83,7 @@ fn compare_batch(render: &RenderConfig, loss: &LossConfig, workers: usize, kerne
         let e = group_rel(&engine.grad[range.clone()], &r.param_grad[range.clone()]);
         assert!(e < TWIN_REL_TOL, "{name} gradient: relative error {e:e}");
     }
-    for (p, (f, rf)) in engine.pose_grad.iter().zip(&r.pose_grad).enumerate() {
-        let diff: f64 = (0..6).map(|k| (f[k] - rf[k]).powi(2)).sum::<f64>().sqrt();
-        let norm: f64 = (0..6).map(|k| rf[k] * rf[k]).sum::<f64>().sqrt();
-        assert!(diff / norm < TWIN_REL_TOL, "pose {p}: {f:?} vs {rf:?}");
-    }
+    assert_pose_grads_close("map", &engine.pose_grad, &r.pose_grad);
     // Tracking mode: same pose gradients, no table work.
     let mut track = Engine::new(workers);
     track.set_kernel(kernel);
@@ -151,14 +161,8 @@ fn fit_mode_equals_reference() {
         let s = e.run(&field, &batch, &render, &loss, Mode::Fit).unwrap();
         assert_eq!(e.ray_valid().collect::<Vec<_>>(), r.full, "{kernel:?}: ray roles");
         assert_eq!((s.outlier_rays, s.colour_samples, s.probe_samples), (0, 0, 0), "{s:?}");
-        for (name, x, y) in [
-            ("total", s.loss.total, r.loss.total),
-            ("fs", s.loss.free_space, r.loss.free_space),
-            ("mid", s.loss.sdf_middle, r.loss.sdf_middle),
-            ("tail", s.loss.sdf_tail, r.loss.sdf_tail),
-        ] {
-            assert!(rel(x, y) < TWIN_REL_TOL, "{kernel:?} loss {name}: fast {x} vs reference {y}");
-        }
+        assert_eq!((s.loss.rgb, s.loss.depth), (0.0, 0.0));
+        assert_losses_close(&format!("{kernel:?} fit"), &s.loss, &r.loss);
         assert!(e.renders.iter().all(|x| *x == [0.0; 5]));
         let lay = field.layout();
         for (name, range) in [("grid", &lay.grid), ("w1", &lay.w1), ("w2", &lay.w2)] {
@@ -170,11 +174,7 @@ fn fit_mode_equals_reference() {
             assert!(e.grad[range.clone()].iter().all(|g| *g == 0.0));
             assert!(r.param_grad[range.clone()].iter().all(|g| *g == 0.0));
         }
-        for (p, (f, rf)) in e.pose_grad.iter().zip(&r.pose_grad).enumerate() {
-            let diff: f64 = (0..6).map(|k| (f[k] - rf[k]).powi(2)).sum::<f64>().sqrt();
-            let norm: f64 = (0..6).map(|k| rf[k] * rf[k]).sum::<f64>().sqrt();
-            assert!(diff / norm < TWIN_REL_TOL, "{kernel:?} pose {p}: {f:?} vs {rf:?}");
-        }
+        assert_pose_grads_close(&format!("{kernel:?} fit"), &e.pose_grad, &r.pose_grad);
     }
 }
 

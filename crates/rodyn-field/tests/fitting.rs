@@ -19,8 +19,22 @@ const DEPTH_ERR_TARGET_M: f64 = 0.01;
 /// Share of held-out rays allowed more than 5 cm off (silhouettes of the sphere).
 const OUTLIER_SHARE_MAX: f64 = 0.03;
 
-#[test]
-fn field_fits_a_sphere_in_a_box() {
+/// A field fitted to the sphere room: 400 iterations of 512 rays in `mode`, with what they cost.
+struct Fitted {
+    field: Field,
+    engine: Engine,
+    scene: SphereInBox,
+    poses: Vec<Se3>,
+    /// The training sampler (32 uniform + 11 around the depth, jittered).
+    render: RenderConfig,
+    loss: LossConfig,
+    first_loss: f64,
+    /// Field samples evaluated over the iterations (probe included) and of those, coloured.
+    samples: usize,
+    colour_samples: usize,
+}
+
+fn fit_sphere(mode: Mode) -> Fitted {
     let cfg = FieldConfig { log2_table_size: 16, finest_voxel_m: 0.02, seed: 1, ..Default::default() };
     let mut field = Field::new(cfg, SceneBox { min: [-1.1; 3], max: [1.1; 3] }).unwrap();
     let scene = SphereInBox::default();
@@ -30,32 +44,57 @@ fn field_fits_a_sphere_in_a_box() {
     let loss = LossConfig::default();
     let mut engine = Engine::new(0);
     let mut adam = Adam::for_map(&field, 0.01);
-    let mut first = None;
-    for it in 0..400u64 {
+    let (mut first_loss, mut samples, mut colour_samples) = (None, 0, 0);
+    for it in 0..ITERATIONS {
         let batch = scene.rays(512, 1000 + it, &poses);
         let r = RenderConfig { seed: it, ..render.clone() };
-        let s = engine.run(&field, &batch, &r, &loss, Mode::Map).unwrap();
-        first.get_or_insert(s.loss.total);
+        let s = engine.run(&field, &batch, &r, &loss, mode).unwrap();
+        first_loss.get_or_insert(s.loss.total);
+        samples += s.samples + s.probe_samples;
+        colour_samples += s.colour_samples;
         adam.step(field.params_mut(), &engine.grad).unwrap();
     }
-    let test = scene.rays(600, 7, &poses);
-    let depth_errors = |engine: &mut Engine, eval: &RenderConfig| {
-        engine.run(&field, &test, eval, &loss, Mode::Render).unwrap();
-        let errs: Vec<f64> =
-            engine.renders.iter().zip(&test.rays).map(|(r, ray)| (r[3] as f64 - ray.depth_m as f64).abs()).collect();
+    let first_loss = first_loss.unwrap();
+    Fitted { field, engine, scene, poses, render, loss, first_loss, samples, colour_samples }
+}
+
+/// Fitting iterations of [`fit_sphere`].
+const ITERATIONS: u64 = 400;
+
+impl Fitted {
+    /// Rendered-depth error on `test`'s rays with sampler `eval`: median, mean, share > 5 cm.
+    fn depth_errors(&mut self, test: &RayBatch, eval: &RenderConfig) -> (f64, f64, f64) {
+        self.engine.run(&self.field, test, eval, &self.loss, Mode::Render).unwrap();
+        let mut errs: Vec<f64> = self
+            .engine
+            .renders
+            .iter()
+            .zip(&test.rays)
+            .map(|(r, ray)| (r[3] as f64 - ray.depth_m as f64).abs())
+            .collect();
+        errs.sort_by(f64::total_cmp);
         let mean = errs.iter().sum::<f64>() / errs.len() as f64;
-        let mut sorted = errs.clone();
-        sorted.sort_by(f64::total_cmp);
         let outliers = errs.iter().filter(|&&e| e > 0.05).count() as f64 / errs.len() as f64;
-        (sorted[sorted.len() / 2], mean, outliers)
-    };
-    let dense = RenderConfig { jitter: false, n_uniform: 480, n_surface: 0, ..render.clone() };
-    let (median, mean, outliers) = depth_errors(&mut engine, &dense);
-    let eval = RenderConfig { jitter: false, ..render };
-    let (median_t, mean_t, outliers_t) = depth_errors(&mut engine, &eval);
+        (errs[errs.len() / 2], mean, outliers)
+    }
+
+    /// The dense sampler (480 uniform samples, none placed by the known depth).
+    fn dense(&self) -> RenderConfig {
+        RenderConfig { jitter: false, n_uniform: 480, n_surface: 0, ..self.render.clone() }
+    }
+}
+
+#[test]
+fn field_fits_a_sphere_in_a_box() {
+    let mut f = fit_sphere(Mode::Map);
+    let test = f.scene.rays(600, 7, &f.poses);
+    let (median, mean, outliers) = f.depth_errors(&test, &f.dense());
+    let eval = RenderConfig { jitter: false, ..f.render.clone() };
+    let (median_t, mean_t, outliers_t) = f.depth_errors(&test, &eval);
     eprintln!(
-        "fitting: first loss {first:?}; depth error, dense sampler: median {median:.5} m, mean {mean:.4} m, {:.1}% > 5 cm; \
+        "fitting: first loss {}; depth error, dense sampler: median {median:.5} m, mean {mean:.4} m, {:.1}% > 5 cm; \
          training sampler: median {median_t:.5} m, mean {mean_t:.4} m, {:.1}% > 5 cm",
+        f.first_loss,
         100.0 * outliers,
         100.0 * outliers_t
     );
@@ -74,8 +113,8 @@ fn field_fits_a_sphere_in_a_box() {
         let mut g = [0.0f64; 6];
         for seed in 0..8 {
             let r = RenderConfig { jitter: true, seed: 500 + seed, ..eval.clone() };
-            engine.run(&field, batch, &r, &loss, Mode::Track).unwrap();
-            for (a, b) in g.iter_mut().zip(engine.pose_grad[0]) {
+            f.engine.run(&f.field, batch, &r, &f.loss, Mode::Track).unwrap();
+            for (a, b) in g.iter_mut().zip(f.engine.pose_grad[0]) {
                 *a += b / 8.0;
             }
         }
@@ -91,35 +130,12 @@ fn field_fits_a_sphere_in_a_box() {
 /// fewer field evaluations (no probe, no colour, rays stop at `D + tr` from the start).
 #[test]
 fn fit_mode_learns_the_geometry() {
-    let cfg = FieldConfig { log2_table_size: 16, finest_voxel_m: 0.02, seed: 1, ..Default::default() };
-    let mut field = Field::new(cfg, SceneBox { min: [-1.1; 3], max: [1.1; 3] }).unwrap();
-    let scene = SphereInBox::default();
-    let poses = scene.cameras(8);
-    let render =
-        RenderConfig { n_uniform: 32, n_surface: 11, near_m: 0.05, far_m: 3.0, jitter: true, ..Default::default() };
-    let loss = LossConfig::default();
-    let mut engine = Engine::new(0);
-    let mut adam = Adam::for_map(&field, 0.01);
-    let (mut samples, mut colour) = (0, 0);
-    for it in 0..400u64 {
-        let batch = scene.rays(512, 1000 + it, &poses);
-        let r = RenderConfig { seed: it, ..render.clone() };
-        let s = engine.run(&field, &batch, &r, &loss, Mode::Fit).unwrap();
-        samples += s.samples + s.probe_samples;
-        colour += s.colour_samples;
-        adam.step(field.params_mut(), &engine.grad).unwrap();
-    }
-    let per_ray = samples as f64 / (400 * 512) as f64;
-    assert!(colour == 0 && per_ray < 0.75 * render.samples_per_ray() as f64, "{per_ray} samples per ray");
-    let test = scene.rays(600, 7, &poses);
-    let dense = RenderConfig { jitter: false, n_uniform: 480, n_surface: 0, ..render };
-    engine.run(&field, &test, &dense, &loss, Mode::Render).unwrap();
-    let mut errs: Vec<f64> =
-        engine.renders.iter().zip(&test.rays).map(|(r, ray)| (r[3] as f64 - ray.depth_m as f64).abs()).collect();
-    errs.sort_by(f64::total_cmp);
-    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
-    let outliers = errs.iter().filter(|&&e| e > 0.05).count() as f64 / errs.len() as f64;
-    eprintln!("fit mode: {per_ray:.1} samples per ray; dense depth error median {:.5} m, mean {mean:.4} m", errs[300]);
-    assert!(errs[300] < DEPTH_ERR_TARGET_M && mean < DEPTH_ERR_TARGET_M, "median {} m, mean {mean} m", errs[300]);
+    let mut f = fit_sphere(Mode::Fit);
+    let per_ray = f.samples as f64 / (ITERATIONS * 512) as f64;
+    assert!(f.colour_samples == 0 && per_ray < 0.75 * f.render.samples_per_ray() as f64, "{per_ray} samples per ray");
+    let test = f.scene.rays(600, 7, &f.poses);
+    let (median, mean, outliers) = f.depth_errors(&test, &f.dense());
+    eprintln!("fit mode: {per_ray:.1} samples per ray; dense depth error median {median:.5} m, mean {mean:.4} m");
+    assert!(median < DEPTH_ERR_TARGET_M && mean < DEPTH_ERR_TARGET_M, "median {median} m, mean {mean} m");
     assert!(outliers < OUTLIER_SHARE_MAX, "{outliers} of rays > 5 cm off");
 }

@@ -150,12 +150,11 @@ impl Preprocessor {
             Some(map) => map.apply_rgb(&frame.rgb).ok_or_else(|| size_err("colour image", iw, ih))?,
             None => frame.rgb.clone(),
         };
-        // Depth as recorded (the code): only the colour image is undistorted.
-        let (depth, mask) = (&frame.depth_m, frame.motion_mask.as_ref());
         let (w, h) = self.resized;
         let rgb = resize_bilinear_rgb(&rgb, w, h)?;
-        let depth = resize_nearest(depth, w, h)?;
-        let moving = match mask {
+        // Depth as recorded (the code): only the colour image is undistorted.
+        let depth = resize_nearest(&frame.depth_m, w, h)?;
+        let moving = match &frame.motion_mask {
             Some(m) => resize_nearest(m, w, h)?,
             None => Image::filled(w, h, false),
         };

@@ -80,6 +80,7 @@ struct RayLossGrad {
 #[inline(always)]
 pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: std::ops::Range<usize>) {
     let Worker { scratch, grad, log, rg, pose_grad, renders, surfaces, stats, .. } = worker;
+    let fit = ctx.mode == Mode::Fit;
     for ri in range {
         let ray = &ctx.batch.rays[ri];
         let active = ctx.roles.get(ri) == Some(&RayRole::Valid);
@@ -87,7 +88,6 @@ pub(super) fn run_chunk<I: Isa>(isa: I, ctx: &Ctx, worker: &mut Worker, range: s
         let derivs = active && ctx.mode != Mode::Render;
         let (n, cross) = forward_ray(isa, ctx, ray, ri, active, derivs, scratch);
         stats.samples += n;
-        let fit = ctx.mode == Mode::Fit;
         let r = if fit { no_render(scratch, n) } else { render_ray::<I>(ctx, scratch, n, cross, stats) };
         renders.push([r.col[0], r.col[1], r.col[2], r.depth, r.var]);
         surfaces.push(cross.is_some());
