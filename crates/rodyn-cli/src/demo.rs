@@ -2,7 +2,8 @@
 //!
 //! Renders a small synthetic dynamic sequence (the walking_xyz preset of `rodyn synth` at
 //! 320x240: a furnished room, two people walking, a hand-held camera) with its contact sheet,
-//! runs SLAM on it (`rodyn run`, fast profile, the ground-truth motion masks), evaluates the
+//! runs SLAM on it (`rodyn run`, fast profile, its own motion masks: the segmentation network,
+//! the flow-warp mask and the rest, scored against the ground-truth masks), evaluates the
 //! trajectory against the ground truth with a plot (`rodyn eval ate`), and says where the
 //! trajectory, the mesh and the plot are.
 
@@ -75,7 +76,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let config = out.join("demo.toml");
     std::fs::write(&config, slam_cfg.to_toml()?).with_context(|| format!("writing {}", config.display()))?;
     let run_dir = out.join("run");
-    eprintln!("\n== rodyn run {} --out {} --fast --masks gt/masks --eval", seq.display(), run_dir.display());
+    eprintln!("\n== rodyn run {} --out {} --fast --eval", seq.display(), run_dir.display());
     crate::run_cmd::run(&RunArgs {
         seq: SequenceArgs { seq: seq.clone(), camera: None, max_time_diff: 0.02, depth_scale: None },
         out: run_dir.clone(),
@@ -84,7 +85,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         fast: true,
         frames: None,
         stride: 1,
-        masks: Some(seq.join("gt/masks")),
+        masks: None,
         mask_labels: Vec::new(),
         first_pose: FirstPose::Identity,
         eval: true,
@@ -97,7 +98,6 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         no_depth_check: false,
         no_edge: false,
         no_seen: false,
-        no_look_ahead: false,
         no_mask_output: false,
         mask_parts: false,
         report: true,

@@ -40,9 +40,9 @@ enum Command {
     /// Evaluate a trajectory (ATE, RPE) or a reconstruction (mesh metrics) against ground truth.
     #[command(subcommand)]
     Eval(eval_cmd::EvalCommand),
-    /// Run the demo on data rodyn makes itself: writes a small synthetic dynamic RGB-D sequence
-    /// (walking_xyz), describes it and evaluates a drifting trajectory estimate against its
-    /// ground truth.
+    /// Run the demo on data rodyn makes itself: renders a small synthetic dynamic RGB-D sequence
+    /// (walking_xyz), runs SLAM on it with its own motion masks, and prints the ATE and the
+    /// masks' IoU against the ground truth.
     Demo(demo::DemoArgs),
     /// Run SLAM on an RGB-D sequence: trajectory, map, mesh, timing (and metrics with --eval).
     Run(run_cmd::RunArgs),

@@ -48,7 +48,6 @@ pub struct FrameTiming {
     segmented: bool,
     /// The flow-warp part ran on the frame (a keyframe-due frame after the first).
     flowed: bool,
-    ahead_posed: usize,
     /// The pose kept when the frame was processed (bundle adjustment may move it later).
     pose: [f64; 7],
     /// Edge tracking's pose, if it ran.
@@ -58,14 +57,13 @@ pub struct FrameTiming {
 impl FrameTiming {
     /// The timing of frame `index` (its index in the sequence).
     pub fn of(index: usize, r: &FrameReport) -> Self {
-        let t = r.tracking;
-        let m = r.mapping;
+        let (t, m, e, mask) = (r.tracking.render, r.mapping.outcome, r.tracking.edge, &r.mask);
         Self {
             index,
             timestamp_s: r.timestamp_s,
             keyframe: r.keyframe,
-            tracking_ms: r.tracking_ms,
-            mapping_ms: r.mapping_ms,
+            tracking_ms: r.tracking.ms,
+            mapping_ms: r.mapping.ms,
             tracking_iterations: t.map_or(0, |t| t.iterations),
             tracking_best_iteration: t.and_then(|t| t.best_iteration),
             tracking_loss: t.map_or(f64::NAN, |t| t.best_loss),
@@ -74,28 +72,27 @@ impl FrameTiming {
             tracking_start_no_surface: t.map_or(0, |t| t.start_no_surface),
             tracking_valid_rays: t.map_or(0, |t| t.valid_rays),
             tracking_moved: t.map_or((f64::NAN, f64::NAN), |t| t.start.distance_to(&t.world_from_cam)),
-            edge_loss: r.edge.map_or(f64::NAN, |e| e.best_loss),
-            edge_start_loss: r.edge.map_or(f64::NAN, |e| e.start_loss),
-            edge_points_used: r.edge.map_or(0, |e| e.points_used),
+            edge_loss: e.map_or(f64::NAN, |e| e.best_loss),
+            edge_start_loss: e.map_or(f64::NAN, |e| e.start_loss),
+            edge_points_used: e.map_or(0, |e| e.points_used),
             rejected_iterations: t.map_or(0, |t| t.rejected) + m.map_or(0, |m| m.rejected),
             mapping_loss: m.map_or(f64::NAN, |m| m.last_loss),
             mapping_samples: m.map_or(0, |m| m.samples),
             mapping_colour_samples: m.map_or(0, |m| m.colour_samples),
             no_depth: r.no_depth,
-            rays_outside_box: r.rays_outside_box,
-            moving_fraction: r.moving_fraction,
-            vetoed_fraction: r.vetoed_fraction,
+            rays_outside_box: r.tracking.rays_outside_box(),
+            moving_fraction: mask.moving_fraction,
+            vetoed_fraction: mask.vetoed_fraction,
             samples_per_ray: t.map_or(f64::NAN, |t| t.samples_per_ray),
-            edge_ms: r.edge_ms,
-            mask_ms: r.mask_ms,
-            segment_ms: r.segment_ms,
-            seen_ms: r.seen_ms,
-            keyframe_mask_ms: r.keyframe_mask_ms,
-            segmented: r.parts.network.is_some(),
-            flowed: r.parts.flow.is_some(),
-            ahead_posed: r.ahead_posed,
+            edge_ms: r.tracking.edge_ms,
+            mask_ms: mask.ms,
+            segment_ms: mask.segment_ms,
+            seen_ms: mask.seen_ms,
+            keyframe_mask_ms: mask.keyframe_mask_ms,
+            segmented: mask.parts.network.is_some(),
+            flowed: mask.parts.flow.is_some(),
             pose: r.world_from_cam.to_tum(),
-            edge_pose: r.edge.map(|e| e.world_from_cam.to_tum()),
+            edge_pose: e.map(|e| e.world_from_cam.to_tum()),
         }
     }
 
@@ -110,7 +107,6 @@ impl FrameTiming {
             "segment_ms": num(self.segment_ms),
             "seen_ms": num(self.seen_ms),
             "keyframe_mask_ms": num(self.keyframe_mask_ms),
-            "ahead_posed": self.ahead_posed,
             "mapping_ms": num(self.mapping_ms),
             "tracking_iterations": self.tracking_iterations,
             "tracking_best_iteration": self.tracking_best_iteration,

@@ -61,8 +61,8 @@ impl Progress {
             "frame {done}/{} | {rate:.2} frames/s | ETA {} | last: track {:.0} ms, map {:.0} ms{}{ate}",
             self.total,
             clock(eta),
-            report.tracking_ms,
-            report.mapping_ms,
+            report.tracking.ms,
+            report.mapping.ms,
             if report.keyframe { " (keyframe)" } else { "" },
         );
         let mut err = std::io::stderr();

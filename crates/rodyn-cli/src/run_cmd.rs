@@ -88,10 +88,6 @@ pub struct RunArgs {
     /// Ablation: no seen-through part (what stands where keyframes saw through).
     #[arg(long)]
     pub no_seen: bool,
-    /// Ablation: frame 0 without the frames ahead of it (`motion.look_ahead = 0`); the run then
-    /// starts at once instead of after `look_ahead * keyframe_every` frames have been read.
-    #[arg(long)]
-    pub no_look_ahead: bool,
     /// Do not write OUT/masks/*.png.
     #[arg(long)]
     pub no_mask_output: bool,
@@ -266,9 +262,6 @@ pub fn run(args: &RunArgs) -> Result<()> {
     cfg.motion.depth_check &= !args.no_depth_check;
     cfg.edge.enabled &= !args.no_edge;
     cfg.motion.seen.enabled &= !args.no_seen;
-    if args.no_look_ahead {
-        cfg.motion.look_ahead = 0;
-    }
     let masks = match &args.masks {
         Some(dir) => Some(MaskSource::open(dir, &args.mask_labels)?),
         None => None,
@@ -290,17 +283,6 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut slam = Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose);
     // The resolved worker count, so OUT/config.toml repeats the run on another machine too.
     cfg.threads = slam.workers();
-    // `motion.look_ahead`: frame 0's mask from the frames where keyframes 1..n will be.
-    let every = cfg.mapping.keyframe_every;
-    let n_ahead = if cfg.motion.flow { cfg.motion.look_ahead } else { 0 };
-    let ahead = (1..=n_ahead)
-        .filter_map(|k| indices.get(k * every).copied())
-        .map(|i| {
-            let rec = seq.frame(i).with_context(|| format!("frame {i}, ahead of frame 0 (motion.look_ahead)"))?;
-            Ok(Frame { timestamp_s: rec.timestamp_s, rgb: rec.rgb, depth_m: rec.depth_m, motion_mask: None })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    slam.look_ahead(&ahead).context("motion.look_ahead")?;
     eprintln!(
         "rodyn run: {} frames of {} ({} preset{}), {}x{} -> {}x{}, into {}",
         indices.len(),
@@ -354,10 +336,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
         let entry = &seq.entries()[i];
         outputs.record(FrameTiming::of(i, report));
         if !args.no_mask_output {
-            outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.found))?;
+            outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.mask.found))?;
         }
         if args.mask_parts {
-            outputs.write_mask_parts(&entry.rgb_path, &report.parts, |m| slam.mask_at_input_size(m))?;
+            outputs.write_mask_parts(&entry.rgb_path, &report.mask.parts, |m| slam.mask_at_input_size(m))?;
         }
         let trajectory = stamped(slam);
         if report.keyframe || k + 1 == indices.len() {

@@ -309,6 +309,9 @@ fn demo_runs_and_refuses_to_overwrite_foreign_folders() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     assert!(text.contains("rmse") && text.contains("ATE RMSE"), "{text}");
+    // The method's own masks, scored against the ground truth.
+    assert!(text.contains("motion masks: IoU"), "{text}");
+    assert!(std::fs::read_dir(out.join("run/masks")).unwrap().count() == 12, "a mask per frame");
     assert!(out.join("ate.png").exists() && out.join("walking_xyz/groundtruth.txt").exists());
     assert!(out.join("walking_xyz/preview.png").exists() && out.join("walking_xyz/gt/static_mesh.ply").exists());
     let traj = rodyn_io::Trajectory::read_tum(out.join("run/trajectory.txt")).unwrap();

@@ -231,15 +231,10 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert_eq!(count("network"), 8, "the network runs on every frame");
     assert_eq!(
         (count("flow"), count("depth")),
-        (1, 2),
-        "flow on keyframe 5 (keyframe 0 has no window); depth check on it and on frame 0 (what frame 5 sees \
-         through, motion.look_ahead)"
+        (1, 1),
+        "flow and depth check on keyframe 5 (keyframe 0 has no window)"
     );
-    assert_eq!(
-        count("carried"),
-        2,
-        "keyframe 5's parts carried to frames 6 and 7 (frame 0's adds under a region's worth: not carried)"
-    );
+    assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7 (keyframe 0 has none)");
     assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
     // A part that never fired has no folder. The parts other than the network's have no speck
     // after their trim: regions under motion.min_region_share (0.002) of the processed 144x104
@@ -361,19 +356,6 @@ fn bad_input_is_a_clear_error() {
     );
     assert_clean_failure(&o, &["--first-pose gt", "no ground-truth pose"]);
     assert!(!fresh.exists(), "nothing written before the run could start");
-    // `motion.look_ahead`: a corrupt colour image among the frames ahead of frame 0 (frame 5,
-    // where keyframe 1 will be) fails the run before OUT is touched, naming the frame and file.
-    let corrupt = dir.join("corrupt");
-    copy_dir(&walking, &corrupt);
-    let listed = std::fs::read_to_string(corrupt.join("rgb.txt")).unwrap();
-    let victim = listed.lines().filter(|l| !l.starts_with('#')).nth(5).unwrap().split_whitespace().nth(1).unwrap();
-    std::fs::write(corrupt.join(victim), b"\x89PNG garbage").unwrap();
-    let ahead = dir.join("ahead.toml");
-    std::fs::write(&ahead, std::fs::read_to_string(&cfg).unwrap() + "[motion]\nlook_ahead = 2\n").unwrap();
-    // OUT holds the earlier run that failed at frame 3 (a run's output, which a new run replaces).
-    let o = rodyn(&run_args(corrupt.to_str().unwrap(), out.to_str().unwrap(), ahead.to_str().unwrap()));
-    assert_clean_failure(&o, &["frame 5, ahead of frame 0 (motion.look_ahead)", Path::new(victim).to_str().unwrap()]);
-    assert_eq!(rodyn_io::Trajectory::read_tum(out.join("trajectory.txt")).unwrap().len(), 3, "OUT untouched");
     // rodyn mesh: a missing map, a corrupt map.toml, a corrupt field, a bad voxel.
     let ply = dir.join("m.ply");
     let mesh = |map: &Path, voxel: &str| {
@@ -667,74 +649,6 @@ fn people_where_the_keyframes_saw_through_are_masked_without_any_other_part() {
     let resolved = std::fs::read_to_string(dir.join("off").join("config.toml")).unwrap();
     let resolved = rodyn_slam::SlamConfig::from_toml(&resolved, "off/config.toml").unwrap();
     assert!(!resolved.motion.seen.enabled, "--no-seen is in the resolved config");
-}
-
-/// `motion.look_ahead`: frame 0 gets a mask from the four frames where keyframes 1-4 will be
-/// (5, 10, 15, 20): each gets a pose from its flow and depth and flags what it sees through. The network is off, so nothing else could mask frame 0 (without frames ahead its
-/// mask is empty: the seen-through part needs keyframes behind a frame). People in
-/// walking_static move little in 20 frames (at 160x120 they are too thin to find: 320x240).
-#[test]
-fn frame_0_is_masked_by_the_frames_ahead_of_it() {
-    let dir = temp_dir("ahead");
-    let seq = dir.join("walking_static");
-    let args = ["synth", "--preset", "walking_static", "--frames", "21", "--size", "320x240", "--exact", "--out"];
-    let o = rodyn(&[&args[..], &[seq.to_str().unwrap()]].concat());
-    assert!(o.status.success(), "{}", stderr(&o));
-    let cfg = dir.join("ahead.toml");
-    let text = std::fs::read_to_string(small_config(&dir)).unwrap() + "[motion]\nlook_ahead = 4\n";
-    std::fs::write(&cfg, text).unwrap();
-    let out = dir.join("out");
-    let mut args = run_args(seq.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap());
-    args.extend(["--no-seg", "--no-mesh"]);
-    let o = rodyn(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let (masks, gt) = (out.join("masks"), seq.join("gt/masks"));
-    // Measured: recall 0.061, precision 1.000 on frame 0 (the people move little in 20
-    // frames, and two frames ahead must see through a pixel); recall 0.06-0.33 on frames 1-4.
-    let (first, after) = (recall_precision(&masks, &gt, 0..1), recall_precision(&masks, &gt, 1..5));
-    assert!(first.0 > 0.03 && first.1 > 0.9, "frame 0: recall and precision {first:?}");
-    assert!(after.0 > 0.08 && after.1 > 0.9, "frames 1-4, carried: recall and precision {after:?}");
-    let timing: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
-    let f0 = &timing["frames"][0];
-    assert!(f0["keyframe_mask_ms"].as_f64().unwrap() > 0.0, "frame 0's flow part ran: {f0}");
-    assert_eq!(f0["ahead_posed"].as_u64(), Some(4), "every frame ahead has a pose: {f0}");
-    assert!(timing["frames"].as_array().unwrap()[1..].iter().all(|f| f["ahead_posed"].as_u64() == Some(0)));
-}
-
-/// `motion.look_ahead` on a scene where nothing moves: the frames ahead get their poses but see
-/// through nothing, so frame 0 carries nothing and the run is the one without them
-/// (`--no-look-ahead`), trajectory and masks alike.
-#[test]
-fn look_ahead_changes_nothing_where_nothing_moves() {
-    let dir = temp_dir("ahead-static");
-    let seq = dir.join("static");
-    synth(&seq, "static", 21);
-    let cfg = dir.join("ahead.toml");
-    std::fs::write(&cfg, std::fs::read_to_string(small_config(&dir)).unwrap() + "[motion]\nlook_ahead = 4\n").unwrap();
-    let run = |name: &str, extra: &[&str]| {
-        let out = dir.join(name);
-        let mut args = run_args(seq.to_str().unwrap(), out.to_str().unwrap(), cfg.to_str().unwrap());
-        args.extend(["--no-mesh"]);
-        args.extend(extra);
-        let o = rodyn(&args);
-        assert!(o.status.success(), "{}", stderr(&o));
-        let timing: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
-        (out, timing["frames"][0]["ahead_posed"].as_u64())
-    };
-    let (with, posed) = run("with", &[]);
-    assert_eq!(posed, Some(4), "every frame ahead has a pose");
-    let (without, posed) = run("without", &["--no-look-ahead"]);
-    assert_eq!(posed, Some(0), "--no-look-ahead: no frame ahead");
-    let read = |out: &Path| std::fs::read(out.join("trajectory.txt")).unwrap();
-    assert_eq!(read(&with), read(&without), "the same trajectory");
-    let names: Vec<_> = std::fs::read_dir(without.join("masks")).unwrap().map(|e| e.unwrap().file_name()).collect();
-    assert_eq!(names.len(), 21);
-    for name in names {
-        let a = std::fs::read(with.join("masks").join(&name)).unwrap();
-        assert_eq!(a, std::fs::read(without.join("masks").join(&name)).unwrap(), "mask {name:?}");
-    }
 }
 
 /// The first data line's file of a TUM list (`rgb.txt`, `depth.txt`).

@@ -221,12 +221,6 @@ impl SlamConfig {
         positive("mapping.smoothness_spacing_m", mp.smoothness_spacing_m)?;
         positive_usize("motion.window", self.motion.window)?;
         positive_usize("motion.min_windows", self.motion.min_windows)?;
-        positive("motion.look_ahead_tolerance_m", self.motion.look_ahead_tolerance_m)?;
-        positive_usize("motion.look_ahead_min_seen", self.motion.look_ahead_min_seen)?;
-        self.motion.look_ahead_pose.validate().map_err(|err| bad("motion.look_ahead_pose", err.to_string()))?;
-        if self.motion.look_ahead > 16 {
-            return Err(bad("motion.look_ahead", format!("{} frames ahead: at most 16", self.motion.look_ahead)));
-        }
         self.motion.depth.validate().map_err(|err| bad("motion.depth", err.to_string()))?;
         self.motion.carry_depth.validate().map_err(|err| bad("motion.carry_depth", err.to_string()))?;
         let mc = &self.motion.map_check;
@@ -711,16 +705,13 @@ pub struct MotionConfig {
     /// Thresholds of the depth-consistency check.
     pub depth: rodyn_vision::DepthCheckConfig,
     /// Carry the last keyframe's flow-warp and depth-check masks to the frames after it
-    /// (beyond the paper; [`rodyn_vision::carry_mask`]), which have only the network's mask
-    /// otherwise: an object the network does not know would be unmasked on four frames of
-    /// five. True.
+    /// (beyond the paper; [`rodyn_vision::carry_mask`]), so what the network does not know
+    /// stays masked between keyframes (true).
     pub carry: bool,
     /// Depth agreement of the carried mask.
     pub carry_depth: rodyn_vision::CarryConfig,
-    /// Map-consistency veto (beyond the paper): a region the network, the flow mask or the
-    /// depth check marks as moving, whose measured points lie on the static map's surface, is
-    /// static after all (a hallucinating network, flow errors under motion blur, a person who
-    /// sat still long enough to be mapped). See [`MapCheckConfig`].
+    /// Map-consistency veto (beyond the paper): a part's region whose measured points lie on
+    /// the static map's surface is static after all. See [`MapCheckConfig`].
     pub map_check: MapCheckConfig,
     /// Depth trimming of every mask part (beyond the paper); see [`TrimConfig`].
     pub trim: TrimConfig,
@@ -731,35 +722,11 @@ pub struct MotionConfig {
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].
     pub seen: SeenConfig,
-    /// Beyond the paper: frame 0's mask gets a depth part from the flow to this many frames
-    /// ahead of it (frames `k * mapping.keyframe_every`, k = 1..n: where keyframes 1..n will
-    /// be) (4; 0 = off, as `--no-look-ahead`). In place of the depth check (no frame ahead has
-    /// a pose yet), each frame ahead gets a pose from its flow and depth ([`rodyn_vision::pose_from_flow`]) and flags
-    /// the pixels of frame 0 it sees through ([`rodyn_vision::seen_through_mask`]); a pixel
-    /// moves where `look_ahead_min_seen` of them do. Needs `flow` and `depth_check` on. Frame 0 is what the first-frame mapping bakes into the
-    /// map, and without this only the network masks it; the frames after it get these parts
-    /// carried, only where the part adds a region's worth (`min_region_share`) to the network's
-    /// mask (else frames 1-4 get nothing carried, as with 0; frame 0 keeps what it found). The run starts
-    /// once those frames have arrived (a latency of `n * keyframe_every` frames at the start,
-    /// nothing after): not causal. docs/DECISIONS.md has how 4 was chosen.
-    pub look_ahead: usize,
-    /// The pose of each frame ahead relative to frame 0, from their flow and depths.
-    pub look_ahead_pose: rodyn_vision::FlowPoseConfig,
-    /// A frame ahead sees through a point of frame 0 (it moved away) where it measures farther
-    /// than the point by this, metres, plus 5% of its depth (0.05).
-    pub look_ahead_tolerance_m: f64,
-    /// Frame 0 is moving where at least this many frames ahead see through it (2; all of them
-    /// where fewer have a pose). BONN crowd frame 0 (no one in view) with 1: 0.42% of the frame
-    /// flagged along chair edges; with 2 nothing. walking_static frame 0's mask IoU
-    /// 0.701 without frames ahead, 0.771 with 1, 0.745 with 2.
-    pub look_ahead_min_seen: usize,
 }
 
-/// The seen-through part ([`crate::seen::SeenSpace`]): each keyframe's rays carve a voxel
-/// record over the map box; on every frame, points where at least `min_keyframes` keyframes
-/// saw through, no static surface was measured within a voxel and the depth has no edge at the
-/// pixel are seeds, grown over the frame's depth into the object they belong to; then trimmed
-/// by depth and despeckled as the other parts (`motion.trim`, `motion.min_region_share`).
+/// The seen-through part ([`crate::seen::SeenSpace`]): keyframe rays carve a voxel record of
+/// free space; a frame's points where keyframes saw through seed regions grown over its depth,
+/// then trimmed and despeckled as the other parts.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SeenConfig {
@@ -811,14 +778,9 @@ impl Default for SeenConfig {
     }
 }
 
-/// Depth trimming of each motion-mask part ([`rodyn_vision::trim_mask_by_depth`]): the
-/// network's person mask spills over the background around the silhouette, and the flow mask
-/// and the depth check flag the background a person uncovers; pixels more than `tolerance_m`
-/// behind the nearest mask depth within `radius_px` are dropped. Measured (fast profile): mask
-/// IoU on walking_xyz (300 frames) 0.591 without trimming and speck filter, 0.659 with the
-/// network's mask trimmed, 0.695 with every part trimmed; TUM fr1/rpy slice ATE 2.21 cm with
-/// both, 4.22 cm without (same build; the fast profile's ATE moves by ~1 cm between near-equal
-/// configs on that slice, so read the ATE as "no worse").
+/// Depth trimming of each motion-mask part ([`rodyn_vision::trim_mask_by_depth`]): mask
+/// pixels more than `tolerance_m` behind the nearest mask depth within `radius_px` are dropped
+/// (a mask spills onto the background around a person).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrimConfig {
@@ -836,13 +798,9 @@ impl Default for TrimConfig {
     }
 }
 
-/// The map-consistency veto: each connected region of a motion mask part (semantic, flow,
-/// depth check) is tested against the map at the frame's pose estimate (before tracking: the
-/// start pose; the depth check: the tracked pose). Regions whose points mostly lie within
-/// `sdf_tolerance` of the map's surface are dropped. Measured on the TUM slice (static): the
-/// selfie network marks 16% of the pixels as person on average (desks, monitors), the depth
-/// check 11-58% of each keyframe during the fast rotation; the full method gives 17.08 cm ATE
-/// there without the veto, 2.56 cm with it (2.57 cm with every mask part off).
+/// The map-consistency veto: each connected region of a mask part is tested against the map
+/// at the frame's pose estimate; regions whose points mostly lie within `sdf_tolerance` of
+/// the map's surface are dropped.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MapCheckConfig {
@@ -860,36 +818,24 @@ pub struct MapCheckConfig {
     /// Regions with fewer checked points keep their label (8).
     pub min_points: usize,
     /// Neighbouring mask pixels are one region only where their depths differ by at most this
-    /// share of the nearer one (0.05; 0: plain 4-connectivity). A blob of the network that
-    /// covers a person and the desk behind him (the selfie network does this on bright, blurred
-    /// frames) splits at the depth step, so the desk is vetoed and the person kept.
+    /// share of the nearer one (0.05; 0: plain 4-connectivity): a blob over a person and the
+    /// desk behind him splits at the depth step.
     pub depth_step_rel: f64,
     /// A piece split off at a depth step is judged on its own only with at least this many
     /// checked points (32, ~500 pixels at stride 4); smaller pieces (strips along the steps of
     /// a poorly mapped object) are judged with the whole region.
     pub split_min_points: usize,
-    /// The network's mask is also checked against the depth of the flow window's keyframes
-    /// (true): a checked point is static where one of them measured it (depth within
-    /// `witness_rel` of the point's plus `witness_abs_m`) at a pixel its own mask left static,
-    /// and none saw through it (measured beyond that). The map's SDF is weak in space seen for
-    /// the first time a few frames ago, which is where a fast turn looks, and where the selfie
-    /// network, on blurred frames, paints most of the scene. The window is kept for it (and for the
-    /// free-space clusters) even with the flow mask and the depth check off.
+    /// The network's mask is also checked against the flow window's keyframes (true): a point
+    /// is static where one measured it (within `witness_rel` plus `witness_abs_m`) outside its
+    /// mask and none saw through it; the map's SDF is weak in space first seen frames ago.
     pub keyframe_witness: bool,
     /// Relative depth tolerance of the keyframe witness (0.05).
     pub witness_rel: f64,
     /// Absolute depth tolerance of the keyframe witness, metres (0.03).
     pub witness_abs_m: f64,
     /// In a region found static, a cluster of at least this many checked points in free space
-    /// (the map's SDF above 0.5 there and a flow-window keyframe saw through the point;
-    /// 4-connected on the check grid, not on the surface, not witnessed) stays moving (32, ~500
-    /// pixels at stride 4; 0: off). A network blob over a desk and a person in front of it, with
-    /// no depth step between them, is judged static as a whole; the person's points stand where
-    /// the keyframes saw through. TUM composite (fast profile): of the actors' checked points in
-    /// the network's mask, 89% read free in the map and 34% lay in regions judged static; of the
-    /// static scene's, 14% read free. The map alone is not enough: its SDF reads free in space
-    /// it never saw too, and clusters rescued on that alone kept a network blob over most of
-    /// the blurred frames 56-70 there (full profile: 23.9 cm against 2.6 cm).
+    /// (the map reads free and a window keyframe saw through them) stays moving (32, ~500
+    /// pixels at stride 4; 0: off): a person in front of a desk with no depth step between.
     pub free_cluster_points: usize,
 }
 
@@ -929,10 +875,6 @@ impl Default for MotionConfig {
             trim: TrimConfig::default(),
             min_region_share: 0.002,
             seen: SeenConfig::default(),
-            look_ahead: 4,
-            look_ahead_pose: rodyn_vision::FlowPoseConfig::default(),
-            look_ahead_tolerance_m: 0.05,
-            look_ahead_min_seen: 2,
         }
     }
 }
@@ -970,10 +912,7 @@ pub struct MappingConfig {
     pub smoothness_points: usize,
     /// Smoothness lattice spacing, metres (0.04).
     pub smoothness_spacing_m: f64,
-    /// Smoothness every this many BA iterations, its weight scaled by it. The code: every one
-    /// (1); measured on the TUM slice (edge tracking, 250 frames) every 5th gives the same ATE
-    /// (2.98 cm against 2.96 cm) for ~40% less mapping time (one 63^3 lattice costs ~90 ms, more
-    /// than the Map pass it follows). Default 5.
+    /// Smoothness every this many BA iterations, its weight scaled by it (5; the code: 1).
     pub smoothness_every: usize,
 }
 
@@ -1052,10 +991,6 @@ mod tests {
             ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
             ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
             ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),
-            ("[motion]\nlook_ahead = 40\n", "motion.look_ahead"),
-            ("[motion]\nlook_ahead_tolerance_m = 0\n", "motion.look_ahead_tolerance_m"),
-            ("[motion]\nlook_ahead_min_seen = 0\n", "motion.look_ahead_min_seen"),
-            ("[motion.look_ahead_pose]\nstride_px = 0\n", "motion.look_ahead_pose"),
             ("[map]\nfinest_voxel_m = 1e-7\n", "map.finest_voxel_m"),
             ("[map]\nbase_resolution = 1e9\n", "map.base_resolution"),
             ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),

@@ -37,10 +37,6 @@ pub struct Keyframe {
     pub rays: Vec<StoredRay>,
 }
 
-/// A point is seen through where the depth measured behind it lies beyond it by a tolerance
-/// plus this share of its depth (frame 0's look-ahead).
-pub(crate) const SEEN_THROUGH_REL: f64 = 0.05;
-
 /// Every keyframe of the run.
 #[derive(Clone, Debug, Default)]
 pub struct KeyframeDb {

@@ -1,14 +1,104 @@
 //! Mapping (SPEC 5 and 10): the first frame's map initialisation and global bundle adjustment
-//! of the map and the keyframe poses.
+//! of the map and the keyframe poses; [`Mapper`] is the loop's stage.
 
 use crate::config::SlamConfig;
 use crate::keyframes::{sample_distinct, KeyframeDb};
+use crate::masks::MapView;
 use crate::pose::{PoseAdam, PoseParam};
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
+use crate::scene_box::scene_box;
 use crate::SlamError;
 use rodyn_field::{Adam, Engine, Field, Lattice, Mode, Ray, RayBatch, SmoothnessConfig};
 use rodyn_geom::Se3;
+use std::time::Instant;
+
+/// The mapping stage: the map (made at the first frame: the automatic box needs its depth) and
+/// the keyframe database.
+pub struct Mapper {
+    cfg: SlamConfig,
+    map: Option<Map>,
+    keyframes: KeyframeDb,
+}
+
+/// What the mapping stage did on a frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MapReport {
+    /// Mapping and the keyframe's insertion, ms.
+    pub ms: f64,
+    /// The first frame's mapping or bundle adjustment, if it ran.
+    pub outcome: Option<MapOutcome>,
+}
+
+impl Mapper {
+    /// The stage of a run with `cfg`.
+    pub fn new(cfg: &SlamConfig) -> Self {
+        Self { cfg: cfg.clone(), map: None, keyframes: KeyframeDb::default() }
+    }
+
+    /// The first frame (at `world_from_cam`) makes the map box, the map and its first
+    /// `mapping.first_frame_iterations`; a later `keyframe` runs global bundle adjustment with
+    /// the frame among the keyframes.
+    pub fn map(
+        &mut self,
+        engine: &mut Engine,
+        (prepared, pre): (&Prepared, &Preprocessor),
+        world_from_cam: Se3,
+        (index, keyframe): (usize, bool),
+    ) -> Result<MapReport, SlamError> {
+        let t = Instant::now();
+        let outcome = match &mut self.map {
+            None => {
+                let bound = scene_box(&self.cfg, prepared, pre, &world_from_cam)?;
+                let field = Field::new(self.cfg.field_config(), bound)?;
+                let adam = Adam::for_map(&field, self.cfg.mapping.lr as f32);
+                let map = self.map.insert(Map { field, adam });
+                Some(first_frame(engine, map, &self.cfg, prepared, pre, world_from_cam)?)
+            }
+            Some(map) if keyframe => {
+                let current = (prepared, pre, world_from_cam);
+                Some(bundle_adjust(engine, map, &self.cfg, &mut self.keyframes, current, index)?)
+            }
+            Some(_) => None,
+        };
+        Ok(MapReport { ms: ms(t), outcome })
+    }
+
+    /// Adds the frame as a keyframe (`mapping.keyframe_rays` of its rays stored); returns its
+    /// slot.
+    pub fn add_keyframe(
+        &mut self,
+        report: &mut MapReport,
+        (index, timestamp_s, world_from_cam): (usize, f64, Se3),
+        (prepared, pre): (&Prepared, &Preprocessor),
+    ) -> usize {
+        let t = Instant::now();
+        let mut rng = Rng::for_(self.cfg.seed, Purpose::Keyframe, index, 0);
+        let n = self.cfg.mapping.keyframe_rays;
+        self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, pre), n, &mut rng);
+        report.ms += ms(t);
+        self.keyframes.len() - 1
+    }
+
+    /// The map, after the first frame.
+    pub fn field(&self) -> Option<&Field> {
+        self.map.as_ref().map(|m| &m.field)
+    }
+
+    /// The keyframes.
+    pub fn keyframes(&self) -> &KeyframeDb {
+        &self.keyframes
+    }
+
+    /// What the mask parts are checked against.
+    pub fn view<'a>(&'a self, pre: &'a Preprocessor, engine: &'a mut Engine) -> MapView<'a> {
+        MapView { pre, engine, field: self.field(), keyframes: &self.keyframes }
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
 
 /// The map and its optimiser (one Adam kept from frame 0, as the code).
 pub struct Map {

@@ -18,13 +18,12 @@
 //! The final mask is the OR of the parts, dilated ([`crate::config::PreprocessConfig`]).
 
 use crate::config::{MapCheckConfig, MotionConfig};
-use crate::keyframes::SEEN_THROUGH_REL;
 use crate::SlamError;
 use rodyn_field::{Engine, Field};
 use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
 use rodyn_vision::{
-    depth_consistency, dis_flow, epipolar_motion_mask, fuse_windows, gray_to_f32, or_masks, pose_from_flow,
-    seen_through_mask, DisConfig, FlowField, Mask, VisionError,
+    depth_consistency, dis_flow, epipolar_motion_mask, fuse_windows, gray_to_f32, or_masks, DisConfig, FlowField, Mask,
+    VisionError,
 };
 
 use std::collections::VecDeque;
@@ -41,19 +40,12 @@ struct WindowFrame {
 /// What the motion masker found for a keyframe.
 #[derive(Clone, Debug)]
 pub struct KeyframeMotion {
-    /// Fused flow-warp mask (before the OR with the semantic one); None on frame 0 (its
-    /// look-ahead flags what the frames ahead see through, not their flow-warp mask).
-    pub flow_mask: Option<Mask>,
+    /// Fused flow-warp mask (before the OR with the semantic one).
+    pub flow_mask: Mask,
     /// Flows from this keyframe to each window keyframe (newest first), kept for the depth check.
     flows: Vec<FlowField>,
     /// Windows used.
     pub windows: usize,
-    /// Frame 0 with frames ahead (`motion.look_ahead`): the pixels at least
-    /// `motion.look_ahead_min_seen` frames ahead see through, under the poses their flows and
-    /// depths give ([`rodyn_vision::pose_from_flow`]); None with the depth check off.
-    pub seen_ahead: Option<Mask>,
-    /// Frames ahead that gave a pose.
-    pub posed_ahead: usize,
 }
 
 /// The rolling window of keyframes and the settings.
@@ -61,57 +53,12 @@ pub struct MotionMasker {
     cfg: MotionConfig,
     dis: DisConfig,
     window: VecDeque<WindowFrame>,
-    /// Grey images (as f32) and depths of the frames ahead of frame 0 (`motion.look_ahead`),
-    /// until frame 0 used them.
-    ahead: Vec<(Image<f32>, Image<f32>)>,
 }
 
 impl MotionMasker {
     /// A masker with `cfg`.
     pub fn new(cfg: &MotionConfig) -> Self {
-        Self { cfg: cfg.clone(), dis: DisConfig::preset(cfg.flow_preset), window: VecDeque::new(), ahead: Vec::new() }
-    }
-
-    /// Keeps the grey images and depths (processed) of the frames ahead of frame 0 for its
-    /// masks ([`MotionMasker::flow_mask_ahead`]).
-    pub fn set_ahead(&mut self, frames: &[(Image<u8>, Image<f32>)]) {
-        self.ahead = frames.iter().map(|(g, d)| (gray_to_f32(g), d.clone())).collect();
-    }
-
-    /// Frame 0's masks from the frames ahead of it (None without frames ahead, with the flow
-    /// mask or the depth check off; the frames are dropped after): what they see through under
-    /// the poses their flows give, where at least `motion.look_ahead_min_seen` of them (of those
-    /// posed) do. `semantic`: pixels known to move (kept out of every fit).
-    pub fn flow_mask_ahead(
-        &mut self,
-        gray: &Image<u8>,
-        depth_m: &Image<f32>,
-        camera: &PinholeCamera,
-        semantic: &Mask,
-    ) -> Result<Option<KeyframeMotion>, SlamError> {
-        let ahead = std::mem::take(&mut self.ahead);
-        if !self.cfg.flow || !self.cfg.depth_check || ahead.is_empty() {
-            return Ok(None);
-        }
-        let a = gray_to_f32(gray);
-        let flows = ahead.iter().map(|(b, _)| dis_flow(&a, b, &self.dis)).collect::<Result<Vec<_>, _>>()?;
-        let mut m = KeyframeMotion { flow_mask: None, windows: flows.len(), flows, seen_ahead: None, posed_ahead: 0 };
-        // (The same share of the depth as a keyframe's seen-through test.)
-        let tol = (self.cfg.look_ahead_tolerance_m, SEEN_THROUGH_REL);
-        let mut seen = Vec::new();
-        for (flow, (_, depth_b)) in m.flows.iter().zip(&ahead) {
-            let pose = pose_from_flow(flow, depth_m, depth_b, camera, Some(semantic), &self.cfg.look_ahead_pose)?;
-            if let Some(pose) = pose {
-                seen.push(seen_through_mask(depth_m, depth_b, camera, &pose.b_from_a, tol)?);
-            }
-        }
-        m.posed_ahead = seen.len();
-        if !seen.is_empty() {
-            let refs: Vec<&Mask> = seen.iter().collect();
-            m.seen_ahead = Some(fuse_windows(&refs, self.cfg.look_ahead_min_seen.clamp(1, refs.len()))?);
-        }
-        m.flows.clear();
-        Ok(Some(m))
+        Self { cfg: cfg.clone(), dis: DisConfig::preset(cfg.flow_preset), window: VecDeque::new() }
     }
 
     /// The flow-warp mask of a keyframe with grey image `gray` (processed), or None before the
@@ -153,7 +100,7 @@ impl MotionMasker {
         let refs: Vec<&Mask> = masks.iter().collect();
         let o_th = self.cfg.min_windows.clamp(1, refs.len());
         let flow_mask = fuse_windows(&refs, o_th)?;
-        Ok(KeyframeMotion { flow_mask: Some(flow_mask), flows, windows: refs.len(), seen_ahead: None, posed_ahead: 0 })
+        Ok(KeyframeMotion { flow_mask, flows, windows: refs.len() })
     }
 
     /// The depth-consistency mask of a keyframe (depth `depth_m`, pose `world_from_cam`) from

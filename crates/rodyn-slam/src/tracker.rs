@@ -1,13 +1,130 @@
-//! Render tracking (SPEC 4 and 10): Adam on the frame's pose against the map, the rendering
-//! loss of section 3 over rays drawn once per frame from usable pixels, a fresh optimiser per
-//! frame, the lowest-loss pose evaluated kept.
+//! Tracking (SPEC 4 and 10), the loop's [`Tracker`] stage: edge-warp tracking against the last
+//! keyframe, then render tracking: Adam on the frame's pose against the map, the rendering loss
+//! of section 3 over rays drawn once per frame from usable pixels, a fresh optimiser per frame,
+//! the lowest-loss pose evaluated kept.
 
-use crate::config::SlamConfig;
+use crate::config::{NonKeyframePose, SlamConfig};
+use crate::edge::{edge_track, keyframe_edges, EdgeOutcome, EdgePoints, EdgeTarget};
+use crate::keyframes::KeyframeDb;
+use crate::mapper::frame_rays;
 use crate::pose::{PoseAdam, PoseParam};
+use crate::preprocess::{Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
 use crate::SlamError;
 use rodyn_field::{Engine, Field, LossBreakdown, Mode, RayBatch};
 use rodyn_geom::Se3;
+use std::time::Instant;
+
+/// The tracking stage: the last keyframe's edge points (edge tracking's reference).
+pub struct Tracker {
+    cfg: SlamConfig,
+    keyframe_edges: Option<EdgePoints>,
+}
+
+/// What the tracking stage did on a frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TrackReport {
+    /// Edge and render tracking, and the keyframe's edges, ms.
+    pub ms: f64,
+    /// Of which edge tracking, ms.
+    pub edge_ms: f64,
+    /// Edge tracking, if it ran.
+    pub edge: Option<EdgeOutcome>,
+    /// Render tracking, if it ran (not on the first frame, frames without usable depth, or
+    /// non-keyframes that keep the edge pose).
+    pub render: Option<TrackOutcome>,
+}
+
+impl TrackReport {
+    /// The edge pose, else `start`.
+    pub fn edge_pose(&self, start: Se3) -> Se3 {
+        self.edge.map_or(start, |e| e.world_from_cam)
+    }
+
+    /// Share of the render-tracking rays whose depth lies beyond the map box.
+    pub fn rays_outside_box(&self) -> f64 {
+        self.render.map_or(0.0, |t| if t.rays == 0 { 0.0 } else { t.outside_box as f64 / t.rays as f64 })
+    }
+}
+
+impl Tracker {
+    /// The stage of a run with `cfg`.
+    pub fn new(cfg: &SlamConfig) -> Self {
+        Self { cfg: cfg.clone(), keyframe_edges: None }
+    }
+
+    /// Edge tracking of the frame against the last keyframe from `start` (not where `usable`
+    /// is false, before the first keyframe, or without a usable edge point).
+    pub fn edge(
+        &self,
+        prepared: &Prepared,
+        pre: &Preprocessor,
+        start: Se3,
+        usable: bool,
+        keyframes: &KeyframeDb,
+    ) -> Result<TrackReport, SlamError> {
+        let t = Instant::now();
+        let mut report = TrackReport::default();
+        if let (true, true, Some(points), Some(kf)) =
+            (usable, self.cfg.edge.enabled, &self.keyframe_edges, keyframes.last())
+        {
+            if !points.points.is_empty() {
+                let target = EdgeTarget::new(prepared, &self.cfg.edge)?;
+                let world = points.transformed(&kf.world_from_cam);
+                let out = edge_track(&world, &target, pre.camera(), start, &self.cfg.edge);
+                report.edge = out.best_loss.is_finite().then_some(out);
+            }
+        }
+        report.edge_ms = ms(t);
+        report.ms = report.edge_ms;
+        Ok(report)
+    }
+
+    /// Render tracking from the edge pose (else `start`) on `tracking.rays` usable pixels,
+    /// where the frame is `trackable` and a map exists; a non-keyframe may keep the edge pose
+    /// (`tracking.non_keyframe_pose`). Returns the frame's pose: the render pose, else the edge
+    /// pose, else `predicted` (the constant-velocity guess).
+    pub fn refine(
+        &self,
+        report: &mut TrackReport,
+        (engine, field): (&mut Engine, Option<&Field>),
+        (prepared, pre): (&Prepared, &Preprocessor),
+        (start, predicted): (Se3, Se3),
+        (index, keyframe_due, trackable): (usize, bool, bool),
+    ) -> Result<Se3, SlamError> {
+        let t = Instant::now();
+        let edge_only =
+            report.edge.is_some() && !keyframe_due && self.cfg.tracking.non_keyframe_pose == NonKeyframePose::Edge;
+        if let (true, false, Some(field)) = (trackable, edge_only, field) {
+            let start = report.edge_pose(start);
+            let mut rng = Rng::for_(self.cfg.seed, Purpose::TrackRays, index, 0);
+            let rays = frame_rays(prepared, pre, &prepared.track_pixels, self.cfg.tracking.rays, 0, &mut rng);
+            let mut batch = RayBatch { rays, world_from_cam: vec![start] };
+            report.render = Some(render_track(engine, field, &self.cfg, &mut batch, start, index)?);
+        }
+        report.ms += ms(t);
+        Ok(report.render.map_or(report.edge_pose(predicted), |r| r.world_from_cam))
+    }
+
+    /// The frame became a keyframe: its edge points are the next frames' reference.
+    pub fn add_keyframe(
+        &mut self,
+        report: &mut TrackReport,
+        prepared: &Prepared,
+        pre: &Preprocessor,
+    ) -> Result<(), SlamError> {
+        let t = Instant::now();
+        if self.cfg.edge.enabled {
+            self.keyframe_edges = Some(keyframe_edges(prepared, pre, &self.cfg.edge)?);
+        }
+        report.ms += ms(t);
+        Ok(())
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
 
 /// What tracking a frame did.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -39,8 +39,8 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     assert!(ate < ATE_BOUND_M, "ATE {ate} m");
     assert!(identity > 4.0 * ATE_BOUND_M, "the motion is too small to tell: {identity} m");
     assert_eq!(slam.keyframes().len(), 5);
-    assert!(reports.iter().skip(1).all(|r| r.tracking.is_some() && !r.no_depth));
-    assert!(reports.iter().all(|r| r.rays_outside_box < 0.05), "the automatic box holds the room");
+    assert!(reports.iter().skip(1).all(|r| r.tracking.render.is_some() && !r.no_depth));
+    assert!(reports.iter().all(|r| r.tracking.rays_outside_box() < 0.05), "the automatic box holds the room");
     // Frames follow the keyframe they were tracked against: frame 6 is keyframe 5's pose (as
     // bundle adjustment left it) times the relative pose at tracking time.
     let kfs = slam.keyframes().keyframes();
@@ -64,11 +64,11 @@ fn a_first_frame_fitted_on_the_sdf_terms_first_tracks_the_scene() {
     let (frames, gt) = sequence(21, 0.3);
     let mut cfg = small_config();
     cfg.motion.semantic = false;
-    let rendered = run(cfg.clone(), &frames[..1], gt[0]).1[0].mapping.unwrap();
+    let rendered = run(cfg.clone(), &frames[..1], gt[0]).1[0].mapping.outcome.unwrap();
     cfg.mapping.first_frame_fit_iterations = 100;
     cfg.mapping.first_frame_iterations = 50;
     let (slam, reports) = run(cfg, &frames, gt[0]);
-    let fitted = reports[0].mapping.unwrap();
+    let fitted = reports[0].mapping.outcome.unwrap();
     assert_eq!((rendered.iterations, fitted.iterations), (150, 150));
     assert!(fitted.samples < rendered.samples * 3 / 4, "{} against {} samples", fitted.samples, rendered.samples);
     assert!(fitted.colour_samples < rendered.colour_samples / 2, "{fitted:?} against {rendered:?}");
@@ -92,11 +92,11 @@ fn non_keyframes_can_keep_the_edge_pose_alone() {
     cfg.tracking.non_keyframe_pose = NonKeyframePose::Edge;
     let (slam, reports) = run(cfg, &frames, gt[0]);
     for r in reports.iter().skip(1) {
-        let edge = r.edge.unwrap_or_else(|| panic!("frame {}: no edge pose", r.index));
+        let edge = r.tracking.edge.unwrap_or_else(|| panic!("frame {}: no edge pose", r.index));
         if r.keyframe {
-            assert!(r.tracking.is_some(), "keyframe {} is render-tracked", r.index);
+            assert!(r.tracking.render.is_some(), "keyframe {} is render-tracked", r.index);
         } else {
-            assert!(r.tracking.is_none(), "frame {}", r.index);
+            assert!(r.tracking.render.is_none(), "frame {}", r.index);
             assert_eq!(r.world_from_cam, edge.world_from_cam, "frame {}", r.index);
         }
     }
@@ -136,11 +136,11 @@ fn a_frame_without_depth_is_carried_by_constant_velocity() {
     cfg.tracking.iterations = 4;
     cfg.mapping.iterations = 4;
     let (slam, reports) = run(cfg, &frames, gt[0]);
-    assert!(reports[7].no_depth && reports[7].tracking.is_none());
+    assert!(reports[7].no_depth && reports[7].tracking.render.is_none());
     let traj = slam.trajectory();
     let predicted = traj[6].1 * (traj[5].1.inverse() * traj[6].1);
     assert!(traj[7].1.distance_to(&predicted).0 < 1e-9, "{:?} vs {:?}", traj[7].1, predicted);
-    assert!(!reports[8].no_depth && reports[8].tracking.is_some(), "the run goes on");
+    assert!(!reports[8].no_depth && reports[8].tracking.render.is_some(), "the run goes on");
 }
 
 /// A frame whose static pixels all stand where the keyframes saw through is masked whole by
@@ -168,26 +168,26 @@ fn a_frame_masked_whole_after_the_usable_check_keeps_its_pose_guess() {
         (slam, reports)
     };
     let (slam, first) = run(&frames);
-    let seen = first.unwrap()[10].parts.seen.clone().expect("the seen-through part fired on frame 10").kept;
+    let seen = first.unwrap()[10].mask.parts.seen.clone().expect("the seen-through part fired on frame 10").kept;
     let masked = seen.data().iter().filter(|&&m| m).count();
     frames[10].motion_mask =
         Some(slam.mask_at_input_size(&Image::from_fn(seen.width(), seen.height(), |x, y| !seen[(x, y)])));
     let (slam, reports) = run(&frames);
     let reports = reports.expect("the run goes on");
     let r = &reports[10];
-    eprintln!("frame 10: the part masks {masked} pixels; moving share {:.3}", r.moving_fraction);
+    eprintln!("frame 10: the part masks {masked} pixels; moving share {:.3}", r.mask.moving_fraction);
     assert!(masked >= 100, "usable before the part: {masked} pixels");
-    assert_eq!(r.moving_fraction, 1.0);
-    assert!(r.parts.seen.is_some() && r.tracking.is_none(), "no ray left to render-track");
-    assert!(r.no_depth && r.mapping.is_none() && !r.keyframe);
+    assert_eq!(r.mask.moving_fraction, 1.0);
+    assert!(r.mask.parts.seen.is_some() && r.tracking.render.is_none(), "no ray left to render-track");
+    assert!(r.no_depth && r.mapping.outcome.is_none() && !r.keyframe);
     assert_eq!(slam.keyframes().keyframes().iter().map(|k| k.frame).collect::<Vec<_>>(), [0, 5]);
     let traj = slam.trajectory();
-    let guess = match r.edge {
+    let guess = match r.tracking.edge {
         Some(e) => e.world_from_cam,
         None => traj[9].1 * (traj[8].1.inverse() * traj[9].1),
     };
     assert!(traj[10].1.distance_to(&guess).0 < 1e-9, "{:?} vs {guess:?}", traj[10].1);
-    assert!(reports[11].tracking.is_some());
+    assert!(reports[11].tracking.render.is_some());
 }
 
 /// A keyframe masked whole (a person at the lens) leaves the fundamental matrix no
@@ -283,7 +283,7 @@ fn no_masked_pixel_reaches_the_map() {
         }
     }
     assert!(rays > 1000);
-    assert!(reports.iter().all(|r| r.moving_fraction > 0.35));
+    assert!(reports.iter().all(|r| r.mask.moving_fraction > 0.35));
     let pre = rodyn_slam::Preprocessor::new(&cfg, &camera()).unwrap();
     let p = pre.prepare(&frames[3], 3).unwrap();
     let w = cam.width;

@@ -27,9 +27,6 @@
 //! static pixel's flow is `proj(K, b_from_a * unproj(K, x, d(x))) - x` ([`rigid_flow`]); pixels
 //! whose measured flow (or depth in b) disagrees are moving, which catches motion along
 //! epipolar lines that the Sampson test cannot see.
-//! [`pose_from_flow`]: the rigid motion between two RGB-D frames from their flow (3D-3D RANSAC
-//! over Kabsch fits), for frames no tracker has posed yet; [`seen_through_mask`]: the pixels of
-//! one frame the other sees through under that motion (what moved away).
 //!
 //! ```
 //! use rodyn_geom::Image;
@@ -65,7 +62,6 @@ mod fundamental;
 mod imgproc;
 mod mask;
 pub mod pattern;
-mod rigid;
 mod rng;
 pub mod segment;
 
@@ -94,5 +90,4 @@ pub use mask::{
     trim_mask_by_depth_reference, DepthCheck, DepthCheckConfig, EpipolarMask, EpipolarMaskConfig, RigidFlow,
     Structuring, ThresholdRule,
 };
-pub use rigid::{pose_from_flow, seen_through_mask, FlowPose, FlowPoseConfig};
 pub use segment::{ChannelOrder, OnnxModel, ScoreKind, SegModel, SegmentConfig, Segmenter};

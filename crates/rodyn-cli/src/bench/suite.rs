@@ -7,7 +7,7 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// Switches of `rodyn run` a variant may name.
-pub const SWITCHES: [&str; 7] = ["fast", "no-seg", "no-flow", "no-depth-check", "no-edge", "no-seen", "no-look-ahead"];
+pub const SWITCHES: [&str; 6] = ["fast", "no-seg", "no-flow", "no-depth-check", "no-edge", "no-seen"];
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
