@@ -13,7 +13,7 @@
 //! because reading a sequence takes rodyn-io, which the core may not depend on.
 
 use rodyn_geom::{Image, Se3};
-use rodyn_io::{TumOptions, TumSequence};
+use rodyn_io::{Sequence, SequenceOptions};
 use rodyn_slam::edge::{edge_loss, edge_loss_reference, edge_track, edges, keyframe_edges, EdgeTarget, Isa};
 use rodyn_slam::{Frame, Preprocessor, Preset, SlamConfig};
 use rodyn_vision::{distance_to_mask, DistanceField};
@@ -45,7 +45,7 @@ fn main() {
         .find(|(i, a)| !a.starts_with('-') && (*i == 0 || args[i - 1] != "--only"))
         .map(|(_, a)| PathBuf::from(a))
         .unwrap_or_else(|| rodyn_testdata::data_dir().join("tum_fr1_rpy_250"));
-    let seq = match TumSequence::open(&seq_dir, &TumOptions::default()) {
+    let seq = match Sequence::open(&seq_dir, &SequenceOptions::default()) {
         Ok(s) if s.len() > 3 => s,
         Ok(_) => return eprintln!("edge bench: {} has fewer than 4 frames", seq_dir.display()),
         Err(e) => return eprintln!("edge bench: no sequence ({e}); pass a TUM-format folder"),

@@ -21,7 +21,7 @@
 //! 2026-12-17 OUT/masks is the undilated estimate and the oracle dilates it once, as the loop).
 use anyhow::{bail, Context, Result};
 use rodyn_geom::{Image, Se3};
-use rodyn_io::{image_io::read_gray8, TumOptions, TumSequence};
+use rodyn_io::{image_io::read_gray8, Sequence, SequenceOptions};
 use rodyn_slam::edge::{edge_track, keyframe_edges, EdgeTarget};
 use rodyn_slam::{Frame, Prepared, Preprocessor, Preset, SlamConfig};
 use std::path::PathBuf;
@@ -55,7 +55,7 @@ fn run(args: &[String]) -> Result<()> {
             "usage: edge_oracle SEQ A B [MASKS [CONFIG]]  (frames A..B, A >= 1; MASKS: a rodyn run's OUT/masks or -)"
         );
     }
-    let seq = TumSequence::open(&args[0], &TumOptions::default())?;
+    let seq = Sequence::open(&args[0], &SequenceOptions::default())?;
     let a: usize = args[1].parse().with_context(|| format!("A: {:?} is not a frame index", args[1]))?;
     let b: usize = args[2].parse().with_context(|| format!("B: {:?} is not a frame index", args[2]))?;
     let b = b.min(seq.len());

@@ -101,6 +101,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         no_mask_output: false,
         mask_parts: false,
         report: true,
+        follow: false,
+        idle_timeout: None,
     })?;
     let plot = out.join("ate.png");
     println!("\n== rodyn eval ate --gt groundtruth.txt --est run/trajectory.txt --plot ate.png");

@@ -2,13 +2,15 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use rodyn_io::{CameraConfig, CameraPreset, CameraSource, TumOptions, TumSequence};
+use rodyn_io::{CameraConfig, CameraPreset, CameraSource, Sequence, SequenceOptions};
 use std::path::{Path, PathBuf};
 
 /// Options naming a sequence and how to read it, shared by the commands that read sequences.
 #[derive(Args, Debug, Clone)]
 pub struct SequenceArgs {
-    /// Sequence folder in the TUM RGB-D layout (rgb.txt, depth.txt, optional groundtruth.txt).
+    /// Sequence folder: the TUM RGB-D layout (rgb.txt, depth.txt, optional groundtruth.txt), a
+    /// Replica export (results/, traj.txt) or a ScanNet export (color/, depth/, pose/,
+    /// intrinsic/), recognised by its files.
     pub seq: PathBuf,
     /// Camera: a preset (fr1, fr2, fr3, bonn) or a camera TOML file. Default: camera.toml in the
     /// sequence folder, else a preset named in the folder name.
@@ -24,14 +26,14 @@ pub struct SequenceArgs {
 
 impl SequenceArgs {
     /// Opens the sequence.
-    pub fn open(&self) -> Result<TumSequence> {
+    pub fn open(&self) -> Result<Sequence> {
         let camera = match &self.camera {
             None => CameraSource::Auto,
             Some(c) if Path::new(c).is_file() || c.ends_with(".toml") => CameraSource::File(PathBuf::from(c)),
             Some(c) => CameraSource::Preset(CameraPreset::from_name(c)?),
         };
-        let options = TumOptions { max_time_diff_s: self.max_time_diff, camera, depth_scale: self.depth_scale };
-        TumSequence::open(&self.seq, &options).with_context(|| format!("opening sequence {}", self.seq.display()))
+        let options = SequenceOptions { max_time_diff_s: self.max_time_diff, camera, depth_scale: self.depth_scale };
+        Sequence::open(&self.seq, &options).with_context(|| format!("opening sequence {}", self.seq.display()))
     }
 }
 
@@ -68,7 +70,7 @@ const DROPPED_GAP_FACTOR: f64 = 1.5;
 
 /// Frames missing from the sequence: (gaps beyond [`DROPPED_GAP_FACTOR`] median gaps, frames
 /// they would have held at the median rate).
-fn dropped_frames(seq: &TumSequence) -> (usize, usize) {
+fn dropped_frames(seq: &Sequence) -> (usize, usize) {
     let median = seq.info().median_frame_gap_s;
     if median <= 0.0 {
         return (0, 0);
@@ -87,7 +89,7 @@ fn dropped_frames(seq: &TumSequence) -> (usize, usize) {
 }
 
 /// What looks wrong about the sequence for a SLAM run, one line each.
-fn warnings(seq: &TumSequence, cov: &DepthCoverage, dropped: (usize, usize), max_time_diff_s: f64) -> Vec<String> {
+fn warnings(seq: &Sequence, cov: &DepthCoverage, dropped: (usize, usize), max_time_diff_s: f64) -> Vec<String> {
     let info = seq.info();
     let scale = seq.camera_config().depth_scale;
     let mut w = Vec::new();
@@ -130,7 +132,7 @@ fn warnings(seq: &TumSequence, cov: &DepthCoverage, dropped: (usize, usize), max
     w
 }
 
-fn depth_coverage(seq: &TumSequence, sample: usize) -> Result<DepthCoverage> {
+fn depth_coverage(seq: &Sequence, sample: usize) -> Result<DepthCoverage> {
     let n = seq.len();
     let k = if sample == 0 { n } else { sample.min(n) };
     let indices: Vec<usize> = (0..k).map(|i| if k == 1 { 0 } else { i * (n - 1) / (k - 1) }).collect();
@@ -183,6 +185,7 @@ pub fn run(args: &InfoArgs) -> Result<()> {
     if args.json {
         let j = serde_json::json!({
             "sequence": seq.dir().display().to_string(),
+            "layout": seq.layout().name(),
             "frames": info.frames,
             "rgb_listed": info.rgb_listed,
             "depth_listed": info.depth_listed,
@@ -213,7 +216,7 @@ pub fn run(args: &InfoArgs) -> Result<()> {
         println!("{j}");
         return Ok(());
     }
-    println!("sequence      {}", seq.dir().display());
+    println!("sequence      {} ({} layout)", seq.dir().display(), seq.layout().name());
     println!(
         "frames        {} associated ({} colour, {} depth listed; {} colour frames without depth within {} s)",
         info.frames, info.rgb_listed, info.depth_listed, info.rgb_without_depth, args.seq.max_time_diff
@@ -250,7 +253,7 @@ pub fn run(args: &InfoArgs) -> Result<()> {
         dropped.0, dropped.1
     );
     if info.gt_poses == 0 {
-        println!("ground truth  none (no groundtruth.txt)");
+        println!("ground truth  none");
     } else {
         println!(
             "ground truth  {} poses; {} of {} frames ({:.1}%) have a pose within {} s",

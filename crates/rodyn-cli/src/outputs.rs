@@ -52,11 +52,15 @@ pub struct FrameTiming {
     pose: [f64; 7],
     /// Edge tracking's pose, if it ran.
     edge_pose: Option<[f64; 7]>,
+    /// From the frame's arrival (its read starting; with `--follow`, its appearance in the
+    /// folder) to its pose, ms.
+    latency_ms: f64,
 }
 
 impl FrameTiming {
-    /// The timing of frame `index` (its index in the sequence).
-    pub fn of(index: usize, r: &FrameReport) -> Self {
+    /// The timing of frame `index` (its index in the sequence), whose pose came `latency_ms`
+    /// after the frame arrived.
+    pub fn of(index: usize, r: &FrameReport, latency_ms: f64) -> Self {
         let (t, m, e, mask) = (r.tracking.render, r.mapping.outcome, r.tracking.edge, &r.mask);
         Self {
             index,
@@ -93,6 +97,7 @@ impl FrameTiming {
             flowed: mask.parts.flow.is_some(),
             pose: r.world_from_cam.to_tum(),
             edge_pose: e.map(|e| e.world_from_cam.to_tum()),
+            latency_ms,
         }
     }
 
@@ -102,6 +107,7 @@ impl FrameTiming {
             "timestamp_s": self.timestamp_s,
             "keyframe": self.keyframe,
             "tracking_ms": num(self.tracking_ms),
+            "latency_ms": num(self.latency_ms),
             "edge_ms": num(self.edge_ms),
             "mask_ms": num(self.mask_ms),
             "segment_ms": num(self.segment_ms),
@@ -331,6 +337,8 @@ impl RunOutputs {
             "frames": self.timings.len(),
             "seconds_per_frame": mean(&|t| (t.tracking_ms + t.mapping_ms + t.mask_ms) / 1e3),
             "tracking_ms_mean": mean(&|t| t.tracking_ms),
+            // Frame in to pose out, after frame 0.
+            "latency_ms_median": num(median(&|_| true, &|t| t.latency_ms)),
             "edge_ms_mean": mean(&|t| t.edge_ms),
             "mask_ms_mean": mean(&|t| t.mask_ms),
             "mapping_ms_mean": mean(&|t| t.mapping_ms),

@@ -23,7 +23,7 @@ pub struct Progress {
 }
 
 impl Progress {
-    /// Progress over `total` frames (`with_ate`: ground truth exists).
+    /// Progress over `total` frames (0: not known; `with_ate`: ground truth exists).
     pub fn new(total: usize, with_ate: bool) -> Self {
         Self {
             total,
@@ -55,12 +55,17 @@ impl Progress {
         }
         let (t0, n0) = self.after_first.unwrap_or((self.started, 0));
         let rate = if done > n0 { (done - n0) as f64 / (now - t0).as_secs_f64().max(1e-9) } else { 0.0 };
-        let eta = if rate > 0.0 { (self.total - done) as f64 / rate } else { f64::NAN };
         let ate = self.ate_cm.map(|a| format!(", ATE {a:.2} cm")).unwrap_or_default();
+        // Total 0: frames as they come (`--follow`), no end to estimate.
+        let of = match self.total {
+            0 => " (following)".to_string(),
+            n => {
+                let eta = if rate > 0.0 { n.saturating_sub(done) as f64 / rate } else { f64::NAN };
+                format!("/{n} | ETA {}", clock(eta))
+            }
+        };
         let line = format!(
-            "frame {done}/{} | {rate:.2} frames/s | ETA {} | last: track {:.0} ms, map {:.0} ms{}{ate}",
-            self.total,
-            clock(eta),
+            "frame {done}{of} | {rate:.2} frames/s | last: track {:.0} ms, map {:.0} ms{}{ate}",
             report.tracking.ms,
             report.mapping.ms,
             if report.keyframe { " (keyframe)" } else { "" },

@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use rodyn_field::{Engine, LossConfig, Mode, Ray, RayBatch, RenderConfig};
 use rodyn_geom::{Image, PinholeCamera, Rgb8, Se3};
-use rodyn_io::{Trajectory, TumOptions, TumSequence};
+use rodyn_io::{Sequence, SequenceOptions, Trajectory};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `rodyn render`.
@@ -35,7 +35,7 @@ pub struct RenderArgs {
 
 /// The sequence a run read: `given`, else the one its run.json names if it is still there (a
 /// note on stderr, from `tool`, if it is gone); None if neither.
-pub fn recorded_sequence(run: &Path, given: Option<&Path>, tool: &str) -> Result<Option<TumSequence>> {
+pub fn recorded_sequence(run: &Path, given: Option<&Path>, tool: &str) -> Result<Option<Sequence>> {
     let recorded = std::fs::read_to_string(run.join("run.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
@@ -49,7 +49,7 @@ pub fn recorded_sequence(run: &Path, given: Option<&Path>, tool: &str) -> Result
         }
         (None, None) => return Ok(None),
     };
-    TumSequence::open(&dir, &TumOptions::default())
+    Sequence::open(&dir, &SequenceOptions::default())
         .map(Some)
         .with_context(|| format!("opening the sequence {} of {}", dir.display(), run.display()))
 }
@@ -57,7 +57,7 @@ pub fn recorded_sequence(run: &Path, given: Option<&Path>, tool: &str) -> Result
 /// The colour frame of `seq` nearest in time to `timestamp_s`, if within `tolerance_s`, resized
 /// to `width` x `height`.
 pub fn input_frame(
-    seq: &TumSequence,
+    seq: &Sequence,
     timestamp_s: f64,
     tolerance_s: f64,
     width: usize,

@@ -9,7 +9,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use rodyn_eval::{ate, AteOptions};
 use rodyn_geom::{Image, Rgb8};
-use rodyn_io::{Trajectory, TumSequence};
+use rodyn_io::{Sequence, Trajectory};
 use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -139,7 +139,7 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
     }
     html += "</table>";
     // Trajectory figures against the ground truth.
-    let gt = seq.as_ref().map(TumSequence::ground_truth).filter(|g| !g.is_empty());
+    let gt = seq.as_ref().map(Sequence::ground_truth).filter(|g| !g.is_empty());
     if let Some(gt) = &gt {
         html += "<h3>Trajectory and error</h3>";
         match ate(gt, &est, &AteOptions::default()) {

@@ -6,12 +6,12 @@ use crate::outputs::{self, FrameTiming, RunOutputs};
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use rodyn_io::{StampedPose, TumSequence};
+use rodyn_io::{Sequence, StampedPose};
 use rodyn_slam::{Frame, FrameReport, Preset, Slam, SlamConfig};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Marks a folder as written by `rodyn run`, so a later run may overwrite it.
 pub const MARKER: &str = ".rodyn-run";
@@ -99,6 +99,90 @@ pub struct RunArgs {
     /// Write OUT/report.html at the end (see `rodyn report`).
     #[arg(long)]
     pub report: bool,
+    /// Follow a folder a recorder is still writing: process frames as they appear (the newest
+    /// listed frame waits for the next, or for the end), until the file `recording.done`
+    /// appears in it, Ctrl-C, or --idle-timeout.
+    #[arg(long)]
+    pub follow: bool,
+    /// With --follow: end after this many seconds without a new frame.
+    #[arg(long, requires = "follow")]
+    pub idle_timeout: Option<f64>,
+}
+
+/// With `--follow`, the recorder writes this file into the folder when the recording ends.
+pub const END_MARKER: &str = "recording.done";
+
+/// How often `--follow` looks for new frames.
+const FOLLOW_POLL: Duration = Duration::from_millis(100);
+
+/// A listed frame that cannot be read yet under `--follow` (still being written) is tried
+/// again this many times, `FOLLOW_POLL` apart.
+const FOLLOW_READ_RETRIES: usize = 50;
+
+/// `--follow`: a sequence folder a recorder is still writing.
+struct Follow {
+    dir: PathBuf,
+    idle: Option<Duration>,
+    listed: usize,
+    last_new: Instant,
+    told: bool,
+}
+
+impl Follow {
+    fn new(dir: &Path, idle_s: Option<f64>) -> Result<Self> {
+        let idle = match idle_s {
+            Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
+            Some(s) => bail!("--idle-timeout {s}: must be a positive number of seconds"),
+            None => None,
+        };
+        Ok(Self { dir: dir.to_path_buf(), idle, listed: 0, last_new: Instant::now(), told: false })
+    }
+
+    /// The recorder wrote its end marker.
+    fn ended(&self) -> bool {
+        self.dir.join(END_MARKER).exists()
+    }
+
+    /// The sequence once frame `i` is there to process (listed and not the newest, unless the
+    /// recording ended; the newest one's depth partner may still come), or None when the
+    /// recording ended without it, after --idle-timeout, or on Ctrl-C.
+    fn wait_for(&mut self, args: &SequenceArgs, i: usize, stop: &AtomicBool) -> Result<Option<Sequence>> {
+        loop {
+            // The end first (the marker, or no new frame for --idle-timeout): every frame
+            // written before it is then listed, the newest complete.
+            let idle = self.idle.filter(|&d| self.last_new.elapsed() >= d);
+            let ended = idle.is_some() || self.ended();
+            match args.open() {
+                Ok(seq) => {
+                    if seq.len() > self.listed {
+                        (self.listed, self.last_new) = (seq.len(), Instant::now());
+                    }
+                    if i < if ended { seq.len() } else { seq.len() - 1 } {
+                        return Ok(Some(seq));
+                    }
+                    if ended {
+                        if let Some(d) = idle {
+                            eprintln!("\nrodyn run: --follow: no new frame for {:.0} s; ending", d.as_secs_f64());
+                        }
+                        return Ok(None);
+                    }
+                }
+                // Nothing readable yet (the recorder has not started, or is mid-way through a
+                // list): wait, but say why once.
+                Err(e) if !ended => {
+                    if !self.told {
+                        eprintln!("rodyn run: --follow: waiting for {} ({e:#})", self.dir.display());
+                        self.told = true;
+                    }
+                }
+                Err(e) => return Err(e),
+            }
+            if stop.load(Ordering::Relaxed) {
+                return Ok(None);
+            }
+            std::thread::sleep(FOLLOW_POLL);
+        }
+    }
 }
 
 /// Parses `A..B` / `A..` into a clamped half-open range of `0..len`.
@@ -125,7 +209,7 @@ pub fn parse_frames(spec: Option<&str>, len: usize) -> Result<std::ops::Range<us
 /// The dataset preset a sequence suggests: synthetic (written by `rodyn synth`), Bonn (its
 /// camera), else TUM. A composite (`rodyn synth --composite`: real frames, synthetic actors)
 /// takes the preset of the real sequence it was made from.
-fn guess_preset(seq: &TumSequence) -> Preset {
+fn guess_preset(seq: &Sequence) -> Preset {
     preset_for(seq.dir(), seq.camera_origin())
 }
 
@@ -235,7 +319,22 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if args.stride == 0 {
         bail!("--stride 0: must be at least 1");
     }
-    let seq = args.seq.open()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    // Ctrl-C: finish the frame, keep everything so far (a second Ctrl-C kills at once).
+    let _ = signal_hook::flag::register_conditional_shutdown(signal_hook::consts::SIGINT, 1, Arc::clone(&stop));
+    let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&stop));
+    let mut follow = match args.follow {
+        true if args.frames.is_some() => bail!("--frames does not go with --follow (frames are taken as they come)"),
+        true => Some(Follow::new(&args.seq.seq, args.idle_timeout)?),
+        false => None,
+    };
+    let mut seq = match &mut follow {
+        Some(f) => match f.wait_for(&args.seq, 0, &stop)? {
+            Some(seq) => seq,
+            None => bail!("--follow: {} ended before its first frame", args.seq.seq.display()),
+        },
+        None => args.seq.open()?,
+    };
     if seq.is_empty() {
         bail!("{}: no frames (no colour frame has depth within {} s)", seq.dir().display(), args.seq.max_time_diff);
     }
@@ -295,16 +394,22 @@ pub fn run(args: &RunArgs) -> Result<()> {
         slam.camera().height,
         out.display()
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    // Ctrl-C: finish the frame, keep everything so far (a second Ctrl-C kills at once).
-    let _ = signal_hook::flag::register_conditional_shutdown(signal_hook::consts::SIGINT, 1, Arc::clone(&stop));
-    let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&stop));
-    let mut progress = Progress::new(indices.len(), !gt.is_empty());
+    let mut progress = Progress::new(if follow.is_some() { 0 } else { indices.len() }, !gt.is_empty());
     let started = Instant::now();
     let mut interrupted = false;
-    let process = |i: usize, slam: &mut Slam| -> Result<FrameReport> {
+    let following = follow.is_some();
+    let process = |seq: &Sequence, i: usize, slam: &mut Slam| -> Result<FrameReport> {
         let entry = &seq.entries()[i];
-        let rec = seq.frame(i).with_context(|| format!("frame {i}"))?;
+        let mut rec = seq.frame(i);
+        // A frame still being written: again, a little later.
+        for _ in 0..if following { FOLLOW_READ_RETRIES } else { 0 } {
+            if rec.is_ok() {
+                break;
+            }
+            std::thread::sleep(FOLLOW_POLL);
+            rec = seq.frame(i);
+        }
+        let rec = rec.with_context(|| format!("frame {i}"))?;
         let motion_mask = match &masks {
             Some(m) => Some(m.mask(i, entry, rec.rgb.width(), rec.rgb.height())?),
             None => None,
@@ -314,7 +419,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     // Frame 0 before OUT is touched: an unreadable first frame, a depth image of another size or
     // a camera that does not fit the images leaves an earlier run in OUT as it was.
-    let first_report = process(indices[0], &mut slam)?;
+    let arrived = Instant::now();
+    let first_report = process(&seq, indices[0], &mut slam)?;
+    let first_latency_ms = arrived.elapsed().as_secs_f64() * 1e3;
     if stop.load(Ordering::Relaxed) {
         eprintln!("\nrodyn run: interrupted during frame 0; {} untouched", out.display());
         std::process::exit(130);
@@ -332,9 +439,16 @@ pub fn run(args: &RunArgs) -> Result<()> {
         "first_pose": format!("{:?}", args.first_pose).to_lowercase(),
         "rodyn": env!("CARGO_PKG_VERSION"),
     }))?;
-    let mut record = |k: usize, i: usize, report: &FrameReport, slam: &Slam, outputs: &mut RunOutputs| -> Result<()> {
+    let last = if following { usize::MAX } else { indices.len() - 1 };
+    let mut record = |seq: &Sequence,
+                      (k, i): (usize, usize),
+                      report: &FrameReport,
+                      latency_ms: f64,
+                      slam: &Slam,
+                      outputs: &mut RunOutputs|
+     -> Result<()> {
         let entry = &seq.entries()[i];
-        outputs.record(FrameTiming::of(i, report));
+        outputs.record(FrameTiming::of(i, report, latency_ms));
         if !args.no_mask_output {
             outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.mask.found))?;
         }
@@ -342,23 +456,44 @@ pub fn run(args: &RunArgs) -> Result<()> {
             outputs.write_mask_parts(&entry.rgb_path, &report.mask.parts, |m| slam.mask_at_input_size(m))?;
         }
         let trajectory = stamped(slam);
-        if report.keyframe || k + 1 == indices.len() {
+        if report.keyframe || k == last {
             outputs.write_trajectory(&trajectory)?;
         }
         progress.update(k + 1, report, &gt, &trajectory);
         Ok(())
     };
-    let mut first_report = Some(first_report);
-    for (k, &i) in indices.iter().enumerate() {
+    let mut first_report = Some((first_report, first_latency_ms));
+    let mut processed = Vec::new();
+    for k in 0.. {
         if k > 0 && stop.load(Ordering::Relaxed) {
             interrupted = true;
             break;
         }
+        let i = match &mut follow {
+            None => match indices.get(k) {
+                Some(&i) => i,
+                None => break,
+            },
+            Some(f) => {
+                let i = k * args.stride;
+                match f.wait_for(&args.seq, i, &stop)? {
+                    Some(s) => seq = s,
+                    None if stop.load(Ordering::Relaxed) => {
+                        interrupted = true;
+                        break;
+                    }
+                    None => break,
+                }
+                i
+            }
+        };
+        let arrived = Instant::now();
         let done = match first_report.take() {
             Some(r) => Ok(r),
-            None => process(i, &mut slam),
+            None => process(&seq, i, &mut slam).map(|r| (r, arrived.elapsed().as_secs_f64() * 1e3)),
         }
-        .and_then(|r| record(k, i, &r, &slam, &mut outputs));
+        .and_then(|(r, latency_ms)| record(&seq, (k, i), &r, latency_ms, &slam, &mut outputs));
+        processed.push(i);
         if let Err(e) = done {
             // Keep what was done: the trajectory, timing and map so far, then the error.
             let _ = outputs.write_trajectory(&stamped(&slam));
@@ -374,6 +509,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     progress.finish();
     let wall_s = started.elapsed().as_secs_f64();
+    // With --follow, the sequence as it ended (its ground truth too).
+    let gt = if following { seq.ground_truth() } else { gt };
     let trajectory = stamped(&slam);
     outputs.write_trajectory(&trajectory)?;
     outputs.write_timing()?;
@@ -405,7 +542,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                         FirstPose::Identity => first.world_from_cam_gt.unwrap_or_else(rodyn_geom::Se3::identity),
                         FirstPose::Gt => rodyn_geom::Se3::identity(),
                     };
-                    let views: Vec<StampedPose> = indices
+                    let views: Vec<StampedPose> = processed
                         .iter()
                         .step_by(cfg.mapping.keyframe_every.max(1))
                         .filter_map(|&i| {
@@ -446,7 +583,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
     }
     if interrupted {
-        mark_incomplete(out, &format!("interrupted after {} of {} frames", trajectory.len(), indices.len()))?;
+        let of = if following { String::new() } else { format!(" of {}", indices.len()) };
+        mark_incomplete(out, &format!("interrupted after {} frames{of}", trajectory.len()))?;
         eprintln!(
             "rodyn run: interrupted after {} frames; trajectory, timing and map so far are in {}",
             trajectory.len(),

@@ -5,10 +5,10 @@ mod common;
 use common::{temp_dir, write_tiny_sequence};
 use rodyn_geom::Image;
 use rodyn_io::image_io::{write_gray8_png, write_rgb_png};
-use rodyn_io::{CameraPreset, IoError, Trajectory, TumOptions, TumSequence};
+use rodyn_io::{CameraPreset, IoError, Sequence, SequenceOptions, Trajectory};
 
-fn open(dir: &std::path::Path) -> Result<TumSequence, IoError> {
-    TumSequence::open(dir, &TumOptions::default())
+fn open(dir: &std::path::Path) -> Result<Sequence, IoError> {
+    Sequence::open(dir, &SequenceOptions::default())
 }
 
 #[test]
@@ -177,7 +177,7 @@ fn no_camera_anywhere() {
 fn bad_tolerance() {
     let dir = temp_dir("bad-tol");
     write_tiny_sequence(&dir, 2, 8, 8);
-    let e = TumSequence::open(&dir, &TumOptions { max_time_diff_s: f64::NAN, ..Default::default() })
+    let e = Sequence::open(&dir, &SequenceOptions { max_time_diff_s: f64::NAN, ..Default::default() })
         .unwrap_err()
         .to_string();
     assert!(e.contains("max_time_diff_s"), "{e}");

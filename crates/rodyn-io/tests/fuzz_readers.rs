@@ -15,7 +15,7 @@ use rodyn_geom::Image;
 use rodyn_io::image_io::{
     read_depth_m, read_depth_raw, read_gray8, read_rgb, write_gray16_png, write_gray8_png, write_rgb_png,
 };
-use rodyn_io::{CameraConfig, IoError, PlyMesh, Trajectory, TumOptions, TumSequence};
+use rodyn_io::{CameraConfig, IoError, PlyMesh, Sequence, SequenceOptions, Trajectory};
 use std::path::{Path, PathBuf};
 
 /// Cases per property: enough to hit every mutation kind on every part of a small file many
@@ -354,7 +354,7 @@ proptest! {
         let path = dir.join(name);
         let text = std::fs::read_to_string(&path).unwrap();
         std::fs::write(&path, apply_lines(&text, &edits)).unwrap();
-        match TumSequence::open(&dir, &TumOptions::default()) {
+        match Sequence::open(&dir, &SequenceOptions::default()) {
             Ok(seq) => {
                 // Whatever the lists now say, loading each frame gives a frame or an error naming
                 // one of its two files.
@@ -515,8 +515,8 @@ proptest! {
                     scale in prop_oneof![Just(None), any::<f64>().prop_map(Some), Just(Some(0.0)), Just(Some(f64::NAN)), (1.0f64..1e4).prop_map(Some)]) {
         let dir = temp_dir("fuzz-options");
         write_tiny_sequence(&dir, 3, 8, 6);
-        let options = TumOptions { max_time_diff_s: max_diff, depth_scale: scale, ..Default::default() };
-        match TumSequence::open(&dir, &options) {
+        let options = SequenceOptions { max_time_diff_s: max_diff, depth_scale: scale, ..Default::default() };
+        match Sequence::open(&dir, &options) {
             Ok(seq) => {
                 prop_assert!(max_diff.is_finite() && (0.0..=1.0).contains(&max_diff));
                 prop_assert!(scale.is_none_or(valid_scale));

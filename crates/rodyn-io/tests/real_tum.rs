@@ -2,12 +2,12 @@
 #![allow(clippy::unwrap_used)]
 
 mod common;
-use rodyn_io::{CameraSource, TumOptions, TumSequence};
+use rodyn_io::{CameraSource, Sequence, SequenceOptions};
 
 #[test]
 fn opens_the_real_slice_and_associates_every_frame() {
     let Some(dir) = rodyn_testdata::tum_slice() else { return };
-    let seq = TumSequence::open(&dir, &TumOptions::default()).unwrap();
+    let seq = Sequence::open(&dir, &SequenceOptions::default()).unwrap();
     let info = seq.info();
     assert_eq!(info.rgb_listed, 250);
     assert_eq!(info.depth_listed, 251);
@@ -26,9 +26,9 @@ fn opens_the_real_slice_and_associates_every_frame() {
 #[test]
 fn frames_load_with_plausible_depth_and_stream_equals_random_access() {
     let Some(dir) = rodyn_testdata::tum_slice() else { return };
-    let seq = TumSequence::open(
+    let seq = Sequence::open(
         &dir,
-        &TumOptions { camera: CameraSource::Preset(rodyn_io::CameraPreset::Fr1), ..Default::default() },
+        &SequenceOptions { camera: CameraSource::Preset(rodyn_io::CameraPreset::Fr1), ..Default::default() },
     )
     .unwrap();
     let f0 = seq.frame(0).unwrap();
@@ -55,7 +55,7 @@ fn frames_load_with_plausible_depth_and_stream_equals_random_access() {
 #[test]
 fn opens_the_bonn_slice_with_its_camera_file() {
     let Some(dir) = rodyn_testdata::bonn_slice() else { return };
-    let seq = TumSequence::open(&dir, &TumOptions::default()).unwrap();
+    let seq = Sequence::open(&dir, &SequenceOptions::default()).unwrap();
     let info = seq.info();
     assert_eq!((info.rgb_listed, info.depth_listed), (120, 122));
     assert_eq!(info.frames, 120);

@@ -18,7 +18,7 @@ use crate::sensor::{PixelRng, SensorConfig};
 use crate::SynthError;
 use rodyn_geom::{Image, Mat3, Se3, So3, Vec3};
 use rodyn_io::image_io::{read_depth_raw, read_rgb, write_gray8_png};
-use rodyn_io::{TumOptions, TumSequence};
+use rodyn_io::{Sequence, SequenceOptions};
 use std::path::Path;
 use std::time::Instant;
 
@@ -76,7 +76,7 @@ pub fn composite(
     if cfg.frames == Some(0) {
         return Err(SynthError::Config { field: "frames", message: "must be at least 1".into() });
     }
-    let seq = TumSequence::open(real, &TumOptions::default())?;
+    let seq = Sequence::open(real, &SequenceOptions::default())?;
     let bad = |m: String| SynthError::Composite { path: real.to_path_buf(), message: m };
     let mut entries: Vec<_> = seq.entries().iter().filter(|e| e.world_from_cam_gt.is_some()).cloned().collect();
     if entries.is_empty() {

@@ -6,7 +6,7 @@
 //! ([`motion`]) with TUM freiburg3 intrinsics and a Kinect-like sensor model ([`sensor`]).
 //! Rendering is exact ray casting of analytic primitives ([`prim`]), parallel over rows.
 //!
-//! [`generate`] writes a TUM-layout sequence that `rodyn_io::TumSequence` reads unchanged, plus
+//! [`generate`] writes a TUM-layout sequence that `rodyn_io::Sequence` reads unchanged, plus
 //! `gt/`: per-frame label masks (one label per moving object), the static scene as a mesh and as
 //! dense points (PLY), the object names and the resolved settings. [`composite`] inserts the
 //! moving objects into a real static sequence instead, z-tested against its depth.

@@ -5,7 +5,7 @@ mod common;
 
 use common::temp_dir;
 use rodyn_io::image_io::{read_depth_raw, read_gray8, read_rgb};
-use rodyn_io::{TumOptions, TumSequence};
+use rodyn_io::{Sequence, SequenceOptions};
 use rodyn_synth::{composite, CompositeConfig, Preset, SensorConfig};
 
 #[test]
@@ -16,8 +16,8 @@ fn composite_changes_only_the_covered_pixels() {
         CompositeConfig { preset: Preset::WalkingXyz, seed: 1, frames: Some(40), sensor: SensorConfig::default() };
     let s = composite(&real, &cfg, &out, true, &mut |_, _| {}).unwrap();
     assert_eq!(s.frames, 40);
-    let src = TumSequence::open(&real, &TumOptions::default()).unwrap();
-    let seq = TumSequence::open(&out, &TumOptions::default()).unwrap();
+    let src = Sequence::open(&real, &SequenceOptions::default()).unwrap();
+    let seq = Sequence::open(&out, &SequenceOptions::default()).unwrap();
     assert_eq!(seq.len(), 40);
     assert_eq!(seq.camera(), src.camera(), "the real camera, distortion included");
     let (mut covered, mut frames_with) = (0usize, 0usize);

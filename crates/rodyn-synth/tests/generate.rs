@@ -7,7 +7,7 @@ mod common;
 use common::{distance_to_mesh, temp_dir};
 use rodyn_geom::Vec3;
 use rodyn_io::image_io::{read_depth_raw, read_gray8};
-use rodyn_io::{PlyMesh, TumOptions, TumSequence};
+use rodyn_io::{PlyMesh, Sequence, SequenceOptions};
 use rodyn_synth::prim::Ray;
 use rodyn_synth::scene::Layer;
 use rodyn_synth::{generate, Generator, Preset, SensorConfig, SynthConfig};
@@ -23,7 +23,7 @@ fn every_preset_generates_and_the_loader_reads_it() {
         // Frames spread over 6 s so the moving things have moved.
         let cfg = SynthConfig { fps: 1.0, ..small(preset, 6, 96, 72) };
         let s = generate(&cfg, &dir, true, &mut |_, _| {}).unwrap();
-        let seq = TumSequence::open(&dir, &TumOptions::default()).unwrap();
+        let seq = Sequence::open(&dir, &SequenceOptions::default()).unwrap();
         assert_eq!(seq.len(), 6, "{}", preset.name());
         assert_eq!((seq.camera().width, seq.camera().height), (96, 72));
         assert!(seq.entries().iter().all(|e| e.world_from_cam_gt.is_some()));
@@ -76,7 +76,7 @@ fn static_depth_on_mesh(sensor: SensorConfig, name: &str) -> (usize, f64) {
     let cfg = SynthConfig { sensor: sensor.clone(), fps: 2.0, ..small(Preset::WalkingXyz, 4, 128, 96) };
     generate(&cfg, &dir, false, &mut |_, _| {}).unwrap();
     let mesh = PlyMesh::read(&dir.join("gt/static_mesh.ply")).unwrap();
-    let seq = TumSequence::open(&dir, &TumOptions::default()).unwrap();
+    let seq = Sequence::open(&dir, &SequenceOptions::default()).unwrap();
     let cam = *seq.camera();
     let (mut n, mut worst) = (0usize, 0.0f64);
     for (i, e) in seq.entries().iter().enumerate() {

@@ -1,16 +1,17 @@
-//! Sequences in the TUM RGB-D layout.
+//! RGB-D sequences: the TUM RGB-D layout, and the others of [`crate::layouts`].
 
 use crate::camera_config::{check_depth_scale, CameraConfig, CameraSource};
 use crate::image_io::{read_depth_m, read_rgb};
+use crate::layouts::{replica_camera, replica_entries, resize_area, scannet_camera, scannet_entries, Layout};
 use crate::lists::{associate, nearest, read_list};
 use crate::{IoError, Result, Trajectory};
 use rodyn_geom::{Image, PinholeCamera, Rgb8, Se3};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// How to open a TUM-layout sequence.
+/// How to open a sequence.
 #[derive(Clone, Debug, PartialEq)]
-pub struct TumOptions {
+pub struct SequenceOptions {
     /// Largest colour-depth (and colour-ground-truth) time difference accepted, seconds.
     /// 0.02 s as the TUM tools' default; the paper uses 0.02-0.08 s.
     pub max_time_diff_s: f64,
@@ -20,7 +21,7 @@ pub struct TumOptions {
     pub depth_scale: Option<f64>,
 }
 
-impl Default for TumOptions {
+impl Default for SequenceOptions {
     fn default() -> Self {
         Self { max_time_diff_s: 0.02, camera: CameraSource::Auto, depth_scale: None }
     }
@@ -84,6 +85,7 @@ pub struct SequenceInfo {
 #[derive(Debug)]
 struct Inner {
     dir: PathBuf,
+    layout: Layout,
     entries: Vec<FrameEntry>,
     camera_config: CameraConfig,
     camera: PinholeCamera,
@@ -91,18 +93,18 @@ struct Inner {
     info: SequenceInfo,
 }
 
-/// A TUM-layout sequence: lists parsed and associated; images read only when asked for.
-/// Cloning is cheap (shared).
+/// An RGB-D sequence (TUM layout, or one of [`crate::layouts`]): frames listed and associated;
+/// images read only when asked for. Cloning is cheap (shared).
 #[derive(Clone, Debug)]
-pub struct TumSequence {
+pub struct Sequence {
     inner: Arc<Inner>,
 }
 
-impl TumSequence {
+impl Sequence {
     /// Opens the sequence folder `dir`: parses rgb.txt, depth.txt and (if present)
     /// groundtruth.txt, associates colour with depth and pose, resolves the camera. No image is
     /// read here.
-    pub fn open(dir: impl AsRef<Path>, options: &TumOptions) -> Result<Self> {
+    pub fn open(dir: impl AsRef<Path>, options: &SequenceOptions) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
         // Bounded: the association's candidates grow with it (n x m at 1e9 s).
         if !(options.max_time_diff_s.is_finite() && (0.0..=1.0).contains(&options.max_time_diff_s)) {
@@ -113,6 +115,10 @@ impl TumSequence {
         }
         if !dir.is_dir() {
             return Err(IoError::read(&dir, std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder")));
+        }
+        let layout = Layout::detect(&dir);
+        if layout != Layout::Tum {
+            return Self::open_layout(dir, layout, options);
         }
         let (mut camera_config, camera_origin) = CameraConfig::resolve(&options.camera, &dir)?;
         if let Some(s) = options.depth_scale {
@@ -184,7 +190,55 @@ impl TumSequence {
                 .map(|e| (e.timestamp_s - e.depth_timestamp_s).abs())
                 .fold(0.0, f64::max),
         };
-        Ok(Self { inner: Arc::new(Inner { dir, entries, camera_config, camera, camera_origin, info }) })
+        let inner = Inner { dir, layout, entries, camera_config, camera, camera_origin, info };
+        Ok(Self { inner: Arc::new(inner) })
+    }
+
+    /// A sequence in a layout other than TUM's ([`crate::layouts`]): its frames, and its camera
+    /// unless `options` or a `camera.toml` in `dir` give one.
+    fn open_layout(dir: PathBuf, layout: Layout, options: &SequenceOptions) -> Result<Self> {
+        let entries = match layout {
+            Layout::Replica => replica_entries(&dir)?,
+            _ => scannet_entries(&dir)?,
+        };
+        let own_file = dir.join("camera.toml");
+        let (mut camera_config, camera_origin) = match (&options.camera, own_file.exists()) {
+            (CameraSource::Auto, false) => match layout {
+                Layout::Replica => (replica_camera(), "Replica's renders (1200x680, f = 600)".to_string()),
+                _ => {
+                    let cfg = scannet_camera(&dir, &entries[0].depth_path)?;
+                    (cfg, format!("{}", dir.join("intrinsic").join("intrinsic_depth.txt").display()))
+                }
+            },
+            (source, _) => CameraConfig::resolve(source, &dir)?,
+        };
+        if let Some(s) = options.depth_scale {
+            check_depth_scale(s, Path::new("option depth_scale"))?;
+            camera_config.depth_scale = s;
+        }
+        let camera = camera_config
+            .camera()
+            .map_err(|e| IoError::Config { path: dir.clone(), message: format!("{} camera: {e}", layout.name()) })?;
+        let n = entries.len();
+        let info = SequenceInfo {
+            rgb_listed: n,
+            depth_listed: n,
+            frames: n,
+            rgb_without_depth: 0,
+            frames_with_gt: entries.iter().filter(|e| e.world_from_cam_gt.is_some()).count(),
+            gt_poses: entries.iter().filter(|e| e.world_from_cam_gt.is_some()).count(),
+            duration_s: entries[n - 1].timestamp_s - entries[0].timestamp_s,
+            max_frame_gap_s: if n > 1 { 1.0 / crate::layouts::LAYOUT_FPS } else { 0.0 },
+            median_frame_gap_s: if n > 1 { 1.0 / crate::layouts::LAYOUT_FPS } else { 0.0 },
+            max_rgb_depth_diff_s: 0.0,
+        };
+        let inner = Inner { dir, layout, entries, camera_config, camera, camera_origin, info };
+        Ok(Self { inner: Arc::new(inner) })
+    }
+
+    /// The folder's layout.
+    pub fn layout(&self) -> Layout {
+        self.inner.layout
     }
 
     /// The sequence folder.
@@ -245,7 +299,11 @@ impl TumSequence {
         let e = self.inner.entries.get(index).ok_or(IoError::FrameIndex { index, len: self.len() })?;
         let cam = &self.inner.camera;
         let cfg = &self.inner.camera_config;
-        let rgb = read_rgb(&e.rgb_path)?;
+        let mut rgb = read_rgb(&e.rgb_path)?;
+        if self.inner.layout == Layout::ScanNet && (rgb.width(), rgb.height()) != (cam.width, cam.height) {
+            // ScanNet's colour camera is larger than its depth camera: colour goes to depth's size.
+            rgb = resize_area(&rgb, cam.width, cam.height);
+        }
         let check = |path: &Path, w: usize, h: usize, why: &str| {
             if (w, h) != (cam.width, cam.height) {
                 Err(IoError::SizeMismatch {
@@ -302,13 +360,13 @@ impl TumSequence {
     }
 }
 
-/// An iterator over loaded frames; see [`TumSequence::stream`]. Stops after the first error.
+/// An iterator over loaded frames; see [`Sequence::stream`]. Stops after the first error.
 pub struct FrameStream {
     inner: StreamInner,
 }
 
 enum StreamInner {
-    Inline { seq: TumSequence, range: std::ops::Range<usize> },
+    Inline { seq: Sequence, range: std::ops::Range<usize> },
     Threaded { rx: std::sync::mpsc::Receiver<Result<RgbdFrame>>, _handle: std::thread::JoinHandle<()> },
 }
 
