@@ -203,8 +203,6 @@ impl SlamConfig {
         positive_usize("tracking.rays", t.rays)?;
         positive("tracking.lr_rotation", t.lr_rotation)?;
         positive("tracking.lr_translation", t.lr_translation)?;
-        beta("tracking.beta1", t.beta1)?;
-        beta("tracking.beta2", t.beta2)?;
         let mp = &self.mapping;
         positive_usize("mapping.keyframe_every", mp.keyframe_every)?;
         positive_usize("mapping.rays", mp.rays)?;
@@ -307,10 +305,8 @@ impl SlamConfig {
             surface_range_m: r.surface_range_m,
             jitter: r.jitter,
             seed,
-            no_crossing: match r.no_crossing {
-                NoCrossingRule::FirstSamples => rodyn_field::NoCrossing::FirstSamples,
-                NoCrossingRule::AllSamples => rodyn_field::NoCrossing::AllSamples,
-            },
+            // A ray without a sign change renders from the samples before `z_0 + tr` (the code's).
+            no_crossing: rodyn_field::NoCrossing::FirstSamples,
             // The weight bell's sharpness is 1 / truncation (the code's).
             bell_sharpness: 1.0 / self.map.truncation_m,
         }
@@ -333,7 +329,7 @@ impl SlamConfig {
             middle_band: 0.4,
             drop_outside_box: l.drop_outside_box,
             outlier_factor: (l.outlier_factor > 0.0).then_some(l.outlier_factor),
-            // The code's test in mapping; tracking sets its own (`tracking.no_surface_outliers`).
+            // The code's test in mapping; tracking leaves rays without a surface out of it.
             no_surface_outliers: false,
         }
     }
@@ -473,17 +469,6 @@ impl Default for MapConfig {
     }
 }
 
-/// What a ray without an SDF sign change renders from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum NoCrossingRule {
-    /// Samples with `z < z_0 + tr` (the code).
-    #[default]
-    FirstSamples,
-    /// Every sample.
-    AllSamples,
-}
-
 /// Ray sampling and rendering (SPEC 2).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -500,21 +485,11 @@ pub struct RenderSettings {
     pub surface_range_m: f64,
     /// Jitter every sample, a new draw every iteration (the code: true).
     pub jitter: bool,
-    /// Rays without a sign change.
-    pub no_crossing: NoCrossingRule,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        Self {
-            n_uniform: 64,
-            n_surface: 21,
-            near_m: 0.0,
-            far_m: 5.0,
-            surface_range_m: 0.25,
-            jitter: true,
-            no_crossing: NoCrossingRule::FirstSamples,
-        }
+        Self { n_uniform: 64, n_surface: 21, near_m: 0.0, far_m: 5.0, surface_range_m: 0.25, jitter: true }
     }
 }
 
@@ -566,17 +541,6 @@ impl Default for LossSettings {
     }
 }
 
-/// Where a frame's pose optimisation starts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum PoseStart {
-    /// The previous frame's pose (the code's default).
-    #[default]
-    Previous,
-    /// The previous pose moved by the last inter-frame motion.
-    ConstantVelocity,
-}
-
 /// The pose a non-keyframe keeps (SPEC 4).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -602,26 +566,12 @@ pub struct TrackingConfig {
     pub lr_rotation: f64,
     /// Learning rate of the translation (m; TUM 0.01, BONN 0.001).
     pub lr_translation: f64,
-    /// Adam beta1 (torch default 0.9).
-    pub beta1: f64,
-    /// Adam beta2 (torch default 0.999).
-    pub beta2: f64,
     /// Image border ignored, pixels of the processed image (20).
     pub border_px: usize,
     /// Pixels closer than this to a motion mask are not used, pixels (6).
     pub mask_margin_px: usize,
-    /// Start of the optimisation.
-    pub start: PoseStart,
-    /// The outlier test of iteration k > 0 uses the rays' render of iteration k - 1 (the same
-    /// rays, a pose one step away) instead of a probe pass of its own (the code renders anew).
-    /// True (docs/DECISIONS.md).
-    pub reuse_outlier_ratios: bool,
     /// What non-keyframes keep (keyframes are always render-tracked from the edge pose).
     pub non_keyframe_pose: NonKeyframePose,
-    /// Rays along which the map has no surface (no SDF sign change: space not mapped yet) are
-    /// outliers of the tracking loss and stay out of the outlier test's median (the code, false,
-    /// ranks them by their huge ratio). True (docs/DECISIONS.md).
-    pub no_surface_outliers: bool,
 }
 
 impl Default for TrackingConfig {
@@ -631,14 +581,9 @@ impl Default for TrackingConfig {
             rays: 1024,
             lr_rotation: 0.01,
             lr_translation: 0.01,
-            beta1: 0.9,
-            beta2: 0.999,
             border_px: 20,
             mask_margin_px: 6,
-            start: PoseStart::Previous,
-            reuse_outlier_ratios: true,
             non_keyframe_pose: NonKeyframePose::RenderRefined,
-            no_surface_outliers: true,
         }
     }
 }

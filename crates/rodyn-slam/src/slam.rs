@@ -1,6 +1,6 @@
 //! The per-frame loop: the stages in the paper's order.
 
-use crate::config::{PoseStart, SlamConfig};
+use crate::config::SlamConfig;
 use crate::keyframes::KeyframeDb;
 use crate::mapper::{MapReport, Mapper};
 use crate::masks::{MaskReport, MaskStage};
@@ -192,12 +192,12 @@ impl Slam {
         }
     }
 
-    /// Where tracking starts: the previous pose or the constant-velocity guess (the first
-    /// frame's pose on the first frame).
+    /// Where tracking starts: the previous frame's pose (the code's; the first frame's pose on
+    /// the first frame).
     fn pose_start(&self) -> Se3 {
-        match (self.cfg.tracking.start, self.frames.len()) {
-            (PoseStart::Previous, n) if n > 0 => self.pose_of(n - 1),
-            _ => self.constant_velocity(),
+        match self.frames.len() {
+            0 => self.first_pose,
+            n => self.pose_of(n - 1),
         }
     }
 

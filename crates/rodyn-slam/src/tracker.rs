@@ -159,6 +159,9 @@ pub struct TrackOutcome {
     pub valid_rays: usize,
 }
 
+/// Adam's betas (torch's defaults, as the code).
+const ADAM_BETAS: (f64, f64) = (0.9, 0.999);
+
 /// A pass whose valid rays are fewer than this share of its rays is rejected: its loss is a
 /// mean over too few rays to compare with the others (with none it is exactly 0, which would
 /// win every comparison; e.g. every ray outside the box, or a diverged map whose renders are all
@@ -177,9 +180,11 @@ pub fn render_track(
 ) -> Result<TrackOutcome, SlamError> {
     let t = &cfg.tracking;
     let mut loss_cfg = cfg.loss_config();
-    loss_cfg.no_surface_outliers = t.no_surface_outliers;
+    // Rays along which the map has no surface (space not mapped yet) are outliers and stay
+    // out of the outlier test's median (the code ranks them by their huge ratio).
+    loss_cfg.no_surface_outliers = true;
     let mut param = PoseParam::new(start);
-    let mut adam = PoseAdam::new(t.lr_translation, t.lr_rotation, t.beta1, t.beta2);
+    let mut adam = PoseAdam::new(t.lr_translation, t.lr_rotation, ADAM_BETAS.0, ADAM_BETAS.1);
     let mut out = TrackOutcome {
         start,
         world_from_cam: start,
@@ -205,9 +210,9 @@ pub fn render_track(
             Some(r) => engine.run_with_ratios(field, batch, &render, &loss_cfg, Mode::Track, r)?,
             None => engine.run(field, batch, &render, &loss_cfg, Mode::Track)?,
         };
-        if t.reuse_outlier_ratios {
-            ratios = Some(engine.last_ratios(batch, &loss_cfg));
-        }
+        // The next iteration's outlier test uses this render (the same rays, a pose one step
+        // away) instead of a probe pass of its own (the code renders anew).
+        ratios = Some(engine.last_ratios(batch, &loss_cfg));
         out.iterations += 1;
         out.outside_box = stats.dropped_rays;
         out.samples_per_ray = (stats.samples + stats.probe_samples) as f64 / batch.rays.len().max(1) as f64;
