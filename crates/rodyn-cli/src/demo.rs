@@ -78,7 +78,14 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let run_dir = out.join("run");
     eprintln!("\n== rodyn run {} --out {} --fast --eval", seq.display(), run_dir.display());
     crate::run_cmd::run(&RunArgs {
-        seq: SequenceArgs { seq: seq.clone(), camera: None, max_time_diff: 0.02, depth_scale: None },
+        seq: SequenceArgs {
+            seq: seq.clone(),
+            camera: None,
+            max_time_diff: 0.02,
+            depth_scale: None,
+            rgb_topic: None,
+            depth_topic: None,
+        },
         out: run_dir.clone(),
         config: Some(config),
         preset: None,

@@ -10,7 +10,8 @@ use std::path::{Path, PathBuf};
 pub struct SequenceArgs {
     /// Sequence folder: the TUM RGB-D layout (rgb.txt, depth.txt, optional groundtruth.txt), a
     /// Replica export (results/, traj.txt) or a ScanNet export (color/, depth/, pose/,
-    /// intrinsic/), recognised by its files.
+    /// intrinsic/), recognised by its files; or a ROS 2 bag in MCAP (a `.mcap` file or its
+    /// rosbag2 folder), unpacked once into BAG.frames/ beside it.
     pub seq: PathBuf,
     /// Camera: a preset (fr1, fr2, fr3, bonn) or a camera TOML file. Default: camera.toml in the
     /// sequence folder, else a preset named in the folder name.
@@ -22,6 +23,12 @@ pub struct SequenceArgs {
     /// Depth PNG units per metre (overrides the camera's; TUM/BONN 5000, 7-Scenes 1000).
     #[arg(long)]
     pub depth_scale: Option<f64>,
+    /// A bag's colour topic (default: found by type and encoding).
+    #[arg(long)]
+    pub rgb_topic: Option<String>,
+    /// A bag's depth topic (default: found by type and encoding).
+    #[arg(long)]
+    pub depth_topic: Option<String>,
 }
 
 impl SequenceArgs {
@@ -32,7 +39,9 @@ impl SequenceArgs {
             Some(c) if Path::new(c).is_file() || c.ends_with(".toml") => CameraSource::File(PathBuf::from(c)),
             Some(c) => CameraSource::Preset(CameraPreset::from_name(c)?),
         };
-        let options = SequenceOptions { max_time_diff_s: self.max_time_diff, camera, depth_scale: self.depth_scale };
+        let topics = rodyn_io::BagTopics { rgb: self.rgb_topic.clone(), depth: self.depth_topic.clone() };
+        let options =
+            SequenceOptions { max_time_diff_s: self.max_time_diff, camera, depth_scale: self.depth_scale, topics };
         Sequence::open(&self.seq, &options).with_context(|| format!("opening sequence {}", self.seq.display()))
     }
 }

@@ -100,6 +100,10 @@ impl IoError {
         Self::Read { path: path.into(), source }
     }
 
+    pub(crate) fn write(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Write { path: path.into(), source }
+    }
+
     pub(crate) fn parse(path: impl Into<PathBuf>, line: usize, message: impl Into<String>) -> Self {
         Self::Parse { path: path.into(), line, message: message.into() }
     }

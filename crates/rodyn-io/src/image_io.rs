@@ -78,14 +78,18 @@ fn decode_png(path: &Path, bytes: &[u8], expand: bool) -> Result<RawPng> {
 
 /// Reads an 8-bit colour image (PNG of any colour type, or JPEG, chosen by content).
 pub fn read_rgb(path: &Path) -> Result<Image<Rgb8>> {
-    let bytes = read_bytes(path)?;
+    decode_rgb(path, &read_bytes(path)?)
+}
+
+/// Decodes an 8-bit colour image held in memory (errors name `path`, where it came from).
+pub(crate) fn decode_rgb(path: &Path, bytes: &[u8]) -> Result<Image<Rgb8>> {
     if bytes.starts_with(&[0xFF, 0xD8]) {
-        return decode_jpeg(path, &bytes);
+        return decode_jpeg(path, bytes);
     }
     if !bytes.starts_with(b"\x89PNG") {
         return Err(image_err(path, "not a PNG or JPEG file"));
     }
-    let raw = decode_png(path, &bytes, true)?;
+    let raw = decode_png(path, bytes, true)?;
     let (w, h) = (raw.width, raw.height);
     let px: Vec<Rgb8> = match raw.color {
         png::ColorType::Rgb => raw.data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),

@@ -23,6 +23,7 @@
 //! # Ok::<(), rodyn_io::IoError>(())
 //! ```
 
+pub mod bag;
 mod camera_config;
 mod error;
 mod fsutil;
@@ -33,6 +34,7 @@ pub mod ply;
 mod sequence;
 mod trajectory;
 
+pub use bag::BagTopics;
 pub use camera_config::{CameraConfig, CameraPreset, CameraSource};
 pub use error::IoError;
 pub use fsutil::write_atomic;

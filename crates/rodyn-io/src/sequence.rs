@@ -1,5 +1,6 @@
 //! RGB-D sequences: the TUM RGB-D layout, and the others of [`crate::layouts`].
 
+use crate::bag::{bag_file, unpack, BagTopics};
 use crate::camera_config::{check_depth_scale, CameraConfig, CameraSource};
 use crate::image_io::{read_depth_m, read_rgb};
 use crate::layouts::{replica_camera, replica_entries, resize_area, scannet_camera, scannet_entries, Layout};
@@ -19,11 +20,13 @@ pub struct SequenceOptions {
     pub camera: CameraSource,
     /// Override of the camera's depth scale (units per metre).
     pub depth_scale: Option<f64>,
+    /// A bag's colour and depth topics (None: found by type).
+    pub topics: BagTopics,
 }
 
 impl Default for SequenceOptions {
     fn default() -> Self {
-        Self { max_time_diff_s: 0.02, camera: CameraSource::Auto, depth_scale: None }
+        Self { max_time_diff_s: 0.02, camera: CameraSource::Auto, depth_scale: None, topics: BagTopics::default() }
     }
 }
 
@@ -112,6 +115,9 @@ impl Sequence {
                 path: "option max_time_diff_s".into(),
                 message: format!("{} must be in 0..=1 seconds", options.max_time_diff_s),
             });
+        }
+        if let Some(bag) = bag_file(&dir) {
+            return Self::open_bag(&bag, options);
         }
         if !dir.is_dir() {
             return Err(IoError::read(&dir, std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder")));
@@ -234,6 +240,22 @@ impl Sequence {
         };
         let inner = Inner { dir, layout, entries, camera_config, camera, camera_origin, info };
         Ok(Self { inner: Arc::new(inner) })
+    }
+
+    /// An MCAP bag, through the TUM folder it is unpacked into ([`crate::bag`]): its depth
+    /// units unless `--depth-scale`, its CameraInfo's camera unless one is given.
+    fn open_bag(bag: &Path, options: &SequenceOptions) -> Result<Self> {
+        let (frames, scale) = unpack(bag, &options.topics)?;
+        if options.camera == CameraSource::Auto && !frames.join("camera.toml").exists() {
+            return Err(IoError::Config {
+                path: bag.to_path_buf(),
+                message: "no sensor_msgs/msg/CameraInfo of the colour image's size: give the camera \
+                          (--camera, a preset or a camera file)"
+                    .into(),
+            });
+        }
+        let options = SequenceOptions { depth_scale: options.depth_scale.or(Some(scale)), ..options.clone() };
+        Self::open(frames, &options)
     }
 
     /// The folder's layout.

@@ -1,0 +1,139 @@
+//! ROS 2 bags (MCAP): the TUM slice written as a bag by the maintained Python writers
+//! (`scripts/write_bag.py`: `mcap`, `mcap-ros2-support`; zstd chunks, as rosbag2 records) runs
+//! as the TUM folder written from that bag's own pixels, byte for byte; topics are found or
+//! named; truncated bags and wrong topics fail naming the file and topic.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use rodyn_geom::Image;
+use rodyn_io::image_io::{write_gray16_png, write_rgb_png};
+use rodyn_io::{Sequence, SequenceOptions};
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn rodyn(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rodyn")).args(args).output().unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Python with the bag writers, or None (a failure under RODYN_REQUIRE_BAGS, which the README
+/// test command sets after installing them).
+fn bag_writer() -> Option<PathBuf> {
+    let ok = Command::new("python3").args(["-c", "import mcap_ros2.writer"]).output().is_ok_and(|o| o.status.success());
+    if ok {
+        return Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/write_bag.py"));
+    }
+    assert!(
+        std::env::var_os("RODYN_REQUIRE_BAGS").is_none(),
+        "the bag writers are required (RODYN_REQUIRE_BAGS): pip install mcap mcap-ros2-support"
+    );
+    let _ = writeln!(std::io::stderr(), "SKIPPED: no python3 with mcap-ros2-support (scripts/test.sh installs it)");
+    None
+}
+
+#[test]
+fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
+    let Some(script) = bag_writer() else { return };
+    let Some(tum) = rodyn_testdata::tum_slice() else { return };
+    let dir = rodyn_testdata::TestDir::new("bags");
+    let seq = Sequence::open(&tum, &SequenceOptions::default()).unwrap();
+    let cfg = seq.camera_config().clone();
+    let (w, h) = (cfg.width, cfg.height);
+    // The bag's pixels: colour as recorded, depth in millimetres (a bag's 16UC1), stamps as
+    // seconds and nanoseconds; the TUM folder is written from exactly these.
+    let raw = dir.join("raw");
+    let folder = dir.join("folder");
+    for d in [raw.clone(), folder.join("rgb"), folder.join("depth")] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    let (mut frames, mut rgb_txt, mut depth_txt) = (Vec::new(), String::new(), String::new());
+    for i in 0..8 {
+        let f = seq.frame(i).unwrap();
+        let sec = f.timestamp_s.floor() as i64;
+        let nsec = ((f.timestamp_s - sec as f64) * 1e9).round() as i64;
+        let mm = Image::from_fn(w, h, |x, y| (f.depth_m[(x, y)] * 1000.0).round() as u16);
+        let rgb_bytes: Vec<u8> = f.rgb.data().iter().flatten().copied().collect();
+        let depth_bytes: Vec<u8> = mm.data().iter().flat_map(|v| v.to_le_bytes()).collect();
+        let (rgb_file, depth_file) = (raw.join(format!("{i}.rgb")), raw.join(format!("{i}.depth")));
+        std::fs::write(&rgb_file, rgb_bytes).unwrap();
+        std::fs::write(&depth_file, depth_bytes).unwrap();
+        frames.push(serde_json::json!({"sec": sec, "nanosec": nsec, "rgb": rgb_file, "depth": depth_file}));
+        write_rgb_png(&folder.join(format!("rgb/{i}.png")), &f.rgb).unwrap();
+        write_gray16_png(&folder.join(format!("depth/{i}.png")), &mm).unwrap();
+        writeln!(rgb_txt, "{sec}.{nsec:09} rgb/{i}.png").unwrap();
+        let d = nsec + 3_000_000;
+        writeln!(depth_txt, "{}.{:09} depth/{i}.png", sec + d / 1_000_000_000, d % 1_000_000_000).unwrap();
+    }
+    std::fs::write(folder.join("rgb.txt"), rgb_txt).unwrap();
+    std::fs::write(folder.join("depth.txt"), depth_txt).unwrap();
+    let camera = rodyn_io::CameraConfig { depth_scale: 1000.0, ..cfg.clone() };
+    std::fs::write(folder.join("camera.toml"), camera.to_toml()).unwrap();
+    let manifest = |encoding: &str| {
+        serde_json::json!({
+            "width": w, "height": h,
+            "k": [cfg.fx, 0.0, cfg.cx, 0.0, cfg.fy, cfg.cy, 0.0, 0.0, 1.0],
+            "d": [cfg.k1, cfg.k2, cfg.p1, cfg.p2, cfg.k3],
+            "rgb_topic": "/camera/color/image_raw",
+            "depth_topic": "/camera/aligned_depth_to_color/image_raw",
+            "info_topic": "/camera/color/camera_info",
+            "rgb_encoding": encoding,
+            "frames": frames,
+        })
+    };
+    let write_bag = |name: &str, encoding: &str| {
+        let m = dir.join(format!("{name}.json"));
+        std::fs::write(&m, manifest(encoding).to_string()).unwrap();
+        let bag = dir.join(format!("{name}.mcap"));
+        let o = Command::new("python3").args([script.as_os_str(), m.as_os_str(), bag.as_os_str()]).output().unwrap();
+        assert!(o.status.success(), "write_bag.py: {}", stderr(&o));
+        bag
+    };
+    let bag = write_bag("slice", "rgb8");
+    let bgr = write_bag("slice-bgr", "bgr8");
+
+    // `rodyn check` unpacks it and finds the topics and the camera by type.
+    let o = rodyn(&["check", bag.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("/camera/color/image_raw") && err.contains("aligned_depth_to_color"), "{err}");
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(out.contains("8 associated") && out.contains(&format!("fx {}", cfg.fx)), "{out}");
+    assert!(out.contains("depth scale   1000 units per metre"), "{out}");
+
+    let small = dir.join("small.toml");
+    std::fs::write(
+        &small,
+        "threads = 2\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\nrays = 256\n[mapping]\niterations = 5\n\
+         rays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_rays = 512\n",
+    )
+    .unwrap();
+    let run = |seq: &Path, name: &str| {
+        let out = dir.join(name);
+        let args = ["run", seq.to_str().unwrap(), "--out", out.to_str().unwrap(), "--config", small.to_str().unwrap()];
+        let o = rodyn(&[&args[..], &["--no-mesh", "--no-seg", "--preset", "tum"]].concat());
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        std::fs::read(out.join("trajectory.txt")).unwrap()
+    };
+    let expected = run(&folder, "out-folder");
+    assert!(run(&bag, "out-bag") == expected, "the bag's trajectory differs from its pixels' TUM folder's");
+    assert!(run(&bgr, "out-bgr") == expected, "a bgr8 bag's trajectory differs");
+
+    // Named topics: a colour topic as depth is refused, naming the topic and its encoding.
+    let o = rodyn(&["check", bag.to_str().unwrap(), "--depth-topic", "/camera/color/image_raw"]);
+    let err = stderr(&o);
+    assert!(!o.status.success() && err.contains("/camera/color/image_raw") && err.contains("rgb8"), "{err}");
+    let o = rodyn(&["check", bag.to_str().unwrap(), "--rgb-topic", "/nope"]);
+    assert!(!o.status.success() && stderr(&o).contains("/nope"), "{}", stderr(&o));
+    // A truncated bag: an error naming it, no panic, nothing unpacked.
+    let bytes = std::fs::read(&bag).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let o = rodyn(&["check", cut.to_str().unwrap()]);
+    let err = stderr(&o);
+    assert!(!o.status.success() && err.contains("cut.mcap") && !err.contains("panicked"), "{err}");
+    assert!(!dir.join("cut.mcap.frames").exists(), "a failed unpack leaves no frames folder");
+}

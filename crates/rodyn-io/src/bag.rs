@@ -1,0 +1,493 @@
+//! ROS 2 bags in MCAP: colour and depth `sensor_msgs/msg/Image` (or a `CompressedImage` colour
+//! stream) and `sensor_msgs/msg/CameraInfo`, unpacked once into a TUM-layout folder beside the
+//! bag (`BAG.frames/`), which every command then reads as any sequence.
+//!
+//! The container is read with Foxglove's `mcap` crate (the format's reference implementation,
+//! streaming, zstd and lz4 chunks; unindexed files are read the same way); the messages are
+//! CDR, decoded here for the three message types. Topics are found by type and encoding (a
+//! colour stream: rgb8, bgr8, rgba8, bgra8, mono8 or JPEG/PNG; a depth stream: 16UC1 in mm or
+//! 32FC1 in m, registered to the colour image) or named. Colour and depth are associated by
+//! their header stamps as TUM's are. 32FC1 depth is stored at 1/5000 m (to 13.1 m).
+
+use crate::camera_config::CameraConfig;
+use crate::fsutil::write_atomic;
+use crate::image_io::{decode_rgb, write_gray16_png, write_rgb_png};
+use crate::{IoError, Result};
+use rodyn_geom::{Image, Rgb8};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Which topics to read (None: found by type and encoding).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct BagTopics {
+    /// The colour image topic.
+    pub rgb: Option<String>,
+    /// The depth image topic.
+    pub depth: Option<String>,
+}
+
+/// Whether `path` is an MCAP bag: an `.mcap` file, or a rosbag2 folder (`metadata.yaml` and one
+/// `.mcap` file).
+pub fn bag_file(path: &Path) -> Option<PathBuf> {
+    if path.is_file() {
+        return (path.extension().is_some_and(|e| e == "mcap")).then(|| path.to_path_buf());
+    }
+    if !path.join("metadata.yaml").is_file() {
+        return None;
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    files.into_iter().next()
+}
+
+/// The folder a bag's frames are unpacked into.
+pub fn frames_dir(bag: &Path) -> PathBuf {
+    let mut name = bag.as_os_str().to_owned();
+    name.push(".frames");
+    PathBuf::from(name)
+}
+
+/// Unpacks the bag into [`frames_dir`] unless it holds this bag's frames already (same size,
+/// modification time and topics); returns the folder and its depth PNGs' units per metre.
+pub fn unpack(bag: &Path, topics: &BagTopics) -> Result<(PathBuf, f64)> {
+    let out = frames_dir(bag);
+    let meta = std::fs::metadata(bag).map_err(|e| IoError::read(bag, e))?;
+    let mtime = meta.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
+    let stamp = format!(
+        "bag = {:?}\nbytes = {}\nmodified_ns = {}\nrgb_topic = {:?}\ndepth_topic = {:?}\n",
+        bag.display().to_string(),
+        meta.len(),
+        mtime.map_or(0, |d| d.as_nanos()),
+        topics.rgb,
+        topics.depth
+    );
+    let stamp_file = out.join("unpacked.toml");
+    if let Some(scale) = std::fs::read_to_string(&stamp_file)
+        .ok()
+        .and_then(|s| s.strip_prefix(&stamp)?.trim().strip_prefix("depth_scale = ")?.parse::<f64>().ok())
+    {
+        return Ok((out, scale));
+    }
+    let plan = survey(bag, topics)?;
+    eprintln!(
+        "rodyn: unpacking {} (colour {}, depth {}{}) into {}",
+        bag.display(),
+        plan.rgb.topic,
+        plan.depth.topic,
+        plan.info.as_ref().map(|i| format!(", camera {}", i.topic)).unwrap_or_default(),
+        out.display()
+    );
+    // Into a fresh folder beside it, renamed into place once whole.
+    let tmp = PathBuf::from(format!("{}.partial", out.display()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    for d in ["rgb", "depth"] {
+        std::fs::create_dir_all(tmp.join(d)).map_err(|e| IoError::write(&tmp, e))?;
+    }
+    let scale = plan.depth_scale();
+    write_frames(bag, &plan, &tmp)?;
+    let stamp = format!("{stamp}depth_scale = {scale:?}\n");
+    std::fs::write(tmp.join("unpacked.toml"), stamp).map_err(|e| IoError::write(&tmp, e))?;
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::rename(&tmp, &out).map_err(|e| IoError::write(&out, e))?;
+    Ok((out, scale))
+}
+
+/// A topic of the bag and what its first message said.
+#[derive(Clone, Debug)]
+struct Stream {
+    topic: String,
+    kind: Kind,
+    encoding: String,
+    size: (usize, usize),
+    count: usize,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Kind {
+    Image,
+    Compressed,
+    Info,
+}
+
+struct Plan {
+    rgb: Stream,
+    depth: Stream,
+    info: Option<Stream>,
+}
+
+impl Plan {
+    /// Units per metre of the depth PNGs written: 16UC1 is in mm, 32FC1 metres go to 1/5000 m.
+    fn depth_scale(&self) -> f64 {
+        if self.depth.encoding == "32FC1" {
+            5000.0
+        } else {
+            1000.0
+        }
+    }
+}
+
+const COLOUR: [&str; 5] = ["rgb8", "bgr8", "rgba8", "bgra8", "mono8"];
+const DEPTH: [&str; 2] = ["16UC1", "32FC1"];
+
+fn kind_of(schema: &str) -> Option<Kind> {
+    match schema {
+        "sensor_msgs/msg/Image" => Some(Kind::Image),
+        "sensor_msgs/msg/CompressedImage" => Some(Kind::Compressed),
+        "sensor_msgs/msg/CameraInfo" => Some(Kind::Info),
+        _ => None,
+    }
+}
+
+/// Every message of the bag with its topic and schema name, in file order.
+fn messages(bag: &Path, mut each: impl FnMut(&str, &str, &str, &[u8]) -> Result<()>) -> Result<usize> {
+    let file = std::fs::File::open(bag).map_err(|e| IoError::read(bag, e))?;
+    let reader = mcap::io::MessageReader::new(std::io::BufReader::new(file));
+    let mut n = 0;
+    for m in reader {
+        let m = m.map_err(|e| IoError::Config {
+            path: bag.to_path_buf(),
+            message: format!("corrupt or truncated MCAP after {n} messages: {e}"),
+        })?;
+        let schema = m.channel.schema.as_ref().map_or("", |s| s.name.as_str());
+        each(&m.channel.topic, schema, &m.channel.message_encoding, &m.data)?;
+        n += 1;
+    }
+    Ok(n)
+}
+
+/// First pass: the image and camera-info topics, and which to read.
+fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
+    let mut streams: BTreeMap<String, Stream> = BTreeMap::new();
+    messages(bag, |topic, schema, encoding, data| {
+        let Some(kind) = kind_of(schema) else { return Ok(()) };
+        if encoding != "cdr" {
+            return Err(bad_message(bag, topic, format!("message encoding {encoding:?}; expected \"cdr\" (ROS 2)")));
+        }
+        if let Some(s) = streams.get_mut(topic) {
+            s.count += 1;
+            return Ok(());
+        }
+        let (encoding, size) = match kind {
+            Kind::Image => {
+                let m = parse_image(data).map_err(|e| bad_message(bag, topic, e))?;
+                (m.encoding, (m.width, m.height))
+            }
+            Kind::Compressed => (parse_compressed(data).map_err(|e| bad_message(bag, topic, e))?.format, (0, 0)),
+            Kind::Info => {
+                let c = parse_camera_info(data).map_err(|e| bad_message(bag, topic, e))?;
+                (c.distortion_model, (c.width, c.height))
+            }
+        };
+        streams.insert(topic.to_string(), Stream { topic: topic.to_string(), kind, encoding, size, count: 1 });
+        Ok(())
+    })?;
+    let listing = || {
+        streams
+            .values()
+            .map(|s| format!("{} ({}, {} messages)", s.topic, s.encoding, s.count))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let pick = |named: &Option<String>, what: &str, fits: &dyn Fn(&Stream) -> bool, words: &[&str]| -> Result<Stream> {
+        if let Some(t) = named {
+            let s = streams.get(t).ok_or_else(|| IoError::Config {
+                path: bag.to_path_buf(),
+                message: format!("no image topic {t:?} (image and camera topics: {})", listing()),
+            })?;
+            if !fits(s) {
+                return Err(bad_message(bag, t, format!("encoding {:?} is not a {what} image", s.encoding)));
+            }
+            return Ok(s.clone());
+        }
+        let mut fitting: Vec<&Stream> = streams.values().filter(|s| fits(s)).collect();
+        // Prefer a topic whose name says what it is (colour over infrared, aligned depth).
+        fitting.sort_by_key(|s| (!words.iter().any(|w| s.topic.contains(w)), s.encoding == "mono8", s.topic.clone()));
+        fitting.first().map(|s| (*s).clone()).ok_or_else(|| IoError::Config {
+            path: bag.to_path_buf(),
+            message: format!("no {what} image topic (image and camera topics: {})", listing()),
+        })
+    };
+    let colour =
+        |s: &Stream| (s.kind == Kind::Image && COLOUR.contains(&s.encoding.as_str())) || s.kind == Kind::Compressed;
+    let rgb = pick(&topics.rgb, "colour", &colour, &["color", "colour", "rgb"])?;
+    let depth_fits = |s: &Stream| s.kind == Kind::Image && DEPTH.contains(&s.encoding.as_str());
+    let depth = pick(&topics.depth, "depth (16UC1 or 32FC1)", &depth_fits, &["aligned", "depth"])?;
+    if rgb.kind == Kind::Image && depth.size != rgb.size {
+        return Err(IoError::Config {
+            path: bag.to_path_buf(),
+            message: format!(
+                "depth {} is {}x{} and colour {} {}x{}: rodyn needs depth registered to the colour image \
+                 (record the aligned depth, e.g. RealSense's aligned_depth_to_color)",
+                depth.topic, depth.size.0, depth.size.1, rgb.topic, rgb.size.0, rgb.size.1
+            ),
+        });
+    }
+    // The colour camera's info: the same namespace and size first.
+    let ns = |t: &str| t.rsplit_once('/').map_or(String::new(), |(a, _)| a.to_string());
+    let mut infos: Vec<&Stream> = streams.values().filter(|s| s.kind == Kind::Info && s.size == depth.size).collect();
+    infos.sort_by_key(|s| (!ns(&rgb.topic).starts_with(&ns(&s.topic)), s.topic.clone()));
+    let info = infos.first().map(|s| (*s).clone());
+    Ok(Plan { rgb, depth, info })
+}
+
+/// Second pass: the frames and lists (stamps of the headers), and the camera file.
+fn write_frames(bag: &Path, plan: &Plan, out: &Path) -> Result<()> {
+    let (mut rgb_txt, mut depth_txt) = (String::from("# from "), String::from("# from "));
+    let _ = writeln!(rgb_txt, "{} {}", bag.display(), plan.rgb.topic);
+    let _ = writeln!(depth_txt, "{} {}", bag.display(), plan.depth.topic);
+    let (mut n_rgb, mut n_depth) = (0usize, 0usize);
+    let mut camera: Option<CameraInfo> = None;
+    let depth_scale = plan.depth_scale();
+    messages(bag, |topic, _, _, data| {
+        let err = |e: String| bad_message(bag, topic, e);
+        if topic == plan.rgb.topic {
+            let (stamp, rgb) = if plan.rgb.kind == Kind::Compressed {
+                let m = parse_compressed(data).map_err(err)?;
+                (m.stamp, decode_rgb(Path::new(topic), m.data)?)
+            } else {
+                let m = parse_image(data).map_err(err)?;
+                (m.stamp, colour_image(&m).map_err(|e| bad_message(bag, topic, e))?)
+            };
+            let name = format!("rgb/{n_rgb:06}.png");
+            write_rgb_png(&out.join(&name), &rgb)?;
+            let _ = writeln!(rgb_txt, "{} {name}", stamp_text(stamp));
+            n_rgb += 1;
+        } else if topic == plan.depth.topic {
+            let m = parse_image(data).map_err(err)?;
+            let depth = depth_image(&m, depth_scale).map_err(|e| bad_message(bag, topic, e))?;
+            let name = format!("depth/{n_depth:06}.png");
+            write_gray16_png(&out.join(&name), &depth)?;
+            let _ = writeln!(depth_txt, "{} {name}", stamp_text(m.stamp));
+            n_depth += 1;
+        } else if plan.info.as_ref().is_some_and(|i| i.topic == topic) && camera.is_none() {
+            camera = Some(parse_camera_info(data).map_err(err)?);
+        }
+        Ok(())
+    })?;
+    std::fs::write(out.join("rgb.txt"), rgb_txt).map_err(|e| IoError::write(out, e))?;
+    std::fs::write(out.join("depth.txt"), depth_txt).map_err(|e| IoError::write(out, e))?;
+    if let (Some(c), Some(topic)) = (camera, plan.info.as_ref().map(|i| &i.topic)) {
+        let cfg = c.config(depth_scale).map_err(|e| bad_message(bag, topic, e))?;
+        let file = out.join("camera.toml");
+        write_atomic(&file, |w| write!(w, "# from {} {topic}\n{}", bag.display(), cfg.to_toml()))?;
+    }
+    Ok(())
+}
+
+fn bad_message(bag: &Path, topic: &str, message: impl std::fmt::Display) -> IoError {
+    IoError::Config { path: bag.to_path_buf(), message: format!("topic {topic}: {message}") }
+}
+
+/// A header stamp as TUM writes times: seconds with nine decimals.
+fn stamp_text((sec, nsec): (i32, u32)) -> String {
+    format!("{sec}.{nsec:09}")
+}
+
+/// A CDR (XCDR1) reader: primitives aligned to their size from the payload's start.
+struct Cdr<'a> {
+    data: &'a [u8],
+    pos: usize,
+    little: bool,
+}
+
+impl<'a> Cdr<'a> {
+    fn new(data: &'a [u8]) -> Result<Self, String> {
+        match data.get(..4) {
+            Some([0, 1, _, _]) => Ok(Self { data: &data[4..], pos: 0, little: true }),
+            Some([0, 0, _, _]) => Ok(Self { data: &data[4..], pos: 0, little: false }),
+            _ => Err("not a CDR message (bad encapsulation header)".into()),
+        }
+    }
+
+    fn take(&mut self, n: usize, align: usize) -> Result<&'a [u8], String> {
+        self.pos = self.pos.div_ceil(align) * align;
+        let end = self.pos.checked_add(n).filter(|&e| e <= self.data.len()).ok_or("message ends early")?;
+        let s = &self.data[self.pos..end];
+        self.pos = end;
+        Ok(s)
+    }
+
+    fn u8(&mut self) -> Result<u8, String> {
+        Ok(self.take(1, 1)?[0])
+    }
+
+    fn u32(&mut self) -> Result<u32, String> {
+        let b: [u8; 4] = self.take(4, 4)?.try_into().map_err(|_| "message ends early")?;
+        Ok(if self.little { u32::from_le_bytes(b) } else { u32::from_be_bytes(b) })
+    }
+
+    fn f64(&mut self) -> Result<f64, String> {
+        let b: [u8; 8] = self.take(8, 8)?.try_into().map_err(|_| "message ends early")?;
+        Ok(if self.little { f64::from_le_bytes(b) } else { f64::from_be_bytes(b) })
+    }
+
+    fn string(&mut self) -> Result<String, String> {
+        let n = self.u32()? as usize;
+        let s = self.take(n, 1)?;
+        Ok(String::from_utf8_lossy(s.strip_suffix(&[0]).unwrap_or(s)).into_owned())
+    }
+
+    fn bytes(&mut self) -> Result<&'a [u8], String> {
+        let n = self.u32()? as usize;
+        self.take(n, 1)
+    }
+
+    /// `std_msgs/Header`: the stamp (the frame id is skipped).
+    fn header(&mut self) -> Result<(i32, u32), String> {
+        let sec = self.u32()? as i32;
+        let nsec = self.u32()?;
+        self.string()?;
+        Ok((sec, nsec))
+    }
+}
+
+struct ImageMsg<'a> {
+    stamp: (i32, u32),
+    height: usize,
+    width: usize,
+    encoding: String,
+    big_endian: bool,
+    step: usize,
+    data: &'a [u8],
+}
+
+fn parse_image(data: &[u8]) -> Result<ImageMsg<'_>, String> {
+    let mut c = Cdr::new(data)?;
+    let stamp = c.header()?;
+    let (height, width) = (c.u32()? as usize, c.u32()? as usize);
+    let encoding = c.string()?;
+    let big_endian = c.u8()? != 0;
+    let step = c.u32()? as usize;
+    let data = c.bytes()?;
+    if width == 0 || height == 0 {
+        return Err(format!("an empty {width}x{height} image"));
+    }
+    if step.checked_mul(height).is_none_or(|n| n > data.len()) {
+        return Err(format!("{width}x{height} {encoding} with step {step} needs more than its {} bytes", data.len()));
+    }
+    Ok(ImageMsg { stamp, height, width, encoding, big_endian, step, data })
+}
+
+struct CompressedMsg<'a> {
+    stamp: (i32, u32),
+    format: String,
+    data: &'a [u8],
+}
+
+fn parse_compressed(data: &[u8]) -> Result<CompressedMsg<'_>, String> {
+    let mut c = Cdr::new(data)?;
+    let stamp = c.header()?;
+    let format = c.string()?;
+    Ok(CompressedMsg { stamp, format, data: c.bytes()? })
+}
+
+struct CameraInfo {
+    width: usize,
+    height: usize,
+    distortion_model: String,
+    d: Vec<f64>,
+    k: [f64; 9],
+}
+
+fn parse_camera_info(data: &[u8]) -> Result<CameraInfo, String> {
+    let mut c = Cdr::new(data)?;
+    c.header()?;
+    let (height, width) = (c.u32()? as usize, c.u32()? as usize);
+    let distortion_model = c.string()?;
+    let n = c.u32()? as usize;
+    if n > 64 {
+        return Err(format!("{n} distortion coefficients"));
+    }
+    let d = (0..n).map(|_| c.f64()).collect::<Result<Vec<_>, _>>()?;
+    let mut k = [0.0; 9];
+    for v in &mut k {
+        *v = c.f64()?;
+    }
+    Ok(CameraInfo { width, height, distortion_model, d, k })
+}
+
+impl CameraInfo {
+    /// The camera file of this info: K's focal lengths and centre, Brown-Conrady distortion
+    /// (plumb_bob, or rational_polynomial without its k4-k6).
+    fn config(&self, depth_scale: f64) -> Result<CameraConfig, String> {
+        let d = |i: usize| self.d.get(i).copied().unwrap_or(0.0);
+        let plumb = matches!(self.distortion_model.as_str(), "plumb_bob" | "" | "none");
+        let rational = self.distortion_model == "rational_polynomial" && (5..8).all(|i| d(i) == 0.0);
+        if !(plumb || rational || self.d.iter().all(|&v| v == 0.0)) {
+            return Err(format!(
+                "distortion model {:?} with coefficients {:?}: rodyn models plumb_bob (k1 k2 p1 p2 k3)",
+                self.distortion_model, self.d
+            ));
+        }
+        Ok(CameraConfig {
+            width: self.width,
+            height: self.height,
+            fx: self.k[0],
+            fy: self.k[4],
+            cx: self.k[2],
+            cy: self.k[5],
+            k1: d(0),
+            k2: d(1),
+            p1: d(2),
+            p2: d(3),
+            k3: d(4),
+            depth_scale,
+            depth_invalid: None,
+        })
+    }
+}
+
+fn colour_image(m: &ImageMsg<'_>) -> Result<Image<Rgb8>, String> {
+    let (channels, order): (usize, [usize; 3]) = match m.encoding.as_str() {
+        "rgb8" => (3, [0, 1, 2]),
+        "bgr8" => (3, [2, 1, 0]),
+        "rgba8" => (4, [0, 1, 2]),
+        "bgra8" => (4, [2, 1, 0]),
+        "mono8" => (1, [0, 0, 0]),
+        e => return Err(format!("colour encoding {e:?}; expected one of {COLOUR:?}")),
+    };
+    if m.step < m.width * channels {
+        return Err(format!("step {} is under a {}-pixel row of {}", m.step, m.width, m.encoding));
+    }
+    Ok(Image::from_fn(m.width, m.height, |x, y| {
+        let p = &m.data[y * m.step + x * channels..];
+        order.map(|c| p[c])
+    }))
+}
+
+/// A depth image in units of `1 / depth_scale` m (0: none), from 16UC1 (mm) or 32FC1 (m).
+fn depth_image(m: &ImageMsg<'_>, depth_scale: f64) -> Result<Image<u16>, String> {
+    let bytes = match m.encoding.as_str() {
+        "16UC1" => 2,
+        "32FC1" => 4,
+        e => return Err(format!("depth encoding {e:?}; expected 16UC1 (mm) or 32FC1 (m)")),
+    };
+    if m.step < m.width * bytes {
+        return Err(format!("step {} is under a {}-pixel row of {}", m.step, m.width, m.encoding));
+    }
+    Ok(Image::from_fn(m.width, m.height, |x, y| {
+        let p = &m.data[y * m.step + x * bytes..];
+        if bytes == 2 {
+            let b = [p[0], p[1]];
+            if m.big_endian {
+                u16::from_be_bytes(b)
+            } else {
+                u16::from_le_bytes(b)
+            }
+        } else {
+            let b = [p[0], p[1], p[2], p[3]];
+            let metres = if m.big_endian { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) };
+            let units = f64::from(metres) * depth_scale;
+            if units.is_finite() && units > 0.0 && units < 65535.5 {
+                units.round() as u16
+            } else {
+                0
+            }
+        }
+    }))
+}
