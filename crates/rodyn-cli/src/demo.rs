@@ -110,6 +110,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         report: true,
         follow: false,
         idle_timeout: None,
+        resume: false,
+        no_state: true,
     })?;
     let plot = out.join("ate.png");
     println!("\n== rodyn eval ate --gt groundtruth.txt --est run/trajectory.txt --plot ate.png");

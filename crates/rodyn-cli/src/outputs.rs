@@ -152,6 +152,8 @@ impl FrameTiming {
 pub struct RunOutputs {
     dir: PathBuf,
     timings: Vec<FrameTiming>,
+    /// A resumed run: the timing.json entries of the frames before the resume.
+    prior: Vec<Value>,
 }
 
 /// A number for JSON: null where it is not finite (NaN marks a figure that does not apply).
@@ -183,7 +185,45 @@ impl RunOutputs {
             if fast { " + fast profile" } else { "" }
         );
         write_text(&dir.join("config.toml"), &(header + &cfg.to_toml()?))?;
-        Ok(Self { dir: dir.to_path_buf(), timings: Vec::new() })
+        Ok(Self { dir: dir.to_path_buf(), timings: Vec::new(), prior: Vec::new() })
+    }
+
+    /// The outputs of the run in `dir`, resumed after its first `frames` frames: their
+    /// timing.json entries are kept, the rest (frames after the state was saved) dropped.
+    pub fn resume(dir: &Path, frames: usize) -> Result<Self> {
+        let path = dir.join("timing.json");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        let v: Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let mut prior = v["frames"].as_array().cloned().unwrap_or_default();
+        if prior.len() < frames {
+            anyhow::bail!("{} has {} frames; the run's state has {frames}", path.display(), prior.len());
+        }
+        prior.truncate(frames);
+        Ok(Self { dir: dir.to_path_buf(), timings: Vec::new(), prior })
+    }
+
+    /// Frames recorded, with those before a resume.
+    pub fn frames(&self) -> usize {
+        self.prior.len() + self.timings.len()
+    }
+
+    /// Frame `k`'s timing.json entry.
+    fn frame_json(&self, k: usize) -> Option<Value> {
+        self.prior.get(k).cloned().or_else(|| self.timings.get(k - self.prior.len().min(k)).map(FrameTiming::json))
+    }
+
+    /// OUT/state/: every stage's state ([`Slam::save_state`]), for `rodyn run --resume`;
+    /// written into state.partial, which then replaces state.
+    pub fn write_state(&self, slam: &Slam) -> Result<()> {
+        let (dir, new) = (self.dir.join("state"), self.dir.join("state.partial"));
+        if new.exists() {
+            std::fs::remove_dir_all(&new).with_context(|| format!("removing {}", new.display()))?;
+        }
+        slam.save_state(&new).with_context(|| format!("writing the run's state in {}", new.display()))?;
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir).with_context(|| format!("removing {}", dir.display()))?;
+        }
+        std::fs::rename(&new, &dir).with_context(|| format!("moving {} into place", new.display()))
     }
 
     /// OUT/run.json: what was run (the sequence, preset, profile, frames, the rodyn version),
@@ -249,7 +289,7 @@ impl RunOutputs {
 
     /// OUT/timing.json: one object per frame.
     pub fn write_timing(&self) -> Result<()> {
-        let frames: Vec<Value> = self.timings.iter().map(FrameTiming::json).collect();
+        let frames: Vec<Value> = self.prior.iter().cloned().chain(self.timings.iter().map(FrameTiming::json)).collect();
         let text = serde_json::to_string_pretty(&json!({ "frames": frames }))?;
         write_text(&self.dir.join("timing.json"), &(text + "\n"))
     }
@@ -304,7 +344,8 @@ impl RunOutputs {
         // against the true one (null with fewer than two associated frames).
         let rel = rpe(gt, &est, 1, opts.max_time_diff_s).ok();
         let path_ratio = path_length(&r.est_positions_aligned) / path_length(&r.gt_positions);
-        let later: Vec<&FrameTiming> = self.timings.iter().skip(1).collect();
+        // After frame 0 (a resumed run: the frames it processed itself).
+        let later: Vec<&FrameTiming> = self.timings.iter().skip(usize::from(self.prior.is_empty())).collect();
         let mean = |f: &dyn Fn(&FrameTiming) -> f64| {
             if later.is_empty() {
                 0.0
@@ -323,7 +364,9 @@ impl RunOutputs {
                 n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
             }
         };
-        let first_s = self.timings.first().map_or(0.0, |t| (t.tracking_ms + t.mapping_ms) / 1e3);
+        let first = self.frame_json(0);
+        let first_ms = |k: &str| first.as_ref().and_then(|f| f[k].as_f64()).unwrap_or(0.0);
+        let first_s = (first_ms("tracking_ms") + first_ms("mapping_ms")) / 1e3;
         let m = json!({
             "ate_rmse_m": r.stats.rmse,
             "ate_mean_m": r.stats.mean,
@@ -334,7 +377,7 @@ impl RunOutputs {
             "rpe_trans_m": num(rel.as_ref().map_or(f64::NAN, |e| e.translation.rmse)),
             "rpe_rot_deg": num(rel.as_ref().map_or(f64::NAN, |e| e.rotation_deg.rmse)),
             "path_length_ratio": num(path_ratio),
-            "frames": self.timings.len(),
+            "frames": self.frames(),
             "seconds_per_frame": mean(&|t| (t.tracking_ms + t.mapping_ms + t.mask_ms) / 1e3),
             "tracking_ms_mean": mean(&|t| t.tracking_ms),
             // Frame in to pose out, after frame 0.
@@ -347,11 +390,14 @@ impl RunOutputs {
             "segment_ms_median": num(median(&|t| t.segmented, &|t| t.segment_ms)),
             "first_frame_s": first_s,
             // Field evaluations of frame 0's mapping: its cost, free of the machine's load.
-            "first_frame_samples": self.timings.first().map_or(0, |t| t.mapping_samples),
+            "first_frame_samples": first.as_ref().and_then(|f| f["mapping_samples"].as_u64()).unwrap_or(0),
+            "resumed_at_frame": (!self.prior.is_empty()).then_some(self.prior.len()),
             "wall_s": wall_s,
             "peak_rss_mb": peak_rss_mb(),
-            "frames_without_depth": self.timings.iter().filter(|t| t.no_depth).count(),
-            "rejected_iterations": self.timings.iter().map(|t| t.rejected_iterations).sum::<usize>(),
+            "frames_without_depth": self.timings.iter().filter(|t| t.no_depth).count()
+                + self.prior.iter().filter(|f| f["no_depth"] == true).count(),
+            "rejected_iterations": self.timings.iter().map(|t| t.rejected_iterations).sum::<usize>()
+                + self.prior.iter().filter_map(|f| f["rejected_iterations"].as_u64()).sum::<u64>() as usize,
         });
         let mut m = m;
         if let Some(r) = recon {

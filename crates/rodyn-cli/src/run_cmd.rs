@@ -107,6 +107,59 @@ pub struct RunArgs {
     /// With --follow: end after this many seconds without a new frame.
     #[arg(long, requires = "follow")]
     pub idle_timeout: Option<f64>,
+    /// Continue the run in OUT that stopped (Ctrl-C, kill, crash, or a shorter --frames) from
+    /// its saved state (OUT/state: every 10 keyframes and at the end), with its settings
+    /// (OUT/config.toml) and frames (OUT/run.json; --frames A..B extends them): the trajectory
+    /// of the run never stopped, bit for bit.
+    #[arg(long, conflicts_with_all = ["config", "preset", "fast", "seed", "threads", "force", "follow", "no_seg", "no_flow", "no_depth_check", "no_edge", "no_seen", "masks", "first_pose"])]
+    pub resume: bool,
+    /// Do not write OUT/state (the run cannot be resumed; `rodyn bench` runs so).
+    #[arg(long, conflicts_with = "resume")]
+    pub no_state: bool,
+}
+
+/// The run's state is saved every this many keyframes (and at the end), for `--resume`.
+const STATE_EVERY_KEYFRAMES: usize = 10;
+
+/// What `--resume` reads from OUT: the run's settings, frames and state.
+struct Resume {
+    cfg: SlamConfig,
+    preset: Preset,
+    fast: bool,
+    start: usize,
+    end: usize,
+    stride: usize,
+    run_info: serde_json::Value,
+}
+
+impl Resume {
+    fn read(out: &Path) -> Result<Self> {
+        if !out.join(MARKER).exists() {
+            bail!("--resume: {} holds no rodyn run", out.display());
+        }
+        if !out.join("state/slam.bin").is_file() {
+            bail!(
+                "--resume: {} has no saved state (OUT/state; the run stopped before its first save, or ran with --no-state)",
+                out.display()
+            );
+        }
+        let path = out.join("config.toml");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("--resume: reading {}", path.display()))?;
+        let cfg = SlamConfig::from_toml(&text, &path.display().to_string())?;
+        let path = out.join("run.json");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("--resume: reading {}", path.display()))?;
+        let run_info: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("--resume: parsing {}", path.display()))?;
+        let field = |k: &str| run_info[k].clone();
+        let frames = field("frames");
+        let (Some(start), Some(end), Some(stride)) = (frames[0].as_u64(), frames[1].as_u64(), field("stride").as_u64())
+        else {
+            bail!("--resume: {} lacks its frames and stride", path.display());
+        };
+        let preset = Preset::from_name(field("preset").as_str().unwrap_or("tum"))?;
+        let fast = field("fast").as_bool().unwrap_or(false);
+        Ok(Self { cfg, preset, fast, start: start as usize, end: end as usize, stride: stride as usize, run_info })
+    }
 }
 
 /// With `--follow`, the recorder writes this file into the folder when the recording ends.
@@ -338,17 +391,29 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if seq.is_empty() {
         bail!("{}: no frames (no colour frame has depth within {} s)", seq.dir().display(), args.seq.max_time_diff);
     }
-    let range = parse_frames(args.frames.as_deref(), seq.len())?;
-    let preset = match &args.preset {
-        Some(name) => Preset::from_name(name)?,
-        None => guess_preset(&seq),
+    let resume = if args.resume { Some(Resume::read(&args.out)?) } else { None };
+    let range = match (&resume, parse_frames(args.frames.as_deref(), seq.len())?) {
+        (None, r) => r,
+        (Some(r), given) if args.frames.is_some() && given.start != r.start => {
+            bail!("--resume --frames {}: the run started at frame {}", args.frames.as_deref().unwrap_or(""), r.start)
+        }
+        (Some(r), given) => r.start..if args.frames.is_some() { given.end } else { r.end.min(seq.len()) },
+    };
+    let preset = match (&args.preset, &resume) {
+        (_, Some(r)) => r.preset,
+        (Some(name), None) => Preset::from_name(name)?,
+        (None, None) => guess_preset(&seq),
     };
     let user = match &args.config {
         Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("reading --config {}", p.display()))?),
         None => None,
     };
     let origin = args.config.as_ref().map(|p| p.display().to_string()).unwrap_or_default();
-    let mut cfg = SlamConfig::resolve(preset, args.fast, user.as_deref().map(|t| (t, origin.as_str())))?;
+    let fast = resume.as_ref().map_or(args.fast, |r| r.fast);
+    let mut cfg = match &resume {
+        Some(r) => r.cfg.clone(),
+        None => SlamConfig::resolve(preset, args.fast, user.as_deref().map(|t| (t, origin.as_str())))?,
+    };
     if let Some(t) = args.threads {
         cfg.threads = t;
     }
@@ -361,13 +426,31 @@ pub fn run(args: &RunArgs) -> Result<()> {
     cfg.motion.depth_check &= !args.no_depth_check;
     cfg.edge.enabled &= !args.no_edge;
     cfg.motion.seen.enabled &= !args.no_seen;
-    let masks = match &args.masks {
+    // A resumed run's masks, stride and first pose are its own (OUT/run.json).
+    let info = resume.as_ref().map(|r| &r.run_info);
+    let masks_dir = match info {
+        Some(i) => i["masks"].as_str().map(PathBuf::from),
+        None => args.masks.clone(),
+    };
+    let masks = match &masks_dir {
         Some(dir) => Some(MaskSource::open(dir, &args.mask_labels)?),
         None => None,
     };
-    let indices: Vec<usize> = range.clone().step_by(args.stride).collect();
+    let stride = match &resume {
+        Some(r) if args.stride != 1 && args.stride != r.stride => {
+            bail!("--resume --stride {}: the run's stride is {}", args.stride, r.stride)
+        }
+        Some(r) => r.stride,
+        None => args.stride,
+    };
+    let first_pose_arg = match info.and_then(|i| i["first_pose"].as_str()) {
+        Some("gt") => FirstPose::Gt,
+        Some(_) => FirstPose::Identity,
+        None => args.first_pose,
+    };
+    let indices: Vec<usize> = range.clone().step_by(stride).collect();
     let first = seq.entries()[indices[0]].clone();
-    let first_pose = match args.first_pose {
+    let first_pose = match first_pose_arg {
         FirstPose::Identity => rodyn_geom::Se3::identity(),
         FirstPose::Gt => first.world_from_cam_gt.with_context(|| {
             format!("--first-pose gt: frame {} ({:.6}) has no ground-truth pose", indices[0], first.timestamp_s)
@@ -379,7 +462,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
     // frame 0 has been read and processed.
     check_out(out, args.force)?;
     // The run is set up (config, camera, segmentation network) before OUT is touched.
-    let mut slam = Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose);
+    let mut slam = match &resume {
+        Some(_) => Slam::resume(cfg.clone(), *seq.camera(), &out.join("state"))
+            .with_context(|| format!("--resume: the state in {}", out.join("state").display()))?,
+        None => Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose),
+    };
+    let resumed_at = slam.frames();
+    if resumed_at > indices.len() {
+        bail!("--resume: the run's state has {resumed_at} frames, the frames asked for are {}", indices.len());
+    }
     // The resolved worker count, so OUT/config.toml repeats the run on another machine too.
     cfg.threads = slam.workers();
     eprintln!(
@@ -387,7 +478,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         indices.len(),
         seq.dir().display(),
         preset.name(),
-        if args.fast { ", fast profile" } else { "" },
+        if fast { ", fast profile" } else { "" },
         seq.camera().width,
         seq.camera().height,
         slam.camera().width,
@@ -419,24 +510,33 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     // Frame 0 before OUT is touched: an unreadable first frame, a depth image of another size or
     // a camera that does not fit the images leaves an earlier run in OUT as it was.
-    let arrived = Instant::now();
-    let first_report = process(&seq, indices[0], &mut slam)?;
-    let first_latency_ms = arrived.elapsed().as_secs_f64() * 1e3;
-    if stop.load(Ordering::Relaxed) {
-        eprintln!("\nrodyn run: interrupted during frame 0; {} untouched", out.display());
-        std::process::exit(130);
-    }
-    prepare_out(out, args.force)?;
-    let mut outputs = RunOutputs::new(out, &cfg, preset, args.fast)?;
+    let (mut outputs, mut first_report) = if resume.is_some() {
+        eprintln!(
+            "rodyn run: --resume: {resumed_at} frames done; on from frame {}",
+            indices.get(resumed_at).map_or(0, |i| *i)
+        );
+        mark_incomplete(out, "did not finish (still running, killed, or stopped by an error after its frames)")?;
+        (RunOutputs::resume(out, resumed_at)?, None)
+    } else {
+        let arrived = Instant::now();
+        let first_report = process(&seq, indices[0], &mut slam)?;
+        let first_latency_ms = arrived.elapsed().as_secs_f64() * 1e3;
+        if stop.load(Ordering::Relaxed) {
+            eprintln!("\nrodyn run: interrupted during frame 0; {} untouched", out.display());
+            std::process::exit(130);
+        }
+        prepare_out(out, args.force)?;
+        (RunOutputs::new(out, &cfg, preset, fast)?, Some((first_report, first_latency_ms)))
+    };
     let seq_dir = std::fs::canonicalize(seq.dir()).unwrap_or_else(|_| seq.dir().to_path_buf());
     outputs.write_run_info(&serde_json::json!({
         "sequence": seq_dir.display().to_string(),
         "preset": preset.name(),
-        "fast": args.fast,
+        "fast": fast,
         "frames": [range.start, range.end],
-        "stride": args.stride,
-        "masks": args.masks.as_ref().map(|m| m.display().to_string()),
-        "first_pose": format!("{:?}", args.first_pose).to_lowercase(),
+        "stride": stride,
+        "masks": masks_dir.as_ref().map(|m| m.display().to_string()),
+        "first_pose": format!("{:?}", first_pose_arg).to_lowercase(),
         "rodyn": env!("CARGO_PKG_VERSION"),
     }))?;
     let last = if following { usize::MAX } else { indices.len() - 1 };
@@ -455,6 +555,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         if args.mask_parts {
             outputs.write_mask_parts(&entry.rgb_path, &report.mask.parts, |m| slam.mask_at_input_size(m))?;
         }
+        if report.keyframe && !args.no_state && slam.keyframes().len().is_multiple_of(STATE_EVERY_KEYFRAMES) {
+            outputs.write_state(slam)?;
+        }
         let trajectory = stamped(slam);
         if report.keyframe || k == last {
             outputs.write_trajectory(&trajectory)?;
@@ -462,9 +565,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
         progress.update(k + 1, report, &gt, &trajectory);
         Ok(())
     };
-    let mut first_report = Some((first_report, first_latency_ms));
-    let mut processed = Vec::new();
-    for k in 0.. {
+    let mut processed = indices[..resumed_at].to_vec();
+    for k in resumed_at.. {
         if k > 0 && stop.load(Ordering::Relaxed) {
             interrupted = true;
             break;
@@ -475,7 +577,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 None => break,
             },
             Some(f) => {
-                let i = k * args.stride;
+                let i = k * stride;
                 match f.wait_for(&args.seq, i, &stop)? {
                     Some(s) => seq = s,
                     None if stop.load(Ordering::Relaxed) => {
@@ -515,6 +617,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     outputs.write_trajectory(&trajectory)?;
     outputs.write_timing()?;
     outputs.write_map(&slam)?;
+    if !args.no_state {
+        outputs.write_state(&slam)?;
+    }
     let mut mesh = None;
     if !args.no_mesh && !interrupted {
         let t = Instant::now();

@@ -53,6 +53,24 @@ impl Adam {
         self.step
     }
 
+    /// The moments and the step count (to save the optimiser's state).
+    pub fn state(&self) -> (&[f32], &[f32], i32) {
+        (&self.m, &self.v, self.step)
+    }
+
+    /// Puts back a state of [`Adam::state`] (moments of the optimiser's length; an error
+    /// otherwise, nothing changed).
+    pub fn set_state(&mut self, m: Vec<f32>, v: Vec<f32>, step: i32) -> Result<(), crate::FieldError> {
+        if m.len() != self.m.len() || v.len() != self.v.len() || step < 0 {
+            return Err(crate::FieldError::Config {
+                field: "adam state",
+                message: format!("{} / {} moments and step {step} for {} parameters", m.len(), v.len(), self.m.len()),
+            });
+        }
+        (self.m, self.v, self.step) = (m, v, step);
+        Ok(())
+    }
+
     /// One step: `params -= lr * m_hat / (sqrt(v_hat) + eps)` in every group. `params` and
     /// `grad` must have the optimiser's length (an error otherwise, nothing changed).
     pub fn step(&mut self, params: &mut [f32], grad: &[f32]) -> Result<(), crate::FieldError> {

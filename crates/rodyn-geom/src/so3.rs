@@ -51,6 +51,18 @@ impl So3 {
         Some(Self { q: Quat::new_unchecked(Quaternion::new(w / n, x / n, y / n, z / n)) })
     }
 
+    /// The quaternion's stored components `[x, y, z, w]`, as they are (for saving state that
+    /// must read back bit-identical; [`So3::to_xyzw`] flips the sign to `w >= 0`).
+    pub fn to_raw(&self) -> [f64; 4] {
+        let c = self.q.quaternion().coords;
+        [c[0], c[1], c[2], c[3]]
+    }
+
+    /// From [`So3::to_raw`]'s components, unchanged (they must be a unit quaternion).
+    pub fn from_raw(c: [f64; 4]) -> Self {
+        Self { q: Quat::new_unchecked(Quaternion::new(c[3], c[0], c[1], c[2])) }
+    }
+
     /// From a rotation matrix; the nearest rotation is used if `m` is not exactly orthonormal.
     pub fn from_matrix(m: &Mat3) -> Self {
         let rot = nalgebra::Rotation3::from_matrix_eps(m, 1e-15, 100, nalgebra::Rotation3::identity());

@@ -3,6 +3,8 @@
 
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::rng::Rng;
+use crate::state::{Dec, Enc};
+use crate::SlamError;
 use rodyn_field::Ray;
 use rodyn_geom::Se3;
 
@@ -91,6 +93,38 @@ impl KeyframeDb {
             .collect();
         self.total_rays += rays.len();
         self.keyframes.push(Keyframe { frame, timestamp_s, world_from_cam, rays });
+    }
+
+    /// Writes the database into a run's state.
+    pub(crate) fn save_state(&self, e: &mut Enc) {
+        e.usize(self.keyframes.len());
+        for k in &self.keyframes {
+            e.usize(k.frame);
+            e.f64(k.timestamp_s);
+            e.se3(&k.world_from_cam);
+            let flat: Vec<f32> =
+                k.rays.iter().flat_map(|r| [r.dir_cam, r.rgb].concat().into_iter().chain([r.depth_m])).collect();
+            e.f32s(&flat);
+        }
+    }
+
+    /// Reads a database [`KeyframeDb::save_state`] wrote.
+    pub(crate) fn load_state(d: &mut Dec) -> Result<Self, SlamError> {
+        let mut db = Self::default();
+        for _ in 0..d.len(8)? {
+            let (frame, timestamp_s, world_from_cam) = (d.usize()?, d.f64()?, d.se3()?);
+            let flat = d.f32s()?;
+            if flat.len() % 7 != 0 {
+                return Err(d.bad(format!("keyframe {frame}: {} ray values, not a multiple of 7", flat.len())));
+            }
+            let rays: Vec<StoredRay> = flat
+                .chunks_exact(7)
+                .map(|c| StoredRay { dir_cam: [c[0], c[1], c[2]], rgb: [c[3], c[4], c[5]], depth_m: c[6] })
+                .collect();
+            db.total_rays += rays.len();
+            db.keyframes.push(Keyframe { frame, timestamp_s, world_from_cam, rays });
+        }
+        Ok(db)
     }
 
     /// The keyframes, oldest first.

@@ -44,6 +44,7 @@ pub mod rng;
 pub mod scene_box;
 pub mod seen;
 mod slam;
+mod state;
 pub mod tracker;
 
 pub use config::{Preset, SlamConfig};

@@ -8,6 +8,7 @@ use crate::pose::{PoseAdam, PoseParam};
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
 use crate::scene_box::scene_box;
+use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::{Adam, Engine, Field, Lattice, Mode, Ray, RayBatch, SmoothnessConfig};
 use rodyn_geom::Se3;
@@ -78,6 +79,42 @@ impl Mapper {
         self.keyframes.add((index, timestamp_s, world_from_cam), (prepared, pre), n, &mut rng);
         report.ms += ms(t);
         self.keyframes.len() - 1
+    }
+
+    /// Writes the stage's state: the map into `dir/field.bin`, its optimiser and the keyframes
+    /// into the state.
+    pub(crate) fn save_state(&self, e: &mut Enc, dir: &std::path::Path) -> Result<(), SlamError> {
+        e.bool(self.map.is_some());
+        if let Some(map) = &self.map {
+            std::fs::create_dir_all(dir)
+                .map_err(|err| SlamError::Map { path: dir.into(), message: err.to_string() })?;
+            map.field.save(&dir.join("field.bin"))?;
+            let (m, v, step) = map.adam.state();
+            e.f32s(m);
+            e.f32s(v);
+            e.u32(step as u32);
+        }
+        self.keyframes.save_state(e);
+        Ok(())
+    }
+
+    /// Reads the state [`Mapper::save_state`] wrote.
+    pub(crate) fn load_state(&mut self, d: &mut Dec, dir: &std::path::Path) -> Result<(), SlamError> {
+        self.map = match d.bool()? {
+            true => {
+                let field = Field::load(&dir.join("field.bin"))?;
+                if field.config() != &self.cfg.field_config() {
+                    return Err(d.bad("field.bin was made with another map configuration".into()));
+                }
+                let mut adam = Adam::for_map(&field, self.cfg.mapping.lr as f32);
+                let (m, v, step) = (d.f32s()?, d.f32s()?, d.u32()?);
+                adam.set_state(m, v, step as i32)?;
+                Some(Map { field, adam })
+            }
+            false => None,
+        };
+        self.keyframes = KeyframeDb::load_state(d)?;
+        Ok(())
     }
 
     /// The map, after the first frame.

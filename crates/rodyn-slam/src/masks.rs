@@ -15,6 +15,7 @@ use crate::keyframes::KeyframeDb;
 use crate::motion::{drop_small_regions, map_veto, KeyframeMotion, MotionMasker};
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::seen::{SeenSpace, View};
+use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::{Engine, Field};
 use rodyn_geom::{Image, Se3};
@@ -306,6 +307,32 @@ impl MaskStage {
             slot,
         });
         mask.ms += ms(t);
+        Ok(())
+    }
+
+    /// Writes the stage's state (the window, the carried parts, the seen-through record).
+    pub(crate) fn save_state(&self, e: &mut Enc) {
+        self.masker.save_state(e);
+        e.bool(self.carried.is_some());
+        if let Some(c) = &self.carried {
+            e.mask(&c.mask);
+            e.image(&c.depth_m);
+            e.usize(c.slot);
+        }
+        e.bool(self.seen.is_some());
+        if let Some(s) = &self.seen {
+            s.save_state(e);
+        }
+    }
+
+    /// Reads the state [`MaskStage::save_state`] wrote.
+    pub(crate) fn load_state(&mut self, d: &mut Dec) -> Result<(), SlamError> {
+        self.masker.load_state(d)?;
+        self.carried = match d.bool()? {
+            true => Some(CarrySource { mask: d.mask()?, depth_m: d.image()?, slot: d.usize()? }),
+            false => None,
+        };
+        self.seen = if d.bool()? { Some(SeenSpace::load_state(d)?) } else { None };
         Ok(())
     }
 

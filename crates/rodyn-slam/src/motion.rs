@@ -18,6 +18,7 @@
 //! The final mask is the OR of the parts, dilated ([`crate::config::PreprocessConfig`]).
 
 use crate::config::{MapCheckConfig, MotionConfig};
+use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::{Engine, Field};
 use rodyn_geom::{Image, PinholeCamera, Se3, Vec3};
@@ -124,6 +125,27 @@ impl MotionMasker {
         let refs: Vec<&Mask> = masks.iter().collect();
         let o_th = self.cfg.min_windows.clamp(1, refs.len());
         Ok(Some(fuse_windows(&refs, o_th)?))
+    }
+
+    /// Writes the keyframe window into a run's state.
+    pub(crate) fn save_state(&self, e: &mut Enc) {
+        e.usize(self.window.len());
+        for w in &self.window {
+            e.image(&w.gray);
+            e.mask(&w.moving);
+            e.image(&w.depth_m);
+            e.se3(&w.world_from_cam);
+        }
+    }
+
+    /// Reads the keyframe window [`MotionMasker::save_state`] wrote.
+    pub(crate) fn load_state(&mut self, d: &mut Dec) -> Result<(), SlamError> {
+        self.window.clear();
+        for _ in 0..d.len(8)? {
+            let (gray, moving, depth_m, world_from_cam) = (d.image()?, d.mask()?, d.image()?, d.se3()?);
+            self.window.push_back(WindowFrame { gray, moving, depth_m, world_from_cam });
+        }
+        Ok(())
     }
 
     /// Adds a keyframe, with its final motion mask `moving`, to the window (the oldest leaves

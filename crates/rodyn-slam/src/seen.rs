@@ -19,6 +19,7 @@
 //! mask wrongly found, again and again, is not masked for ever.
 
 use crate::config::SeenConfig;
+use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::SceneBox;
 use rodyn_geom::{Image, Se3, Vec3};
@@ -74,6 +75,47 @@ impl<D: Fn(u32) -> [f32; 3]> View<'_, D> {
 }
 
 impl SeenSpace {
+    /// Writes the record into a run's state.
+    pub(crate) fn save_state(&self, e: &mut Enc) {
+        e.vec3(&self.origin);
+        e.f64(self.voxel_m);
+        self.dims.iter().for_each(|&n| e.usize(n));
+        e.bytes(&self.through);
+        e.u16s(&self.through_stamp);
+        e.bytes(&self.masked_hits);
+        e.u16s(&self.masked_stamp);
+        e.bytes(&self.static_hits);
+        e.u16s(&self.static_stamp);
+        e.bytes(&self.flags);
+        e.u32(self.keyframes);
+    }
+
+    /// Reads a record [`SeenSpace::save_state`] wrote.
+    pub(crate) fn load_state(d: &mut Dec) -> Result<Self, SlamError> {
+        let (origin, voxel_m) = (d.vec3()?, d.f64()?);
+        let dims = [d.usize()?, d.usize()?, d.usize()?];
+        let s = Self {
+            origin,
+            voxel_m,
+            dims,
+            through: d.bytes()?,
+            through_stamp: d.u16s()?,
+            masked_hits: d.bytes()?,
+            masked_stamp: d.u16s()?,
+            static_hits: d.bytes()?,
+            static_stamp: d.u16s()?,
+            flags: d.bytes()?,
+            keyframes: d.u32()?,
+        };
+        let n = dims.iter().product::<usize>();
+        let lens = [s.through.len(), s.through_stamp.len(), s.masked_hits.len(), s.masked_stamp.len()];
+        let lens2 = [s.static_hits.len(), s.static_stamp.len(), s.flags.len()];
+        if lens.iter().chain(&lens2).any(|&l| l != n) {
+            return Err(d.bad(format!("the seen-through record's arrays do not hold {dims:?} voxels")));
+        }
+        Ok(s)
+    }
+
     /// An empty record over `bound` with voxels of `voxel_m` (larger if the box would need more
     /// than [`MAX_VOXELS`]).
     pub fn new(bound: &SceneBox, voxel_m: f64) -> Self {

@@ -5,6 +5,7 @@ use crate::keyframes::KeyframeDb;
 use crate::mapper::{MapReport, Mapper};
 use crate::masks::{MaskReport, MaskStage};
 use crate::preprocess::{Frame, Prepared, Preprocessor};
+use crate::state::{Dec, Enc};
 use crate::tracker::{TrackReport, Tracker};
 use crate::SlamError;
 use rodyn_field::{Engine, Field};
@@ -102,6 +103,44 @@ impl Slam {
             self.first_pose = world_from_cam;
         }
         self
+    }
+
+    /// Writes the run's state into the folder `dir` (`field.bin`, `slam.bin`): every stage's,
+    /// so that [`Slam::resume`] continues it bit for bit.
+    pub fn save_state(&self, dir: &std::path::Path) -> Result<(), SlamError> {
+        let mut e = Enc::new(&self.cfg.to_toml()?);
+        e.usize(self.frames.len());
+        for r in &self.frames {
+            e.f64(r.timestamp_s);
+            e.usize(r.anchor);
+            e.se3(&r.anchor_from_cam);
+        }
+        e.se3(&self.first_pose);
+        self.mapper.save_state(&mut e, dir)?;
+        self.tracker.save_state(&mut e);
+        self.masks.save_state(&mut e);
+        e.finish(dir)
+    }
+
+    /// The run `config` on `camera` as [`Slam::save_state`] left it in `dir` (the same
+    /// configuration; its next frame is [`Slam::frames`]).
+    pub fn resume(config: SlamConfig, camera: PinholeCamera, dir: &std::path::Path) -> Result<Self, SlamError> {
+        let mut slam = Self::new(config, camera)?;
+        let mut d = Dec::open(dir, &slam.cfg.to_toml()?)?;
+        for _ in 0..d.len(8)? {
+            let (timestamp_s, anchor, anchor_from_cam) = (d.f64()?, d.usize()?, d.se3()?);
+            slam.frames.push(FrameRecord { timestamp_s, anchor, anchor_from_cam });
+        }
+        slam.first_pose = d.se3()?;
+        slam.mapper.load_state(&mut d, dir)?;
+        slam.tracker.load_state(&mut d)?;
+        slam.masks.load_state(&mut d)?;
+        d.end()?;
+        let kfs = slam.mapper.keyframes().len();
+        if slam.frames.iter().any(|r| r.anchor >= kfs.max(1)) || (slam.frames.is_empty() != (kfs == 0)) {
+            return Err(d.bad(format!("{} frames anchored to {kfs} keyframes", slam.frames.len())));
+        }
+        Ok(slam)
     }
 
     /// Processes the next frame: preprocess, motion mask, track, and on keyframes (every

@@ -10,6 +10,7 @@ use crate::mapper::frame_rays;
 use crate::pose::{PoseAdam, PoseParam};
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
+use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::{Engine, Field, LossBreakdown, Mode, RayBatch};
 use rodyn_geom::Se3;
@@ -104,6 +105,25 @@ impl Tracker {
         }
         report.ms += ms(t);
         Ok(report.render.map_or(report.edge_pose(predicted), |r| r.world_from_cam))
+    }
+
+    /// Writes the stage's state (the last keyframe's edge points).
+    pub(crate) fn save_state(&self, e: &mut Enc) {
+        let points = self.keyframe_edges.as_ref().map(|p| p.points.as_slice());
+        e.bool(points.is_some());
+        if let Some(p) = points {
+            e.usize(p.len());
+            p.iter().for_each(|v| e.vec3(v));
+        }
+    }
+
+    /// Reads the state [`Tracker::save_state`] wrote.
+    pub(crate) fn load_state(&mut self, d: &mut Dec) -> Result<(), SlamError> {
+        self.keyframe_edges = match d.bool()? {
+            true => Some(EdgePoints { points: (0..d.len(24)?).map(|_| d.vec3()).collect::<Result<_, _>>()? }),
+            false => None,
+        };
+        Ok(())
     }
 
     /// The frame became a keyframe: its edge points are the next frames' reference.

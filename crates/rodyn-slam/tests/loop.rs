@@ -432,3 +432,39 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let msg = err.to_string();
     assert!(msg.contains(&format!("mask {}x{h}", w / 2)) && msg.contains(&format!("depth {w}x{h}")), "{msg}");
 }
+
+/// Bit patterns of a trajectory (times and poses), for exact comparison.
+fn bits(t: &[(f64, Se3)]) -> Vec<(u64, [u64; 7])> {
+    t.iter().map(|(s, p)| (s.to_bits(), p.to_tum().map(f64::to_bits))).collect()
+}
+
+/// A run saved after a non-keyframe and after a keyframe, resumed, gives the trajectory of the
+/// run never stopped, bit for bit; a state of another configuration or a damaged one is refused.
+#[test]
+fn a_resumed_run_continues_bit_for_bit() {
+    let (frames, gt) = sequence(16, 0.3);
+    let mut cfg = small_config();
+    cfg.motion.semantic = false;
+    let (whole, _) = run(cfg.clone(), &frames, gt[0]);
+    let dir = rodyn_testdata::TestDir::new("slam-resume");
+    for stop in [7, 11] {
+        let state = dir.join(format!("state-{stop}"));
+        let (part, _) = run(cfg.clone(), &frames[..stop], gt[0]);
+        part.save_state(&state).unwrap();
+        let mut resumed = Slam::resume(cfg.clone(), camera(), &state).unwrap();
+        assert_eq!(resumed.frames(), stop);
+        for f in &frames[stop..] {
+            resumed.process(f).unwrap();
+        }
+        assert!(bits(&resumed.trajectory()) == bits(&whole.trajectory()), "resumed after frame {stop}");
+    }
+    let state = dir.join("state-7");
+    let mut other = cfg.clone();
+    other.tracking.iterations += 1;
+    let e = Slam::resume(other, camera(), &state).err().unwrap().to_string();
+    assert!(e.contains("slam.bin") && e.contains("another configuration"), "{e}");
+    let bytes = std::fs::read(state.join("slam.bin")).unwrap();
+    std::fs::write(state.join("slam.bin"), &bytes[..bytes.len() - 100]).unwrap();
+    let e = Slam::resume(cfg, camera(), &state).err().unwrap().to_string();
+    assert!(e.contains("slam.bin") && e.contains("checksum"), "{e}");
+}

@@ -272,6 +272,8 @@ fn jobs(suite: &Suite, out: &Path, seq_dirs: &[PathBuf], seeds: &[u64]) -> Resul
                 let run_dir = out.join("runs").join(&s.name).join(&v.name).join(format!("seed{seed}"));
                 let mut args: Vec<String> = vec!["run".into(), dir.display().to_string()];
                 args.extend(["--out".into(), run_dir.display().to_string(), "--force".into(), "--eval".into()]);
+                // A bench job is rerun whole, never resumed: no state to keep.
+                args.push("--no-state".into());
                 args.extend(["--seed".into(), seed.to_string()]);
                 if let Some(c) = cfg {
                     args.extend(["--config".into(), c.display().to_string()]);
