@@ -112,6 +112,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         idle_timeout: None,
         resume: false,
         no_state: true,
+        checkpoint_every: 0,
     })?;
     let plot = out.join("ate.png");
     println!("\n== rodyn eval ate --gt groundtruth.txt --est run/trajectory.txt --plot ate.png");

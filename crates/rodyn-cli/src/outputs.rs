@@ -198,6 +198,7 @@ impl RunOutputs {
         if prior.len() < frames {
             anyhow::bail!("{} has {} frames; the run's state has {frames}", path.display(), prior.len());
         }
+        // Frames processed after the state was saved are processed again.
         prior.truncate(frames);
         Ok(Self { dir: dir.to_path_buf(), timings: Vec::new(), prior })
     }
@@ -213,17 +214,23 @@ impl RunOutputs {
     }
 
     /// OUT/state/: every stage's state ([`Slam::save_state`]), for `rodyn run --resume`;
-    /// written into state.partial, which then replaces state.
+    /// written into state.partial, which then replaces state (moved aside to state.old first,
+    /// so a kill at any point leaves a whole state in one of them).
     pub fn write_state(&self, slam: &Slam) -> Result<()> {
-        let (dir, new) = (self.dir.join("state"), self.dir.join("state.partial"));
-        if new.exists() {
-            std::fs::remove_dir_all(&new).with_context(|| format!("removing {}", new.display()))?;
+        let (dir, new, old) = (self.dir.join("state"), self.dir.join("state.partial"), self.dir.join("state.old"));
+        for d in [&new, &old] {
+            if d.exists() {
+                std::fs::remove_dir_all(d).with_context(|| format!("removing {}", d.display()))?;
+            }
         }
         slam.save_state(&new).with_context(|| format!("writing the run's state in {}", new.display()))?;
         if dir.exists() {
-            std::fs::remove_dir_all(&dir).with_context(|| format!("removing {}", dir.display()))?;
+            std::fs::rename(&dir, &old).with_context(|| format!("moving {} aside", dir.display()))?;
         }
-        std::fs::rename(&new, &dir).with_context(|| format!("moving {} into place", new.display()))
+        std::fs::rename(&new, &dir).with_context(|| format!("moving {} into place", new.display()))?;
+        std::fs::remove_dir_all(&old)
+            .or_else(|e| if old.exists() { Err(e) } else { Ok(()) })
+            .with_context(|| format!("removing {}", old.display()))
     }
 
     /// OUT/run.json: what was run (the sequence, preset, profile, frames, the rodyn version),

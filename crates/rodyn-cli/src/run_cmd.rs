@@ -108,7 +108,7 @@ pub struct RunArgs {
     #[arg(long, requires = "follow")]
     pub idle_timeout: Option<f64>,
     /// Continue the run in OUT that stopped (Ctrl-C, kill, crash, or a shorter --frames) from
-    /// its saved state (OUT/state: every 10 keyframes and at the end), with its settings
+    /// its saved state (OUT/state: every --checkpoint-every keyframes and at the end), with its settings
     /// (OUT/config.toml) and frames (OUT/run.json; --frames A..B extends them): the trajectory
     /// of the run never stopped, bit for bit.
     #[arg(long, conflicts_with_all = ["config", "preset", "fast", "seed", "threads", "force", "follow", "no_seg", "no_flow", "no_depth_check", "no_edge", "no_seen", "masks", "first_pose"])]
@@ -116,13 +116,16 @@ pub struct RunArgs {
     /// Do not write OUT/state (the run cannot be resumed; `rodyn bench` runs so).
     #[arg(long, conflicts_with = "resume")]
     pub no_state: bool,
+    /// Save OUT/state every this many keyframes (and at the end; 0: only at the end): a crash
+    /// loses at most the frames since (a save takes about as long as a keyframe's mapping).
+    #[arg(long, default_value_t = 10)]
+    pub checkpoint_every: usize,
 }
-
-/// The run's state is saved every this many keyframes (and at the end), for `--resume`.
-const STATE_EVERY_KEYFRAMES: usize = 10;
 
 /// What `--resume` reads from OUT: the run's settings, frames and state.
 struct Resume {
+    /// OUT/state, or OUT/state.old where a kill came between a save's two renames.
+    state: PathBuf,
     cfg: SlamConfig,
     preset: Preset,
     fast: bool,
@@ -137,12 +140,13 @@ impl Resume {
         if !out.join(MARKER).exists() {
             bail!("--resume: {} holds no rodyn run", out.display());
         }
-        if !out.join("state/slam.bin").is_file() {
+        let state = ["state", "state.old"].map(|d| out.join(d)).into_iter().find(|d| d.join("slam.bin").is_file());
+        let Some(state) = state else {
             bail!(
                 "--resume: {} has no saved state (OUT/state; the run stopped before its first save, or ran with --no-state)",
                 out.display()
             );
-        }
+        };
         let path = out.join("config.toml");
         let text = std::fs::read_to_string(&path).with_context(|| format!("--resume: reading {}", path.display()))?;
         let cfg = SlamConfig::from_toml(&text, &path.display().to_string())?;
@@ -158,7 +162,8 @@ impl Resume {
         };
         let preset = Preset::from_name(field("preset").as_str().unwrap_or("tum"))?;
         let fast = field("fast").as_bool().unwrap_or(false);
-        Ok(Self { cfg, preset, fast, start: start as usize, end: end as usize, stride: stride as usize, run_info })
+        let (start, end, stride) = (start as usize, end as usize, stride as usize);
+        Ok(Self { state, cfg, preset, fast, start, end, stride, run_info })
     }
 }
 
@@ -463,8 +468,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     check_out(out, args.force)?;
     // The run is set up (config, camera, segmentation network) before OUT is touched.
     let mut slam = match &resume {
-        Some(_) => Slam::resume(cfg.clone(), *seq.camera(), &out.join("state"))
-            .with_context(|| format!("--resume: the state in {}", out.join("state").display()))?,
+        Some(r) => Slam::resume(cfg.clone(), *seq.camera(), &r.state)
+            .with_context(|| format!("--resume: the state in {}", r.state.display()))?,
         None => Slam::new(cfg.clone(), *seq.camera())?.with_first_pose(first_pose),
     };
     let resumed_at = slam.frames();
@@ -555,8 +560,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
         if args.mask_parts {
             outputs.write_mask_parts(&entry.rgb_path, &report.mask.parts, |m| slam.mask_at_input_size(m))?;
         }
-        if report.keyframe && !args.no_state && slam.keyframes().len().is_multiple_of(STATE_EVERY_KEYFRAMES) {
+        let every = args.checkpoint_every;
+        if report.keyframe && !args.no_state && every > 0 && slam.keyframes().len().is_multiple_of(every) {
+            // The timing of the same frames with it: a resumed run keeps those entries.
             outputs.write_state(slam)?;
+            outputs.write_timing()?;
         }
         let trajectory = stamped(slam);
         if report.keyframe || k == last {

@@ -78,6 +78,41 @@ fn a_stopped_run_resumes_to_the_trajectory_of_the_run_never_stopped() {
     assert!(std::fs::read(stopped.join("trajectory.txt")).unwrap() == expected, "resumed after {done} frames differs");
     assert!(!stopped.join(".rodyn-incomplete").exists(), "the resumed run finished");
 
+    // SIGKILL (nothing written at the end): resumed from the last checkpoint (every keyframe
+    // here), the frames since processed again.
+    let killed = dir.join("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
+        .args([run_args(&killed), vec!["--checkpoint-every".into(), "1".into()]].concat())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    while frames_in(&killed) < 7 && t.elapsed() < Duration::from_secs(300) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(killed.join(".rodyn-incomplete").exists(), "killed part way");
+    // A damaged state is refused, naming it, and OUT is left as it was.
+    let state = killed.join("state/slam.bin");
+    let good = std::fs::read(&state).unwrap();
+    let mut bad = good.clone();
+    bad[good.len() / 2] ^= 0xff;
+    std::fs::write(&state, &bad).unwrap();
+    let before = std::fs::read(killed.join("trajectory.txt")).unwrap();
+    let o = rodyn(&["run", seq.to_str().unwrap(), "--out", killed.to_str().unwrap(), "--resume"]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("slam.bin") && stderr(&o).contains("checksum"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(std::fs::read(killed.join("trajectory.txt")).unwrap() == before, "OUT untouched");
+    std::fs::write(&state, &good).unwrap();
+    let o = rodyn(&["run", seq.to_str().unwrap(), "--out", killed.to_str().unwrap(), "--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::read(killed.join("trajectory.txt")).unwrap() == expected, "resumed after a kill differs");
+
     // What cannot be resumed says why.
     let o = rodyn(&["run", seq.to_str().unwrap(), "--out", dir.join("none").to_str().unwrap(), "--resume"]);
     assert!(!o.status.success() && stderr(&o).contains("holds no rodyn run"), "{}", stderr(&o));
