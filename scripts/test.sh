@@ -2,7 +2,7 @@
 # The README's test command: installs what the tests need beyond a Rust toolchain (Debian's
 # chromium, for the test that loads the HTML report in a headless browser; the DejaVu font the
 # plots label with; Debian's slurm-wlm, started on this machine, for `rodyn bench --backend
-# slurm`; PyPI's mcap and mcap-ros2-support, which write the bag tests' bags), then runs
+# slurm`; PyPI's mcap, mcap-ros2-support and rosbags, which write the bag tests' bags), then runs
 # every test with the real data, the browser, Slurm and the bag writers required (a missing
 # one fails instead of skipping).
 set -euo pipefail
@@ -15,7 +15,7 @@ if [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]; then
     packages+=(fonts-dejavu-core)
 fi
 need_bags=0
-if ! python3 -c "import mcap_ros2.writer" >/dev/null 2>&1; then
+if ! python3 -c "import mcap_ros2.writer, rosbags.rosbag1" >/dev/null 2>&1; then
     need_bags=1
     if ! python3 -m pip --version >/dev/null 2>&1; then
         packages+=(python3-pip)
@@ -37,8 +37,8 @@ if [ ${#packages[@]} -gt 0 ]; then
 fi
 if [ $need_bags = 1 ]; then
     # The maintained MCAP / ROS 2 writers the bag tests write their bags with.
-    echo "scripts/test.sh: installing mcap and mcap-ros2-support from PyPI" >&2
-    bags=(mcap==1.6.0 mcap-ros2-support==0.6.0)
+    echo "scripts/test.sh: installing mcap, mcap-ros2-support and rosbags from PyPI" >&2
+    bags=(mcap==1.6.0 mcap-ros2-support==0.6.0 rosbags==0.10.9)
     python3 -m pip install --quiet "${bags[@]}" 2>/dev/null ||
         python3 -m pip install --quiet --break-system-packages "${bags[@]}"
 fi

@@ -1,7 +1,8 @@
-//! ROS 2 bags (MCAP): the TUM slice written as a bag by the maintained Python writers
-//! (`scripts/write_bag.py`: `mcap`, `mcap-ros2-support`; zstd chunks, as rosbag2 records) runs
-//! as the TUM folder written from that bag's own pixels, byte for byte; topics are found or
-//! named; truncated bags and wrong topics fail naming the file and topic.
+//! Bags: the TUM slice written as a ROS 2 bag (MCAP) and as a ROS 1 bag by the maintained
+//! Python writers (`scripts/write_bag.py`: `mcap`, `mcap-ros2-support`, zstd chunks as rosbag2
+//! records; `scripts/write_bag1.py`: `rosbags`, lz4 chunks) runs as the TUM folder written from
+//! the bag's own pixels, byte for byte; topics are found or named; truncated bags and wrong
+//! topics fail naming the file and topic.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use rodyn_geom::Image;
@@ -23,15 +24,21 @@ fn stderr(o: &Output) -> String {
 /// Python with the bag writers, or None (a failure under RODYN_REQUIRE_BAGS, which the README
 /// test command sets after installing them).
 fn bag_writer() -> Option<PathBuf> {
-    let ok = Command::new("python3").args(["-c", "import mcap_ros2.writer"]).output().is_ok_and(|o| o.status.success());
+    let ok = Command::new("python3")
+        .args(["-c", "import mcap_ros2.writer, rosbags.rosbag1"])
+        .output()
+        .is_ok_and(|o| o.status.success());
     if ok {
         return Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/write_bag.py"));
     }
     assert!(
         std::env::var_os("RODYN_REQUIRE_BAGS").is_none(),
-        "the bag writers are required (RODYN_REQUIRE_BAGS): pip install mcap mcap-ros2-support"
+        "the bag writers are required (RODYN_REQUIRE_BAGS): pip install mcap mcap-ros2-support rosbags"
     );
-    let _ = writeln!(std::io::stderr(), "SKIPPED: no python3 with mcap-ros2-support (scripts/test.sh installs it)");
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIPPED: no python3 with mcap-ros2-support and rosbags (scripts/test.sh installs them)"
+    );
     None
 }
 
@@ -84,16 +91,18 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
             "frames": frames,
         })
     };
-    let write_bag = |name: &str, encoding: &str| {
+    let write_bag = |name: &str, encoding: &str, ext: &str| {
         let m = dir.join(format!("{name}.json"));
         std::fs::write(&m, manifest(encoding).to_string()).unwrap();
-        let bag = dir.join(format!("{name}.mcap"));
+        let bag = dir.join(format!("{name}.{ext}"));
+        let script = if ext == "bag" { script.with_file_name("write_bag1.py") } else { script.clone() };
         let o = Command::new("python3").args([script.as_os_str(), m.as_os_str(), bag.as_os_str()]).output().unwrap();
-        assert!(o.status.success(), "write_bag.py: {}", stderr(&o));
+        assert!(o.status.success(), "{}: {}", script.display(), stderr(&o));
         bag
     };
-    let bag = write_bag("slice", "rgb8");
-    let bgr = write_bag("slice-bgr", "bgr8");
+    let bag = write_bag("slice", "rgb8", "mcap");
+    let bgr = write_bag("slice-bgr", "bgr8", "mcap");
+    let ros1 = write_bag("slice-ros1", "bgr8", "bag");
 
     // `rodyn check` unpacks it and finds the topics and the camera by type.
     let o = rodyn(&["check", bag.to_str().unwrap()]);
@@ -121,6 +130,19 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     let expected = run(&folder, "out-folder");
     assert!(run(&bag, "out-bag") == expected, "the bag's trajectory differs from its pixels' TUM folder's");
     assert!(run(&bgr, "out-bgr") == expected, "a bgr8 bag's trajectory differs");
+    assert!(run(&ros1, "out-ros1") == expected, "the ROS 1 bag's trajectory differs");
+    let o = rodyn(&["check", ros1.to_str().unwrap()]);
+    assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("8 associated"), "{}", stderr(&o));
+    // A ROS 1 bag cut short loses its index: refused, naming it.
+    let bytes = std::fs::read(&ros1).unwrap();
+    let cut1 = dir.join("cut1.bag");
+    std::fs::write(&cut1, &bytes[..bytes.len() / 2]).unwrap();
+    let o = rodyn(&["check", cut1.to_str().unwrap()]);
+    let err = stderr(&o);
+    assert!(
+        !o.status.success() && err.contains("cut1.bag") && err.contains("reindex") && !err.contains("panicked"),
+        "{err}"
+    );
 
     // Named topics: a colour topic as depth is refused, naming the topic and its encoding.
     let o = rodyn(&["check", bag.to_str().unwrap(), "--depth-topic", "/camera/color/image_raw"]);

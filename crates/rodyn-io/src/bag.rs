@@ -1,10 +1,12 @@
-//! ROS 2 bags in MCAP: colour and depth `sensor_msgs/msg/Image` (or a `CompressedImage` colour
-//! stream) and `sensor_msgs/msg/CameraInfo`, unpacked once into a TUM-layout folder beside the
-//! bag (`BAG.frames/`), which every command then reads as any sequence.
+//! Robot recordings: ROS 2 bags in MCAP and ROS 1 bags (v2.0), their colour and depth
+//! `sensor_msgs/Image` (or a `CompressedImage` colour stream) and `sensor_msgs/CameraInfo`,
+//! unpacked once into a TUM-layout folder beside the bag (`BAG.frames/`), which every command
+//! then reads as any sequence.
 //!
-//! The container is read with Foxglove's `mcap` crate (the format's reference implementation,
-//! streaming, zstd and lz4 chunks; unindexed files are read the same way); the messages are
-//! CDR, decoded here for the three message types. Topics are found by type and encoding (a
+//! The containers are read with Foxglove's `mcap` crate (the format's reference implementation,
+//! streaming, zstd and lz4 chunks; unindexed files are read the same way) and the `rosbag` crate
+//! (ROS 1: chunks raw, bz2 or lz4; the bag must be indexed, as `rosbag record` leaves it); the
+//! messages (CDR for ROS 2, ROS 1's own serialisation) are decoded here for the three types. Topics are found by type and encoding (a
 //! colour stream: rgb8, bgr8, rgba8, bgra8, mono8 or JPEG/PNG; a depth stream: 16UC1 in mm or
 //! 32FC1 in m, registered to the colour image) or named. Colour and depth are associated by
 //! their header stamps as TUM's are. 32FC1 depth is stored at 1/5000 m (to 13.1 m).
@@ -31,7 +33,7 @@ pub struct BagTopics {
 /// `.mcap` file).
 pub fn bag_file(path: &Path) -> Option<PathBuf> {
     if path.is_file() {
-        return (path.extension().is_some_and(|e| e == "mcap")).then(|| path.to_path_buf());
+        return (path.extension().is_some_and(|e| e == "mcap" || e == "bag")).then(|| path.to_path_buf());
     }
     if !path.join("metadata.yaml").is_file() {
         return None;
@@ -136,15 +138,89 @@ const DEPTH: [&str; 2] = ["16UC1", "32FC1"];
 
 fn kind_of(schema: &str) -> Option<Kind> {
     match schema {
-        "sensor_msgs/msg/Image" => Some(Kind::Image),
-        "sensor_msgs/msg/CompressedImage" => Some(Kind::Compressed),
-        "sensor_msgs/msg/CameraInfo" => Some(Kind::Info),
+        "sensor_msgs/msg/Image" | "sensor_msgs/Image" => Some(Kind::Image),
+        "sensor_msgs/msg/CompressedImage" | "sensor_msgs/CompressedImage" => Some(Kind::Compressed),
+        "sensor_msgs/msg/CameraInfo" | "sensor_msgs/CameraInfo" => Some(Kind::Info),
         _ => None,
     }
 }
 
-/// Every message of the bag with its topic and schema name, in file order.
-fn messages(bag: &Path, mut each: impl FnMut(&str, &str, &str, &[u8]) -> Result<()>) -> Result<usize> {
+/// Every message of the bag with its topic, type and encoding (`cdr` or `ros1`), in file order.
+fn messages(bag: &Path, each: impl FnMut(&str, &str, &str, &[u8]) -> Result<()>) -> Result<usize> {
+    if bag.extension().is_some_and(|e| e == "bag") {
+        ros1_messages(bag, each)
+    } else {
+        mcap_messages(bag, each)
+    }
+}
+
+/// A ROS 1 bag's messages, through the `rosbag` crate once its header is checked here (an
+/// unindexed or truncated bag's index position lies outside the file).
+fn ros1_messages(bag: &Path, mut each: impl FnMut(&str, &str, &str, &[u8]) -> Result<()>) -> Result<usize> {
+    let bad = |message: String| IoError::Config { path: bag.to_path_buf(), message };
+    let len = std::fs::metadata(bag).map_err(|e| IoError::read(bag, e))?.len();
+    let index_pos = ros1_index_pos(bag)?;
+    if index_pos <= 13 || index_pos > len {
+        return Err(bad(format!(
+            "a ROS 1 bag without its index (index at byte {index_pos} of {len}: unindexed or truncated); \
+             `rosbag reindex` it"
+        )));
+    }
+    let reader = rosbag::RosBag::new(bag).map_err(|e| bad(format!("not a ROS 1 bag: {e}")))?;
+    let mut topics: std::collections::HashMap<u32, (String, String)> = std::collections::HashMap::new();
+    let mut n = 0;
+    for record in reader.chunk_records() {
+        let record = record.map_err(|e| bad(format!("corrupt ROS 1 bag after {n} messages: {e}")))?;
+        let rosbag::ChunkRecord::Chunk(chunk) = record else { continue };
+        for m in chunk.messages() {
+            match m.map_err(|e| bad(format!("corrupt ROS 1 bag after {n} messages: {e}")))? {
+                rosbag::MessageRecord::Connection(c) => {
+                    topics.insert(c.id, (c.topic.to_string(), c.tp.to_string()));
+                }
+                rosbag::MessageRecord::MessageData(d) => {
+                    let (topic, tp) = topics
+                        .get(&d.conn_id)
+                        .ok_or_else(|| bad(format!("a message of unknown connection {}", d.conn_id)))?;
+                    each(topic, tp, "ros1", d.data)?;
+                    n += 1;
+                }
+            }
+        }
+    }
+    Ok(n)
+}
+
+/// The index position of a ROS 1 bag's header record (its `index_pos` field).
+fn ros1_index_pos(bag: &Path) -> Result<u64> {
+    use std::io::Read;
+    let bad = |message: &str| IoError::Config { path: bag.to_path_buf(), message: message.into() };
+    let mut f = std::fs::File::open(bag).map_err(|e| IoError::read(bag, e))?;
+    let mut head = vec![0u8; 13 + 4];
+    f.read_exact(&mut head).map_err(|_| bad("not a ROS 1 bag (shorter than its header)"))?;
+    if &head[..13] != b"#ROSBAG V2.0\n" {
+        return Err(bad("not a ROS 1 bag v2.0 (bad magic)"));
+    }
+    let n = u32::from_le_bytes([head[13], head[14], head[15], head[16]]) as usize;
+    if n > 4096 {
+        return Err(bad("not a ROS 1 bag (its header record is too long)"));
+    }
+    let mut header = vec![0u8; n];
+    f.read_exact(&mut header).map_err(|_| bad("truncated in its header"))?;
+    let mut at = 0;
+    while at + 4 <= n {
+        let len = u32::from_le_bytes([header[at], header[at + 1], header[at + 2], header[at + 3]]) as usize;
+        let field = header.get(at + 4..at + 4 + len).ok_or_else(|| bad("a malformed header field"))?;
+        if let Some(v) = field.strip_prefix(b"index_pos=") {
+            let v: [u8; 8] = v.try_into().map_err(|_| bad("a malformed index_pos"))?;
+            return Ok(u64::from_le_bytes(v));
+        }
+        at += 4 + len;
+    }
+    Err(bad("a bag header without index_pos"))
+}
+
+/// An MCAP file's messages.
+fn mcap_messages(bag: &Path, mut each: impl FnMut(&str, &str, &str, &[u8]) -> Result<()>) -> Result<usize> {
     let file = std::fs::File::open(bag).map_err(|e| IoError::read(bag, e))?;
     let reader = mcap::io::MessageReader::new(std::io::BufReader::new(file));
     let mut n = 0;
@@ -165,7 +241,7 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
     let mut streams: BTreeMap<String, Stream> = BTreeMap::new();
     messages(bag, |topic, schema, encoding, data| {
         let Some(kind) = kind_of(schema) else { return Ok(()) };
-        if encoding != "cdr" {
+        if encoding != "cdr" && encoding != "ros1" {
             return Err(bad_message(bag, topic, format!("message encoding {encoding:?}; expected \"cdr\" (ROS 2)")));
         }
         if let Some(s) = streams.get_mut(topic) {
@@ -174,12 +250,14 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
         }
         let (encoding, size) = match kind {
             Kind::Image => {
-                let m = parse_image(data).map_err(|e| bad_message(bag, topic, e))?;
+                let m = parse_image(data, encoding).map_err(|e| bad_message(bag, topic, e))?;
                 (m.encoding, (m.width, m.height))
             }
-            Kind::Compressed => (parse_compressed(data).map_err(|e| bad_message(bag, topic, e))?.format, (0, 0)),
+            Kind::Compressed => {
+                (parse_compressed(data, encoding).map_err(|e| bad_message(bag, topic, e))?.format, (0, 0))
+            }
             Kind::Info => {
-                let c = parse_camera_info(data).map_err(|e| bad_message(bag, topic, e))?;
+                let c = parse_camera_info(data, encoding).map_err(|e| bad_message(bag, topic, e))?;
                 (c.distortion_model, (c.width, c.height))
             }
         };
@@ -243,14 +321,14 @@ fn write_frames(bag: &Path, plan: &Plan, out: &Path) -> Result<()> {
     let (mut n_rgb, mut n_depth) = (0usize, 0usize);
     let mut camera: Option<CameraInfo> = None;
     let depth_scale = plan.depth_scale();
-    messages(bag, |topic, _, _, data| {
+    messages(bag, |topic, _, encoding, data| {
         let err = |e: String| bad_message(bag, topic, e);
         if topic == plan.rgb.topic {
             let (stamp, rgb) = if plan.rgb.kind == Kind::Compressed {
-                let m = parse_compressed(data).map_err(err)?;
+                let m = parse_compressed(data, encoding).map_err(err)?;
                 (m.stamp, decode_rgb(Path::new(topic), m.data)?)
             } else {
-                let m = parse_image(data).map_err(err)?;
+                let m = parse_image(data, encoding).map_err(err)?;
                 (m.stamp, colour_image(&m).map_err(|e| bad_message(bag, topic, e))?)
             };
             let name = format!("rgb/{n_rgb:06}.png");
@@ -258,14 +336,14 @@ fn write_frames(bag: &Path, plan: &Plan, out: &Path) -> Result<()> {
             let _ = writeln!(rgb_txt, "{} {name}", stamp_text(stamp));
             n_rgb += 1;
         } else if topic == plan.depth.topic {
-            let m = parse_image(data).map_err(err)?;
+            let m = parse_image(data, encoding).map_err(err)?;
             let depth = depth_image(&m, depth_scale).map_err(|e| bad_message(bag, topic, e))?;
             let name = format!("depth/{n_depth:06}.png");
             write_gray16_png(&out.join(&name), &depth)?;
             let _ = writeln!(depth_txt, "{} {name}", stamp_text(m.stamp));
             n_depth += 1;
         } else if plan.info.as_ref().is_some_and(|i| i.topic == topic) && camera.is_none() {
-            camera = Some(parse_camera_info(data).map_err(err)?);
+            camera = Some(parse_camera_info(data, encoding).map_err(err)?);
         }
         Ok(())
     })?;
@@ -288,23 +366,30 @@ fn stamp_text((sec, nsec): (i32, u32)) -> String {
     format!("{sec}.{nsec:09}")
 }
 
-/// A CDR (XCDR1) reader: primitives aligned to their size from the payload's start.
+/// A message reader: CDR (XCDR1, ROS 2: primitives aligned to their size from the payload's
+/// start) or ROS 1's serialisation (little-endian, packed, a sequence number in the header).
 struct Cdr<'a> {
     data: &'a [u8],
     pos: usize,
     little: bool,
+    ros1: bool,
 }
 
 impl<'a> Cdr<'a> {
-    fn new(data: &'a [u8]) -> Result<Self, String> {
+    /// A reader of a message in `encoding` (`cdr` or `ros1`).
+    fn new(data: &'a [u8], encoding: &str) -> Result<Self, String> {
+        if encoding == "ros1" {
+            return Ok(Self { data, pos: 0, little: true, ros1: true });
+        }
         match data.get(..4) {
-            Some([0, 1, _, _]) => Ok(Self { data: &data[4..], pos: 0, little: true }),
-            Some([0, 0, _, _]) => Ok(Self { data: &data[4..], pos: 0, little: false }),
+            Some([0, 1, _, _]) => Ok(Self { data: &data[4..], pos: 0, little: true, ros1: false }),
+            Some([0, 0, _, _]) => Ok(Self { data: &data[4..], pos: 0, little: false, ros1: false }),
             _ => Err("not a CDR message (bad encapsulation header)".into()),
         }
     }
 
     fn take(&mut self, n: usize, align: usize) -> Result<&'a [u8], String> {
+        let align = if self.ros1 { 1 } else { align };
         self.pos = self.pos.div_ceil(align) * align;
         let end = self.pos.checked_add(n).filter(|&e| e <= self.data.len()).ok_or("message ends early")?;
         let s = &self.data[self.pos..end];
@@ -337,8 +422,11 @@ impl<'a> Cdr<'a> {
         self.take(n, 1)
     }
 
-    /// `std_msgs/Header`: the stamp (the frame id is skipped).
+    /// `std_msgs/Header`: the stamp (ROS 1's sequence number and the frame id are skipped).
     fn header(&mut self) -> Result<(i32, u32), String> {
+        if self.ros1 {
+            self.u32()?;
+        }
         let sec = self.u32()? as i32;
         let nsec = self.u32()?;
         self.string()?;
@@ -356,8 +444,8 @@ struct ImageMsg<'a> {
     data: &'a [u8],
 }
 
-fn parse_image(data: &[u8]) -> Result<ImageMsg<'_>, String> {
-    let mut c = Cdr::new(data)?;
+fn parse_image<'a>(data: &'a [u8], encoding: &str) -> Result<ImageMsg<'a>, String> {
+    let mut c = Cdr::new(data, encoding)?;
     let stamp = c.header()?;
     let (height, width) = (c.u32()? as usize, c.u32()? as usize);
     let encoding = c.string()?;
@@ -379,8 +467,8 @@ struct CompressedMsg<'a> {
     data: &'a [u8],
 }
 
-fn parse_compressed(data: &[u8]) -> Result<CompressedMsg<'_>, String> {
-    let mut c = Cdr::new(data)?;
+fn parse_compressed<'a>(data: &'a [u8], encoding: &str) -> Result<CompressedMsg<'a>, String> {
+    let mut c = Cdr::new(data, encoding)?;
     let stamp = c.header()?;
     let format = c.string()?;
     Ok(CompressedMsg { stamp, format, data: c.bytes()? })
@@ -394,8 +482,8 @@ struct CameraInfo {
     k: [f64; 9],
 }
 
-fn parse_camera_info(data: &[u8]) -> Result<CameraInfo, String> {
-    let mut c = Cdr::new(data)?;
+fn parse_camera_info(data: &[u8], encoding: &str) -> Result<CameraInfo, String> {
+    let mut c = Cdr::new(data, encoding)?;
     c.header()?;
     let (height, width) = (c.u32()? as usize, c.u32()? as usize);
     let distortion_model = c.string()?;
