@@ -133,6 +133,19 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     assert!(run(&ros1, "out-ros1") == expected, "the ROS 1 bag's trajectory differs");
     let o = rodyn(&["check", ros1.to_str().unwrap()]);
     assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("8 associated"), "{}", stderr(&o));
+    // The RealSense Viewer's topic layout: depth in the depth camera's frame, refused so.
+    let mut viewer = manifest("rgb8");
+    viewer["rgb_topic"] = "/device_0/sensor_1/Color_0/image/data".into();
+    viewer["depth_topic"] = "/device_0/sensor_0/Depth_0/image/data".into();
+    viewer["info_topic"] = "/device_0/sensor_1/Color_0/info/camera_info".into();
+    let (m, rs) = (dir.join("viewer.json"), dir.join("viewer.bag"));
+    std::fs::write(&m, viewer.to_string()).unwrap();
+    let writer = script.with_file_name("write_bag1.py");
+    let o = Command::new("python3").args([writer.as_os_str(), m.as_os_str(), rs.as_os_str()]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = rodyn(&["check", rs.to_str().unwrap()]);
+    let err = stderr(&o);
+    assert!(!o.status.success() && err.contains("RealSense Viewer") && err.contains("registered"), "{err}");
     // A ROS 1 bag cut short loses its index: refused, naming it.
     let bytes = std::fs::read(&ros1).unwrap();
     let cut1 = dir.join("cut1.bag");

@@ -134,7 +134,7 @@ impl Plan {
 }
 
 const COLOUR: [&str; 5] = ["rgb8", "bgr8", "rgba8", "bgra8", "mono8"];
-const DEPTH: [&str; 2] = ["16UC1", "32FC1"];
+const DEPTH: [&str; 3] = ["16UC1", "mono16", "32FC1"];
 
 fn kind_of(schema: &str) -> Option<Kind> {
     match schema {
@@ -295,6 +295,18 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
     let rgb = pick(&topics.rgb, "colour", &colour, &["color", "colour", "rgb"])?;
     let depth_fits = |s: &Stream| s.kind == Kind::Image && DEPTH.contains(&s.encoding.as_str());
     let depth = pick(&topics.depth, "depth (16UC1 or 32FC1)", &depth_fits, &["aligned", "depth"])?;
+    // The RealSense Viewer records each sensor's own stream (`/device_0/sensor_0/Depth_0/...`):
+    // depth in the depth camera's frame, not registered to the colour image.
+    if depth.topic.starts_with("/device_") && depth.topic.contains("/Depth_") {
+        return Err(IoError::Config {
+            path: bag.to_path_buf(),
+            message: format!(
+                "{} is a RealSense Viewer depth stream, in the depth camera's frame: rodyn needs depth \
+                 registered to the colour image (record through the ROS wrapper with align_depth)",
+                depth.topic
+            ),
+        });
+    }
     if rgb.kind == Kind::Image && depth.size != rgb.size {
         return Err(IoError::Config {
             path: bag.to_path_buf(),
@@ -548,12 +560,12 @@ fn colour_image(m: &ImageMsg<'_>) -> Result<Image<Rgb8>, String> {
     }))
 }
 
-/// A depth image in units of `1 / depth_scale` m (0: none), from 16UC1 (mm) or 32FC1 (m).
+/// A depth image in units of `1 / depth_scale` m (0: none), from 16UC1 or mono16 (mm) or 32FC1 (m).
 fn depth_image(m: &ImageMsg<'_>, depth_scale: f64) -> Result<Image<u16>, String> {
     let bytes = match m.encoding.as_str() {
-        "16UC1" => 2,
+        "16UC1" | "mono16" => 2,
         "32FC1" => 4,
-        e => return Err(format!("depth encoding {e:?}; expected 16UC1 (mm) or 32FC1 (m)")),
+        e => return Err(format!("depth encoding {e:?}; expected 16UC1 or mono16 (mm) or 32FC1 (m)")),
     };
     if m.step < m.width * bytes {
         return Err(format!("step {} is under a {}-pixel row of {}", m.step, m.width, m.encoding));
