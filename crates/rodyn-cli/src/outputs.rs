@@ -218,6 +218,10 @@ impl RunOutputs {
     /// so a kill at any point leaves a whole state in one of them).
     pub fn write_state(&self, slam: &Slam) -> Result<()> {
         let (dir, new, old) = (self.dir.join("state"), self.dir.join("state.partial"), self.dir.join("state.old"));
+        // A kill between the two renames of a save left the last whole state in state.old.
+        if !dir.exists() && old.join("slam.bin").is_file() {
+            std::fs::rename(&old, &dir).with_context(|| format!("moving {} back", old.display()))?;
+        }
         for d in [&new, &old] {
             if d.exists() {
                 std::fs::remove_dir_all(d).with_context(|| format!("removing {}", d.display()))?;

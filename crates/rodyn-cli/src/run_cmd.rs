@@ -288,7 +288,10 @@ fn preset_for(dir: &Path, camera_origin: &str) -> Preset {
 
 /// What a run writes into OUT (removed from an earlier run's folder before a new run, so no
 /// stale output sits beside the new ones).
-const OUTPUTS: [&str; 15] = [
+const OUTPUTS: [&str; 18] = [
+    "state",
+    "state.partial",
+    "state.old",
     "map.partial",
     "map.old",
     "config.toml",
@@ -437,10 +440,33 @@ pub fn run(args: &RunArgs) -> Result<()> {
         Some(i) => i["masks"].as_str().map(PathBuf::from),
         None => args.masks.clone(),
     };
+    let mask_labels: Vec<u8> = match info {
+        Some(i) => i["mask_labels"]
+            .as_array()
+            .map_or(Vec::new(), |a| a.iter().filter_map(|v| v.as_u64()).map(|v| v as u8).collect()),
+        None => args.mask_labels.clone(),
+    };
     let masks = match &masks_dir {
-        Some(dir) => Some(MaskSource::open(dir, &args.mask_labels)?),
+        Some(dir) => Some(MaskSource::open(dir, &mask_labels)?),
         None => None,
     };
+    // The sequence and how it is read must be the run's.
+    let seq_dir = std::fs::canonicalize(seq.dir()).unwrap_or_else(|_| seq.dir().to_path_buf());
+    let reading = serde_json::json!({
+        "camera": args.seq.camera,
+        "depth_scale": args.seq.depth_scale,
+        "max_time_diff": args.seq.max_time_diff,
+        "rgb_topic": args.seq.rgb_topic,
+        "depth_topic": args.seq.depth_topic,
+    });
+    if let Some(i) = info {
+        if i["sequence"].as_str() != Some(&seq_dir.display().to_string()) {
+            bail!("--resume: the run in {} is of {}, not {}", args.out.display(), i["sequence"], seq_dir.display());
+        }
+        if !i["reading"].is_null() && i["reading"] != reading {
+            bail!("--resume: the run read its sequence with {}, not {reading}", i["reading"]);
+        }
+    }
     let stride = match &resume {
         Some(r) if args.stride != 1 && args.stride != r.stride => {
             bail!("--resume --stride {}: the run's stride is {}", args.stride, r.stride)
@@ -533,17 +559,21 @@ pub fn run(args: &RunArgs) -> Result<()> {
         prepare_out(out, args.force)?;
         (RunOutputs::new(out, &cfg, preset, fast)?, Some((first_report, first_latency_ms)))
     };
-    let seq_dir = std::fs::canonicalize(seq.dir()).unwrap_or_else(|_| seq.dir().to_path_buf());
-    outputs.write_run_info(&serde_json::json!({
-        "sequence": seq_dir.display().to_string(),
-        "preset": preset.name(),
-        "fast": fast,
-        "frames": [range.start, range.end],
-        "stride": stride,
-        "masks": masks_dir.as_ref().map(|m| m.display().to_string()),
-        "first_pose": format!("{:?}", first_pose_arg).to_lowercase(),
-        "rodyn": env!("CARGO_PKG_VERSION"),
-    }))?;
+    let run_info = |end: usize| {
+        serde_json::json!({
+            "sequence": seq_dir.display().to_string(),
+            "preset": preset.name(),
+            "fast": fast,
+            "frames": [range.start, end],
+            "stride": stride,
+            "masks": masks_dir.as_ref().map(|m| m.display().to_string()),
+            "mask_labels": mask_labels,
+            "first_pose": format!("{:?}", first_pose_arg).to_lowercase(),
+            "reading": reading,
+            "rodyn": env!("CARGO_PKG_VERSION"),
+        })
+    };
+    outputs.write_run_info(&run_info(range.end))?;
     let last = if following { usize::MAX } else { indices.len() - 1 };
     let mut record = |seq: &Sequence,
                       (k, i): (usize, usize),
@@ -619,8 +649,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     progress.finish();
     let wall_s = started.elapsed().as_secs_f64();
-    // With --follow, the sequence as it ended (its ground truth too).
+    // With --follow, the sequence as it ended (its ground truth too, and the frames taken).
     let gt = if following { seq.ground_truth() } else { gt };
+    if following {
+        outputs.write_run_info(&run_info(processed.last().map_or(range.start, |&i| i + 1)))?;
+    }
     let trajectory = stamped(&slam);
     outputs.write_trajectory(&trajectory)?;
     outputs.write_timing()?;
@@ -651,7 +684,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             let gt_mesh = seq.dir().join("gt/static_mesh.ply");
             let recon = match (&mesh, gt_mesh.is_file()) {
                 (Some(m), true) => {
-                    let gt_from_world = match args.first_pose {
+                    let gt_from_world = match first_pose_arg {
                         FirstPose::Identity => first.world_from_cam_gt.unwrap_or_else(rodyn_geom::Se3::identity),
                         FirstPose::Gt => rodyn_geom::Se3::identity(),
                     };
@@ -672,7 +705,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             };
             // Mask quality where the sequence has ground-truth masks and the run wrote its own.
             let gt_masks = seq.dir().join("gt/masks");
-            let masks = if gt_masks.is_dir() && out.join("masks").is_dir() && args.masks.is_none() {
+            let masks = if gt_masks.is_dir() && out.join("masks").is_dir() && masks_dir.is_none() {
                 match crate::eval_masks::score(&out.join("masks"), &gt_masks, 0.01) {
                     Ok(s) => Some(s),
                     Err(e) => {

@@ -170,5 +170,5 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     let o = rodyn(&["check", cut.to_str().unwrap()]);
     let err = stderr(&o);
     assert!(!o.status.success() && err.contains("cut.mcap") && !err.contains("panicked"), "{err}");
-    assert!(!dir.join("cut.mcap.frames").exists(), "a failed unpack leaves no frames folder");
+    assert!(!dir.join("cut.mcap.frames").exists() && !dir.join("cut.mcap.frames.partial").exists(), "no frames folder");
 }

@@ -91,7 +91,9 @@ fn a_followed_recording_gives_the_trajectory_of_the_finished_folder() {
         serde_json::from_str(&std::fs::read_to_string(dir.join("followed/timing.json")).unwrap()).unwrap();
     let frames = timing["frames"].as_array().unwrap();
     assert_eq!(frames.len(), 12);
-    assert!(frames.iter().all(|f| f["latency_ms"].as_f64().unwrap() > 0.0), "every frame has its latency");
+    // Arrival to pose includes the frame's mapping (read and the other stages on top).
+    let latency = |f: &serde_json::Value| f["latency_ms"].as_f64().unwrap();
+    assert!(frames.iter().all(|f| latency(f) >= f["mapping_ms"].as_f64().unwrap()), "latency covers the frame's work");
 
     // No marker: --idle-timeout ends it, with the newest frame processed too.
     let stalled = dir.join("stalled");

@@ -14,8 +14,8 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-const CONFIG: &str =
-    "threads = 2\n[preprocess]\nscale = 1.0\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\n\
+// No `threads`: the default (every core), which the saved state records resolved.
+const CONFIG: &str = "[preprocess]\nscale = 1.0\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\n\
     rays = 256\nborder_px = 8\n[mapping]\nkeyframe_every = 2\niterations = 5\nrays = 512\nkeyframe_rays = 1500\n\
     first_frame_iterations = 60\nfirst_frame_rays = 512\n";
 
@@ -100,14 +100,16 @@ fn a_stopped_run_resumes_to_the_trajectory_of_the_run_never_stopped() {
     let mut bad = good.clone();
     bad[good.len() / 2] ^= 0xff;
     std::fs::write(&state, &bad).unwrap();
-    let before = std::fs::read(killed.join("trajectory.txt")).unwrap();
+    let files = ["trajectory.txt", "timing.json", "run.json", "config.toml"];
+    let before: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(killed.join(f)).unwrap()).collect();
     let o = rodyn(&["run", seq.to_str().unwrap(), "--out", killed.to_str().unwrap(), "--resume"]);
     assert!(
         !o.status.success() && stderr(&o).contains("slam.bin") && stderr(&o).contains("checksum"),
         "{}",
         stderr(&o)
     );
-    assert!(std::fs::read(killed.join("trajectory.txt")).unwrap() == before, "OUT untouched");
+    let after: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(killed.join(f)).unwrap()).collect();
+    assert!(after == before, "OUT untouched");
     std::fs::write(&state, &good).unwrap();
     let o = rodyn(&["run", seq.to_str().unwrap(), "--out", killed.to_str().unwrap(), "--resume"]);
     assert!(o.status.success(), "{}", stderr(&o));

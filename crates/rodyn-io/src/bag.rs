@@ -91,7 +91,10 @@ pub fn unpack(bag: &Path, topics: &BagTopics) -> Result<(PathBuf, f64)> {
         std::fs::create_dir_all(tmp.join(d)).map_err(|e| IoError::write(&tmp, e))?;
     }
     let scale = plan.depth_scale();
-    write_frames(bag, &plan, &tmp)?;
+    if let Err(e) = write_frames(bag, &plan, &tmp) {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
     let stamp = format!("{stamp}depth_scale = {scale:?}\n");
     std::fs::write(tmp.join("unpacked.toml"), stamp).map_err(|e| IoError::write(&tmp, e))?;
     let _ = std::fs::remove_dir_all(&out);
@@ -159,8 +162,8 @@ fn messages(bag: &Path, each: impl FnMut(&str, &str, &str, &[u8]) -> Result<()>)
 fn ros1_messages(bag: &Path, mut each: impl FnMut(&str, &str, &str, &[u8]) -> Result<()>) -> Result<usize> {
     let bad = |message: String| IoError::Config { path: bag.to_path_buf(), message };
     let len = std::fs::metadata(bag).map_err(|e| IoError::read(bag, e))?.len();
-    let index_pos = ros1_index_pos(bag)?;
-    if index_pos <= 13 || index_pos > len {
+    let (index_pos, header_end) = ros1_index_pos(bag)?;
+    if index_pos < header_end || index_pos > len {
         return Err(bad(format!(
             "a ROS 1 bag without its index (index at byte {index_pos} of {len}: unindexed or truncated); \
              `rosbag reindex` it"
@@ -190,8 +193,9 @@ fn ros1_messages(bag: &Path, mut each: impl FnMut(&str, &str, &str, &[u8]) -> Re
     Ok(n)
 }
 
-/// The index position of a ROS 1 bag's header record (its `index_pos` field).
-fn ros1_index_pos(bag: &Path) -> Result<u64> {
+/// The index position of a ROS 1 bag's header record (its `index_pos` field) and where that
+/// record ends (the chunks start there).
+fn ros1_index_pos(bag: &Path) -> Result<(u64, u64)> {
     use std::io::Read;
     let bad = |message: &str| IoError::Config { path: bag.to_path_buf(), message: message.into() };
     let mut f = std::fs::File::open(bag).map_err(|e| IoError::read(bag, e))?;
@@ -204,15 +208,17 @@ fn ros1_index_pos(bag: &Path) -> Result<u64> {
     if n > 4096 {
         return Err(bad("not a ROS 1 bag (its header record is too long)"));
     }
-    let mut header = vec![0u8; n];
+    let mut header = vec![0u8; n + 4];
     f.read_exact(&mut header).map_err(|_| bad("truncated in its header"))?;
+    let data_len = u32::from_le_bytes([header[n], header[n + 1], header[n + 2], header[n + 3]]);
+    let header_end = 13 + 4 + n as u64 + 4 + u64::from(data_len);
     let mut at = 0;
     while at + 4 <= n {
         let len = u32::from_le_bytes([header[at], header[at + 1], header[at + 2], header[at + 3]]) as usize;
         let field = header.get(at + 4..at + 4 + len).ok_or_else(|| bad("a malformed header field"))?;
         if let Some(v) = field.strip_prefix(b"index_pos=") {
             let v: [u8; 8] = v.try_into().map_err(|_| bad("a malformed index_pos"))?;
-            return Ok(u64::from_le_bytes(v));
+            return Ok((u64::from_le_bytes(v), header_end));
         }
         at += 4 + len;
     }
@@ -222,7 +228,12 @@ fn ros1_index_pos(bag: &Path) -> Result<u64> {
 /// An MCAP file's messages.
 fn mcap_messages(bag: &Path, mut each: impl FnMut(&str, &str, &str, &[u8]) -> Result<()>) -> Result<usize> {
     let file = std::fs::File::open(bag).map_err(|e| IoError::read(bag, e))?;
-    let reader = mcap::io::MessageReader::new(std::io::BufReader::new(file));
+    // A corrupt length must not overflow or allocate terabytes: records (decompressed chunks
+    // too) are at most 64x the file, between 64 MiB and 4 GiB.
+    let file_len = file.metadata().map_err(|e| IoError::read(bag, e))?.len();
+    let limit = file_len.saturating_mul(64).clamp(64 << 20, 4 << 30) as usize;
+    let options = mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(limit);
+    let reader = mcap::io::MessageReader::new_with_options(std::io::BufReader::new(file), options);
     let mut n = 0;
     for m in reader {
         let m = m.map_err(|e| IoError::Config {

@@ -107,7 +107,8 @@ impl SeenSpace {
             flags: d.bytes()?,
             keyframes: d.u32()?,
         };
-        let n = dims.iter().product::<usize>();
+        let n = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+        let Some(n) = n else { return Err(d.bad(format!("a seen-through record of {dims:?} voxels"))) };
         let lens = [s.through.len(), s.through_stamp.len(), s.masked_hits.len(), s.masked_stamp.len()];
         let lens2 = [s.static_hits.len(), s.static_stamp.len(), s.flags.len()];
         if lens.iter().chain(&lens2).any(|&l| l != n) {

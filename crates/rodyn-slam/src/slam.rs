@@ -84,9 +84,12 @@ impl Slam {
                 });
             }
         }
+        let engine = Engine::new(config.threads);
+        // The resolved worker count: results depend on it, and a saved state records it.
+        let config = SlamConfig { threads: engine.workers(), ..config };
         Ok(Self {
             pre: Preprocessor::new(&config, &camera)?,
-            engine: Engine::new(config.threads),
+            engine,
             masks: MaskStage::new(&config)?,
             tracker: Tracker::new(&config),
             mapper: Mapper::new(&config),
@@ -189,7 +192,9 @@ impl Slam {
             self.masks.add_keyframe(&mut mask, &prepared, world_from_cam, slot, view)?;
         }
         self.record(frame.timestamp_s, world_from_cam, keyframe);
-        let (timestamp_s, no_depth, mask) = (frame.timestamp_s, !usable, mask.report(prepared));
+        // Frame 0 maps whatever it has; it lacks depth where it has too few map pixels.
+        let no_depth = if index == 0 { prepared.map_pixels.len() < MIN_USABLE_PIXELS } else { !usable };
+        let (timestamp_s, mask) = (frame.timestamp_s, mask.report(prepared));
         Ok(FrameReport { index, timestamp_s, world_from_cam, keyframe, no_depth, mask, tracking, mapping })
     }
 

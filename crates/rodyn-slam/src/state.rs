@@ -211,14 +211,24 @@ impl Dec {
 
     pub(crate) fn image(&mut self) -> Result<Image<f32>, SlamError> {
         let (w, h) = (self.usize()?, self.usize()?);
+        self.check_size(w, h)?;
         let data = self.f32s()?;
         Image::from_vec(w, h, data).map_err(|e| self.bad(format!("an image: {e}")))
     }
 
     pub(crate) fn mask(&mut self) -> Result<Mask, SlamError> {
         let (w, h) = (self.usize()?, self.usize()?);
+        self.check_size(w, h)?;
         let data: Vec<bool> = self.bytes()?.into_iter().map(|b| b != 0).collect();
         Image::from_vec(w, h, data).map_err(|e| self.bad(format!("a mask: {e}")))
+    }
+
+    /// An image size whose pixel count does not overflow.
+    fn check_size(&self, w: usize, h: usize) -> Result<(), SlamError> {
+        match w.checked_mul(h) {
+            Some(_) => Ok(()),
+            None => Err(self.bad(format!("an image of {w}x{h} pixels"))),
+        }
     }
 
     /// The whole file was read.
