@@ -65,7 +65,7 @@ fn info_on_the_real_slice() {
     assert!(stdout(&text).contains("fx 517.3 fy 516.5 cx 318.6 cy 255.3"), "{}", stdout(&text));
 }
 
-/// `rodyn check` (info's alias): the depth histogram and a clean bill on the real slice; a
+/// `rodyn check` (info's alias): the depth histogram and a clean bill on the real slices; a
 /// depth scale in the wrong units and dropped frames are warned about (exit 0: the run could go
 /// on), in the text and the JSON.
 #[test]
@@ -78,6 +78,14 @@ fn check_warns_of_a_wrong_depth_scale_and_dropped_frames() {
         assert!(text.contains(want), "{want}: {text}");
     }
     assert!(!stderr(&o).contains("warning"), "{}", stderr(&o));
+    // The BONN slice: its own camera.toml, TUM layout.
+    let Some(b) = rodyn_testdata::bonn_slice() else { return };
+    let o = rodyn(&["check", b.to_str().unwrap(), "--sample-frames", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    for want in ["(TUM layout)", "bonn_crowd_120/camera.toml", "depth histogram"] {
+        assert!(text.contains(want), "{want}: {text}");
+    }
     // Depth read as if in units of 1/50 m: a room at ~111 m.
     let o = rodyn(&["check", d.to_str().unwrap(), "--sample-frames", "3", "--depth-scale", "50"]);
     assert!(o.status.success(), "{}", stderr(&o));
