@@ -643,7 +643,7 @@ pub struct MotionConfig {
     pub window: usize,
     /// Moving if flagged in at least this many windows (the code: all, 4).
     pub min_windows: usize,
-    /// DIS preset of the flow (fast: 0.76x OpenCV medium's error at ~8 ms per 496x368 pair).
+    /// DIS preset of the flow (fast; `FLOW.md` in rodyn-vision has the presets' accuracy).
     pub flow_preset: rodyn_vision::DisPreset,
     /// Fundamental matrix, Sampson threshold (the code's 85th percentile per window).
     pub epipolar: rodyn_vision::EpipolarMaskConfig,
