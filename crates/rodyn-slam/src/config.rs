@@ -231,10 +231,8 @@ impl SlamConfig {
         if !(mc.static_share > 0.0 && mc.static_share <= 1.0) {
             return Err(bad("motion.map_check.static_share", format!("{} must be in (0, 1]", mc.static_share)));
         }
-        positive_usize("motion.map_check.stride_px", mc.stride_px)?;
-        if !(mc.depth_step_rel.is_finite() && mc.depth_step_rel >= 0.0) {
-            return Err(bad("motion.map_check.depth_step_rel", format!("{} must be a share >= 0", mc.depth_step_rel)));
-        }
+        positive_usize("motion.grid.stride_px", self.motion.grid.stride_px)?;
+        non_negative("motion.grid.depth_step_rel", self.motion.grid.depth_step_rel)?;
         if !(mc.witness_rel.is_finite() && mc.witness_rel >= 0.0) {
             return Err(bad("motion.map_check.witness_rel", format!("{} must be a share >= 0", mc.witness_rel)));
         }
@@ -247,11 +245,9 @@ impl SlamConfig {
             return Err(bad("motion.seen.voxel_m", format!("{} must be at least 0.005 m", sc.voxel_m)));
         }
         positive_usize("motion.seen.carve_stride_px", sc.carve_stride_px)?;
-        positive_usize("motion.seen.check_stride_px", sc.check_stride_px)?;
         positive_usize("motion.seen.min_points", sc.min_points)?;
         beta("motion.seen.margin_rel", sc.margin_rel)?;
         non_negative("motion.seen.margin_m", sc.margin_m)?;
-        non_negative("motion.seen.depth_step_rel", sc.depth_step_rel)?;
         keyframe_count("motion.seen.min_keyframes", sc.min_keyframes)?;
         keyframe_count("motion.seen.static_keyframes", sc.static_keyframes)?;
         keyframe_count("motion.seen.static_after", sc.static_after)?;
@@ -667,6 +663,27 @@ pub struct MotionConfig {
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].
     pub seen: SeenConfig,
+    /// The grid the map check and the seen-through part check points on. See [`GridConfig`].
+    pub grid: GridConfig,
+}
+
+/// The check grid of the map check and the seen-through part: the pixels they look at, and
+/// when neighbours belong to one region.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GridConfig {
+    /// Every this many pixels in x and y (4).
+    pub stride_px: usize,
+    /// Neighbouring pixels belong together where their depths differ by at most this share of
+    /// the nearer (0.05; 0: plain 4-connectivity): a blob over a person and the desk behind him
+    /// splits at the depth step.
+    pub depth_step_rel: f64,
+}
+
+impl Default for GridConfig {
+    fn default() -> Self {
+        Self { stride_px: 4, depth_step_rel: 0.05 }
+    }
 }
 
 /// The seen-through part ([`crate::seen::SeenSpace`]): keyframe rays carve a voxel record of
@@ -693,11 +710,6 @@ pub struct SeenConfig {
     pub static_keyframes: usize,
     /// A voxel that this many keyframes measured under their motion masks is static (8).
     pub static_after: usize,
-    /// Points checked: every this many pixels in x and y (4).
-    pub check_stride_px: usize,
-    /// Neighbouring points (and pixels) belong together where their depths differ by at most
-    /// this share of the nearer (0.05).
-    pub depth_step_rel: f64,
     /// Growth from the seeds, check-grid steps at most (8).
     pub grow_steps: usize,
     /// A region needs at least this many seeds (12, ~190 pixels at stride 4).
@@ -715,8 +727,6 @@ impl Default for SeenConfig {
             min_keyframes: 2,
             static_keyframes: 2,
             static_after: 8,
-            check_stride_px: 4,
-            depth_step_rel: 0.05,
             grow_steps: 8,
             min_points: 12,
         }
@@ -758,14 +768,8 @@ pub struct MapCheckConfig {
     /// A region is static where at least this share of its checked points is on the surface
     /// (0.5).
     pub static_share: f64,
-    /// Check every this many pixels in x and y (4).
-    pub stride_px: usize,
     /// Regions with fewer checked points keep their label (8).
     pub min_points: usize,
-    /// Neighbouring mask pixels are one region only where their depths differ by at most this
-    /// share of the nearer one (0.05; 0: plain 4-connectivity): a blob over a person and the
-    /// desk behind him splits at the depth step.
-    pub depth_step_rel: f64,
     /// A piece split off at a depth step is judged on its own only with at least this many
     /// checked points (32, ~500 pixels at stride 4); smaller pieces (strips along the steps of
     /// a poorly mapped object) are judged with the whole region.
@@ -790,9 +794,7 @@ impl Default for MapCheckConfig {
             enabled: true,
             sdf_tolerance: 0.5,
             static_share: 0.5,
-            stride_px: 4,
             min_points: 8,
-            depth_step_rel: 0.05,
             split_min_points: 32,
             keyframe_witness: true,
             witness_rel: 0.05,
@@ -820,6 +822,7 @@ impl Default for MotionConfig {
             trim: TrimConfig::default(),
             min_region_share: 0.002,
             seen: SeenConfig::default(),
+            grid: GridConfig::default(),
         }
     }
 }
@@ -930,7 +933,7 @@ mod tests {
         for (toml, field) in [
             ("[motion.trim]\ntolerance_m = 0.0\n", "motion.trim.tolerance_m"),
             ("[motion.carry_depth]\nabs_m = -0.1\n", "motion.carry_depth"),
-            ("[motion.map_check]\ndepth_step_rel = -1.0\n", "motion.map_check.depth_step_rel"),
+            ("[motion.grid]\ndepth_step_rel = -1.0\n", "motion.grid.depth_step_rel"),
             ("[motion.map_check]\nwitness_rel = nan\n", "motion.map_check.witness_rel"),
             ("[motion.map_check]\nwitness_abs_m = -0.1\n", "motion.map_check.witness_abs_m"),
             ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
@@ -944,9 +947,8 @@ mod tests {
             ("[motion.seen]\nmargin_rel = 1.0\n", "motion.seen.margin_rel"),
             ("[motion.seen]\nmargin_m = -0.1\n", "motion.seen.margin_m"),
             ("[motion.seen]\ncarve_stride_px = 0\n", "motion.seen.carve_stride_px"),
-            ("[motion.seen]\ncheck_stride_px = 0\n", "motion.seen.check_stride_px"),
+            ("[motion.grid]\nstride_px = 0\n", "motion.grid.stride_px"),
             ("[motion.seen]\nmin_points = 0\n", "motion.seen.min_points"),
-            ("[motion.seen]\ndepth_step_rel = nan\n", "motion.seen.depth_step_rel"),
             ("[motion.seen]\nstatic_keyframes = 0\n", "motion.seen.static_keyframes"),
             ("[motion.seen]\nstatic_after = 256\n", "motion.seen.static_after"),
         ] {

@@ -399,7 +399,7 @@ impl MaskStage {
     ) -> Result<Option<MaskPart>, SlamError> {
         let Some(seen) = &self.seen else { return Ok(None) };
         let view = View { depth_m: &prepared.depth_m, dir: |i| pre.dir(i), world_from_cam };
-        let (raw, _) = seen.moving(&view, &self.cfg.seen);
+        let (raw, _) = seen.moving(&view, (&self.cfg.seen, &self.cfg.grid));
         if !raw.data().iter().any(|&m| m) {
             return Ok(None);
         }
@@ -434,7 +434,7 @@ impl MaskStage {
             |i| pre.dir(i),
             &pose,
             self.truncation_m,
-            cfg,
+            (cfg, &self.cfg.grid),
             witness.as_ref(),
         )?;
         *vetoed += v.stats.dropped_pixels;

@@ -17,7 +17,7 @@
 //!
 //! The final mask is the OR of the parts, dilated ([`crate::config::PreprocessConfig`]).
 
-use crate::config::{MapCheckConfig, MotionConfig};
+use crate::config::{GridConfig, MapCheckConfig, MotionConfig};
 use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::{Engine, Field};
@@ -471,7 +471,7 @@ pub struct VetoOutcome {
 }
 
 /// The map-consistency veto ([`crate::config::MapCheckConfig`]): `mask` without its regions
-/// (split at depth steps of `cfg.depth_step_rel`) whose measured points (depth `depth_m`, ray
+/// (split at depth steps of `grid.depth_step_rel`) whose measured points (depth `depth_m`, ray
 /// directions `dir(i)` of pixel `i` with z = 1, camera at `world_from_cam`) mostly lie on the
 /// surface of `field`. A point is on the surface
 /// where |SDF| < `sdf_tolerance` there and the map holds free space in front of it (SDF above
@@ -495,7 +495,7 @@ pub fn map_veto(
     dir: impl Fn(u32) -> [f32; 3],
     world_from_cam: &Se3,
     truncation_m: f64,
-    cfg: &MapCheckConfig,
+    (cfg, grid): (&MapCheckConfig, &GridConfig),
     witness: Option<&KeyframeWitness<'_>>,
 ) -> Result<VetoOutcome, SlamError> {
     if (depth_m.width(), depth_m.height()) != (mask.width(), mask.height()) {
@@ -512,7 +512,7 @@ pub fn map_veto(
     }
     // Pieces split at depth steps, and the plain regions they lie in: a piece with too few
     // checked points (a strip along a depth edge) is decided by its plain region.
-    let (label, count) = depth_regions(mask, depth_m, cfg.depth_step_rel);
+    let (label, count) = depth_regions(mask, depth_m, grid.depth_step_rel);
     let (parent_label, parents) = regions(mask);
     let mut stats = VetoStats { regions: count, ..VetoStats::default() };
     if count == 0 {
@@ -525,7 +525,7 @@ pub fn map_veto(
     let (w, h) = (mask.width(), mask.height());
     let b = field.bound();
     let inside = |p: &Vec3| (0..3).all(|k| p[k] > b.min[k] && p[k] < b.max[k]);
-    let stride = cfg.stride_px.max(1);
+    let stride = grid.stride_px.max(1);
     let centre = world_from_cam.translation;
     let (mut points, mut owner, mut witnessed, mut at) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut through = Vec::new();

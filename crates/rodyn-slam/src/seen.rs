@@ -18,7 +18,7 @@
 //! [`SeenConfig::static_after`] keyframes becomes static anyway, so a static object that a
 //! mask wrongly found, again and again, is not masked for ever.
 
-use crate::config::SeenConfig;
+use crate::config::{GridConfig, SeenConfig};
 use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::SceneBox;
@@ -321,19 +321,23 @@ impl SeenSpace {
     }
 
     /// The part of a frame that stands where keyframes saw through ([`SeenConfig`]): seeds on
-    /// every `cfg.check_stride_px`-th pixel (seen through by `cfg.min_keyframes` keyframes, no
+    /// every `grid.stride_px`-th pixel (seen through by `cfg.min_keyframes` keyframes, no
     /// static surface near, no depth edge at the pixel), grown over the check grid by at most
     /// `cfg.grow_steps` steps through points without a depth step or a static surface near;
     /// regions with at least `cfg.min_points` seeds. A pixel moves where one of the four grid
     /// points around it does and its depth has no step to that point's (or it has no depth).
     /// Also the number of seeds.
-    pub fn moving<D: Fn(u32) -> [f32; 3]>(&self, view: &View<'_, D>, cfg: &SeenConfig) -> (Mask, usize) {
+    pub fn moving<D: Fn(u32) -> [f32; 3]>(
+        &self,
+        view: &View<'_, D>,
+        (cfg, grid): (&SeenConfig, &GridConfig),
+    ) -> (Mask, usize) {
         let depth = view.depth_m;
         let (w, h) = (depth.width(), depth.height());
-        let s = cfg.check_stride_px.max(1);
+        let s = grid.stride_px.max(1);
         let (gw, gh) = (w.div_ceil(s), h.div_ceil(s));
         let at = |gx: usize, gy: usize| (gx * s).min(w - 1) + w * (gy * s).min(h - 1);
-        let near = |a: f32, b: f32| (a - b).abs() as f64 <= cfg.depth_step_rel * a.min(b) as f64;
+        let near = |a: f32, b: f32| (a - b).abs() as f64 <= grid.depth_step_rel * a.min(b) as f64;
         let dd = depth.data();
         // 0: no point or static near; 1: may grow into; 2: seed.
         let mut state = vec![0u8; gw * gh];
@@ -534,7 +538,8 @@ mod tests {
     /// later frame, and a smaller one touching the wall.
     #[test]
     fn a_block_where_the_keyframes_saw_the_wall_through_is_found_and_the_wall_is_not() {
-        let cfg = SeenConfig { min_points: 4, check_stride_px: 2, ..SeenConfig::default() };
+        let cfg = SeenConfig { min_points: 4, ..SeenConfig::default() };
+        let grid = GridConfig { stride_px: 2, ..GridConfig::default() };
         let mut seen = SeenSpace::new(&bound(), 0.1);
         let wall = Image::filled(64, 48, 3.0f32);
         let none = Image::filled(64, 48, false);
@@ -552,7 +557,7 @@ mod tests {
             }
         }
         let view = View { depth_m: &frame, dir: dirs, world_from_cam: Se3::identity() };
-        let (mask, seeds) = seen.moving(&view, &cfg);
+        let (mask, seeds) = seen.moving(&view, (&cfg, &grid));
         assert!(seeds >= 40, "{seeds}");
         let (mut hit, mut false_px) = (0, 0);
         for y in 0..48 {
@@ -575,10 +580,10 @@ mod tests {
         // The same block with only one keyframe behind it is not enough (min_keyframes 2).
         let mut one = SeenSpace::new(&bound(), 0.1);
         one.carve(&View { depth_m: &wall, dir: dirs, world_from_cam: Se3::identity() }, &none, &cfg).unwrap();
-        assert_eq!(one.moving(&view, &cfg).1, 0);
+        assert_eq!(one.moving(&view, (&cfg, &grid)).1, 0);
         // The wall alone: nothing.
         let still = View { depth_m: &wall, dir: dirs, world_from_cam: Se3::identity() };
-        let (m, s) = seen.moving(&still, &cfg);
+        let (m, s) = seen.moving(&still, (&cfg, &grid));
         assert_eq!((m.data().iter().filter(|&&v| v).count(), s), (0, 0));
     }
 
@@ -586,7 +591,8 @@ mod tests {
     /// found in both halves (grown from its seen-through half), but growth stops at its edge.
     #[test]
     fn the_part_grows_from_the_seeds_into_space_never_seen() {
-        let cfg = SeenConfig { min_points: 4, check_stride_px: 2, grow_steps: 8, ..SeenConfig::default() };
+        let cfg = SeenConfig { min_points: 4, grow_steps: 8, ..SeenConfig::default() };
+        let grid = GridConfig { stride_px: 2, ..GridConfig::default() };
         let mut seen = SeenSpace::new(&bound(), 0.1);
         let left = Image::from_fn(64, 48, |x, _| if x < 32 { 3.0f32 } else { 0.0 });
         let none = Image::filled(64, 48, false);
@@ -597,7 +603,7 @@ mod tests {
         let block = |x: usize, y: usize| (20..44).contains(&x) && (10..30).contains(&y);
         let frame = Image::from_fn(64, 48, |x, y| if block(x, y) { 1.5f32 } else { 3.0 });
         let view = View { depth_m: &frame, dir: dirs, world_from_cam: Se3::identity() };
-        let (mask, _) = seen.moving(&view, &cfg);
+        let (mask, _) = seen.moving(&view, (&cfg, &grid));
         let count = |f: &dyn Fn(usize, usize) -> bool| {
             (0..48).flat_map(|y| (0..64).map(move |x| (x, y))).filter(|&(x, y)| f(x, y) && mask[(x, y)]).count()
         };
@@ -606,24 +612,24 @@ mod tests {
         assert_eq!(count(&|x, y| !block(x, y)), 0, "the wall, seen or not");
         // Growth stops after `grow_steps` grid steps (2 px each): 3 steps reach x = 38 at most.
         let short = SeenConfig { grow_steps: 3, ..cfg.clone() };
-        let (mask, _) = seen.moving(&view, &short);
+        let (mask, _) = seen.moving(&view, (&short, &grid));
         let beyond = (0..48).flat_map(|y| (40..64).map(move |x| (x, y))).filter(|&p| mask[p]).count();
         assert_eq!(beyond, 0);
         assert!(mask[(36, 20)]);
         // A region needs `min_points` seeds: the block has ~50 on its seen half.
         let strict = SeenConfig { min_points: 80, ..cfg.clone() };
-        assert_eq!(seen.moving(&view, &strict).0.data().iter().filter(|&&m| m).count(), 0);
+        assert_eq!(seen.moving(&view, (&strict, &grid)).0.data().iter().filter(|&&m| m).count(), 0);
         // Per region: a small box beside the block (a handful of seeds) goes, the block stays.
         let small = |x: usize, y: usize| (4..12).contains(&x) && (34..42).contains(&y);
         let two = Image::from_fn(64, 48, |x, y| if block(x, y) || small(x, y) { 1.5f32 } else { 3.0 });
         let two_view = View { depth_m: &two, dir: dirs, world_from_cam: Se3::identity() };
-        let (mask, seeds) = seen.moving(&two_view, &SeenConfig { min_points: 20, ..cfg.clone() });
+        let (mask, seeds) = seen.moving(&two_view, (&SeenConfig { min_points: 20, ..cfg.clone() }, &grid));
         assert!(seeds >= 50, "{seeds}");
         assert!(mask[(24, 20)] && !mask[(8, 38)]);
-        assert!(seen.moving(&two_view, &SeenConfig { min_points: 4, ..cfg.clone() }).0[(8, 38)]);
+        assert!(seen.moving(&two_view, (&SeenConfig { min_points: 4, ..cfg.clone() }, &grid)).0[(8, 38)]);
         // With no growth, only the seen half (and the grid points beside it).
         let still = SeenConfig { grow_steps: 0, ..cfg.clone() };
-        let (mask, _) = seen.moving(&view, &still);
+        let (mask, _) = seen.moving(&view, (&still, &grid));
         let right = (0..48).flat_map(|y| (36..64).map(move |x| (x, y))).filter(|&p| mask[p]).count();
         assert_eq!(right, 0);
     }

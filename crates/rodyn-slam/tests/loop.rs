@@ -5,7 +5,7 @@ mod common;
 use common::*;
 use rodyn_field::{Adam, Engine, Field};
 use rodyn_geom::{Image, Se3, Vec6};
-use rodyn_slam::config::{MapCheckConfig, NonKeyframePose};
+use rodyn_slam::config::{GridConfig, MapCheckConfig, NonKeyframePose};
 use rodyn_slam::keyframes::KeyframeDb;
 use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
 use rodyn_slam::motion::{map_veto, MotionMasker, VetoOutcome};
@@ -321,9 +321,10 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let field = slam.field().unwrap().clone();
     let mut engine = Engine::new(2);
     let check = &cfg.motion.map_check;
+    let grid = cfg.motion.grid.clone();
     let tr = cfg.map.truncation_m;
     let VetoOutcome { kept, in_free_space, stats } =
-        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check, None).unwrap();
+        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, (check, &grid), None).unwrap();
     // The room's depth steps split the blocks into pieces (the left one: the wall and a strip of
     // a box in front of it, judged with the whole block); all of the left is on the map.
     assert!(stats.regions > 2 && stats.dropped >= 1 && stats.dropped < stats.regions, "{stats:?}");
@@ -340,7 +341,7 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let bridge = |x: usize, y: usize| y == h / 2 && x >= 3 * w / 8 && x <= 5 * w / 8;
     let joined = Image::from_fn(w, h, |x, y| mask[(x, y)] || bridge(x, y));
     let VetoOutcome { kept, stats, .. } =
-        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, check, None).unwrap();
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, (check, &grid), None).unwrap();
     assert!(stats.dropped >= 1 && stats.dropped < stats.regions, "{stats:?}");
     // The block in front is kept whole and the wall behind the left block (beyond 1.5 m, the
     // boxes are nearer) is dropped.
@@ -355,9 +356,10 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     }
     // Without the split and without free-space clusters the joined blob is one region, judged
     // as a whole: the wall and the block in front share one fate.
-    let plain = MapCheckConfig { depth_step_rel: 0.0, free_cluster_points: 0, ..check.clone() };
+    let plain = MapCheckConfig { free_cluster_points: 0, ..check.clone() };
+    let plain_grid = GridConfig { depth_step_rel: 0.0, ..grid.clone() };
     let VetoOutcome { kept, stats, .. } =
-        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &plain, None).unwrap();
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, (&plain, &plain_grid), None).unwrap();
     assert_eq!(stats.regions, 1);
     assert!(kept == joined || !kept.data().iter().any(|&m| m));
     // The wall behind the left block joined to a smaller block in front: static as a whole (the
@@ -372,23 +374,34 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     let joined = Image::from_fn(w, h, |x, y| wall(x, y) || (rows(y) && near(x)) || link(x, y));
     let plain = MapCheckConfig { static_share: 0.3, ..plain };
     let VetoOutcome { kept, .. } =
-        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &plain, None).unwrap();
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, (&plain, &plain_grid), None).unwrap();
     assert!((0..w * h).all(|i| !(rows(i / w) && near(i % w) && kept.data()[i])), "judged static with the wall");
     let clusters = MapCheckConfig { free_cluster_points: check.free_cluster_points, keyframe_witness: false, ..plain };
     assert!(clusters.free_cluster_points > 0);
     // Without a keyframe that saw through it, the map's word is not enough (it reads free in
     // space it never saw too).
     let VetoOutcome { kept, .. } =
-        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &clusters, None).unwrap();
+        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, (&clusters, &plain_grid), None)
+            .unwrap();
     assert!(!kept.data().iter().any(|&m| m), "no rescue without a keyframe");
     let mut room = MotionMasker::new(&cfg.motion);
     room.push_keyframe(&p.gray, &p.depth_m, &Image::filled(w, h, false), pose).unwrap();
     let through = room.witness(pre.camera(), &clusters).unwrap();
     assert!(!through.confirms());
-    let VetoOutcome { kept, in_free_space, stats } =
-        map_veto(&mut engine, &field, &joined, &depth, |i| pre.dir(i), &pose, tr, &clusters, Some(&through)).unwrap();
+    let VetoOutcome { kept, in_free_space, stats } = map_veto(
+        &mut engine,
+        &field,
+        &joined,
+        &depth,
+        |i| pre.dir(i),
+        &pose,
+        tr,
+        (&clusters, &plain_grid),
+        Some(&through),
+    )
+    .unwrap();
     assert!(stats.rescued_pixels > 0 && stats.dropped_pixels > 0, "{stats:?}");
-    let s = check.stride_px;
+    let s = grid.stride_px;
     for y in 0..h {
         for x in 0..w {
             // Pixels whose nearest check point lies inside the block in front.
@@ -408,7 +421,7 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     // A region with too few points to check keeps its label.
     let dot = Image::from_fn(w, h, |x, y| x == w / 4 && y == h / 2);
     let VetoOutcome { kept, stats, .. } =
-        map_veto(&mut engine, &field, &dot, &depth, |i| pre.dir(i), &pose, tr, check, None).unwrap();
+        map_veto(&mut engine, &field, &dot, &depth, |i| pre.dir(i), &pose, tr, (check, &grid), None).unwrap();
     assert_eq!((stats.regions, stats.dropped), (1, 0));
     assert_eq!(kept, dot);
     // The keyframe witness: a keyframe at this pose that measured the block in front (it stood
@@ -419,16 +432,19 @@ fn the_map_check_drops_regions_on_the_map_and_keeps_those_in_front_of_it() {
     masker.push_keyframe(&p.gray, &depth, &still, pose).unwrap();
     let witness = masker.witness(pre.camera(), check).unwrap();
     let VetoOutcome { kept, stats, .. } =
-        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check, Some(&witness)).unwrap();
+        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, (check, &grid), Some(&witness))
+            .unwrap();
     assert!(!kept.data().iter().any(|&m| m) && stats.witnessed_points > 0, "{stats:?}");
     masker.push_keyframe(&p.gray, &p.depth_m, &still, pose).unwrap();
     let witness = masker.witness(pre.camera(), check).unwrap();
     let VetoOutcome { kept, stats, .. } =
-        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, check, Some(&witness)).unwrap();
+        map_veto(&mut engine, &field, &mask, &depth, |i| pre.dir(i), &pose, tr, (check, &grid), Some(&witness))
+            .unwrap();
     assert_eq!(kept, Image::from_fn(w, h, |x, y| rows(y) && right(x)), "{stats:?}");
     // A mask that does not match the depth image is an error naming both sizes.
     let small = Image::filled(w / 2, h, false);
-    let err = map_veto(&mut engine, &field, &small, &depth, |i| pre.dir(i), &pose, tr, check, None).unwrap_err();
+    let err =
+        map_veto(&mut engine, &field, &small, &depth, |i| pre.dir(i), &pose, tr, (check, &grid), None).unwrap_err();
     let msg = err.to_string();
     assert!(msg.contains(&format!("mask {}x{h}", w / 2)) && msg.contains(&format!("depth {w}x{h}")), "{msg}");
 }
