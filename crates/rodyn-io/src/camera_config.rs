@@ -174,6 +174,13 @@ pub(crate) fn check_depth_scale(depth_scale: f64, origin: &Path) -> Result<()> {
 }
 
 impl CameraConfig {
+    /// A camera of `(width, height)` pixels, `[fx, fy, cx, cy]`, no distortion, depth PNGs in
+    /// units of `1 / depth_scale` m.
+    pub fn pinhole((width, height): (usize, usize), [fx, fy, cx, cy]: [f64; 4], depth_scale: f64) -> Self {
+        let (k1, k2, p1, p2, k3) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        Self { width, height, fx, fy, cx, cy, k1, k2, p1, p2, k3, depth_scale, depth_invalid: None }
+    }
+
     /// Reads and validates a camera TOML file.
     pub fn read_toml(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| IoError::read(path, e))?;

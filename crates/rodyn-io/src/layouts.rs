@@ -61,21 +61,7 @@ impl Layout {
 /// The Replica renders' camera (NICE-SLAM's and Co-SLAM's configs): 1200x680, f = 600,
 /// depth in units of 1/6553.5 m.
 pub fn replica_camera() -> CameraConfig {
-    CameraConfig {
-        width: 1200,
-        height: 680,
-        fx: 600.0,
-        fy: 600.0,
-        cx: 599.5,
-        cy: 339.5,
-        k1: 0.0,
-        k2: 0.0,
-        p1: 0.0,
-        p2: 0.0,
-        k3: 0.0,
-        depth_scale: 6553.5,
-        depth_invalid: None,
-    }
+    CameraConfig::pinhole((1200, 680), [600.0, 600.0, 599.5, 339.5], 6553.5)
 }
 
 /// The frames of a Replica export in `dir`, in frame order, with `traj.txt`'s poses (if it is
@@ -109,21 +95,8 @@ pub fn scannet_camera(dir: &Path, first_depth: &Path) -> Result<CameraConfig> {
     let path = dir.join("intrinsic").join("intrinsic_depth.txt");
     let m = read_matrix(&path)?;
     let depth = read_depth_raw(first_depth)?;
-    Ok(CameraConfig {
-        width: depth.width(),
-        height: depth.height(),
-        fx: m[(0, 0)],
-        fy: m[(1, 1)],
-        cx: m[(0, 2)],
-        cy: m[(1, 2)],
-        k1: 0.0,
-        k2: 0.0,
-        p1: 0.0,
-        p2: 0.0,
-        k3: 0.0,
-        depth_scale: 1000.0,
-        depth_invalid: None,
-    })
+    let k = [m[(0, 0)], m[(1, 1)], m[(0, 2)], m[(1, 2)]];
+    Ok(CameraConfig::pinhole((depth.width(), depth.height()), k, 1000.0))
 }
 
 /// The frames of a ScanNet export in `dir`, in frame order, with `pose/N.txt` where it is
