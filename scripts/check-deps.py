@@ -16,6 +16,7 @@ ALLOWED = {
     "rodyn-eval": {"rodyn-geom", "rodyn-io"},
     "rodyn-synth": {"rodyn-geom", "rodyn-io"},
     "rodyn-slam": {"rodyn-geom", "rodyn-field", "rodyn-vision"},
+    "rodyn-run": {"rodyn-geom", "rodyn-io", "rodyn-eval", "rodyn-vision", "rodyn-slam", "rodyn-field"},
     "rodyn-cli": None,  # the binary may use everything
     "rodyn-testdata": set(),  # where tests find ../shared/data; std only
 }

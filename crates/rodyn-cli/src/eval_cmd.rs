@@ -252,7 +252,7 @@ pub fn run_ate(args: &AteArgs) -> Result<()> {
     };
     let r = ate(&gt, &est, &AteOptions { max_time_diff_s: args.pair.max_time_diff, alignment })?;
     if let Some(p) = &args.plot {
-        crate::plot::ate_plot(p, &r).with_context(|| format!("writing the plot {}", p.display()))?;
+        rodyn_run::plot::ate_plot(p, &r).with_context(|| format!("writing the plot {}", p.display()))?;
     }
     let s = &r.stats;
     if args.pair.json {

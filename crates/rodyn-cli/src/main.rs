@@ -6,14 +6,11 @@ mod eval_cmd;
 mod eval_masks;
 mod flow_cmd;
 mod info;
-mod map_file;
 mod masks;
-mod mesh_preview;
-mod outputs;
-mod plot;
+mod mesh_cmd;
 mod progress;
 mod render_cmd;
-mod report;
+mod report_cmd;
 mod run_cmd;
 mod segment_cmd;
 mod synth;
@@ -47,13 +44,13 @@ enum Command {
     /// Run SLAM on an RGB-D sequence: trajectory, map, mesh, timing (and metrics with --eval).
     Run(run_cmd::RunArgs),
     /// Extract a mesh from a saved map (OUT/map of `rodyn run`).
-    Mesh(map_file::MeshArgs),
+    Mesh(mesh_cmd::MeshArgs),
     /// Render colour and depth from a run's map at its poses (or others), with sheets beside
     /// the input frames.
     Render(render_cmd::RenderArgs),
     /// One self-contained HTML page of one or more runs (figures embedded; several runs side by
     /// side).
-    Report(report::ReportArgs),
+    Report(report_cmd::ReportArgs),
     /// Make a synthetic dynamic RGB-D sequence with complete ground truth (TUM layout, label
     /// masks, static mesh), or insert moving people into a real sequence (--composite).
     Synth(synth::SynthArgs),
@@ -76,9 +73,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => demo::run(&a),
         Command::Synth(a) => synth::run(&a),
         Command::Run(a) => run_cmd::run(&a),
-        Command::Mesh(a) => map_file::run_mesh(&a),
+        Command::Mesh(a) => mesh_cmd::run(&a),
         Command::Render(a) => render_cmd::run(&a),
-        Command::Report(a) => report::run(&a),
+        Command::Report(a) => report_cmd::run(&a),
         Command::Flow(a) => flow_cmd::run(&a),
         Command::Segment(a) => segment_cmd::run(&a),
         Command::Bench(a) => bench::run(&a),

@@ -2,7 +2,7 @@
 
 use crate::info::SequenceArgs;
 use crate::masks::MaskSource;
-use crate::outputs::{self, FrameTiming, RunOutputs};
+use rodyn_run::outputs::{self, check_out, mark_incomplete, prepare_out, FrameTiming, RunOutputs, INCOMPLETE, MARKER};
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
@@ -12,9 +12,6 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-/// Marks a folder as written by `rodyn run`, so a later run may overwrite it.
-pub const MARKER: &str = ".rodyn-run";
 
 /// Where frame 0's pose comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -284,96 +281,6 @@ fn preset_for(dir: &Path, camera_origin: &str) -> Preset {
         None if bonn(camera_origin) || bonn(&dir.to_string_lossy()) => Preset::Bonn,
         None => Preset::Tum,
     }
-}
-
-/// What a run writes into OUT (removed from an earlier run's folder before a new run, so no
-/// stale output sits beside the new ones).
-const OUTPUTS: [&str; 18] = [
-    "state",
-    "state.partial",
-    "state.old",
-    "map.partial",
-    "map.old",
-    "config.toml",
-    "run.json",
-    "trajectory.txt",
-    "timing.json",
-    "metrics.json",
-    "mesh.ply",
-    "mesh_preview.png",
-    "map",
-    "masks",
-    "mask_parts",
-    "render",
-    "report",
-    "report.html",
-];
-
-/// Marks OUT as a run that did not finish (what stopped it inside); removed when it finishes.
-pub const INCOMPLETE: &str = ".rodyn-incomplete";
-
-/// Why the run in `dir` is incomplete, if it is.
-pub fn incomplete(dir: &Path) -> Option<String> {
-    std::fs::read_to_string(dir.join(INCOMPLETE)).ok().map(|t| t.trim().to_owned())
-}
-
-fn mark_incomplete(out: &Path, why: &str) -> Result<()> {
-    let p = out.join(INCOMPLETE);
-    rodyn_io::write_atomic(&p, |w| writeln!(w, "{why}")).with_context(|| format!("writing {}", p.display()))?;
-    Ok(())
-}
-
-/// Refuses an OUT that holds something other than an earlier run (unless forced) or cannot be
-/// written; changes nothing in it.
-fn check_out(out: &Path, force: bool) -> Result<()> {
-    if out.exists() {
-        if !out.is_dir() {
-            bail!("--out {}: exists and is not a folder", out.display());
-        }
-        let mut entries = std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))?;
-        if entries.next().is_some() && !out.join(MARKER).exists() && !force {
-            bail!(
-                "--out {}: the folder is not empty and not an earlier rodyn run; choose another or pass --force",
-                out.display()
-            );
-        }
-    }
-    // The nearest folder that exists must take a new file.
-    let mut dir = out;
-    while !dir.exists() {
-        dir = match dir.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-    }
-    let probe = dir.join(format!(".rodyn-probe-{}", std::process::id()));
-    std::fs::write(&probe, b"")
-        .with_context(|| format!("--out {}: cannot write in {}", out.display(), dir.display()))?;
-    let _ = std::fs::remove_file(&probe);
-    Ok(())
-}
-
-/// Checks OUT, clears an earlier run's outputs, then marks it as a run (incomplete until it
-/// finishes).
-fn prepare_out(out: &Path, force: bool) -> Result<()> {
-    check_out(out, force)?;
-    if out.join(MARKER).exists() {
-        // Marked first: a run killed while clearing leaves a folder that says so.
-        mark_incomplete(out, "did not finish (still running, killed, or stopped by an error after its frames)")?;
-        for name in OUTPUTS {
-            let p = out.join(name);
-            let removed = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
-            if let Err(e) = removed {
-                if e.kind() != std::io::ErrorKind::NotFound {
-                    return Err(e).with_context(|| format!("removing the earlier run's {}", p.display()));
-                }
-            }
-        }
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    std::fs::write(out.join(MARKER), "written by rodyn run\n")
-        .with_context(|| format!("writing in {}", out.display()))?;
-    mark_incomplete(out, "did not finish (still running, killed, or stopped by an error after its frames)")
 }
 
 pub fn run(args: &RunArgs) -> Result<()> {
@@ -706,7 +613,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             // Mask quality where the sequence has ground-truth masks and the run wrote its own.
             let gt_masks = seq.dir().join("gt/masks");
             let masks = if gt_masks.is_dir() && out.join("masks").is_dir() && masks_dir.is_none() {
-                match crate::eval_masks::score(&out.join("masks"), &gt_masks, 0.01) {
+                match rodyn_run::mask_score::score(&out.join("masks"), &gt_masks, 0.01) {
                     Ok(s) => Some(s),
                     Err(e) => {
                         eprintln!("rodyn run: --eval: no mask IoU ({e:#})");
@@ -721,9 +628,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
     }
     if args.report && !interrupted {
-        let report =
-            crate::report::ReportArgs { runs: vec![out.clone()], out: None, views: 3, mask_frames: 4, seq: None };
-        if let Err(e) = crate::report::run(&report) {
+        let report = rodyn_run::report::write_report(std::slice::from_ref(out), None, &Default::default());
+        if let Err(e) = report {
             // The run itself is complete and written: the report is extra.
             eprintln!("rodyn run: warning: no report ({e:#}); `rodyn report {}` to retry", out.display());
         }

@@ -4,7 +4,7 @@
 use super::stats::{pooled_std, summary, welch, Summary};
 use super::suite::Suite;
 use super::{job_state, read_json, Job, JobState, RESULT};
-use crate::report::escape;
+use rodyn_run::report::escape;
 use anyhow::{Context, Result};
 use serde_json::Value;
 use std::collections::BTreeSet;

@@ -8,7 +8,7 @@ mod slurm;
 mod stats;
 mod suite;
 
-use crate::report::read_json;
+use rodyn_run::report::read_json;
 use crate::synth::SynthArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};

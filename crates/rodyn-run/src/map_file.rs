@@ -1,15 +1,16 @@
 //! The map folder of a run (`OUT/map`): `field.rfld` (the neural field, `rodyn_field::Field::save`)
 //! and `map.toml` (layout version, the processed camera, every keyframe's frame, time and pose),
-//! and the mesh extracted from it (`rodyn mesh`, and OUT/mesh.ply at the end of a run).
+//! and the mesh a run writes from it (OUT/mesh.ply).
 
-use crate::outputs::MAP_VERSION;
 use anyhow::{bail, Context, Result};
-use rodyn_field::{Engine, Field};
+use rodyn_field::Field;
 use rodyn_geom::{Distortion, PinholeCamera, Se3};
 use rodyn_io::PlyMesh;
-use rodyn_slam::config::MeshConfig;
 use rodyn_slam::{extract_mesh, Mesh, Slam, Views};
-use std::path::{Path, PathBuf};
+use std::path::Path;
+
+/// Version of the map folder's layout (`map/map.toml`, `map/field.rfld`).
+pub const MAP_VERSION: u32 = 1;
 
 /// map.toml of a run.
 pub fn map_toml(slam: &Slam) -> String {
@@ -30,7 +31,7 @@ pub fn map_toml(slam: &Slam) -> String {
 }
 
 /// The mesh as a PLY file; returns it as written.
-fn write_ply(mesh: Mesh, path: &Path) -> Result<PlyMesh> {
+pub fn write_ply(mesh: Mesh, path: &Path) -> Result<PlyMesh> {
     let ply = PlyMesh { vertices: mesh.vertices, normals: mesh.normals, colors: mesh.colours, faces: mesh.triangles };
     ply.write(path).with_context(|| format!("writing {}", path.display()))?;
     Ok(ply)
@@ -127,57 +128,6 @@ pub fn read_map(path: &Path) -> Result<SavedMap> {
         );
     }
     Ok(SavedMap { field, camera, keyframes })
-}
-
-/// Arguments of `rodyn mesh`.
-#[derive(clap::Args, Debug)]
-pub struct MeshArgs {
-    /// A map folder (OUT/map of a run, or the run folder).
-    pub map: PathBuf,
-    /// Marching-cubes voxel, metres.
-    #[arg(long, default_value_t = 0.03)]
-    pub voxel: f64,
-    /// Samples with |SDF| >= this (units of the truncation) are skipped.
-    #[arg(long, default_value_t = 3.0)]
-    pub skip_abs_sdf: f64,
-    /// Farthest depth the keyframes see, metres (frustum culling).
-    #[arg(long, default_value_t = 5.0)]
-    pub far: f64,
-    /// Output PLY file.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Also write a preview picture (PNG) of the mesh.
-    #[arg(long)]
-    pub preview: Option<PathBuf>,
-}
-
-/// `rodyn mesh MAP --voxel V --out M.ply`.
-pub fn run_mesh(args: &MeshArgs) -> Result<()> {
-    let cfg = MeshConfig { voxel_m: args.voxel, skip_abs_sdf: args.skip_abs_sdf };
-    if !(cfg.voxel_m.is_finite() && cfg.voxel_m > 0.0) {
-        bail!("--voxel {}: must be a positive size in metres", args.voxel);
-    }
-    if !(cfg.skip_abs_sdf.is_finite() && cfg.skip_abs_sdf > 0.0 && args.far.is_finite() && args.far > 0.0) {
-        bail!("--skip-abs-sdf and --far must be positive numbers");
-    }
-    let map = read_map(&args.map)?;
-    let poses: Vec<Se3> = map.keyframes.iter().map(|k| k.2).collect();
-    let views = Views { camera: &map.camera, poses: &poses, far_m: args.far };
-    let t = std::time::Instant::now();
-    let mesh = extract_mesh(&mut Engine::new(0), &map.field, &views, &cfg)?;
-    let mesh = write_ply(mesh, &args.out)?;
-    if let (Some(p), Some(first)) = (&args.preview, poses.first()) {
-        crate::mesh_preview::write_mesh_preview(&mesh, first, p)?;
-    }
-    eprintln!(
-        "rodyn mesh: {} vertices, {} triangles at {} m in {:.1} s -> {}",
-        mesh.vertices.len(),
-        mesh.faces.len(),
-        cfg.voxel_m,
-        t.elapsed().as_secs_f64(),
-        args.out.display()
-    );
-    Ok(())
 }
 
 #[cfg(test)]

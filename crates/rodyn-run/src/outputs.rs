@@ -1,15 +1,106 @@
 //! What `rodyn run` writes into OUT: config.toml, trajectory.txt, timing.json, map/, mesh.ply,
 //! metrics.json. Every file is written atomically (a failure never leaves half a file).
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use rodyn_eval::{ate, rpe, AteOptions};
 use rodyn_io::{write_atomic, StampedPose, Trajectory};
+use crate::mask_score::{PART_KEPT, PART_TRIMMED, PART_VETOED};
 use rodyn_slam::{FrameReport, Preset, Slam, SlamConfig};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
-/// Version of the map folder's layout (`map/map.toml`, `map/field.rfld`).
-pub const MAP_VERSION: u32 = 1;
+/// Marks a folder as written by `rodyn run`, so a later run may overwrite it.
+pub const MARKER: &str = ".rodyn-run";
+
+/// What a run writes into OUT (removed from an earlier run's folder before a new run, so no
+/// stale output sits beside the new ones).
+const OUTPUTS: [&str; 18] = [
+    "state",
+    "state.partial",
+    "state.old",
+    "map.partial",
+    "map.old",
+    "config.toml",
+    "run.json",
+    "trajectory.txt",
+    "timing.json",
+    "metrics.json",
+    "mesh.ply",
+    "mesh_preview.png",
+    "map",
+    "masks",
+    "mask_parts",
+    "render",
+    "report",
+    "report.html",
+];
+
+/// Marks OUT as a run that did not finish (what stopped it inside); removed when it finishes.
+pub const INCOMPLETE: &str = ".rodyn-incomplete";
+
+/// Why the run in `dir` is incomplete, if it is.
+pub fn incomplete(dir: &Path) -> Option<String> {
+    std::fs::read_to_string(dir.join(INCOMPLETE)).ok().map(|t| t.trim().to_owned())
+}
+
+pub fn mark_incomplete(out: &Path, why: &str) -> Result<()> {
+    let p = out.join(INCOMPLETE);
+    rodyn_io::write_atomic(&p, |w| writeln!(w, "{why}")).with_context(|| format!("writing {}", p.display()))?;
+    Ok(())
+}
+
+/// Refuses an OUT that holds something other than an earlier run (unless forced) or cannot be
+/// written; changes nothing in it.
+pub fn check_out(out: &Path, force: bool) -> Result<()> {
+    if out.exists() {
+        if !out.is_dir() {
+            bail!("--out {}: exists and is not a folder", out.display());
+        }
+        let mut entries = std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))?;
+        if entries.next().is_some() && !out.join(MARKER).exists() && !force {
+            bail!(
+                "--out {}: the folder is not empty and not an earlier rodyn run; choose another or pass --force",
+                out.display()
+            );
+        }
+    }
+    // The nearest folder that exists must take a new file.
+    let mut dir = out;
+    while !dir.exists() {
+        dir = match dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+    }
+    let probe = dir.join(format!(".rodyn-probe-{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("--out {}: cannot write in {}", out.display(), dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Checks OUT, clears an earlier run's outputs, then marks it as a run (incomplete until it
+/// finishes).
+pub fn prepare_out(out: &Path, force: bool) -> Result<()> {
+    check_out(out, force)?;
+    if out.join(MARKER).exists() {
+        // Marked first: a run killed while clearing leaves a folder that says so.
+        mark_incomplete(out, "did not finish (still running, killed, or stopped by an error after its frames)")?;
+        for name in OUTPUTS {
+            let p = out.join(name);
+            let removed = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+            if let Err(e) = removed {
+                if e.kind() != std::io::ErrorKind::NotFound {
+                    return Err(e).with_context(|| format!("removing the earlier run's {}", p.display()));
+                }
+            }
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(out.join(MARKER), "written by rodyn run\n")
+        .with_context(|| format!("writing in {}", out.display()))?;
+    mark_incomplete(out, "did not finish (still running, killed, or stopped by an error after its frames)")
+}
 
 /// One frame's line of timing.json.
 #[derive(Clone, Debug)]
@@ -168,13 +259,6 @@ fn num(v: f64) -> Value {
 fn write_text(path: &Path, text: &str) -> Result<()> {
     write_atomic(path, |w| w.write_all(text.as_bytes())).with_context(|| format!("writing {}", path.display()))
 }
-
-/// OUT/mask_parts PNG values: the part joined the motion mask ...
-pub const PART_KEPT: u8 = 255;
-/// ... the map check removed it ...
-pub const PART_VETOED: u8 = 170;
-/// ... the depth trim or the speck filter removed it (0: the part did not mark the pixel).
-pub const PART_TRIMMED: u8 = 85;
 
 impl RunOutputs {
     /// Starts the outputs in `dir`: writes the resolved configuration.
@@ -346,7 +430,7 @@ impl RunOutputs {
         est: &[StampedPose],
         wall_s: f64,
         recon: Option<&rodyn_eval::ReconResult>,
-        masks: Option<&crate::eval_masks::MaskScore>,
+        masks: Option<&crate::mask_score::MaskScore>,
     ) -> Result<Value> {
         let est = Trajectory::new(est.to_vec());
         let opts = AteOptions::default();

@@ -1,12 +1,11 @@
-//! `rodyn report RUN [RUN ...]`: one self-contained HTML page per call (images embedded, no
+//! One self-contained HTML page of one or more runs (images embedded, no
 //! network): for each run the metrics table, trajectories from above and per axis against the
 //! ground truth, the error over time, time per frame, motion-mask overlays of sampled frames,
 //! rendered views of the map beside the input frames, and the mesh preview; with several runs,
 //! a table of them side by side first (the ablation table).
 
-use crate::render_cmd::{depth_picture, input_frame, recorded_sequence, render_view, side_by_side};
+use crate::render::{depth_picture, input_frame, recorded_sequence, render_view, side_by_side};
 use anyhow::{bail, Context, Result};
-use clap::Args;
 use rodyn_eval::{ate, AteOptions};
 use rodyn_geom::{Image, Rgb8};
 use rodyn_io::{Sequence, Trajectory};
@@ -14,24 +13,21 @@ use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// Arguments of `rodyn report`.
-#[derive(Args, Debug)]
-pub struct ReportArgs {
-    /// Run folders of `rodyn run`.
-    #[arg(required = true)]
-    pub runs: Vec<PathBuf>,
-    /// The page (default: RUN/report.html for one run, report.html here for several).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
+/// What a report holds beyond each run's metrics, trajectories and timing.
+#[derive(Clone, Debug)]
+pub struct ReportOptions {
     /// Rendered views of the map per run (0: none; each takes a few seconds).
-    #[arg(long, default_value_t = 3)]
     pub views: usize,
     /// Sampled frames with their motion-mask overlay per run.
-    #[arg(long, default_value_t = 4)]
     pub mask_frames: usize,
     /// The sequence, for runs whose run.json does not name it.
-    #[arg(long)]
     pub seq: Option<PathBuf>,
+}
+
+impl Default for ReportOptions {
+    fn default() -> Self {
+        Self { views: 3, mask_frames: 4, seq: None }
+    }
 }
 
 /// Standard base64 (RFC 4648) of `bytes`, for data URIs.
@@ -58,12 +54,12 @@ fn img_tag(path: &Path, alt: &str) -> Result<String> {
     Ok(format!("<img alt=\"{}\" src=\"data:image/png;base64,{}\">", escape(alt), base64(&bytes)))
 }
 
-pub(crate) fn escape(s: &str) -> String {
+pub fn escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
 /// A JSON file, or `None` if it is missing or not JSON.
-pub(crate) fn read_json(path: &Path) -> Option<Value> {
+pub fn read_json(path: &Path) -> Option<Value> {
     std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok())
 }
 
@@ -99,7 +95,7 @@ const COLUMNS: [(&str, &str, f64, usize); 10] = [
 ];
 
 /// One run's section of the page; writes its PNGs into RUN/report/.
-fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)> {
+fn run_section(run: &Path, args: &ReportOptions) -> Result<(String, Option<Value>)> {
     let dir = run.join("report");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let metrics = read_json(&run.join("metrics.json"));
@@ -110,7 +106,7 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
     let mut html = String::new();
     let name = run.display().to_string();
     let _ = write!(html, "<section><h2>{}</h2>", escape(&name));
-    if let Some(why) = crate::run_cmd::incomplete(run) {
+    if let Some(why) = crate::outputs::incomplete(run) {
         eprintln!("rodyn report: warning: {} is an incomplete run ({why})", run.display());
         let _ = write!(html, "<p class=\"warn\">An incomplete run: {}</p>", escape(&why));
     }
@@ -176,7 +172,7 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
     // Motion masks over sampled frames.
     if let (Some(seq), true) = (&seq, run.join("masks").is_dir() && args.mask_frames > 0) {
         // Sampled from the masks the run wrote (its frames), matched to the colour images.
-        let names = crate::eval_masks::png_names(&run.join("masks"))?;
+        let names = crate::mask_score::png_names(&run.join("masks"))?;
         let n = names.len();
         let picks: Vec<&String> =
             (0..args.mask_frames.min(n)).map(|k| &names[(k * 2 + 1) * n / (2 * args.mask_frames.min(n))]).collect();
@@ -233,23 +229,28 @@ fn run_section(run: &Path, args: &ReportArgs) -> Result<(String, Option<Value>)>
     Ok((html, metrics))
 }
 
-pub fn run(args: &ReportArgs) -> Result<()> {
+/// Writes one page of `runs` to `out` (default: RUN/report.html for one run, report.html here
+/// for several), their pictures into each RUN/report/; returns the page's path.
+pub fn write_report(runs: &[PathBuf], out: Option<&Path>, args: &ReportOptions) -> Result<PathBuf> {
     if args.views > 100 || args.mask_frames > 100 {
-        bail!("--views {} / --mask-frames {}: at most 100 per run", args.views, args.mask_frames);
+        bail!("views {} / mask frames {}: at most 100 per run", args.views, args.mask_frames);
     }
-    for r in &args.runs {
+    if runs.is_empty() {
+        bail!("no runs to report");
+    }
+    for r in runs {
         if !r.join("trajectory.txt").is_file() {
             bail!("{}: not a rodyn run folder (no trajectory.txt)", r.display());
         }
     }
-    let out = match (&args.out, args.runs.as_slice()) {
-        (Some(o), _) => o.clone(),
+    let out = match (out, runs) {
+        (Some(o), _) => o.to_path_buf(),
         (None, [one]) => one.join("report.html"),
         (None, _) => PathBuf::from("report.html"),
     };
     let mut sections = String::new();
     let mut rows = Vec::new();
-    for r in &args.runs {
+    for r in runs {
         let (html, metrics) = run_section(r, args)?;
         sections += &html;
         rows.push((r.display().to_string(), metrics));
@@ -288,7 +289,7 @@ pub fn run(args: &ReportArgs) -> Result<()> {
         if rows.len() == 1 { "" } else { "s" },
         page.len() as f64 / 1e6
     );
-    Ok(())
+    Ok(out)
 }
 
 #[cfg(test)]
