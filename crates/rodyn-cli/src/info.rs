@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 #[derive(Args, Debug, Clone)]
 pub struct SequenceArgs {
     /// Sequence folder: the TUM RGB-D layout (rgb.txt, depth.txt, optional groundtruth.txt), a
-    /// Replica export (results/, traj.txt) or a ScanNet export (color/, depth/, pose/,
-    /// intrinsic/), recognised by its files; or a ROS 2 bag in MCAP (a `.mcap` file or its
+    /// Replica export (results/, traj.txt), a ScanNet export (color/, depth/, pose/,
+    /// intrinsic/) or ICL-NUIM (rgb/, depth/, *.gt.freiburg), recognised by its files; or a ROS 2 bag in MCAP (a `.mcap` file or its
     /// rosbag2 folder), unpacked once into BAG.frames/ beside it.
     pub seq: PathBuf,
     /// Camera: a preset (fr1, fr2, fr3, bonn) or a camera TOML file. Default: camera.toml in the

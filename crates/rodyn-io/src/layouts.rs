@@ -9,8 +9,14 @@
 //!   lost), `intrinsic/intrinsic_depth.txt`. Colour is resampled to the depth image's size
 //!   (area average), as NICE-SLAM and Co-SLAM do, and the camera is the depth camera's.
 //!
-//! Neither layout has timestamps: frame `k` is at `k / 30` s (both were recorded or rendered
-//! at 30 Hz).
+//! - ICL-NUIM's TUM-compatible release (`*_frei_png`): `rgb/N.png`, `depth/N.png` (1/5000 m,
+//!   as TUM), `associations.txt`, the ground truth `*.gt.freiburg` (TUM lines whose first
+//!   column is the frame number N), the renders' camera (640x480, fx 481.2, fy 480, centre
+//!   319.5, 239.5; the dataset's page gives fy = -480 for its left-handed POV-Ray frame, rodyn's
+//!   image y axis points down).
+//!
+//! None of these layouts has timestamps: frame `k` is at `k / 30` s (all were recorded or
+//! rendered at 30 Hz).
 
 use crate::camera_config::CameraConfig;
 use crate::image_io::read_depth_raw;
@@ -32,6 +38,8 @@ pub enum Layout {
     Replica,
     /// `color/`, `depth/`, `pose/`, `intrinsic/`.
     ScanNet,
+    /// `rgb/N.png`, `depth/N.png`, `associations.txt` or `*.gt.freiburg`.
+    IclNuim,
 }
 
 impl Layout {
@@ -43,6 +51,11 @@ impl Layout {
             Self::Replica
         } else if dir.join("color").is_dir() && dir.join("depth").is_dir() {
             Self::ScanNet
+        } else if dir.join("rgb").is_dir()
+            && dir.join("depth").is_dir()
+            && (dir.join("associations.txt").is_file() || icl_ground_truth(dir).map_or(true, |g| g.is_some()))
+        {
+            Self::IclNuim
         } else {
             Self::Tum
         }
@@ -54,6 +67,7 @@ impl Layout {
             Self::Tum => "TUM",
             Self::Replica => "Replica",
             Self::ScanNet => "ScanNet",
+            Self::IclNuim => "ICL-NUIM",
         }
     }
 }
@@ -114,6 +128,62 @@ pub fn scannet_entries(dir: &Path) -> Result<Vec<FrameEntry>> {
         let pose_path = dir.join("pose").join(format!("{n}.txt"));
         let gt = if pose_path.is_file() { pose_of(&read_matrix(&pose_path)?) } else { None };
         entries.push(entry(k, rgb_path, depth_path, gt));
+    }
+    Ok(entries)
+}
+
+/// The ICL-NUIM renders' camera: 640x480, fx 481.2, fy 480, centre (319.5, 239.5), depth in
+/// units of 1/5000 m.
+pub fn icl_camera() -> CameraConfig {
+    CameraConfig::pinhole((640, 480), [481.2, 480.0, 319.5, 239.5], 5000.0)
+}
+
+/// The ground-truth file of an ICL-NUIM folder (`*.gt.freiburg`), if it has one; two are an
+/// error naming both.
+pub fn icl_ground_truth(dir: &Path) -> Result<Option<PathBuf>> {
+    let mut found: Vec<PathBuf> = Vec::new();
+    for e in std::fs::read_dir(dir).map_err(|e| IoError::read(dir, e))? {
+        let path = e.map_err(|e| IoError::read(dir, e))?.path();
+        if path.to_string_lossy().ends_with(".gt.freiburg") && path.is_file() {
+            found.push(path);
+        }
+    }
+    found.sort();
+    match found.len() {
+        0 | 1 => Ok(found.pop()),
+        _ => Err(IoError::Config {
+            path: dir.to_path_buf(),
+            message: format!("two ground-truth files ({} and {}): keep one", found[0].display(), found[1].display()),
+        }),
+    }
+}
+
+/// The frames of an ICL-NUIM folder in `dir`, in frame order, each with the ground-truth line
+/// of its number (frames without one have no ground truth: the release has none for frame 0).
+pub fn icl_entries(dir: &Path) -> Result<Vec<FrameEntry>> {
+    let rgb = dir.join("rgb");
+    let frames = numbered(&rgb, "", "png")?;
+    if frames.is_empty() {
+        return Err(IoError::EmptySequence { path: rgb, why: "no rgb/N.png".into() });
+    }
+    let mut gt = std::collections::HashMap::new();
+    if let Some(path) = icl_ground_truth(dir)? {
+        for p in crate::Trajectory::read_tum(&path)?.poses {
+            let n = p.timestamp_s.round();
+            if !(n >= 0.0 && (p.timestamp_s - n).abs() < 1e-6) {
+                return Err(IoError::Config {
+                    path,
+                    message: format!("first column {} is not a frame number", p.timestamp_s),
+                });
+            }
+            gt.insert(n as usize, p.world_from_cam);
+        }
+    }
+    let mut entries = Vec::with_capacity(frames.len());
+    for (k, (n, rgb_path)) in frames.into_iter().enumerate() {
+        let depth_path = dir.join("depth").join(format!("{n}.png"));
+        require_file(&depth_path, &rgb_path)?;
+        entries.push(entry(k, rgb_path, depth_path, gt.get(&n).copied()));
     }
     Ok(entries)
 }

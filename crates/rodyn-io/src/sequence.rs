@@ -3,7 +3,9 @@
 use crate::bag::{bag_file, unpack, BagTopics};
 use crate::camera_config::{check_depth_scale, CameraConfig, CameraSource};
 use crate::image_io::{read_depth_m, read_rgb};
-use crate::layouts::{replica_camera, replica_entries, resize_area, scannet_camera, scannet_entries, Layout};
+use crate::layouts::{
+    icl_camera, icl_entries, replica_camera, replica_entries, resize_area, scannet_camera, scannet_entries, Layout,
+};
 use crate::lists::{associate, nearest, read_list};
 use crate::{IoError, Result, Trajectory};
 use rodyn_geom::{Image, PinholeCamera, Rgb8, Se3};
@@ -205,12 +207,14 @@ impl Sequence {
     fn open_layout(dir: PathBuf, layout: Layout, options: &SequenceOptions) -> Result<Self> {
         let entries = match layout {
             Layout::Replica => replica_entries(&dir)?,
+            Layout::IclNuim => icl_entries(&dir)?,
             _ => scannet_entries(&dir)?,
         };
         let own_file = dir.join("camera.toml");
         let (mut camera_config, camera_origin) = match (&options.camera, own_file.exists()) {
             (CameraSource::Auto, false) => match layout {
                 Layout::Replica => (replica_camera(), "Replica's renders (1200x680, f = 600)".to_string()),
+                Layout::IclNuim => (icl_camera(), "ICL-NUIM's renders (640x480, f = 481.2 / 480)".to_string()),
                 _ => {
                     let cfg = scannet_camera(&dir, &entries[0].depth_path)?;
                     (cfg, format!("{}", dir.join("intrinsic").join("intrinsic_depth.txt").display()))

@@ -1,4 +1,4 @@
-//! Replica and ScanNet exports: recognised by their files, their cameras and depth scales,
+//! Replica, ScanNet and ICL-NUIM folders: recognised by their files, their cameras and depth scales,
 //! frames in number order, ground truth, and bad exports.
 #![allow(clippy::unwrap_used)]
 
@@ -88,4 +88,53 @@ fn a_scannet_export_has_its_depth_camera_and_lost_poses_are_frames_without_groun
     std::fs::write(dir.join("intrinsic/intrinsic_depth.txt"), "577.5 0 318.9\n").unwrap();
     let e = Sequence::open(&dir, &SequenceOptions::default()).unwrap_err().to_string();
     assert!(e.contains("intrinsic_depth.txt") && e.contains("4x4"), "{e}");
+}
+
+#[test]
+fn an_icl_nuim_folder_has_the_renders_camera_and_ground_truth_by_frame_number() {
+    // An ICL-NUIM folder written from the real TUM slice's first frames (same PNG formats,
+    // same depth units), ground truth for frames 1-3 as the release has it (none for frame 0).
+    let Some(tum) = rodyn_testdata::tum_slice() else { return };
+    let src = Sequence::open(&tum, &SequenceOptions::default()).unwrap();
+    let dir = rodyn_testdata::TestDir::new("layout-icl");
+    for d in ["rgb", "depth"] {
+        std::fs::create_dir_all(dir.join(d)).unwrap();
+    }
+    let (mut gt, mut assoc) = (String::new(), String::new());
+    for k in 0..4 {
+        let e = &src.entries()[k];
+        std::fs::copy(&e.rgb_path, dir.join(format!("rgb/{k}.png"))).unwrap();
+        std::fs::copy(&e.depth_path, dir.join(format!("depth/{k}.png"))).unwrap();
+        assoc += &format!("{k} depth/{k}.png {k} rgb/{k}.png\n");
+        if k > 0 {
+            let p = e.world_from_cam_gt.unwrap().to_tum();
+            gt += &format!("{k} {} {} {} {} {} {} {}\n", p[0], p[1], p[2], p[3], p[4], p[5], p[6]);
+        }
+    }
+    std::fs::write(dir.join("associations.txt"), assoc).unwrap();
+    std::fs::write(dir.join("livingRoom0.gt.freiburg"), &gt).unwrap();
+    let seq = Sequence::open(&dir, &SequenceOptions::default()).unwrap();
+    assert_eq!(seq.layout(), Layout::IclNuim);
+    let cam = seq.camera();
+    assert_eq!((cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy), (640, 480, 481.2, 480.0, 319.5, 239.5));
+    assert_eq!(seq.camera_config().depth_scale, 5000.0);
+    assert_eq!(seq.len(), 4);
+    assert_eq!(seq.entries()[2].timestamp_s, 2.0 / 30.0);
+    let has_gt: Vec<bool> = seq.entries().iter().map(|e| e.world_from_cam_gt.is_some()).collect();
+    assert_eq!(has_gt, [false, true, true, true], "frame N has the line numbered N");
+    let (a, b) = (seq.entries()[3].world_from_cam_gt.unwrap(), src.entries()[3].world_from_cam_gt.unwrap());
+    assert!((a.translation - b.translation).norm() < 1e-9);
+    let (f, g) = (seq.frame(3).unwrap(), src.frame(3).unwrap());
+    assert!(f.rgb == g.rgb && f.depth_m == g.depth_m, "the same pixels and depths as the TUM frame");
+    // Without associations.txt the ground-truth file alone marks the layout.
+    std::fs::remove_file(dir.join("associations.txt")).unwrap();
+    assert_eq!(Sequence::open(&dir, &SequenceOptions::default()).unwrap().layout(), Layout::IclNuim);
+    // A first column that is not a frame number, and two ground-truth files, name the files.
+    std::fs::write(dir.join("livingRoom0.gt.freiburg"), gt.replacen("1 ", "1.5 ", 1)).unwrap();
+    let e = Sequence::open(&dir, &SequenceOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("livingRoom0.gt.freiburg") && e.contains("frame number"), "{e}");
+    std::fs::write(dir.join("livingRoom0.gt.freiburg"), &gt).unwrap();
+    std::fs::write(dir.join("livingRoom1.gt.freiburg"), &gt).unwrap();
+    let e = Sequence::open(&dir, &SequenceOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("livingRoom0.gt.freiburg") && e.contains("livingRoom1.gt.freiburg"), "{e}");
 }
