@@ -159,14 +159,12 @@ impl SlamConfig {
             return Err(bad("map.finest_voxel_m", format!("{} m: at least 1e-4 (0.1 mm)", m.finest_voxel_m)));
         }
         positive("map.truncation_m", m.truncation_m)?;
-        non_negative("map.box_margin_m", m.box_margin_m)?;
-        non_negative("map.box_reach_m", m.box_reach_m)?;
-        if m.scene_box == SceneBoxMode::Explicit {
+        if let Some([lo, hi]) = m.bounds_m {
             for k in 0..3 {
-                if !(m.box_min[k].is_finite() && m.box_max[k].is_finite() && m.box_max[k] > m.box_min[k]) {
+                if !(lo[k].is_finite() && hi[k].is_finite() && hi[k] > lo[k]) {
                     return Err(bad(
-                        "map.box_min/box_max",
-                        format!("axis {k}: {} .. {} must be finite with max > min", m.box_min[k], m.box_max[k]),
+                        "map.bounds_m",
+                        format!("axis {k}: {} .. {} must be finite with max > min", lo[k], hi[k]),
                     ));
                 }
             }
@@ -183,7 +181,6 @@ impl SlamConfig {
                 ),
             ));
         }
-        non_negative("render.near_m", r.near_m)?;
         if !(r.far_m.is_finite() && r.far_m > r.near_m) {
             return Err(bad("render.far_m", format!("{} must exceed near_m ({})", r.far_m, r.near_m)));
         }
@@ -208,69 +205,20 @@ impl SlamConfig {
         positive_usize("mapping.rays", mp.rays)?;
         positive_usize("mapping.keyframe_rays", mp.keyframe_rays)?;
         positive_usize("mapping.first_frame_rays", mp.first_frame_rays)?;
-        positive_usize("mapping.pose_step_every", mp.pose_step_every)?;
         positive_usize("mapping.smoothness_every", mp.smoothness_every)?;
         positive("mapping.lr", mp.lr)?;
         non_negative("mapping.pose_lr", mp.pose_lr)?;
         non_negative("mapping.smoothness_weight", mp.smoothness_weight)?;
-        if !(2..=1024).contains(&mp.smoothness_points) {
-            return Err(bad("mapping.smoothness_points", format!("{} must be in 2..=1024", mp.smoothness_points)));
-        }
-        positive("mapping.smoothness_spacing_m", mp.smoothness_spacing_m)?;
         positive_usize("motion.window", self.motion.window)?;
         positive_usize("motion.min_windows", self.motion.min_windows)?;
-        self.motion.depth.validate().map_err(|err| bad("motion.depth", err.to_string()))?;
-        self.motion.carry_depth.validate().map_err(|err| bad("motion.carry_depth", err.to_string()))?;
-        let mc = &self.motion.map_check;
-        if !(mc.sdf_tolerance > 0.0 && mc.sdf_tolerance < 1.0) {
-            return Err(bad(
-                "motion.map_check.sdf_tolerance",
-                format!("{} must be in (0, 1) (units of the truncation; free space is 1)", mc.sdf_tolerance),
-            ));
-        }
-        if !(mc.static_share > 0.0 && mc.static_share <= 1.0) {
-            return Err(bad("motion.map_check.static_share", format!("{} must be in (0, 1]", mc.static_share)));
-        }
-        positive_usize("motion.grid.stride_px", self.motion.grid.stride_px)?;
-        non_negative("motion.grid.depth_step_rel", self.motion.grid.depth_step_rel)?;
-        if !(mc.witness_rel.is_finite() && mc.witness_rel >= 0.0) {
-            return Err(bad("motion.map_check.witness_rel", format!("{} must be a share >= 0", mc.witness_rel)));
-        }
-        if !(mc.witness_abs_m.is_finite() && mc.witness_abs_m >= 0.0) {
-            return Err(bad("motion.map_check.witness_abs_m", format!("{} must be metres >= 0", mc.witness_abs_m)));
-        }
-        positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
-        let sc = &self.motion.seen;
-        if !(sc.voxel_m.is_finite() && sc.voxel_m >= 0.005) {
-            return Err(bad("motion.seen.voxel_m", format!("{} must be at least 0.005 m", sc.voxel_m)));
-        }
-        positive_usize("motion.seen.carve_stride_px", sc.carve_stride_px)?;
-        positive_usize("motion.seen.min_points", sc.min_points)?;
-        beta("motion.seen.margin_rel", sc.margin_rel)?;
-        non_negative("motion.seen.margin_m", sc.margin_m)?;
-        keyframe_count("motion.seen.min_keyframes", sc.min_keyframes)?;
-        keyframe_count("motion.seen.static_keyframes", sc.static_keyframes)?;
-        keyframe_count("motion.seen.static_after", sc.static_after)?;
-        let share = self.motion.min_region_share;
-        if !(share.is_finite() && (0.0..1.0).contains(&share)) {
-            return Err(bad("motion.min_region_share", format!("{share} must be in [0, 1)")));
-        }
-        if self.motion.trim.radius_px > 256 {
-            return Err(bad(
-                "motion.trim.radius_px",
-                format!("{} px: too large (at most 256)", self.motion.trim.radius_px),
-            ));
-        }
         let e = &self.edge;
         e.canny.validate().map_err(|err| bad("edge.canny", err.to_string()))?;
         positive("edge.lr_rotation", e.lr_rotation)?;
         positive("edge.lr_translation", e.lr_translation)?;
         positive("edge.huber_delta_px", e.huber_delta_px)?;
-        positive("edge.max_residual_px", e.max_residual_px)?;
         if !(self.mesh.voxel_m.is_finite() && self.mesh.voxel_m >= 1e-3) {
             return Err(bad("mesh.voxel_m", format!("{} must be at least 0.001 m", self.mesh.voxel_m)));
         }
-        positive("mesh.skip_abs_sdf", self.mesh.skip_abs_sdf)?;
         // The map engine's own checks, with its field names.
         self.render_config(0).validate().map_err(SlamError::Field)?;
         self.loss_config().validate().map_err(SlamError::Field)?;
@@ -299,7 +247,8 @@ impl SlamConfig {
             near_m: r.near_m,
             far_m: r.far_m,
             surface_range_m: r.surface_range_m,
-            jitter: r.jitter,
+            // Every sample jittered, a new draw every pass (the code's).
+            jitter: true,
             seed,
             // A ray without a sign change renders from the samples before `z_0 + tr` (the code's).
             no_crossing: rodyn_field::NoCrossing::FirstSamples,
@@ -376,23 +325,6 @@ fn positive_usize(field: &str, v: usize) -> Result<(), SlamError> {
     }
 }
 
-/// A count of keyframes in the seen-through record (its counters are 8-bit): 1..=255.
-fn keyframe_count(field: &str, v: usize) -> Result<(), SlamError> {
-    if (1..=255).contains(&v) {
-        Ok(())
-    } else {
-        Err(bad(field, format!("{v} must be in 1..=255")))
-    }
-}
-
-fn beta(field: &str, v: f64) -> Result<(), SlamError> {
-    if v.is_finite() && (0.0..1.0).contains(&v) {
-        Ok(())
-    } else {
-        Err(bad(field, format!("{v} must be in [0, 1)")))
-    }
-}
-
 /// Image preparation (SPEC 7 and 10).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -413,17 +345,6 @@ impl Default for PreprocessConfig {
     }
 }
 
-/// How the map box is chosen.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum SceneBoxMode {
-    /// From the first frame's depth and the sensor range (see [`MapConfig`]).
-    #[default]
-    Auto,
-    /// `box_min` .. `box_max` (world frame, metres).
-    Explicit,
-}
-
 /// The neural map (SPEC 1).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -436,16 +357,17 @@ pub struct MapConfig {
     pub finest_voxel_m: f64,
     /// SDF truncation, metres (0.05).
     pub truncation_m: f64,
-    /// How the box is chosen.
-    pub scene_box: SceneBoxMode,
-    /// Explicit box, lower corner (world, metres).
-    pub box_min: [f64; 3],
-    /// Explicit box, upper corner.
-    pub box_max: [f64; 3],
+    /// A fixed map box, world frame, metres: `[[min x, y, z], [max x, y, z]]`. Absent: the box
+    /// is made from the first frame ([`crate::scene_box`]).
+    pub bounds_m: Option<[[f64; 3]; 2]>,
     /// Automatic box: margin around the first frame's back-projected depth, metres (0.5).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub box_margin_m: f64,
     /// Automatic box: it reaches at least this far from the first camera centre along every
     /// axis, metres (5: the far plane; the camera may turn towards anything it can measure).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub box_reach_m: f64,
 }
 
@@ -456,9 +378,7 @@ impl Default for MapConfig {
             base_resolution: 16.0,
             finest_voxel_m: 0.02,
             truncation_m: 0.05,
-            scene_box: SceneBoxMode::Auto,
-            box_min: [0.0; 3],
-            box_max: [0.0; 3],
+            bounds_m: None,
             box_margin_m: 0.5,
             box_reach_m: 5.0,
         }
@@ -474,18 +394,18 @@ pub struct RenderSettings {
     /// Samples over the measured depth +- surface_range_m (21).
     pub n_surface: usize,
     /// Near plane, metres (0).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub near_m: f64,
     /// Far plane, metres (5); also the largest usable depth.
     pub far_m: f64,
     /// Half width of the near-surface samples, metres (0.25).
     pub surface_range_m: f64,
-    /// Jitter every sample, a new draw every iteration (the code: true).
-    pub jitter: bool,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        Self { n_uniform: 64, n_surface: 21, near_m: 0.0, far_m: 5.0, surface_range_m: 0.25, jitter: true }
+        Self { n_uniform: 64, n_surface: 21, near_m: 0.0, far_m: 5.0, surface_range_m: 0.25 }
     }
 }
 
@@ -509,6 +429,8 @@ pub struct LossSettings {
     /// Depth weight (TUM 0.1, BONN 0.01).
     pub depth: f64,
     /// Depth term form.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub depth_form: DepthForm,
     /// Free-space weight (TUM 10, BONN 5).
     pub free_space: f64,
@@ -519,6 +441,8 @@ pub struct LossSettings {
     /// Outlier test factor on `|D - D^| / sqrt(V)` against the batch median (6; 0 = off).
     pub outlier_factor: f64,
     /// Drop rays whose depth lies beyond the map box (true).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub drop_outside_box: bool,
 }
 
@@ -601,6 +525,8 @@ pub struct EdgeConfig {
     /// Huber threshold of the residual, pixels (0.3).
     pub huber_delta_px: f64,
     /// Residuals at or beyond this are dropped, pixels (10).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub max_residual_px: f64,
     /// Edge pixels this close to a moving pixel (in either frame) are dropped, pixels (6).
     pub mask_margin_px: usize,
@@ -644,12 +570,16 @@ pub struct MotionConfig {
     /// Fundamental matrix, Sampson threshold (the code's 85th percentile per window).
     pub epipolar: rodyn_vision::EpipolarMaskConfig,
     /// Thresholds of the depth-consistency check.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub depth: rodyn_vision::DepthCheckConfig,
     /// Carry the last keyframe's flow-warp and depth-check masks to the frames after it
     /// (beyond the paper; [`rodyn_vision::carry_mask`]), so what the network does not know
     /// stays masked between keyframes (true).
     pub carry: bool,
     /// Depth agreement of the carried mask.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub carry_depth: rodyn_vision::CarryConfig,
     /// Map-consistency veto (beyond the paper): a part's region whose measured points lie on
     /// the static map's surface is static after all. See [`MapCheckConfig`].
@@ -659,11 +589,15 @@ pub struct MotionConfig {
     /// Regions of the flow mask, the depth check, the carried and the seen-through parts
     /// smaller than this share of the image are dropped before the map check (0: keep all).
     /// 0.002: ~370 px of the 496x368 TUM image, a person across the room covers ~2%.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub min_region_share: f64,
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].
     pub seen: SeenConfig,
     /// The grid the map check and the seen-through part check points on. See [`GridConfig`].
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub grid: GridConfig,
 }
 
@@ -695,24 +629,42 @@ pub struct SeenConfig {
     /// On (true); `--no-seen`.
     pub enabled: bool,
     /// Voxel edge, metres (0.05; larger where the box would need more than 4M voxels).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub voxel_m: f64,
     /// Keyframe rays carved: every this many pixels in x and y (2).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub carve_stride_px: usize,
     /// A ray is free up to its depth times (1 - `margin_rel`) minus `margin_m` (0.02, 0.05 m):
     /// depth noise and pose error keep the surface itself out of the free space.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub margin_rel: f64,
     /// See `margin_rel`, metres.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub margin_m: f64,
     /// Seeds: seen through by at least this many keyframes (2).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub min_keyframes: usize,
     /// A voxel is a static surface where this many keyframes measured it outside their motion
     /// masks (2): a person the masks missed in one keyframe does not make his place static.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub static_keyframes: usize,
     /// A voxel that this many keyframes measured under their motion masks is static (8).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub static_after: usize,
     /// Growth from the seeds, check-grid steps at most (8).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub grow_steps: usize,
     /// A region needs at least this many seeds (12, ~190 pixels at stride 4).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub min_points: usize,
 }
 
@@ -742,8 +694,12 @@ pub struct TrimConfig {
     /// On (true).
     pub enabled: bool,
     /// Window radius, processed pixels (24: wider than the spill seen on people).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub radius_px: usize,
     /// Depth behind the local foreground still kept, metres (0.4: a body's depth relief).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub tolerance_m: f64,
 }
 
@@ -764,27 +720,43 @@ pub struct MapCheckConfig {
     /// A point is on the map's surface where |SDF| is below this, in units of the truncation
     /// (0.5: within half of `map.truncation_m`; free space is trained to 1), and the map holds
     /// free space in front of it.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub sdf_tolerance: f64,
     /// A region is static where at least this share of its checked points is on the surface
     /// (0.5).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub static_share: f64,
     /// Regions with fewer checked points keep their label (8).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub min_points: usize,
     /// A piece split off at a depth step is judged on its own only with at least this many
     /// checked points (32, ~500 pixels at stride 4); smaller pieces (strips along the steps of
     /// a poorly mapped object) are judged with the whole region.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub split_min_points: usize,
     /// The network's mask is also checked against the flow window's keyframes (true): a point
     /// is static where one measured it (within `witness_rel` plus `witness_abs_m`) outside its
     /// mask and none saw through it; the map's SDF is weak in space first seen frames ago.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub keyframe_witness: bool,
     /// Relative depth tolerance of the keyframe witness (0.05).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub witness_rel: f64,
     /// Absolute depth tolerance of the keyframe witness, metres (0.03).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub witness_abs_m: f64,
     /// In a region found static, a cluster of at least this many checked points in free space
     /// (the map reads free and a window keyframe saw through them) stays moving (32, ~500
     /// pixels at stride 4; 0: off): a person in front of a desk with no depth step between.
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub free_cluster_points: usize,
 }
 
@@ -838,12 +810,16 @@ pub struct MappingConfig {
     /// Rays per BA iteration from the keyframe database (2048).
     pub rays: usize,
     /// Current-frame rays per BA iteration: max(rays / keyframes, this) (100).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub min_frame_rays: usize,
     /// Map learning rate (TUM 0.01, BONN 0.001).
     pub lr: f64,
     /// Keyframe pose learning rate (0.001; 0 freezes the poses).
     pub pose_lr: f64,
     /// Keyframe poses step once per this many BA iterations, on the summed gradients (5).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub pose_step_every: usize,
     /// Rays stored per keyframe (the code's int(0.05 x 464 x 624) = 14476).
     pub keyframe_rays: usize,
@@ -856,10 +832,6 @@ pub struct MappingConfig {
     pub first_frame_rays: usize,
     /// Smoothness weight (TUM 1e-4, BONN 0).
     pub smoothness_weight: f64,
-    /// Smoothness lattice points per axis (63).
-    pub smoothness_points: usize,
-    /// Smoothness lattice spacing, metres (0.04).
-    pub smoothness_spacing_m: f64,
     /// Smoothness every this many BA iterations, its weight scaled by it (5; the code: 1).
     pub smoothness_every: usize,
 }
@@ -879,8 +851,6 @@ impl Default for MappingConfig {
             first_frame_iterations: 2000,
             first_frame_rays: 2048,
             smoothness_weight: 1e-4,
-            smoothness_points: 63,
-            smoothness_spacing_m: 0.04,
             smoothness_every: 5,
         }
     }
@@ -893,6 +863,8 @@ pub struct MeshConfig {
     /// Marching-cubes voxel, metres (0.03).
     pub voxel_m: f64,
     /// Samples with |SDF| >= this (units of the truncation) count as far from any surface (3).
+    /// Not a setting of a run (fixed at its default there); a parameter of the code.
+    #[serde(skip)]
     pub skip_abs_sdf: f64,
 }
 
@@ -920,40 +892,47 @@ mod tests {
     }
 
     #[test]
+    fn the_resolved_configuration_stays_small() {
+        // What a user can set: at most 60 leaf keys (issue 31), counted as `rodyn run` writes
+        // them into OUT/config.toml.
+        let text = SlamConfig::default().to_toml().unwrap();
+        let keys: Vec<&str> = text
+            .lines()
+            .filter(|l| l.split_once(" = ").is_some_and(|(k, _)| k.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')))
+            .collect();
+        assert!(keys.len() <= 60, "{} keys:\n{}", keys.len(), keys.join("\n"));
+    }
+
+    #[test]
     fn unknown_keys_and_bad_values_name_the_field() {
         let e = SlamConfig::from_toml("[tracking]\niterationz = 3\n", "my.toml").unwrap_err().to_string();
         assert!(e.contains("my.toml") && e.contains("iterationz"), "{e}");
         let e = SlamConfig::from_toml("[mapping]\nlr = -1.0\n", "x").unwrap_err().to_string();
         assert!(e.contains("mapping.lr"), "{e}");
-        let e = SlamConfig::from_toml("[map]\nscene_box = \"explicit\"\n", "x").unwrap_err().to_string();
-        assert!(e.contains("map.box_min/box_max"), "{e}");
+        let e = SlamConfig::from_toml("[map]\nbounds_m = [[0.0, 0.0, 0.0], [1.0, -1.0, 1.0]]\n", "x").unwrap_err().to_string();
+        assert!(e.contains("map.bounds_m") && e.contains("axis 1"), "{e}");
         let e = SlamConfig::from_toml("[render]\nfar_m = nan\n", "x").unwrap_err().to_string();
         assert!(e.contains("render.far_m"), "{e}");
-        // The depth trim, the carried mask, the speck filter, the non-keyframe rule.
         for (toml, field) in [
-            ("[motion.trim]\ntolerance_m = 0.0\n", "motion.trim.tolerance_m"),
-            ("[motion.carry_depth]\nabs_m = -0.1\n", "motion.carry_depth"),
-            ("[motion.grid]\ndepth_step_rel = -1.0\n", "motion.grid.depth_step_rel"),
-            ("[motion.map_check]\nwitness_rel = nan\n", "motion.map_check.witness_rel"),
-            ("[motion.map_check]\nwitness_abs_m = -0.1\n", "motion.map_check.witness_abs_m"),
-            ("[motion.trim]\nradius_px = 1000\n", "motion.trim.radius_px"),
-            ("[motion]\nmin_region_share = 1.5\n", "motion.min_region_share"),
-            ("[motion]\nmin_region_share = -0.1\n", "motion.min_region_share"),
             ("[map]\nfinest_voxel_m = 1e-7\n", "map.finest_voxel_m"),
             ("[map]\nbase_resolution = 1e9\n", "map.base_resolution"),
             ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),
-            ("[motion.seen]\nvoxel_m = 0.0\n", "motion.seen.voxel_m"),
-            ("[motion.seen]\nmin_keyframes = 300\n", "motion.seen.min_keyframes"),
-            ("[motion.seen]\nmargin_rel = 1.0\n", "motion.seen.margin_rel"),
-            ("[motion.seen]\nmargin_m = -0.1\n", "motion.seen.margin_m"),
-            ("[motion.seen]\ncarve_stride_px = 0\n", "motion.seen.carve_stride_px"),
-            ("[motion.grid]\nstride_px = 0\n", "motion.grid.stride_px"),
-            ("[motion.seen]\nmin_points = 0\n", "motion.seen.min_points"),
-            ("[motion.seen]\nstatic_keyframes = 0\n", "motion.seen.static_keyframes"),
-            ("[motion.seen]\nstatic_after = 256\n", "motion.seen.static_after"),
         ] {
             let e = SlamConfig::from_toml(toml, "x").unwrap_err().to_string();
             assert!(e.contains(field), "{toml}: {e}");
+        }
+        // The code's fixed parameters are not settings: a file that sets one is refused, naming it.
+        for (toml, key) in [
+            ("[motion.trim]\ntolerance_m = 0.3\n", "tolerance_m"),
+            ("[motion]\nmin_region_share = 0.01\n", "min_region_share"),
+            ("[motion.seen]\nvoxel_m = 0.1\n", "voxel_m"),
+            ("[motion.grid]\nstride_px = 2\n", "grid"),
+            ("[motion.map_check]\nkeyframe_witness = false\n", "keyframe_witness"),
+            ("[motion.epipolar.fundamental]\nconfidence = 0.99\n", "confidence"),
+            ("[edge.canny]\nnorm = \"L2\"\n", "norm"),
+        ] {
+            let e = SlamConfig::from_toml(toml, "x.toml").unwrap_err().to_string();
+            assert!(e.contains("x.toml") && e.contains(key), "{toml}: {e}");
         }
         assert!(Preset::from_name("nope").unwrap_err().to_string().contains("tum, bonn"));
     }

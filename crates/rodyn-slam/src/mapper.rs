@@ -189,6 +189,10 @@ pub fn frame_rays(
         .collect()
 }
 
+/// The smoothness lattice (SPEC 3): points per axis and their spacing, metres (2.5 m across).
+const SMOOTHNESS_POINTS: usize = 63;
+const SMOOTHNESS_SPACING_M: f64 = 0.04;
+
 /// What one mapping step runs: the pass's mode, its jitter seed and the smoothness term
 /// (lattice and weight) if any.
 struct Step {
@@ -290,8 +294,8 @@ pub fn bundle_adjust(
     let mut summed = vec![[0.0f64; 6]; n_kf];
     let smooth_cfg = SmoothnessConfig {
         weight: mp.smoothness_weight * mp.smoothness_every as f64,
-        points_per_axis: mp.smoothness_points,
-        spacing_m: mp.smoothness_spacing_m,
+        points_per_axis: SMOOTHNESS_POINTS,
+        spacing_m: SMOOTHNESS_SPACING_M,
         margin_m: 0.0,
     };
     let frame_n = (mp.rays / n_kf).max(mp.min_frame_rays);

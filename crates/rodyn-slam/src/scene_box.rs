@@ -9,7 +9,7 @@
 //! are dropped from the loss (the released code's filter), counted per frame in
 //! `FrameReport::rays_outside_box`.
 
-use crate::config::{SceneBoxMode, SlamConfig};
+use crate::config::SlamConfig;
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::SlamError;
 use rodyn_field::SceneBox;
@@ -23,13 +23,13 @@ pub fn scene_box(
     world_from_cam: &Se3,
 ) -> Result<SceneBox, SlamError> {
     let m = &cfg.map;
-    if m.scene_box == SceneBoxMode::Explicit {
-        return Ok(SceneBox { min: m.box_min, max: m.box_max });
+    if let Some([min, max]) = m.bounds_m {
+        return Ok(SceneBox { min, max });
     }
     if first.map_pixels.is_empty() {
         return Err(SlamError::Frame {
             index: 0,
-            message: "the first frame has no usable depth: the automatic map box needs it (set map.scene_box = \"explicit\" with box_min/box_max)".into(),
+            message: "the first frame has no usable depth: the automatic map box needs it (set map.bounds_m to give the box)".into(),
         });
     }
     let c = world_from_cam.translation;

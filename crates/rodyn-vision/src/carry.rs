@@ -23,6 +23,8 @@ pub struct CarryConfig {
     pub abs_m: f32,
     /// Also mark what came in front of the keyframe's static scene (the object's leading
     /// edge, which the keyframe's mask cannot hold). True.
+    /// Not a setting of a run (fixed at the default there); a parameter of the function.
+    #[serde(skip)]
     pub new_occluders: bool,
 }
 

@@ -68,13 +68,7 @@ pub struct SegmentConfig {
     /// Which network. Default `selfie_general` (embedded; see the module docs for why).
     pub model: SegModel,
     /// A pixel is moving when its probability is above this (in `[0, 1]`). Default 0.5, the
-    /// midpoint of the sigmoid the selfie models end in. Their maps are soft along the edges
-    /// (6-7% of the pixels of the walking_xyz and BONN crowd frames lie between 0.1 and 0.9),
-    /// so lowering it grows the mask by a few pixels; the IoU figures in SEGMENT.md use 0.5.
-    /// On the TUM composite (`rodyn synth --composite`) the network alone finds 57% of the
-    /// walkers' pixels at 0.5 and 66% at 0.3 (precision 0.21 and 0.18); in the full SLAM run
-    /// (seed 0) 0.3 left the final mask's IoU at 0.407 (precision 0.52 -> 0.50, recall 0.62 ->
-    /// 0.65) and cost ATE (composite 3.05 -> 3.12 cm, clean slice 2.51 -> 2.78 cm).
+    /// midpoint of the sigmoid the selfie models end in (docs/DECISIONS.md: 0.3 lost).
     pub threshold: f32,
 }
 
