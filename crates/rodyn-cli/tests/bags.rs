@@ -1,12 +1,14 @@
 //! Bags: the TUM slice written as a ROS 2 bag (MCAP) and as a ROS 1 bag by the maintained
 //! Python writers (`scripts/write_bag.py`: `mcap`, `mcap-ros2-support`, zstd chunks as rosbag2
 //! records; `scripts/write_bag1.py`: `rosbags`, lz4 chunks) runs as the TUM folder written from
-//! the bag's own pixels, byte for byte; topics are found or named; truncated bags and wrong
-//! topics fail naming the file and topic.
+//! the bag's own pixels, byte for byte; a RealSense Viewer layout (depth in its own camera) is
+//! registered to the colour camera; topics are found or named; truncated bags and wrong topics
+//! fail naming the file and topic.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use rodyn_geom::Image;
+use rodyn_geom::{Distortion, Image, PinholeCamera, Se3};
 use rodyn_io::image_io::{write_gray16_png, write_rgb_png};
+use rodyn_io::register::register_depth;
 use rodyn_io::{Sequence, SequenceOptions};
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -133,19 +135,69 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     assert!(run(&ros1, "out-ros1") == expected, "the ROS 1 bag's trajectory differs");
     let o = rodyn(&["check", ros1.to_str().unwrap()]);
     assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("8 associated"), "{}", stderr(&o));
-    // The RealSense Viewer's topic layout: depth in the depth camera's frame, refused so.
+    // The RealSense Viewer's layout: depth in its own camera (480x360, f = 400), 1.5 cm and 1
+    // degree from the colour camera, in mm; registered to the colour image when unpacked.
+    let colour_cam = PinholeCamera::new(w, h, cfg.fx, cfg.fy, cfg.cx, cfg.cy, Distortion::none()).unwrap();
+    let depth_cam = PinholeCamera::new(480, 360, 400.0, 400.0, 239.5, 179.5, Distortion::none()).unwrap();
+    let (half, t) = (0.5f64.to_radians(), [-0.015, 0.002, 0.001]);
+    let colour_tf = [t[0], t[1], t[2], 0.0, half.sin(), 0.0, half.cos()];
+    let colour_from_depth = Se3::from_tum(t, [0.0, half.sin(), 0.0, half.cos()]).unwrap();
+    let mut viewer_frames = Vec::new();
+    for (i, frame) in frames.iter().enumerate() {
+        let f = seq.frame(i).unwrap();
+        let own = register_depth(&f.depth_m, &colour_cam, &depth_cam, &colour_from_depth.inverse());
+        let mm: Vec<u8> = own.data().iter().flat_map(|v| ((v * 1000.0).round() as u16).to_le_bytes()).collect();
+        let file = raw.join(format!("{i}.viewer-depth"));
+        std::fs::write(&file, mm).unwrap();
+        let mut fr = frame.clone();
+        fr["depth"] = file.to_str().unwrap().into();
+        viewer_frames.push(fr);
+    }
     let mut viewer = manifest("rgb8");
     viewer["rgb_topic"] = "/device_0/sensor_1/Color_0/image/data".into();
     viewer["depth_topic"] = "/device_0/sensor_0/Depth_0/image/data".into();
-    viewer["info_topic"] = "/device_0/sensor_1/Color_0/info/camera_info".into();
+    viewer["k"] = serde_json::json!([cfg.fx, 0.0, cfg.cx, 0.0, cfg.fy, cfg.cy, 0.0, 0.0, 1.0]);
+    viewer["frames"] = viewer_frames.into();
+    viewer["realsense"] = serde_json::json!({
+        "depth_size": [480, 360], "depth_k": [400.0, 0.0, 239.5, 0.0, 400.0, 179.5, 0.0, 0.0, 1.0],
+        "depth_units": 0.001, "colour_tf": colour_tf, "depth_tf": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+    });
     let (m, rs) = (dir.join("viewer.json"), dir.join("viewer.bag"));
     std::fs::write(&m, viewer.to_string()).unwrap();
     let writer = script.with_file_name("write_bag1.py");
     let o = Command::new("python3").args([writer.as_os_str(), m.as_os_str(), rs.as_os_str()]).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let o = rodyn(&["check", rs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(out.contains("8 associated") && out.contains("depth scale   5000 units per metre"), "{out}");
+    // The registered depth is the colour camera's: it matches the slice's own depth (which is
+    // registered to colour), but for what two resamplings lose along edges.
+    let unpacked = Sequence::open(&rs, &SequenceOptions::default()).unwrap();
+    let (mut both, mut close, mut theirs) = (0usize, 0usize, 0usize);
+    for i in 0..8 {
+        let (a, b) = (unpacked.frame(i).unwrap().depth_m, seq.frame(i).unwrap().depth_m);
+        assert_eq!((a.width(), a.height()), (w, h));
+        for (&x, &y) in a.data().iter().zip(b.data()) {
+            theirs += usize::from(y > 0.0);
+            if x > 0.0 && y > 0.0 {
+                both += 1;
+                close += usize::from((x - y).abs() < 0.02);
+            }
+        }
+    }
+    eprintln!("registered: {both} of the slice's {theirs} depths, {close} within 2 cm");
+    assert!(both as f64 > 0.85 * theirs as f64, "{both} of the slice's {theirs} depths registered");
+    assert!(close as f64 > 0.95 * both as f64, "{close} of {both} registered depths within 2 cm");
+    // Without its colour stream's extrinsics the depth cannot be registered: refused, naming them.
+    viewer["realsense"]["colour_tf"] = serde_json::Value::Null;
+    let (m, rs) = (dir.join("viewer-no-tf.json"), dir.join("viewer-no-tf.bag"));
+    std::fs::write(&m, viewer.to_string()).unwrap();
+    let o = Command::new("python3").args([writer.as_os_str(), m.as_os_str(), rs.as_os_str()]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = rodyn(&["check", rs.to_str().unwrap()]);
     let err = stderr(&o);
-    assert!(!o.status.success() && err.contains("RealSense Viewer") && err.contains("registered"), "{err}");
+    assert!(!o.status.success() && err.contains("RealSense Viewer") && err.contains("Color_0/tf/N"), "{err}");
     // A ROS 1 bag cut short loses its index: refused, naming it.
     let bytes = std::fs::read(&ros1).unwrap();
     let cut1 = dir.join("cut1.bag");

@@ -10,12 +10,19 @@
 //! colour stream: rgb8, bgr8, rgba8, bgra8, mono8 or JPEG/PNG; a depth stream: 16UC1 in mm or
 //! 32FC1 in m, registered to the colour image) or named. Colour and depth are associated by
 //! their header stamps as TUM's are. 32FC1 depth is stored at 1/5000 m (to 13.1 m).
+//!
+//! The RealSense Viewer's recordings (`/device_0/sensor_0/Depth_0/image/data` beside
+//! `/device_0/sensor_1/Color_0/image/data`) hold each sensor's own image: their depth is
+//! registered to the colour camera here ([`crate::register::register_depth`]), from the two
+//! streams' `info/camera_info` and `tf/N` (librealsense's extrinsics from the reference stream
+//! N to each stream) and the depth units (`option/Depth Units/value`, else 1 mm), and stored
+//! at 1/5000 m.
 
 use crate::camera_config::CameraConfig;
 use crate::fsutil::write_atomic;
 use crate::image_io::{decode_rgb, write_gray16_png, write_rgb_png};
 use crate::{IoError, Result};
-use rodyn_geom::{Image, Rgb8};
+use rodyn_geom::{Image, PinholeCamera, Rgb8, Se3};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -110,6 +117,8 @@ struct Stream {
     encoding: String,
     size: (usize, usize),
     count: usize,
+    /// The first message of a camera, transform or number topic (with its wire encoding).
+    first: Option<(String, Vec<u8>)>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -117,18 +126,32 @@ enum Kind {
     Image,
     Compressed,
     Info,
+    Transform,
+    Number,
 }
 
 struct Plan {
     rgb: Stream,
     depth: Stream,
     info: Option<Stream>,
+    /// A RealSense Viewer recording's depth, registered to its colour camera as it is written.
+    register: Option<Registration>,
+}
+
+/// How a RealSense Viewer recording's depth images become the colour camera's.
+struct Registration {
+    depth_cam: PinholeCamera,
+    colour_cam: PinholeCamera,
+    colour_from_depth: Se3,
+    /// Metres per unit of the depth images.
+    units_m: f64,
 }
 
 impl Plan {
-    /// Units per metre of the depth PNGs written: 16UC1 is in mm, 32FC1 metres go to 1/5000 m.
+    /// Units per metre of the depth PNGs written: 16UC1 is in mm, 32FC1 metres and registered
+    /// depth go to 1/5000 m.
     fn depth_scale(&self) -> f64 {
-        if self.depth.encoding == "32FC1" {
+        if self.depth.encoding == "32FC1" || self.register.is_some() {
             5000.0
         } else {
             1000.0
@@ -144,6 +167,8 @@ fn kind_of(schema: &str) -> Option<Kind> {
         "sensor_msgs/msg/Image" | "sensor_msgs/Image" => Some(Kind::Image),
         "sensor_msgs/msg/CompressedImage" | "sensor_msgs/CompressedImage" => Some(Kind::Compressed),
         "sensor_msgs/msg/CameraInfo" | "sensor_msgs/CameraInfo" => Some(Kind::Info),
+        "geometry_msgs/msg/Transform" | "geometry_msgs/Transform" => Some(Kind::Transform),
+        "std_msgs/msg/Float32" | "std_msgs/Float32" => Some(Kind::Number),
         _ => None,
     }
 }
@@ -259,6 +284,7 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
             s.count += 1;
             return Ok(());
         }
+        let wire = encoding;
         let (encoding, size) = match kind {
             Kind::Image => {
                 let m = parse_image(data, encoding).map_err(|e| bad_message(bag, topic, e))?;
@@ -271,8 +297,13 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
                 let c = parse_camera_info(data, encoding).map_err(|e| bad_message(bag, topic, e))?;
                 (c.distortion_model, (c.width, c.height))
             }
+            Kind::Transform => ("transform".to_string(), (0, 0)),
+            Kind::Number => ("number".to_string(), (0, 0)),
         };
-        streams.insert(topic.to_string(), Stream { topic: topic.to_string(), kind, encoding, size, count: 1 });
+        let first =
+            matches!(kind, Kind::Info | Kind::Transform | Kind::Number).then(|| (wire.to_string(), data.to_vec()));
+        let stream = Stream { topic: topic.to_string(), kind, encoding, size, count: 1, first };
+        streams.insert(topic.to_string(), stream);
         Ok(())
     })?;
     let listing = || {
@@ -306,17 +337,10 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
     let rgb = pick(&topics.rgb, "colour", &colour, &["color", "colour", "rgb"])?;
     let depth_fits = |s: &Stream| s.kind == Kind::Image && DEPTH.contains(&s.encoding.as_str());
     let depth = pick(&topics.depth, "depth (16UC1 or 32FC1)", &depth_fits, &["aligned", "depth"])?;
-    // The RealSense Viewer records each sensor's own stream (`/device_0/sensor_0/Depth_0/...`):
-    // depth in the depth camera's frame, not registered to the colour image.
-    if depth.topic.starts_with("/device_") && depth.topic.contains("/Depth_") {
-        return Err(IoError::Config {
-            path: bag.to_path_buf(),
-            message: format!(
-                "{} is a RealSense Viewer depth stream, in the depth camera's frame: rodyn needs depth \
-                 registered to the colour image (record through the ROS wrapper with align_depth)",
-                depth.topic
-            ),
-        });
+    // The RealSense Viewer records each sensor's own stream: its depth is registered here.
+    if let Some(register) = realsense_registration(bag, &streams, &rgb, &depth)? {
+        let info = streams.get(&format!("{}/info/camera_info", stream_ns(&rgb.topic))).cloned();
+        return Ok(Plan { rgb, depth, info, register: Some(register) });
     }
     if rgb.kind == Kind::Image && depth.size != rgb.size {
         return Err(IoError::Config {
@@ -333,7 +357,93 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
     let mut infos: Vec<&Stream> = streams.values().filter(|s| s.kind == Kind::Info && s.size == depth.size).collect();
     infos.sort_by_key(|s| (!ns(&rgb.topic).starts_with(&ns(&s.topic)), s.topic.clone()));
     let info = infos.first().map(|s| (*s).clone());
-    Ok(Plan { rgb, depth, info })
+    Ok(Plan { rgb, depth, info, register: None })
+}
+
+/// A RealSense Viewer stream's namespace: `/device_0/sensor_0/Depth_0` of its
+/// `.../image/data`.
+fn stream_ns(topic: &str) -> &str {
+    topic.strip_suffix("/image/data").unwrap_or(topic)
+}
+
+/// The registration of a RealSense Viewer recording's depth (`/device_N/sensor_S/Depth_I/...`)
+/// to its colour stream; None for other depth topics.
+fn realsense_registration(
+    bag: &Path,
+    streams: &BTreeMap<String, Stream>,
+    rgb: &Stream,
+    depth: &Stream,
+) -> Result<Option<Registration>> {
+    let viewer = |t: &str, kind: &str| t.starts_with("/device_") && t.contains(kind) && t.ends_with("/image/data");
+    if !viewer(&depth.topic, "/Depth_") {
+        return Ok(None);
+    }
+    let missing = |what: String| IoError::Config {
+        path: bag.to_path_buf(),
+        message: format!(
+            "{} is a RealSense Viewer depth stream; registering it to the colour image needs {what}",
+            depth.topic
+        ),
+    };
+    if !viewer(&rgb.topic, "/Color_") || rgb.kind != Kind::Image {
+        return Err(missing(format!("its colour stream /device_N/sensor_S/Color_I/image/data (found {})", rgb.topic)));
+    }
+    let (dns, cns) = (stream_ns(&depth.topic), stream_ns(&rgb.topic));
+    let first = |topic: &str| -> Result<(&str, &[u8])> {
+        let s = streams.get(topic).ok_or_else(|| missing(topic.to_string()))?;
+        let (wire, data) = s.first.as_ref().ok_or_else(|| missing(topic.to_string()))?;
+        Ok((wire.as_str(), data.as_slice()))
+    };
+    let camera = |ns: &str| -> Result<PinholeCamera> {
+        let topic = format!("{ns}/info/camera_info");
+        let (wire, data) = first(&topic)?;
+        let info = parse_camera_info(data, wire).map_err(|e| bad_message(bag, &topic, e))?;
+        let cfg = info.config(1000.0).map_err(|e| bad_message(bag, &topic, e))?;
+        cfg.camera().map_err(|e| bad_message(bag, &topic, e))
+    };
+    let (depth_cam, colour_cam) = (camera(dns)?, camera(cns)?);
+    if (depth_cam.width, depth_cam.height) != depth.size || (colour_cam.width, colour_cam.height) != rgb.size {
+        return Err(missing("camera infos of the images' sizes".into()));
+    }
+    // Each stream's extrinsics from the same reference stream: `tf/N`, N the reference's index.
+    let tf_of = |ns: &str| -> Vec<&Stream> {
+        let prefix = format!("{ns}/tf/");
+        streams.values().filter(|s| s.kind == Kind::Transform && s.topic.starts_with(&prefix)).collect()
+    };
+    let (dtf, ctf) = (tf_of(dns), tf_of(cns));
+    let reference = |s: &Stream| s.topic.rsplit('/').next().unwrap_or("").to_string();
+    let pair = dtf.iter().find_map(|d| ctf.iter().find(|c| reference(c) == reference(d)).map(|c| (*d, *c)));
+    let Some((dtf, ctf)) = pair else {
+        return Err(missing(format!("{dns}/tf/N and {cns}/tf/N from one reference stream N")));
+    };
+    let transform = |s: &Stream| -> Result<Se3> {
+        let (wire, data) = first(&s.topic)?;
+        parse_transform(data, wire).map_err(|e| bad_message(bag, &s.topic, e))
+    };
+    let colour_from_depth = transform(ctf)? * transform(dtf)?.inverse();
+    let sensor = dns.rsplit_once('/').map_or(dns, |(a, _)| a);
+    let units_topic = format!("{sensor}/option/Depth Units/value");
+    let units_m = match streams.get(&units_topic).and_then(|s| s.first.as_ref()) {
+        Some((wire, data)) => parse_f32(data, wire).map_err(|e| bad_message(bag, &units_topic, e))? as f64,
+        None => 0.001,
+    };
+    if !(units_m.is_finite() && units_m > 0.0 && units_m < 1.0) {
+        return Err(bad_message(bag, &units_topic, format!("depth units {units_m} m")));
+    }
+    Ok(Some(Registration { depth_cam, colour_cam, colour_from_depth, units_m }))
+}
+
+/// `geometry_msgs/Transform` (translation, then the rotation's x y z w) as the motion it is.
+fn parse_transform(data: &[u8], encoding: &str) -> Result<Se3, String> {
+    let mut c = Cdr::new(data, encoding)?;
+    let v: Vec<f64> = (0..7).map(|_| c.f64()).collect::<Result<_, _>>()?;
+    Se3::from_tum([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]])
+        .ok_or_else(|| format!("not a rigid motion: translation {:?}, rotation {:?}", &v[..3], &v[3..]))
+}
+
+/// `std_msgs/Float32`.
+fn parse_f32(data: &[u8], encoding: &str) -> Result<f32, String> {
+    Ok(f32::from_bits(Cdr::new(data, encoding)?.u32()?))
 }
 
 /// Second pass: the frames and lists (stamps of the headers), and the camera file.
@@ -360,7 +470,14 @@ fn write_frames(bag: &Path, plan: &Plan, out: &Path) -> Result<()> {
             n_rgb += 1;
         } else if topic == plan.depth.topic {
             let m = parse_image(data, encoding).map_err(err)?;
-            let depth = depth_image(&m, depth_scale).map_err(|e| bad_message(bag, topic, e))?;
+            let mut depth = depth_image(&m, depth_scale).map_err(|e| bad_message(bag, topic, e))?;
+            if let Some(r) = &plan.register {
+                let metres = Image::from_fn(m.width, m.height, |x, y| (f64::from(depth[(x, y)]) * r.units_m) as f32);
+                let seen = crate::register::register_depth(&metres, &r.depth_cam, &r.colour_cam, &r.colour_from_depth);
+                depth = Image::from_fn(seen.width(), seen.height(), |x, y| {
+                    (f64::from(seen[(x, y)]) * depth_scale).round().clamp(0.0, 65535.0) as u16
+                });
+            }
             let name = format!("depth/{n_depth:06}.png");
             write_gray16_png(&out.join(&name), &depth)?;
             let _ = writeln!(depth_txt, "{} {name}", stamp_text(m.stamp));

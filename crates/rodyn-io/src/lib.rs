@@ -31,6 +31,7 @@ pub mod image_io;
 pub mod layouts;
 mod lists;
 pub mod ply;
+pub mod register;
 mod sequence;
 mod trajectory;
 
