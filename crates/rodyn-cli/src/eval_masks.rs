@@ -5,8 +5,8 @@
 //! motion-mask part found, as it came, after its depth trim and after the map check.
 
 use anyhow::Result;
-use rodyn_run::mask_score::{score, score_parts};
 use clap::Args;
+use rodyn_run::mask_score::{score, score_parts};
 use std::path::PathBuf;
 
 /// Arguments of `rodyn eval masks`.

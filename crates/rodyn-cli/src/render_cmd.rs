@@ -2,14 +2,14 @@
 //! (by default the run's own trajectory), and, with the sequence, side-by-side sheets with the
 //! input frames (the paper's Fig. 3: the map fills holes and holds no people).
 
-use rodyn_run::map_file::read_map;
-use rodyn_run::outputs::incomplete;
-use rodyn_run::render::{depth_picture, input_frame, recorded_sequence, render_view, side_by_side};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use rodyn_field::Engine;
 use rodyn_geom::{Image, Rgb8};
 use rodyn_io::Trajectory;
+use rodyn_run::map_file::read_map;
+use rodyn_run::outputs::incomplete;
+use rodyn_run::render::{depth_picture, input_frame, recorded_sequence, render_view, side_by_side};
 use std::path::PathBuf;
 
 /// Arguments of `rodyn render`.

@@ -2,11 +2,11 @@
 
 use crate::info::SequenceArgs;
 use crate::masks::MaskSource;
-use rodyn_run::outputs::{self, check_out, mark_incomplete, prepare_out, FrameTiming, RunOutputs, INCOMPLETE, MARKER};
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use rodyn_io::{Sequence, StampedPose};
+use rodyn_run::outputs::{self, check_out, mark_incomplete, prepare_out, FrameTiming, RunOutputs, INCOMPLETE, MARKER};
 use rodyn_slam::{Frame, FrameReport, Preset, Slam, SlamConfig};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,10 +1,10 @@
 //! What `rodyn run` writes into OUT: config.toml, trajectory.txt, timing.json, map/, mesh.ply,
 //! metrics.json. Every file is written atomically (a failure never leaves half a file).
 
+use crate::mask_score::{PART_KEPT, PART_TRIMMED, PART_VETOED};
 use anyhow::{bail, Context, Result};
 use rodyn_eval::{ate, rpe, AteOptions};
 use rodyn_io::{write_atomic, StampedPose, Trajectory};
-use crate::mask_score::{PART_KEPT, PART_TRIMMED, PART_VETOED};
 use rodyn_slam::{FrameReport, Preset, Slam, SlamConfig};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};

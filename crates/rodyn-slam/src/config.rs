@@ -898,7 +898,10 @@ mod tests {
         let text = SlamConfig::default().to_toml().unwrap();
         let keys: Vec<&str> = text
             .lines()
-            .filter(|l| l.split_once(" = ").is_some_and(|(k, _)| k.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')))
+            .filter(|l| {
+                l.split_once(" = ")
+                    .is_some_and(|(k, _)| k.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_'))
+            })
             .collect();
         assert!(keys.len() <= 60, "{} keys:\n{}", keys.len(), keys.join("\n"));
     }
@@ -909,7 +912,9 @@ mod tests {
         assert!(e.contains("my.toml") && e.contains("iterationz"), "{e}");
         let e = SlamConfig::from_toml("[mapping]\nlr = -1.0\n", "x").unwrap_err().to_string();
         assert!(e.contains("mapping.lr"), "{e}");
-        let e = SlamConfig::from_toml("[map]\nbounds_m = [[0.0, 0.0, 0.0], [1.0, -1.0, 1.0]]\n", "x").unwrap_err().to_string();
+        let e = SlamConfig::from_toml("[map]\nbounds_m = [[0.0, 0.0, 0.0], [1.0, -1.0, 1.0]]\n", "x")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("map.bounds_m") && e.contains("axis 1"), "{e}");
         let e = SlamConfig::from_toml("[render]\nfar_m = nan\n", "x").unwrap_err().to_string();
         assert!(e.contains("render.far_m"), "{e}");

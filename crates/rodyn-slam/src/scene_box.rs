@@ -29,7 +29,9 @@ pub fn scene_box(
     if first.map_pixels.is_empty() {
         return Err(SlamError::Frame {
             index: 0,
-            message: "the first frame has no usable depth: the automatic map box needs it (set map.bounds_m to give the box)".into(),
+            message:
+                "the first frame has no usable depth: the automatic map box needs it (set map.bounds_m to give the box)"
+                    .into(),
         });
     }
     let c = world_from_cam.translation;

@@ -4,8 +4,8 @@
 use super::stats::{pooled_std, summary, welch, Summary};
 use super::suite::Suite;
 use super::{job_state, read_json, Job, JobState, RESULT};
-use rodyn_run::report::escape;
 use anyhow::{Context, Result};
+use rodyn_run::report::escape;
 use serde_json::Value;
 use std::collections::BTreeSet;
 use std::fmt::Write as _;

@@ -8,10 +8,10 @@ mod slurm;
 mod stats;
 mod suite;
 
-use rodyn_run::report::read_json;
 use crate::synth::SynthArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use rodyn_run::report::read_json;
 use serde_json::{json, Value};
 use std::collections::VecDeque;
 use std::io::{IsTerminal as _, Write};
