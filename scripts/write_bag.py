@@ -7,8 +7,12 @@ maintained writers from PyPI (`mcap`, `mcap-ros2-support`); for rodyn's bag test
 MANIFEST: {"width": W, "height": H, "k": [9 floats], "d": [5 floats], "rgb_topic": ...,
 "depth_topic": ..., "info_topic": ..., "rgb_encoding": "rgb8" | "bgr8",
 "frames": [{"sec": S, "nanosec": N, "rgb": "file", "depth": "file"}, ...]}; each frame's
-`rgb` holds W*H*3 bytes in RGB order, `depth` W*H little-endian uint16 millimetres.
+`rgb` holds W*H*3 bytes in RGB order, `depth` W*H little-endian uint16 millimetres. With
+"depth_compressed": true the depth is a `sensor_msgs/CompressedImage` in image_transport's
+compressedDepth format ("16UC1; compressedDepth png": a 12-byte header, then the frame's
+`depth_png`, a 16-bit PNG of the millimetres).
 """
+import struct
 import json
 import sys
 
@@ -28,6 +32,7 @@ INFO = (
     + "MSG: sensor_msgs/RegionOfInterest\nuint32 x_offset\nuint32 y_offset\nuint32 height\n"
     "uint32 width\nbool do_rectify\n"
 )
+COMPRESSED = "std_msgs/Header header\nstring format\nuint8[] data\n" + SEP + HEADER + SEP + TIME
 
 
 def main(manifest_path, out_path):
@@ -38,6 +43,7 @@ def main(manifest_path, out_path):
         writer = Writer(out)
         image = writer.register_msgdef("sensor_msgs/msg/Image", IMAGE)
         info = writer.register_msgdef("sensor_msgs/msg/CameraInfo", INFO)
+        compressed = writer.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED)
         for frame in m["frames"]:
             stamp = {"sec": frame["sec"], "nanosec": frame["nanosec"]}
             t = frame["sec"] * 1_000_000_000 + frame["nanosec"]
@@ -62,8 +68,18 @@ def main(manifest_path, out_path):
             # The depth a few ms after the colour, as a real camera's streams come.
             dt = frame["nanosec"] + 3_000_000
             dstamp = {"sec": frame["sec"] + dt // 1_000_000_000, "nanosec": dt % 1_000_000_000}
+            dheader = {"stamp": dstamp, "frame_id": "camera_color_optical_frame"}
+            if m.get("depth_compressed"):
+                with open(frame["depth_png"], "rb") as f:
+                    # compressed_depth_image_transport's ConfigHeader: format (int32) and the two
+                    # quantisation parameters of 32FC1 (float32), then the PNG.
+                    data = struct.pack("<iff", 0, 0.0, 0.0) + f.read()
+                writer.write_message(m["depth_topic"], compressed, {
+                    "header": dheader, "format": "16UC1; compressedDepth png", "data": data,
+                }, log_time=t + 3_000_000, publish_time=t + 3_000_000)
+                continue
             writer.write_message(m["depth_topic"], image, {
-                "header": {"stamp": dstamp, "frame_id": "camera_color_optical_frame"},
+                "header": dheader,
                 "height": h, "width": w, "encoding": "16UC1", "is_bigendian": 0, "step": w * 2,
                 "data": depth,
             }, log_time=t + 3_000_000, publish_time=t + 3_000_000)

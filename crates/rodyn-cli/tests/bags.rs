@@ -70,7 +70,8 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
         let (rgb_file, depth_file) = (raw.join(format!("{i}.rgb")), raw.join(format!("{i}.depth")));
         std::fs::write(&rgb_file, rgb_bytes).unwrap();
         std::fs::write(&depth_file, depth_bytes).unwrap();
-        frames.push(serde_json::json!({"sec": sec, "nanosec": nsec, "rgb": rgb_file, "depth": depth_file}));
+        let depth_png = folder.join(format!("depth/{i}.png"));
+        frames.push(serde_json::json!({"sec": sec, "nanosec": nsec, "rgb": rgb_file, "depth": depth_file, "depth_png": depth_png}));
         write_rgb_png(&folder.join(format!("rgb/{i}.png")), &f.rgb).unwrap();
         write_gray16_png(&folder.join(format!("depth/{i}.png")), &mm).unwrap();
         writeln!(rgb_txt, "{sec}.{nsec:09} rgb/{i}.png").unwrap();
@@ -105,6 +106,14 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     let bag = write_bag("slice", "rgb8", "mcap");
     let bgr = write_bag("slice-bgr", "bgr8", "mcap");
     let ros1 = write_bag("slice-ros1", "bgr8", "bag");
+    // Depth as image_transport's compressedDepth (a 16-bit PNG of the millimetres).
+    let mut packed = manifest("rgb8");
+    packed["depth_compressed"] = true.into();
+    packed["depth_topic"] = "/camera/aligned_depth_to_color/image_raw/compressedDepth".into();
+    let (m, cdepth) = (dir.join("cdepth.json"), dir.join("cdepth.mcap"));
+    std::fs::write(&m, packed.to_string()).unwrap();
+    let o = Command::new("python3").args([script.as_os_str(), m.as_os_str(), cdepth.as_os_str()]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
 
     // `rodyn check` unpacks it and finds the topics and the camera by type.
     let o = rodyn(&["check", bag.to_str().unwrap()]);
@@ -133,6 +142,7 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     assert!(run(&bag, "out-bag") == expected, "the bag's trajectory differs from its pixels' TUM folder's");
     assert!(run(&bgr, "out-bgr") == expected, "a bgr8 bag's trajectory differs");
     assert!(run(&ros1, "out-ros1") == expected, "the ROS 1 bag's trajectory differs");
+    assert!(run(&cdepth, "out-cdepth") == expected, "the compressedDepth bag's trajectory differs");
     let o = rodyn(&["check", ros1.to_str().unwrap()]);
     assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("8 associated"), "{}", stderr(&o));
     // The RealSense Viewer's layout: depth in its own camera (480x360, f = 400), 1.5 cm and 1

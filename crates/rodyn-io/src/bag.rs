@@ -8,7 +8,8 @@
 //! (ROS 1: chunks raw, bz2 or lz4; the bag must be indexed, as `rosbag record` leaves it); the
 //! messages (CDR for ROS 2, ROS 1's own serialisation) are decoded here for the three types. Topics are found by type and encoding (a
 //! colour stream: rgb8, bgr8, rgba8, bgra8, mono8 or JPEG/PNG; a depth stream: 16UC1 in mm or
-//! 32FC1 in m, registered to the colour image) or named. Colour and depth are associated by
+//! 32FC1 in m, or image_transport's compressedDepth (PNG), registered to the colour image) or
+//! named. Colour and depth are associated by
 //! their header stamps as TUM's are. 32FC1 depth is stored at 1/5000 m (to 13.1 m).
 //!
 //! The RealSense Viewer's recordings (`/device_0/sensor_0/Depth_0/image/data` beside
@@ -20,7 +21,7 @@
 
 use crate::camera_config::CameraConfig;
 use crate::fsutil::write_atomic;
-use crate::image_io::{decode_rgb, write_gray16_png, write_rgb_png};
+use crate::image_io::{decode_depth_raw, decode_rgb, write_gray16_png, write_rgb_png};
 use crate::{IoError, Result};
 use rodyn_geom::{Image, PinholeCamera, Rgb8, Se3};
 use std::collections::BTreeMap;
@@ -151,7 +152,7 @@ impl Plan {
     /// Units per metre of the depth PNGs written: 16UC1 is in mm, 32FC1 metres and registered
     /// depth go to 1/5000 m.
     fn depth_scale(&self) -> f64 {
-        if self.depth.encoding == "32FC1" || self.register.is_some() {
+        if self.depth.encoding.starts_with("32FC1") || self.register.is_some() {
             5000.0
         } else {
             1000.0
@@ -332,17 +333,21 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
             message: format!("no {what} image topic (image and camera topics: {})", listing()),
         })
     };
-    let colour =
-        |s: &Stream| (s.kind == Kind::Image && COLOUR.contains(&s.encoding.as_str())) || s.kind == Kind::Compressed;
+    let compressed_depth = |s: &Stream| s.kind == Kind::Compressed && s.encoding.contains("compressedDepth");
+    let colour = |s: &Stream| {
+        (s.kind == Kind::Image && COLOUR.contains(&s.encoding.as_str()))
+            || (s.kind == Kind::Compressed && !compressed_depth(s))
+    };
     let rgb = pick(&topics.rgb, "colour", &colour, &["color", "colour", "rgb"])?;
-    let depth_fits = |s: &Stream| s.kind == Kind::Image && DEPTH.contains(&s.encoding.as_str());
-    let depth = pick(&topics.depth, "depth (16UC1 or 32FC1)", &depth_fits, &["aligned", "depth"])?;
+    let depth_fits =
+        |s: &Stream| (s.kind == Kind::Image && DEPTH.contains(&s.encoding.as_str())) || compressed_depth(s);
+    let depth = pick(&topics.depth, "depth (16UC1 or 32FC1, or compressedDepth)", &depth_fits, &["aligned", "depth"])?;
     // The RealSense Viewer records each sensor's own stream: its depth is registered here.
     if let Some(register) = realsense_registration(bag, &streams, &rgb, &depth)? {
         let info = streams.get(&format!("{}/info/camera_info", stream_ns(&rgb.topic))).cloned();
         return Ok(Plan { rgb, depth, info, register: Some(register) });
     }
-    if rgb.kind == Kind::Image && depth.size != rgb.size {
+    if rgb.kind == Kind::Image && depth.kind == Kind::Image && depth.size != rgb.size {
         return Err(IoError::Config {
             path: bag.to_path_buf(),
             message: format!(
@@ -354,7 +359,10 @@ fn survey(bag: &Path, topics: &BagTopics) -> Result<Plan> {
     }
     // The colour camera's info: the same namespace and size first.
     let ns = |t: &str| t.rsplit_once('/').map_or(String::new(), |(a, _)| a.to_string());
-    let mut infos: Vec<&Stream> = streams.values().filter(|s| s.kind == Kind::Info && s.size == depth.size).collect();
+    // (The size of an image decoded only when written is not known yet.)
+    let size = [&depth, &rgb].into_iter().find(|s| s.kind == Kind::Image).map(|s| s.size);
+    let mut infos: Vec<&Stream> =
+        streams.values().filter(|s| s.kind == Kind::Info && size.is_none_or(|z| s.size == z)).collect();
     infos.sort_by_key(|s| (!ns(&rgb.topic).starts_with(&ns(&s.topic)), s.topic.clone()));
     let info = infos.first().map(|s| (*s).clone());
     Ok(Plan { rgb, depth, info, register: None })
@@ -468,6 +476,13 @@ fn write_frames(bag: &Path, plan: &Plan, out: &Path) -> Result<()> {
             write_rgb_png(&out.join(&name), &rgb)?;
             let _ = writeln!(rgb_txt, "{} {name}", stamp_text(stamp));
             n_rgb += 1;
+        } else if topic == plan.depth.topic && plan.depth.kind == Kind::Compressed {
+            let m = parse_compressed(data, encoding).map_err(err)?;
+            let depth = compressed_depth_image(&m, depth_scale).map_err(|e| bad_message(bag, topic, e))?;
+            let name = format!("depth/{n_depth:06}.png");
+            write_gray16_png(&out.join(&name), &depth)?;
+            let _ = writeln!(depth_txt, "{} {name}", stamp_text(m.stamp));
+            n_depth += 1;
         } else if topic == plan.depth.topic {
             let m = parse_image(data, encoding).map_err(err)?;
             let mut depth = depth_image(&m, depth_scale).map_err(|e| bad_message(bag, topic, e))?;
@@ -689,6 +704,39 @@ fn colour_image(m: &ImageMsg<'_>) -> Result<Image<Rgb8>, String> {
 }
 
 /// A depth image in units of `1 / depth_scale` m (0: none), from 16UC1 or mono16 (mm) or 32FC1 (m).
+/// image_transport's compressedDepth (`16UC1; compressedDepth png`: millimetres;
+/// `32FC1; compressedDepth png`: inverse depth quantised as `a / depth + b`): a 12-byte header
+/// (the format, then `a` and `b` as float32), then a 16-bit PNG. Written at `depth_scale` units
+/// per metre.
+fn compressed_depth_image(m: &CompressedMsg<'_>, depth_scale: f64) -> Result<Image<u16>, String> {
+    let kind = m.format.split(';').next().unwrap_or("").trim();
+    if !m.format.contains("png") && m.format.contains("rvl") {
+        return Err(format!("format {:?}: RVL-compressed depth is not read (record it as png)", m.format));
+    }
+    if m.data.len() < 12 {
+        return Err(format!("a compressedDepth message of {} bytes has no 12-byte header", m.data.len()));
+    }
+    let f32_at = |i: usize| f32::from_le_bytes([m.data[i], m.data[i + 1], m.data[i + 2], m.data[i + 3]]);
+    let raw = decode_depth_raw(Path::new("its PNG"), &m.data[12..]).map_err(|e| e.to_string())?;
+    match kind {
+        "16UC1" | "mono16" => Ok(raw),
+        "32FC1" => {
+            let (a, b) = (f32_at(4) as f64, f32_at(8) as f64);
+            Ok(Image::from_fn(raw.width(), raw.height(), |x, y| {
+                let v = f64::from(raw[(x, y)]);
+                let metres = if v > b && v != 0.0 { a / (v - b) } else { 0.0 };
+                let units = metres * depth_scale;
+                if units.is_finite() && units > 0.0 && units < 65535.5 {
+                    units.round() as u16
+                } else {
+                    0
+                }
+            }))
+        }
+        _ => Err(format!("compressedDepth of {kind:?}; expected 16UC1 or 32FC1")),
+    }
+}
+
 fn depth_image(m: &ImageMsg<'_>, depth_scale: f64) -> Result<Image<u16>, String> {
     let bytes = match m.encoding.as_str() {
         "16UC1" | "mono16" => 2,
@@ -718,4 +766,32 @@ fn depth_image(m: &ImageMsg<'_>, depth_scale: f64) -> Result<Image<u16>, String>
             }
         }
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn compressed_depth_decodes_millimetres_and_quantised_inverse_depth() {
+        let dir = rodyn_testdata::TestDir::new("compressed-depth");
+        let png = dir.join("d.png");
+        write_gray16_png(&png, &Image::from_fn(3, 2, |x, _| [0u16, 150, 40][x])).unwrap();
+        let mut data = [0i32.to_le_bytes(), 100f32.to_le_bytes(), 100f32.to_le_bytes()].concat();
+        data.extend(std::fs::read(&png).unwrap());
+        let msg = |format: &str, data: &[u8]| -> Result<Image<u16>, String> {
+            let owned = CompressedMsg { stamp: (0, 0), format: format.into(), data };
+            compressed_depth_image(&owned, 5000.0)
+        };
+        // 16UC1: the PNG's values as they are (millimetres).
+        assert_eq!(msg("16UC1; compressedDepth png", &data).unwrap().data(), &[0, 150, 40, 0, 150, 40]);
+        // 32FC1: depth = a / (v - b) = 100 / 50 = 2 m at v = 150; none at 0 or below b.
+        assert_eq!(msg("32FC1; compressedDepth png", &data).unwrap().data(), &[0, 10000, 0, 0, 10000, 0]);
+        let e = msg("16UC1; compressedDepth rvl", &data).unwrap_err();
+        assert!(e.contains("RVL"), "{e}");
+        assert!(msg("16UC1; compressedDepth png", &data[..8]).unwrap_err().contains("12-byte header"));
+        assert!(msg("8UC1; compressedDepth png", &data).unwrap_err().contains("8UC1"));
+        assert!(msg("16UC1; compressedDepth png", &data[..40]).is_err(), "a cut PNG is an error, not a panic");
+    }
 }

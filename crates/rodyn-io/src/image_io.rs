@@ -124,11 +124,15 @@ fn decode_jpeg(path: &Path, bytes: &[u8]) -> Result<Image<Rgb8>> {
 /// Reads a raw 16-bit single-channel depth PNG (values in sensor units). Any other format is a
 /// [`IoError::DepthFormat`] error.
 pub fn read_depth_raw(path: &Path) -> Result<Image<u16>> {
-    let bytes = read_bytes(path)?;
+    decode_depth_raw(path, &read_bytes(path)?)
+}
+
+/// [`read_depth_raw`] of PNG bytes already read (errors name `path`).
+pub(crate) fn decode_depth_raw(path: &Path, bytes: &[u8]) -> Result<Image<u16>> {
     if !bytes.starts_with(b"\x89PNG") {
         return Err(IoError::DepthFormat { path: path.to_path_buf(), found: "not a PNG file".into() });
     }
-    let raw = decode_png(path, &bytes, false)?;
+    let raw = decode_png(path, bytes, false)?;
     if raw.color != png::ColorType::Grayscale || raw.bits != png::BitDepth::Sixteen {
         return Err(IoError::DepthFormat {
             path: path.to_path_buf(),
