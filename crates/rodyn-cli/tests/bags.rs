@@ -145,20 +145,26 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     assert!(run(&cdepth, "out-cdepth") == expected, "the compressedDepth bag's trajectory differs");
     let o = rodyn(&["check", ros1.to_str().unwrap()]);
     assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("8 associated"), "{}", stderr(&o));
-    // The RealSense Viewer's layout: depth in its own camera (480x360, f = 400), 1.5 cm and 1
-    // degree from the colour camera, in mm; registered to the colour image when unpacked.
+    // The RealSense Viewer's layout: depth in its own camera (480x360, f = 400), 5 cm and 3
+    // degrees from the colour camera, in units of 0.1 mm; both streams' extrinsics given from a
+    // third reference stream, as librealsense writes them (p_stream = R p_ref + t).
     let colour_cam = PinholeCamera::new(w, h, cfg.fx, cfg.fy, cfg.cx, cfg.cy, Distortion::none()).unwrap();
     let depth_cam = PinholeCamera::new(480, 360, 400.0, 400.0, 239.5, 179.5, Distortion::none()).unwrap();
-    let (half, t) = (0.5f64.to_radians(), [-0.015, 0.002, 0.001]);
-    let colour_tf = [t[0], t[1], t[2], 0.0, half.sin(), 0.0, half.cos()];
-    let colour_from_depth = Se3::from_tum(t, [0.0, half.sin(), 0.0, half.cos()]).unwrap();
+    let (a, b) = (1.5f64.to_radians(), 0.5f64.to_radians());
+    let colour_from_depth = Se3::from_tum([-0.05, 0.01, 0.005], [0.0, a.sin(), 0.0, a.cos()]).unwrap();
+    let depth_from_ref = Se3::from_tum([0.02, -0.01, 0.003], [b.sin(), 0.0, 0.0, b.cos()]).unwrap();
+    let colour_from_ref = colour_from_depth * depth_from_ref;
     let mut viewer_frames = Vec::new();
     for (i, frame) in frames.iter().enumerate() {
         let f = seq.frame(i).unwrap();
         let own = register_depth(&f.depth_m, &colour_cam, &depth_cam, &colour_from_depth.inverse());
-        let mm: Vec<u8> = own.data().iter().flat_map(|v| ((v * 1000.0).round() as u16).to_le_bytes()).collect();
+        let units: Vec<u8> = own
+            .data()
+            .iter()
+            .flat_map(|v| if *v < 6.5 { ((v * 10000.0).round() as u16).to_le_bytes() } else { [0, 0] })
+            .collect();
         let file = raw.join(format!("{i}.viewer-depth"));
-        std::fs::write(&file, mm).unwrap();
+        std::fs::write(&file, units).unwrap();
         let mut fr = frame.clone();
         fr["depth"] = file.to_str().unwrap().into();
         viewer_frames.push(fr);
@@ -166,46 +172,55 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     let mut viewer = manifest("rgb8");
     viewer["rgb_topic"] = "/device_0/sensor_1/Color_0/image/data".into();
     viewer["depth_topic"] = "/device_0/sensor_0/Depth_0/image/data".into();
-    viewer["k"] = serde_json::json!([cfg.fx, 0.0, cfg.cx, 0.0, cfg.fy, cfg.cy, 0.0, 0.0, 1.0]);
     viewer["frames"] = viewer_frames.into();
     viewer["realsense"] = serde_json::json!({
         "depth_size": [480, 360], "depth_k": [400.0, 0.0, 239.5, 0.0, 400.0, 179.5, 0.0, 0.0, 1.0],
-        "depth_units": 0.001, "colour_tf": colour_tf, "depth_tf": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        "depth_units": 0.0001, "colour_tf": colour_from_ref.to_tum(), "depth_tf": depth_from_ref.to_tum(),
     });
-    let (m, rs) = (dir.join("viewer.json"), dir.join("viewer.bag"));
-    std::fs::write(&m, viewer.to_string()).unwrap();
     let writer = script.with_file_name("write_bag1.py");
-    let o = Command::new("python3").args([writer.as_os_str(), m.as_os_str(), rs.as_os_str()]).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    let write_viewer = |name: &str, m: &serde_json::Value| {
+        let (json, bag) = (dir.join(format!("{name}.json")), dir.join(format!("{name}.bag")));
+        std::fs::write(&json, m.to_string()).unwrap();
+        let o = Command::new("python3").args([writer.as_os_str(), json.as_os_str(), bag.as_os_str()]).output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        bag
+    };
+    // The share of the slice's own depths (registered to colour) that come back, and of those
+    // the share within 2 cm.
+    let compare = |bag: &Path| -> (f64, f64) {
+        let unpacked = Sequence::open(bag, &SequenceOptions::default()).unwrap();
+        let (mut both, mut close, mut theirs) = (0usize, 0usize, 0usize);
+        for i in 0..8 {
+            let (x, y) = (unpacked.frame(i).unwrap().depth_m, seq.frame(i).unwrap().depth_m);
+            assert_eq!((x.width(), x.height()), (w, h));
+            for (&p, &q) in x.data().iter().zip(y.data()) {
+                theirs += usize::from(q > 0.0 && q < 6.5);
+                if p > 0.0 && q > 0.0 {
+                    both += 1;
+                    close += usize::from((p - q).abs() < 0.02);
+                }
+            }
+        }
+        (both as f64 / theirs as f64, close as f64 / both.max(1) as f64)
+    };
+    let rs = write_viewer("viewer", &viewer);
     let o = rodyn(&["check", rs.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(out.contains("8 associated") && out.contains("depth scale   5000 units per metre"), "{out}");
-    // The registered depth is the colour camera's: it matches the slice's own depth (which is
-    // registered to colour), but for what two resamplings lose along edges.
-    let unpacked = Sequence::open(&rs, &SequenceOptions::default()).unwrap();
-    let (mut both, mut close, mut theirs) = (0usize, 0usize, 0usize);
-    for i in 0..8 {
-        let (a, b) = (unpacked.frame(i).unwrap().depth_m, seq.frame(i).unwrap().depth_m);
-        assert_eq!((a.width(), a.height()), (w, h));
-        for (&x, &y) in a.data().iter().zip(b.data()) {
-            theirs += usize::from(y > 0.0);
-            if x > 0.0 && y > 0.0 {
-                both += 1;
-                close += usize::from((x - y).abs() < 0.02);
-            }
-        }
-    }
-    eprintln!("registered: {both} of the slice's {theirs} depths, {close} within 2 cm");
-    assert!(both as f64 > 0.85 * theirs as f64, "{both} of the slice's {theirs} depths registered");
-    assert!(close as f64 > 0.95 * both as f64, "{close} of {both} registered depths within 2 cm");
+    let (back, close) = compare(&rs);
+    eprintln!("registered: {:.1}% of the slice's depths back, {:.1}% of them within 2 cm", 100.0 * back, 100.0 * close);
+    assert!(back > 0.85 && close > 0.95, "{back} back, {close} close");
+    // The other reading of the extrinsics (reference from stream) must not pass the same bound.
+    let mut inverted = viewer.clone();
+    inverted["realsense"]["colour_tf"] = colour_from_ref.inverse().to_tum().into();
+    inverted["realsense"]["depth_tf"] = depth_from_ref.inverse().to_tum().into();
+    let (_, wrong) = compare(&write_viewer("viewer-inverted", &inverted));
+    eprintln!("with the extrinsics inverted: {:.1}% within 2 cm", 100.0 * wrong);
+    assert!(wrong < 0.9, "inverted extrinsics still give {wrong}: the test cannot tell the directions apart");
     // Without its colour stream's extrinsics the depth cannot be registered: refused, naming them.
     viewer["realsense"]["colour_tf"] = serde_json::Value::Null;
-    let (m, rs) = (dir.join("viewer-no-tf.json"), dir.join("viewer-no-tf.bag"));
-    std::fs::write(&m, viewer.to_string()).unwrap();
-    let o = Command::new("python3").args([writer.as_os_str(), m.as_os_str(), rs.as_os_str()]).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let o = rodyn(&["check", rs.to_str().unwrap()]);
+    let o = rodyn(&["check", write_viewer("viewer-no-tf", &viewer).to_str().unwrap()]);
     let err = stderr(&o);
     assert!(!o.status.success() && err.contains("RealSense Viewer") && err.contains("Color_0/tf/N"), "{err}");
     // A ROS 1 bag cut short loses its index: refused, naming it.

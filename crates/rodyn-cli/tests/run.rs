@@ -237,7 +237,7 @@ fn a_run_writes_every_output_and_repeats_from_its_config() {
     assert_eq!(count("carried"), 2, "keyframe 5's parts carried to frames 6 and 7 (keyframe 0 has none)");
     assert!(count("seen") <= 2, "seen-through space needs two keyframes: frames 6 and 7 at most");
     // A part that never fired has no folder. The parts other than the network's have no speck
-    // after their trim: regions under motion.min_region_share (0.002) of the processed 144x104
+    // after their trim: regions under MotionConfig::min_region_share (0.002) of the processed 144x104
     // image are dropped before the map check (kept or vetoed: 255 or 170; the input-size PNGs
     // repeat each processed pixel at least once).
     let min_px = (0.002f64 * 144.0 * 104.0).ceil() as usize;

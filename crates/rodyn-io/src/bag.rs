@@ -28,6 +28,10 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+/// The unpacker's version in BAG.frames/unpacked.toml: a folder unpacked by an earlier one is
+/// unpacked again (2: registered RealSense Viewer depth, compressedDepth).
+const UNPACKER: u32 = 2;
+
 /// Which topics to read (None: found by type and encoding).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct BagTopics {
@@ -69,7 +73,7 @@ pub fn unpack(bag: &Path, topics: &BagTopics) -> Result<(PathBuf, f64)> {
     let meta = std::fs::metadata(bag).map_err(|e| IoError::read(bag, e))?;
     let mtime = meta.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
     let stamp = format!(
-        "bag = {:?}\nbytes = {}\nmodified_ns = {}\nrgb_topic = {:?}\ndepth_topic = {:?}\n",
+        "unpacker = {UNPACKER}\nbag = {:?}\nbytes = {}\nmodified_ns = {}\nrgb_topic = {:?}\ndepth_topic = {:?}\n",
         bag.display().to_string(),
         meta.len(),
         mtime.map_or(0, |d| d.as_nanos()),
@@ -393,6 +397,9 @@ fn realsense_registration(
             depth.topic
         ),
     };
+    if depth.kind != Kind::Image || !matches!(depth.encoding.as_str(), "16UC1" | "mono16") {
+        return Err(missing(format!("16-bit depth images (found {})", depth.encoding)));
+    }
     if !viewer(&rgb.topic, "/Color_") || rgb.kind != Kind::Image {
         return Err(missing(format!("its colour stream /device_N/sensor_S/Color_I/image/data (found {})", rgb.topic)));
     }
@@ -490,7 +497,12 @@ fn write_frames(bag: &Path, plan: &Plan, out: &Path) -> Result<()> {
                 let metres = Image::from_fn(m.width, m.height, |x, y| (f64::from(depth[(x, y)]) * r.units_m) as f32);
                 let seen = crate::register::register_depth(&metres, &r.depth_cam, &r.colour_cam, &r.colour_from_depth);
                 depth = Image::from_fn(seen.width(), seen.height(), |x, y| {
-                    (f64::from(seen[(x, y)]) * depth_scale).round().clamp(0.0, 65535.0) as u16
+                    let units = (f64::from(seen[(x, y)]) * depth_scale).round();
+                    if units <= 65535.0 {
+                        units as u16
+                    } else {
+                        0
+                    }
                 });
             }
             let name = format!("depth/{n_depth:06}.png");

@@ -14,18 +14,25 @@ pub fn recorded_sequence(run: &Path, given: Option<&Path>, tool: &str) -> Result
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .and_then(|v| v["sequence"].as_str().map(PathBuf::from));
-    let dir = match (given, recorded) {
-        (Some(s), _) => s.to_path_buf(),
-        (None, Some(r)) if r.exists() => r,
-        (None, Some(r)) => {
-            eprintln!("rodyn {tool}: {}: its sequence {} is gone (--seq to give it)", run.display(), r.display());
-            return Ok(None);
-        }
-        (None, None) => return Ok(None),
-    };
-    Sequence::open(&dir, &SequenceOptions::default())
-        .map(Some)
-        .with_context(|| format!("opening the sequence {} of {}", dir.display(), run.display()))
+    match (given, recorded) {
+        (Some(s), _) => Sequence::open(s, &SequenceOptions::default())
+            .map(Some)
+            .with_context(|| format!("opening the sequence {} of {}", s.display(), run.display())),
+        // The recorded one is a note when it no longer opens (moved, changed): the report and
+        // the renders need it only for the input frames beside them.
+        (None, Some(r)) => match Sequence::open(&r, &SequenceOptions::default()) {
+            Ok(seq) => Ok(Some(seq)),
+            Err(e) => {
+                eprintln!(
+                    "rodyn {tool}: {}: its sequence {} does not open ({e}; --seq to give it)",
+                    run.display(),
+                    r.display()
+                );
+                Ok(None)
+            }
+        },
+        (None, None) => Ok(None),
+    }
 }
 
 /// The colour frame of `seq` nearest in time to `timestamp_s`, if within `tolerance_s`, resized

@@ -182,7 +182,7 @@ impl SlamConfig {
             ));
         }
         if !(r.far_m.is_finite() && r.far_m > r.near_m) {
-            return Err(bad("render.far_m", format!("{} must exceed near_m ({})", r.far_m, r.near_m)));
+            return Err(bad("render.far_m", format!("{} m must exceed the near plane ({} m)", r.far_m, r.near_m)));
         }
         non_negative("render.surface_range_m", r.surface_range_m)?;
         let l = &self.loss;

@@ -346,7 +346,7 @@ impl MaskStage {
         Ok(trim_mask_by_depth(&mask, &prepared.depth_m, t.radius_px, t.tolerance_m as f32)?)
     }
 
-    /// A mask part trimmed by depth, its specks (regions under `motion.min_region_share` of the
+    /// A mask part trimmed by depth, its specks (regions under `MotionConfig::min_region_share` of the
     /// image, rounded up) dropped.
     fn trim_and_despeckle(&self, mask: Mask, prepared: &Prepared) -> Result<Mask, SlamError> {
         let mask = self.trim(mask, prepared)?;

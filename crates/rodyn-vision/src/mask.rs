@@ -126,7 +126,8 @@ pub struct EpipolarMaskConfig {
     /// Not a setting of a run (fixed at the default there); a parameter of the function.
     #[serde(skip)]
     pub correspondence_stride_px: usize,
-    /// The robust estimator.
+    /// The robust estimator. Not a setting of a run (fixed at its default there).
+    #[serde(skip)]
     pub fundamental: FundamentalConfig,
     /// Moving above this; default the released code's 85th percentile per window.
     pub threshold: ThresholdRule,
