@@ -933,7 +933,7 @@ mod tests {
             ("[motion.seen]\nvoxel_m = 0.1\n", "voxel_m"),
             ("[motion.grid]\nstride_px = 2\n", "grid"),
             ("[motion.map_check]\nkeyframe_witness = false\n", "keyframe_witness"),
-            ("[motion.epipolar.fundamental]\nconfidence = 0.99\n", "confidence"),
+            ("[motion.epipolar.fundamental]\nconfidence = 0.99\n", "fundamental"),
             ("[edge.canny]\nnorm = \"L2\"\n", "norm"),
         ] {
             let e = SlamConfig::from_toml(toml, "x.toml").unwrap_err().to_string();
