@@ -208,6 +208,8 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(out.contains("8 associated") && out.contains("depth scale   5000 units per metre"), "{out}");
+    let err = stderr(&o);
+    assert!(err.contains("registered from its 480x360 camera 5.1 cm") && err.contains("0.1 mm units"), "{err}");
     let (back, close) = compare(&rs);
     eprintln!("registered: {:.1}% of the slice's depths back, {:.1}% of them within 2 cm", 100.0 * back, 100.0 * close);
     assert!(back > 0.85 && close > 0.95, "{back} back, {close} close");

@@ -89,11 +89,18 @@ pub fn unpack(bag: &Path, topics: &BagTopics) -> Result<(PathBuf, f64)> {
     }
     let plan = survey(bag, topics)?;
     eprintln!(
-        "rodyn: unpacking {} (colour {}, depth {}{}) into {}",
+        "rodyn: unpacking {} (colour {}, depth {}{}{}) into {}",
         bag.display(),
         plan.rgb.topic,
         plan.depth.topic,
         plan.info.as_ref().map(|i| format!(", camera {}", i.topic)).unwrap_or_default(),
+        plan.register.as_ref().map_or(String::new(), |r| format!(
+            ", depth registered from its {}x{} camera {:.1} cm from the colour camera's, {} mm units",
+            r.depth_cam.width,
+            r.depth_cam.height,
+            100.0 * r.colour_from_depth.translation.norm(),
+            (1e9 * r.units_m).round() / 1e6
+        )),
         out.display()
     );
     // Into a fresh folder beside it, renamed into place once whole.
