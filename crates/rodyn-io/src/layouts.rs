@@ -176,7 +176,9 @@ pub fn icl_entries(dir: &Path) -> Result<Vec<FrameEntry>> {
                     message: format!("first column {} is not a frame number", p.timestamp_s),
                 });
             }
-            gt.insert(n as usize, p.world_from_cam);
+            if gt.insert(n as usize, p.world_from_cam).is_some() {
+                return Err(IoError::Config { path, message: format!("frame {n} has two lines") });
+            }
         }
     }
     let mut entries = Vec::with_capacity(frames.len());

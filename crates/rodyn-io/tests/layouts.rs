@@ -133,6 +133,10 @@ fn an_icl_nuim_folder_has_the_renders_camera_and_ground_truth_by_frame_number() 
     std::fs::write(dir.join("livingRoom0.gt.freiburg"), gt.replacen("1 ", "1.5 ", 1)).unwrap();
     let e = Sequence::open(&dir, &SequenceOptions::default()).unwrap_err().to_string();
     assert!(e.contains("livingRoom0.gt.freiburg") && e.contains("frame number"), "{e}");
+    let twice = format!("{gt}{}", gt.lines().next().unwrap());
+    std::fs::write(dir.join("livingRoom0.gt.freiburg"), twice).unwrap();
+    let e = Sequence::open(&dir, &SequenceOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("livingRoom0.gt.freiburg") && e.contains("frame 1 has two lines"), "{e}");
     std::fs::write(dir.join("livingRoom0.gt.freiburg"), &gt).unwrap();
     std::fs::write(dir.join("livingRoom1.gt.freiburg"), &gt).unwrap();
     let e = Sequence::open(&dir, &SequenceOptions::default()).unwrap_err().to_string();
