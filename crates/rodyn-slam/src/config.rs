@@ -1,6 +1,10 @@
 //! The SLAM configuration: one serde struct per subsystem, every field documented with its unit
 //! and the value's origin (the released RoDyn-SLAM code's TUM config unless said otherwise),
 //! unknown keys refused. Presets are TOML files in `presets/` that override the defaults.
+//!
+//! A field marked `#[serde(skip)]` (here and in the nested rodyn-vision configs) is a parameter
+//! of the code, not a setting: a run holds it at its default, a file that sets it is refused, and
+//! programs and tests may still set it (`SlamConfig::validate` checks it as any field).
 
 use crate::SlamError;
 use serde::{Deserialize, Serialize};
@@ -159,6 +163,8 @@ impl SlamConfig {
             return Err(bad("map.finest_voxel_m", format!("{} m: at least 1e-4 (0.1 mm)", m.finest_voxel_m)));
         }
         positive("map.truncation_m", m.truncation_m)?;
+        non_negative("map.box_margin_m", m.box_margin_m)?;
+        non_negative("map.box_reach_m", m.box_reach_m)?;
         if let Some([lo, hi]) = m.bounds_m {
             for k in 0..3 {
                 if !(lo[k].is_finite() && hi[k].is_finite() && hi[k] > lo[k]) {
@@ -181,6 +187,7 @@ impl SlamConfig {
                 ),
             ));
         }
+        non_negative("render.near_m", r.near_m)?;
         if !(r.far_m.is_finite() && r.far_m > r.near_m) {
             return Err(bad("render.far_m", format!("{} m must exceed the near plane ({} m)", r.far_m, r.near_m)));
         }
@@ -205,20 +212,65 @@ impl SlamConfig {
         positive_usize("mapping.rays", mp.rays)?;
         positive_usize("mapping.keyframe_rays", mp.keyframe_rays)?;
         positive_usize("mapping.first_frame_rays", mp.first_frame_rays)?;
+        positive_usize("mapping.pose_step_every", mp.pose_step_every)?;
         positive_usize("mapping.smoothness_every", mp.smoothness_every)?;
         positive("mapping.lr", mp.lr)?;
         non_negative("mapping.pose_lr", mp.pose_lr)?;
         non_negative("mapping.smoothness_weight", mp.smoothness_weight)?;
         positive_usize("motion.window", self.motion.window)?;
         positive_usize("motion.min_windows", self.motion.min_windows)?;
+        self.motion.depth.validate().map_err(|err| bad("motion.depth", err.to_string()))?;
+        self.motion.carry_depth.validate().map_err(|err| bad("motion.carry_depth", err.to_string()))?;
+        let mc = &self.motion.map_check;
+        if !(mc.sdf_tolerance > 0.0 && mc.sdf_tolerance < 1.0) {
+            return Err(bad(
+                "motion.map_check.sdf_tolerance",
+                format!("{} must be in (0, 1) (units of the truncation; free space is 1)", mc.sdf_tolerance),
+            ));
+        }
+        if !(mc.static_share > 0.0 && mc.static_share <= 1.0) {
+            return Err(bad("motion.map_check.static_share", format!("{} must be in (0, 1]", mc.static_share)));
+        }
+        positive_usize("motion.grid.stride_px", self.motion.grid.stride_px)?;
+        non_negative("motion.grid.depth_step_rel", self.motion.grid.depth_step_rel)?;
+        if !(mc.witness_rel.is_finite() && mc.witness_rel >= 0.0) {
+            return Err(bad("motion.map_check.witness_rel", format!("{} must be a share >= 0", mc.witness_rel)));
+        }
+        if !(mc.witness_abs_m.is_finite() && mc.witness_abs_m >= 0.0) {
+            return Err(bad("motion.map_check.witness_abs_m", format!("{} must be metres >= 0", mc.witness_abs_m)));
+        }
+        positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
+        let sc = &self.motion.seen;
+        if !(sc.voxel_m.is_finite() && sc.voxel_m >= 0.005) {
+            return Err(bad("motion.seen.voxel_m", format!("{} must be at least 0.005 m", sc.voxel_m)));
+        }
+        positive_usize("motion.seen.carve_stride_px", sc.carve_stride_px)?;
+        positive_usize("motion.seen.min_points", sc.min_points)?;
+        beta("motion.seen.margin_rel", sc.margin_rel)?;
+        non_negative("motion.seen.margin_m", sc.margin_m)?;
+        keyframe_count("motion.seen.min_keyframes", sc.min_keyframes)?;
+        keyframe_count("motion.seen.static_keyframes", sc.static_keyframes)?;
+        keyframe_count("motion.seen.static_after", sc.static_after)?;
+        let share = self.motion.min_region_share;
+        if !(share.is_finite() && (0.0..1.0).contains(&share)) {
+            return Err(bad("motion.min_region_share", format!("{share} must be in [0, 1)")));
+        }
+        if self.motion.trim.radius_px > 256 {
+            return Err(bad(
+                "motion.trim.radius_px",
+                format!("{} px: too large (at most 256)", self.motion.trim.radius_px),
+            ));
+        }
         let e = &self.edge;
         e.canny.validate().map_err(|err| bad("edge.canny", err.to_string()))?;
         positive("edge.lr_rotation", e.lr_rotation)?;
         positive("edge.lr_translation", e.lr_translation)?;
         positive("edge.huber_delta_px", e.huber_delta_px)?;
+        positive("edge.max_residual_px", e.max_residual_px)?;
         if !(self.mesh.voxel_m.is_finite() && self.mesh.voxel_m >= 1e-3) {
             return Err(bad("mesh.voxel_m", format!("{} must be at least 0.001 m", self.mesh.voxel_m)));
         }
+        positive("mesh.skip_abs_sdf", self.mesh.skip_abs_sdf)?;
         // The map engine's own checks, with its field names.
         self.render_config(0).validate().map_err(SlamError::Field)?;
         self.loss_config().validate().map_err(SlamError::Field)?;
@@ -325,6 +377,23 @@ fn positive_usize(field: &str, v: usize) -> Result<(), SlamError> {
     }
 }
 
+/// A count of keyframes in the seen-through record (its counters are 8-bit): 1..=255.
+fn keyframe_count(field: &str, v: usize) -> Result<(), SlamError> {
+    if (1..=255).contains(&v) {
+        Ok(())
+    } else {
+        Err(bad(field, format!("{v} must be in 1..=255")))
+    }
+}
+
+fn beta(field: &str, v: f64) -> Result<(), SlamError> {
+    if v.is_finite() && (0.0..1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(bad(field, format!("{v} must be in [0, 1)")))
+    }
+}
+
 /// Image preparation (SPEC 7 and 10).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -361,12 +430,10 @@ pub struct MapConfig {
     /// is made from the first frame ([`crate::scene_box`]).
     pub bounds_m: Option<[[f64; 3]; 2]>,
     /// Automatic box: margin around the first frame's back-projected depth, metres (0.5).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub box_margin_m: f64,
     /// Automatic box: it reaches at least this far from the first camera centre along every
     /// axis, metres (5: the far plane; the camera may turn towards anything it can measure).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub box_reach_m: f64,
 }
@@ -394,7 +461,6 @@ pub struct RenderSettings {
     /// Samples over the measured depth +- surface_range_m (21).
     pub n_surface: usize,
     /// Near plane, metres (0).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub near_m: f64,
     /// Far plane, metres (5); also the largest usable depth.
@@ -429,7 +495,6 @@ pub struct LossSettings {
     /// Depth weight (TUM 0.1, BONN 0.01).
     pub depth: f64,
     /// Depth term form.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub depth_form: DepthForm,
     /// Free-space weight (TUM 10, BONN 5).
@@ -441,7 +506,6 @@ pub struct LossSettings {
     /// Outlier test factor on `|D - D^| / sqrt(V)` against the batch median (6; 0 = off).
     pub outlier_factor: f64,
     /// Drop rays whose depth lies beyond the map box (true).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub drop_outside_box: bool,
 }
@@ -525,7 +589,6 @@ pub struct EdgeConfig {
     /// Huber threshold of the residual, pixels (0.3).
     pub huber_delta_px: f64,
     /// Residuals at or beyond this are dropped, pixels (10).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub max_residual_px: f64,
     /// Edge pixels this close to a moving pixel (in either frame) are dropped, pixels (6).
@@ -570,7 +633,6 @@ pub struct MotionConfig {
     /// Fundamental matrix, Sampson threshold (the code's 85th percentile per window).
     pub epipolar: rodyn_vision::EpipolarMaskConfig,
     /// Thresholds of the depth-consistency check.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub depth: rodyn_vision::DepthCheckConfig,
     /// Carry the last keyframe's flow-warp and depth-check masks to the frames after it
@@ -578,7 +640,6 @@ pub struct MotionConfig {
     /// stays masked between keyframes (true).
     pub carry: bool,
     /// Depth agreement of the carried mask.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub carry_depth: rodyn_vision::CarryConfig,
     /// Map-consistency veto (beyond the paper): a part's region whose measured points lie on
@@ -589,14 +650,12 @@ pub struct MotionConfig {
     /// Regions of the flow mask, the depth check, the carried and the seen-through parts
     /// smaller than this share of the image are dropped before the map check (0: keep all).
     /// 0.002: ~370 px of the 496x368 TUM image, a person across the room covers ~2%.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub min_region_share: f64,
     /// Seen-through space (beyond the paper, every frame): what stands where keyframes saw
     /// through moves. See [`SeenConfig`] and [`crate::seen`].
     pub seen: SeenConfig,
     /// The grid the map check and the seen-through part check points on. See [`GridConfig`].
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub grid: GridConfig,
 }
@@ -629,41 +688,32 @@ pub struct SeenConfig {
     /// On (true); `--no-seen`.
     pub enabled: bool,
     /// Voxel edge, metres (0.05; larger where the box would need more than 4M voxels).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub voxel_m: f64,
     /// Keyframe rays carved: every this many pixels in x and y (2).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub carve_stride_px: usize,
     /// A ray is free up to its depth times (1 - `margin_rel`) minus `margin_m` (0.02, 0.05 m):
     /// depth noise and pose error keep the surface itself out of the free space.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub margin_rel: f64,
     /// See `margin_rel`, metres.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub margin_m: f64,
     /// Seeds: seen through by at least this many keyframes (2).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub min_keyframes: usize,
     /// A voxel is a static surface where this many keyframes measured it outside their motion
     /// masks (2): a person the masks missed in one keyframe does not make his place static.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub static_keyframes: usize,
     /// A voxel that this many keyframes measured under their motion masks is static (8).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub static_after: usize,
     /// Growth from the seeds, check-grid steps at most (8).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub grow_steps: usize,
     /// A region needs at least this many seeds (12, ~190 pixels at stride 4).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub min_points: usize,
 }
@@ -694,11 +744,9 @@ pub struct TrimConfig {
     /// On (true).
     pub enabled: bool,
     /// Window radius, processed pixels (24: wider than the spill seen on people).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub radius_px: usize,
     /// Depth behind the local foreground still kept, metres (0.4: a body's depth relief).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub tolerance_m: f64,
 }
@@ -720,42 +768,34 @@ pub struct MapCheckConfig {
     /// A point is on the map's surface where |SDF| is below this, in units of the truncation
     /// (0.5: within half of `map.truncation_m`; free space is trained to 1), and the map holds
     /// free space in front of it.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub sdf_tolerance: f64,
     /// A region is static where at least this share of its checked points is on the surface
     /// (0.5).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub static_share: f64,
     /// Regions with fewer checked points keep their label (8).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub min_points: usize,
     /// A piece split off at a depth step is judged on its own only with at least this many
     /// checked points (32, ~500 pixels at stride 4); smaller pieces (strips along the steps of
     /// a poorly mapped object) are judged with the whole region.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub split_min_points: usize,
     /// The network's mask is also checked against the flow window's keyframes (true): a point
     /// is static where one measured it (within `witness_rel` plus `witness_abs_m`) outside its
     /// mask and none saw through it; the map's SDF is weak in space first seen frames ago.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub keyframe_witness: bool,
     /// Relative depth tolerance of the keyframe witness (0.05).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub witness_rel: f64,
     /// Absolute depth tolerance of the keyframe witness, metres (0.03).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub witness_abs_m: f64,
     /// In a region found static, a cluster of at least this many checked points in free space
     /// (the map reads free and a window keyframe saw through them) stays moving (32, ~500
     /// pixels at stride 4; 0: off): a person in front of a desk with no depth step between.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub free_cluster_points: usize,
 }
@@ -810,7 +850,6 @@ pub struct MappingConfig {
     /// Rays per BA iteration from the keyframe database (2048).
     pub rays: usize,
     /// Current-frame rays per BA iteration: max(rays / keyframes, this) (100).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub min_frame_rays: usize,
     /// Map learning rate (TUM 0.01, BONN 0.001).
@@ -818,7 +857,6 @@ pub struct MappingConfig {
     /// Keyframe pose learning rate (0.001; 0 freezes the poses).
     pub pose_lr: f64,
     /// Keyframe poses step once per this many BA iterations, on the summed gradients (5).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub pose_step_every: usize,
     /// Rays stored per keyframe (the code's int(0.05 x 464 x 624) = 14476).
@@ -863,7 +901,6 @@ pub struct MeshConfig {
     /// Marching-cubes voxel, metres (0.03).
     pub voxel_m: f64,
     /// Samples with |SDF| >= this (units of the truncation) count as far from any surface (3).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
     #[serde(skip)]
     pub skip_abs_sdf: f64,
 }
@@ -938,6 +975,21 @@ mod tests {
         ] {
             let e = SlamConfig::from_toml(toml, "x.toml").unwrap_err().to_string();
             assert!(e.contains("x.toml") && e.contains(key), "{toml}: {e}");
+        }
+        // ... yet a program that sets one out of range is refused by validate, naming it.
+        type Set = fn(&mut SlamConfig);
+        let bad_fixed: [(Set, &str); 5] = [
+            (|c| c.motion.seen.static_after = 256, "motion.seen.static_after"),
+            (|c| c.motion.seen.voxel_m = 0.0, "motion.seen.voxel_m"),
+            (|c| c.motion.trim.radius_px = 1000, "motion.trim.radius_px"),
+            (|c| c.motion.grid.stride_px = 0, "motion.grid.stride_px"),
+            (|c| c.motion.min_region_share = 1.5, "motion.min_region_share"),
+        ];
+        for (set, field) in bad_fixed {
+            let mut c = SlamConfig::default();
+            set(&mut c);
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{field}: {e}");
         }
         assert!(Preset::from_name("nope").unwrap_err().to_string().contains("tum, bonn"));
     }

@@ -46,7 +46,7 @@ pub struct CannyConfig {
     /// Upper threshold: maxima with magnitude `> high` start an edge. Default 90 (TUM).
     pub high: f32,
     /// Magnitude norm. Default L1, as `cv2.Canny` and the released code.
-    /// Not a setting of a run (fixed at the default there); a parameter of the function.
+    /// Not a setting of a SLAM run (see rodyn-slam's config).
     #[serde(skip)]
     pub norm: GradientNorm,
 }

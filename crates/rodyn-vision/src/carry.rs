@@ -23,7 +23,7 @@ pub struct CarryConfig {
     pub abs_m: f32,
     /// Also mark what came in front of the keyframe's static scene (the object's leading
     /// edge, which the keyframe's mask cannot hold). True.
-    /// Not a setting of a run (fixed at the default there); a parameter of the function.
+    /// Not a setting of a SLAM run (see rodyn-slam's config).
     #[serde(skip)]
     pub new_occluders: bool,
 }

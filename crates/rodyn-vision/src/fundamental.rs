@@ -141,22 +141,14 @@ pub enum RobustMethod {
 #[serde(default, deny_unknown_fields)]
 pub struct FundamentalConfig {
     /// RANSAC or LMedS. Default RANSAC (what `cv2.findFundamentalMat` is mostly called with).
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
-    #[serde(skip)]
     pub method: RobustMethod,
     /// Sampson distance (pixels) below which a correspondence is an inlier (RANSAC). Default
     /// 1.0 px: dense-flow correspondences of static pixels are good to about a pixel.
-    /// Not a setting of a run (fixed at its default there); a parameter of the code.
-    #[serde(skip)]
     pub inlier_threshold_px: f64,
     /// Hypotheses drawn at most. Default 1000 (LMedS always draws this many).
-    /// Not a setting of a run (fixed at the default there); a parameter of the function.
-    #[serde(skip)]
     pub max_iterations: usize,
     /// RANSAC stops once a sample of eight inliers was drawn with this probability, given the
     /// best inlier ratio so far. Default 0.999.
-    /// Not a setting of a run (fixed at the default there); a parameter of the function.
-    #[serde(skip)]
     pub confidence: f64,
     /// Seed of the sampling (hypothesis `i` uses its own stream: results do not depend on the
     /// thread count). Not a setting: a SLAM run derives it from its own seed.
@@ -164,16 +156,12 @@ pub struct FundamentalConfig {
     pub seed: u64,
     /// Least-squares re-fits on the inliers after the search (each followed by re-scoring).
     /// Default 2.
-    /// Not a setting of a run (fixed at the default there); a parameter of the function.
-    #[serde(skip)]
     pub refinements: usize,
     /// Hypotheses are scored on at most this many correspondences, evenly strided through the
     /// list (0: all), and the best eight of them again on all; the re-fits use all. Default 1024: scoring is the search's whole cost, and
     /// on a keyframe's older windows (inlier ratio near 0.5 at 1 px) it draws all 1000
     /// hypotheses against ~11k correspondences (~25 ms a window here); 1024 keeps the inlier
     /// ratio to about 1.5%.
-    /// Not a setting of a run (fixed at the default there); a parameter of the function.
-    #[serde(skip)]
     pub score_points: usize,
 }
 

@@ -123,10 +123,10 @@ pub fn threshold(values: &Image<f32>, rule: ThresholdRule) -> Result<(Mask, f32)
 pub struct EpipolarMaskConfig {
     /// Grid spacing of the correspondences given to RANSAC, pixels. Default 4: ~11k
     /// correspondences at 496x368, RANSAC ~1.5 ms (`benches/`).
-    /// Not a setting of a run (fixed at the default there); a parameter of the function.
+    /// Not a setting of a SLAM run (see rodyn-slam's config).
     #[serde(skip)]
     pub correspondence_stride_px: usize,
-    /// The robust estimator. Not a setting of a run (fixed at its default there).
+    /// The robust estimator. Not a setting of a SLAM run (see rodyn-slam's config).
     #[serde(skip)]
     pub fundamental: FundamentalConfig,
     /// Moving above this; default the released code's 85th percentile per window.
@@ -460,7 +460,7 @@ pub struct DepthCheckConfig {
     pub flow_threshold_px: f32,
     /// Also compare b's measured depth at `x + flow(x)` with the depth the rigid motion
     /// predicts. Default true.
-    /// Not a setting of a run (fixed at the default there); a parameter of the function.
+    /// Not a setting of a SLAM run (see rodyn-slam's config).
     #[serde(skip)]
     pub compare_depth: bool,
     /// Depth disagreement allowed: `abs_m + rel * depth`. Default 0.05 relative (Kinect-like
