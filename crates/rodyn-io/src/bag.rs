@@ -159,6 +159,27 @@ struct Registration {
     units_m: f64,
 }
 
+impl Registration {
+    /// A depth image of the depth camera (`units_m` per unit) as the colour camera sees it, at
+    /// `depth_scale` units per metre.
+    fn apply(&self, raw: &Image<u16>, depth_scale: f64) -> Image<u16> {
+        let metres = Image::from_fn(raw.width(), raw.height(), |x, y| (f64::from(raw[(x, y)]) * self.units_m) as f32);
+        let seen = crate::register::register_depth(&metres, &self.depth_cam, &self.colour_cam, &self.colour_from_depth);
+        Image::from_fn(seen.width(), seen.height(), |x, y| depth_units(f64::from(seen[(x, y)]), depth_scale))
+    }
+}
+
+/// `metres` at `depth_scale` units per metre; 0 (no depth) where it is not a positive depth
+/// the 16 bits hold.
+fn depth_units(metres: f64, depth_scale: f64) -> u16 {
+    let units = metres * depth_scale;
+    if units.is_finite() && units > 0.0 && units < 65535.5 {
+        units.round() as u16
+    } else {
+        0
+    }
+}
+
 impl Plan {
     /// Units per metre of the depth PNGs written: 16UC1 is in mm, 32FC1 metres and registered
     /// depth go to 1/5000 m.
@@ -490,31 +511,22 @@ fn write_frames(bag: &Path, plan: &Plan, out: &Path) -> Result<()> {
             write_rgb_png(&out.join(&name), &rgb)?;
             let _ = writeln!(rgb_txt, "{} {name}", stamp_text(stamp));
             n_rgb += 1;
-        } else if topic == plan.depth.topic && plan.depth.kind == Kind::Compressed {
-            let m = parse_compressed(data, encoding).map_err(err)?;
-            let depth = compressed_depth_image(&m, depth_scale).map_err(|e| bad_message(bag, topic, e))?;
-            let name = format!("depth/{n_depth:06}.png");
-            write_gray16_png(&out.join(&name), &depth)?;
-            let _ = writeln!(depth_txt, "{} {name}", stamp_text(m.stamp));
-            n_depth += 1;
         } else if topic == plan.depth.topic {
-            let m = parse_image(data, encoding).map_err(err)?;
-            let mut depth = depth_image(&m, depth_scale).map_err(|e| bad_message(bag, topic, e))?;
-            if let Some(r) = &plan.register {
-                let metres = Image::from_fn(m.width, m.height, |x, y| (f64::from(depth[(x, y)]) * r.units_m) as f32);
-                let seen = crate::register::register_depth(&metres, &r.depth_cam, &r.colour_cam, &r.colour_from_depth);
-                depth = Image::from_fn(seen.width(), seen.height(), |x, y| {
-                    let units = (f64::from(seen[(x, y)]) * depth_scale).round();
-                    if units <= 65535.0 {
-                        units as u16
-                    } else {
-                        0
-                    }
-                });
-            }
+            let (stamp, depth) = if plan.depth.kind == Kind::Compressed {
+                let m = parse_compressed(data, encoding).map_err(err)?;
+                (m.stamp, compressed_depth_image(&m, depth_scale).map_err(err)?)
+            } else {
+                let m = parse_image(data, encoding).map_err(err)?;
+                let depth = depth_image(&m, depth_scale).map_err(err)?;
+                let depth = match &plan.register {
+                    Some(r) => r.apply(&depth, depth_scale),
+                    None => depth,
+                };
+                (m.stamp, depth)
+            };
             let name = format!("depth/{n_depth:06}.png");
             write_gray16_png(&out.join(&name), &depth)?;
-            let _ = writeln!(depth_txt, "{} {name}", stamp_text(m.stamp));
+            let _ = writeln!(depth_txt, "{} {name}", stamp_text(stamp));
             n_depth += 1;
         } else if plan.info.as_ref().is_some_and(|i| i.topic == topic) && camera.is_none() {
             camera = Some(parse_camera_info(data, encoding).map_err(err)?);
@@ -722,7 +734,6 @@ fn colour_image(m: &ImageMsg<'_>) -> Result<Image<Rgb8>, String> {
     }))
 }
 
-/// A depth image in units of `1 / depth_scale` m (0: none), from 16UC1 or mono16 (mm) or 32FC1 (m).
 /// image_transport's compressedDepth (`16UC1; compressedDepth png`: millimetres;
 /// `32FC1; compressedDepth png`: inverse depth quantised as `a / depth + b`): a 12-byte header
 /// (the format, then `a` and `b` as float32), then a 16-bit PNG. Written at `depth_scale` units
@@ -743,19 +754,14 @@ fn compressed_depth_image(m: &CompressedMsg<'_>, depth_scale: f64) -> Result<Ima
             let (a, b) = (f32_at(4) as f64, f32_at(8) as f64);
             Ok(Image::from_fn(raw.width(), raw.height(), |x, y| {
                 let v = f64::from(raw[(x, y)]);
-                let metres = if v > b && v != 0.0 { a / (v - b) } else { 0.0 };
-                let units = metres * depth_scale;
-                if units.is_finite() && units > 0.0 && units < 65535.5 {
-                    units.round() as u16
-                } else {
-                    0
-                }
+                depth_units(if v > b && v != 0.0 { a / (v - b) } else { 0.0 }, depth_scale)
             }))
         }
         _ => Err(format!("compressedDepth of {kind:?}; expected 16UC1 or 32FC1")),
     }
 }
 
+/// A depth image in units of `1 / depth_scale` m (0: none), from 16UC1 or mono16 (mm) or 32FC1 (m).
 fn depth_image(m: &ImageMsg<'_>, depth_scale: f64) -> Result<Image<u16>, String> {
     let bytes = match m.encoding.as_str() {
         "16UC1" | "mono16" => 2,
@@ -777,12 +783,7 @@ fn depth_image(m: &ImageMsg<'_>, depth_scale: f64) -> Result<Image<u16>, String>
         } else {
             let b = [p[0], p[1], p[2], p[3]];
             let metres = if m.big_endian { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) };
-            let units = f64::from(metres) * depth_scale;
-            if units.is_finite() && units > 0.0 && units < 65535.5 {
-                units.round() as u16
-            } else {
-                0
-            }
+            depth_units(f64::from(metres), depth_scale)
         }
     }))
 }
