@@ -27,9 +27,6 @@ pub struct ReportArgs {
 }
 
 pub fn run(args: &ReportArgs) -> Result<()> {
-    if args.views > 100 || args.mask_frames > 100 {
-        anyhow::bail!("--views {} / --mask-frames {}: at most 100 per run", args.views, args.mask_frames);
-    }
     let options = ReportOptions { views: args.views, mask_frames: args.mask_frames, seq: args.seq.clone() };
     write_report(&args.runs, args.out.as_deref(), &options)?;
     Ok(())

@@ -7,8 +7,8 @@ use rodyn_geom::{Image, PinholeCamera, Rgb8, Se3};
 use rodyn_io::{Sequence, SequenceOptions};
 use std::path::{Path, PathBuf};
 
-/// The sequence a run read: `given`, else the one its run.json names if it is still there (a
-/// note on stderr, from `tool`, if it is gone); None if neither.
+/// The sequence a run read: `given`, else the one its run.json names if it still opens (a note
+/// on stderr, from `tool`, if it does not); None if neither.
 pub fn recorded_sequence(run: &Path, given: Option<&Path>, tool: &str) -> Result<Option<Sequence>> {
     let recorded = std::fs::read_to_string(run.join("run.json"))
         .ok()

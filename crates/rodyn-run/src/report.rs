@@ -233,7 +233,7 @@ fn run_section(run: &Path, args: &ReportOptions) -> Result<(String, Option<Value
 /// for several), their pictures into each RUN/report/; returns the page's path.
 pub fn write_report(runs: &[PathBuf], out: Option<&Path>, args: &ReportOptions) -> Result<PathBuf> {
     if args.views > 100 || args.mask_frames > 100 {
-        bail!("views {} / mask frames {}: at most 100 per run", args.views, args.mask_frames);
+        bail!("--views {} / --mask-frames {}: at most 100 per run", args.views, args.mask_frames);
     }
     if runs.is_empty() {
         bail!("no runs to report");
