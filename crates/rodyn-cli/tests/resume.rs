@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 fn rodyn(args: &[&str]) -> Output {
@@ -21,6 +21,21 @@ const CONFIG: &str = "[preprocess]\nscale = 1.0\n[map]\nlog2_table_size = 14\n[t
 
 fn frames_in(out: &Path) -> usize {
     std::fs::read_dir(out.join("masks")).map_or(0, |d| d.count())
+}
+
+/// `rodyn ARGS` started, returned once `out` holds `frames` frames (or after 5 minutes).
+fn started_until(args: &[String], out: &Path, frames: usize) -> Child {
+    let child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    while frames_in(out) < frames && t.elapsed() < Duration::from_secs(300) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
 }
 
 #[test]
@@ -57,16 +72,7 @@ fn a_stopped_run_resumes_to_the_trajectory_of_the_run_never_stopped() {
 
     // Ctrl-C part way, then --resume alone (the run's own frames and settings).
     let stopped = dir.join("stopped");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
-        .args(run_args(&stopped))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let t = Instant::now();
-    while frames_in(&stopped) < 4 && t.elapsed() < Duration::from_secs(300) {
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut child = started_until(&run_args(&stopped), &stopped, 4);
     let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
     assert!(kill.success());
     let status = child.wait().unwrap();
@@ -81,16 +87,8 @@ fn a_stopped_run_resumes_to_the_trajectory_of_the_run_never_stopped() {
     // SIGKILL (nothing written at the end): resumed from the last checkpoint (every keyframe
     // here), the frames since processed again.
     let killed = dir.join("killed");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rodyn"))
-        .args([run_args(&killed), vec!["--checkpoint-every".into(), "1".into()]].concat())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let t = Instant::now();
-    while frames_in(&killed) < 7 && t.elapsed() < Duration::from_secs(300) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let mut child =
+        started_until(&[run_args(&killed), vec!["--checkpoint-every".into(), "1".into()]].concat(), &killed, 7);
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(killed.join(".rodyn-incomplete").exists(), "killed part way");
