@@ -556,6 +556,12 @@ pub struct TrackingConfig {
     pub mask_margin_px: usize,
     /// What non-keyframes keep (keyframes are always render-tracked from the edge pose).
     pub non_keyframe_pose: NonKeyframePose,
+    /// Levenberg-Marquardt steps of SDF tracking (the frame's points onto the map's zero level
+    /// set) after edge tracking, before render tracking; 0: off.
+    pub sdf_steps: usize,
+    /// Levenberg-Marquardt steps of point-to-plane ICP against the last keyframe's depth after
+    /// edge tracking; 0: off.
+    pub icp_steps: usize,
 }
 
 impl Default for TrackingConfig {
@@ -568,6 +574,8 @@ impl Default for TrackingConfig {
             border_px: 20,
             mask_margin_px: 6,
             non_keyframe_pose: NonKeyframePose::RenderRefined,
+            sdf_steps: 0,
+            icp_steps: 0,
         }
     }
 }

@@ -42,6 +42,7 @@ pub mod pose;
 pub mod preprocess;
 pub mod rng;
 pub mod scene_box;
+pub mod sdf_track;
 pub mod seen;
 mod slam;
 mod state;

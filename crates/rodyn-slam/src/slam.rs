@@ -161,6 +161,7 @@ impl Slam {
         let usable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
         let start = self.pose_start();
         let mut tracking = self.tracker.edge(&prepared, &self.pre, start, usable, self.mapper.keyframes())?;
+        self.tracker.keyframe_moved(self.mapper.keyframes().last().map(|k| k.world_from_cam));
         if usable {
             // Beyond the paper: the seen-through and carried parts at the edge pose.
             let view = self.mapper.view(&self.pre, &mut self.engine);
@@ -187,7 +188,7 @@ impl Slam {
             self.masks.keyframes_moved(self.mapper.keyframes());
             let frame_pose = (index, frame.timestamp_s, world_from_cam);
             let slot = self.mapper.add_keyframe(&mut mapping, frame_pose, (&prepared, &self.pre));
-            self.tracker.add_keyframe(&mut tracking, &prepared, &self.pre)?;
+            self.tracker.add_keyframe(&mut tracking, &prepared, &self.pre, world_from_cam)?;
             let view = self.mapper.view(&self.pre, &mut self.engine);
             self.masks.add_keyframe(&mut mask, &prepared, world_from_cam, slot, view)?;
         }

@@ -10,6 +10,7 @@ use crate::mapper::frame_rays;
 use crate::pose::{PoseAdam, PoseParam};
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
+use crate::sdf_track::{icp_track, joint_track, sdf_track, track_points, KeyframeSurface, SdfOutcome};
 use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::{Engine, Field, LossBreakdown, Mode, RayBatch};
@@ -20,6 +21,7 @@ use std::time::Instant;
 pub struct Tracker {
     cfg: SlamConfig,
     keyframe_edges: Option<EdgePoints>,
+    keyframe_surface: Option<KeyframeSurface>,
 }
 
 /// What the tracking stage did on a frame.
@@ -31,6 +33,10 @@ pub struct TrackReport {
     pub edge_ms: f64,
     /// Edge tracking, if it ran.
     pub edge: Option<EdgeOutcome>,
+    /// ICP against the last keyframe, if it ran.
+    pub icp: Option<SdfOutcome>,
+    /// SDF tracking, if it ran (`tracking.sdf_steps` > 0, a map, enough points in its band).
+    pub sdf: Option<SdfOutcome>,
     /// Render tracking, if it ran (not on the first frame, frames without usable depth, or
     /// non-keyframes that keep the edge pose).
     pub render: Option<TrackOutcome>,
@@ -42,6 +48,12 @@ impl TrackReport {
         self.edge.map_or(start, |e| e.world_from_cam)
     }
 
+    /// The pose render tracking starts from: the SDF pose, else the ICP pose, else the edge
+    /// pose, else `start`.
+    pub fn before_render(&self, start: Se3) -> Se3 {
+        self.sdf.or(self.icp).map_or(self.edge_pose(start), |s| s.world_from_cam)
+    }
+
     /// Share of the render-tracking rays whose depth lies beyond the map box.
     pub fn rays_outside_box(&self) -> f64 {
         self.render.map_or(0.0, |t| if t.rays == 0 { 0.0 } else { t.outside_box as f64 / t.rays as f64 })
@@ -51,7 +63,7 @@ impl TrackReport {
 impl Tracker {
     /// The stage of a run with `cfg`.
     pub fn new(cfg: &SlamConfig) -> Self {
-        Self { cfg: cfg.clone(), keyframe_edges: None }
+        Self { cfg: cfg.clone(), keyframe_edges: None, keyframe_surface: None }
     }
 
     /// Edge tracking of the frame against the last keyframe from `start` (not where `usable`
@@ -96,15 +108,42 @@ impl Tracker {
         let t = Instant::now();
         let edge_only =
             report.edge.is_some() && !keyframe_due && self.cfg.tracking.non_keyframe_pose == NonKeyframePose::Edge;
+        let points = track_points(prepared, pre, SDF_POINTS);
+        if let (true, steps @ 1..) = (trackable, self.cfg.tracking.icp_steps) {
+            let kf_pose = self.keyframe_surface.as_ref().map(|s| s.world_from_cam);
+            let surface = self.keyframe_surface.as_ref().filter(|_| std::env::var_os("RODYN_EXP_NO_ICP").is_none());
+            let target = match (&self.keyframe_edges, kf_pose, std::env::var_os("RODYN_EXP_JOINT").is_some()) {
+                (Some(e), Some(kf), true) => Some((e.transformed(&kf), EdgeTarget::new(prepared, &self.cfg.edge)?)),
+                _ => None,
+            };
+            let edges = target.as_ref().map(|(e, t)| (e.points.as_slice(), t, pre.camera()));
+            report.icp = match edges {
+                Some(_) => {
+                    joint_track(surface, &points, edges, self.cfg.edge.max_residual_px, report.edge_pose(start), steps)
+                }
+                None => surface.and_then(|kf| icp_track(kf, &points, report.edge_pose(start), steps)),
+            };
+        }
+        if let (true, Some(field), steps @ 1..) = (trackable, field, self.cfg.tracking.sdf_steps) {
+            let from = report.icp.map_or(report.edge_pose(start), |o| o.world_from_cam);
+            report.sdf = sdf_track(engine, field, &points, from, steps)?;
+        }
         if let (true, false, Some(field)) = (trackable, edge_only, field) {
-            let start = report.edge_pose(start);
+            let start = report.before_render(start);
             let mut rng = Rng::for_(self.cfg.seed, Purpose::TrackRays, index, 0);
             let rays = frame_rays(prepared, pre, &prepared.track_pixels, self.cfg.tracking.rays, 0, &mut rng);
             let mut batch = RayBatch { rays, world_from_cam: vec![start] };
             report.render = Some(render_track(engine, field, &self.cfg, &mut batch, start, index)?);
         }
         report.ms += ms(t);
-        Ok(report.render.map_or(report.edge_pose(predicted), |r| r.world_from_cam))
+        Ok(report.render.map_or(report.before_render(predicted), |r| r.world_from_cam))
+    }
+
+    /// Bundle adjustment moved the last keyframe to `world_from_cam`.
+    pub fn keyframe_moved(&mut self, world_from_cam: Option<Se3>) {
+        if let (Some(s), Some(p)) = (&mut self.keyframe_surface, world_from_cam) {
+            s.world_from_cam = p;
+        }
     }
 
     /// Writes the stage's state (the last keyframe's edge points).
@@ -132,10 +171,14 @@ impl Tracker {
         report: &mut TrackReport,
         prepared: &Prepared,
         pre: &Preprocessor,
+        world_from_cam: Se3,
     ) -> Result<(), SlamError> {
         let t = Instant::now();
         if self.cfg.edge.enabled {
             self.keyframe_edges = Some(keyframe_edges(prepared, pre, &self.cfg.edge)?);
+        }
+        if self.cfg.tracking.icp_steps > 0 {
+            self.keyframe_surface = Some(KeyframeSurface::new(prepared, pre, world_from_cam));
         }
         report.ms += ms(t);
         Ok(())
@@ -178,6 +221,9 @@ pub struct TrackOutcome {
     /// Rays with every loss term at the kept pose.
     pub valid_rays: usize,
 }
+
+/// Points SDF tracking uses per frame.
+const SDF_POINTS: usize = 4096;
 
 /// Adam's betas (torch's defaults, as the code).
 const ADAM_BETAS: (f64, f64) = (0.9, 0.999);
@@ -225,7 +271,8 @@ pub fn render_track(
     for it in 0..t.iterations {
         let pose = param.pose();
         batch.world_from_cam[0] = pose;
-        let render = cfg.render_config(Rng::for_(cfg.seed, Purpose::TrackJitter, frame, it).next_u64());
+        let jit = if std::env::var_os("RODYN_EXP_FIXED_JITTER").is_some() { 0 } else { it };
+        let render = cfg.render_config(Rng::for_(cfg.seed, Purpose::TrackJitter, frame, jit).next_u64());
         let stats = match &ratios {
             Some(r) => engine.run_with_ratios(field, batch, &render, &loss_cfg, Mode::Track, r)?,
             None => engine.run(field, batch, &render, &loss_cfg, Mode::Track)?,

@@ -86,6 +86,12 @@ pub fn keyframe_edges(
 }
 
 impl EdgeTarget {
+    /// The distance to the nearest edge at `(u, v)` and its image gradient (None outside the
+    /// image or where the field is excluded).
+    pub fn sample(&self, u: f64, v: f64) -> Option<rodyn_vision::DistanceSample> {
+        self.field.sample(u, v)
+    }
+
     /// The distance field of `prepared`'s edges.
     pub fn new(prepared: &Prepared, cfg: &EdgeConfig) -> Result<Self, crate::SlamError> {
         let e = edges(prepared, cfg)?;

@@ -1,0 +1,466 @@
+//! Frame-to-map tracking on the map's SDF: the frame's static points, moved by the pose, should
+//! lie on the map's zero level set (SDF tracking as Bylow et al., RSS 2013, on the neural map).
+//!
+//! Per point `p` (camera frame, from its depth) at `q = T p`: the residual `r = tr s(q)` (metres,
+//! `s` the map's SDF in units of the truncation `tr`), its Jacobian for a left perturbation
+//! `exp(xi) T`, `xi = [rho; phi]`, is `[g; q x g]` with `g = tr grad s(q)` (central differences).
+//! Residuals are scaled by the sensor's depth noise at the point's depth ([`depth_sigma_m`]) and
+//! weighted by Huber's kernel; points where `|s|` reaches [`BAND`] (free space, unmapped or
+//! behind the surface: the SDF is flat or untrained there) cost the kernel's value at the band's
+//! edge and give no Jacobian, so the cost is continuous. Levenberg-Marquardt: a step is kept only
+//! if the cost falls.
+
+use crate::edge::EdgeTarget;
+use crate::preprocess::{Prepared, Preprocessor};
+use crate::SlamError;
+use rodyn_field::{Engine, Field};
+use rodyn_geom::{Mat6, PinholeCamera, Se3, Vec3, Vec6};
+
+/// Points whose `|s|` (units of the truncation) reaches this are outside the SDF's trained band.
+pub const BAND: f64 = 0.9;
+
+/// Step of the central differences of the SDF, metres (a quarter of the finest grid voxel).
+const GRAD_STEP_M: f64 = 0.005;
+
+/// Huber's threshold, in units of the depth noise.
+const HUBER: f64 = 2.0;
+
+/// Fewer in-band points than this at the start and the pose is left as it is.
+const MIN_INLIERS: usize = 100;
+
+/// Axial depth noise of a structured-light / stereo RGB-D sensor at depth `z_m`, metres
+/// (Nguyen, Izadi and Lovell, 3DIMPVT 2012, for the Kinect: 1.2 mm + 1.9 mm (z - 0.4 m)^2).
+pub fn depth_sigma_m(z_m: f64) -> f64 {
+    0.0012 + 0.0019 * (z_m - 0.4).powi(2)
+}
+
+/// What SDF tracking did on a frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SdfOutcome {
+    /// The start pose.
+    pub start: Se3,
+    /// The pose kept.
+    pub world_from_cam: Se3,
+    /// Points used (static pixels with depth, strided).
+    pub points: usize,
+    /// Of which inside the SDF's band at the start and at the kept pose.
+    pub start_inliers: usize,
+    /// At the kept pose.
+    pub inliers: usize,
+    /// Robust cost per point at the start and at the kept pose.
+    pub start_cost: f64,
+    /// At the kept pose.
+    pub cost: f64,
+    /// RMS of the in-band residuals at the kept pose, metres.
+    pub rmse_m: f64,
+    /// Steps tried and kept.
+    pub steps: usize,
+    /// Of which kept.
+    pub accepted: usize,
+    /// Smallest eigenvalue of the Gauss-Newton matrix per inlier at the kept pose (translation
+    /// in metres, rotation in radians; 0 where a direction is unconstrained).
+    pub min_eigenvalue: f64,
+}
+
+/// The frame's points for tracking: about `n` of the usable pixels, strided in image order.
+pub fn track_points(prepared: &Prepared, pre: &Preprocessor, n: usize) -> Vec<Vec3> {
+    let px = &prepared.track_pixels;
+    let stride = px.len().div_ceil(n.max(1)).max(1);
+    let w = pre.camera().width;
+    px.iter()
+        .step_by(stride)
+        .filter_map(|&i| {
+            let z = prepared.depth_m[(i as usize % w, i as usize / w)] as f64;
+            let d = pre.dir(i);
+            (z > 0.0).then(|| Vec3::new(d[0] as f64 * z, d[1] as f64 * z, z))
+        })
+        .collect()
+}
+
+/// What a target gives at a pose: its cost and normal equations.
+pub struct Eval {
+    cost: f64,
+    h: Mat6,
+    b: Vec6,
+    inliers: usize,
+    sq_m2: f64,
+}
+
+impl Eval {
+    fn new() -> Self {
+        Self { cost: 0.0, h: Mat6::zeros(), b: Vec6::zeros(), inliers: 0, sq_m2: 0.0 }
+    }
+
+    /// A point with no usable residual: the kernel's value at the cap.
+    fn outlier(&mut self, cap: f64) {
+        self.cost += huber(cap);
+    }
+
+    /// A residual `r_m` (metres) with world-frame gradient `g` (d r / d point) at the world point
+    /// `q`, scaled by `sigma_m`; `cap_m` bounds its cost (the kernel's value there).
+    fn add(&mut self, r_m: f64, g: &Vec3, q: &Vec3, sigma_m: f64, cap_m: f64) {
+        let (g, en) = (g / sigma_m, r_m / sigma_m);
+        let w = if en.abs() <= HUBER { 1.0 } else { HUBER / en.abs() };
+        let c = q.cross(&g);
+        let j = Vec6::new(g.x, g.y, g.z, c.x, c.y, c.z);
+        self.h += j * j.transpose() * w;
+        self.b += j * (w * en);
+        self.cost += huber(en).min(huber(cap_m / sigma_m));
+        self.inliers += 1;
+        self.sq_m2 += r_m * r_m;
+    }
+}
+
+/// Tracks `points` (camera frame) against the map's SDF from `start`: at most `steps` LM
+/// steps. None if too few points lie in the SDF's band at the start.
+pub fn sdf_track(
+    engine: &mut Engine,
+    field: &Field,
+    points: &[Vec3],
+    start: Se3,
+    steps: usize,
+) -> Result<Option<SdfOutcome>, SlamError> {
+    let tr = field.config().truncation_m;
+    let mut f = |pose: &Se3| evaluate(engine, field, points, pose, tr);
+    levenberg_marquardt(&mut f, points.len(), start, steps)
+}
+
+/// Levenberg-Marquardt on the pose from `start` with `evaluate` (over `points` points).
+pub fn levenberg_marquardt(
+    evaluate: &mut impl FnMut(&Se3) -> Result<Eval, SlamError>,
+    points: usize,
+    start: Se3,
+    steps: usize,
+) -> Result<Option<SdfOutcome>, SlamError> {
+    let mut pose = start;
+    let mut eval = evaluate(&pose)?;
+    if eval.inliers < MIN_INLIERS {
+        return Ok(None);
+    }
+    let n = points.max(1) as f64;
+    let mut out = SdfOutcome {
+        start,
+        world_from_cam: start,
+        points,
+        start_inliers: eval.inliers,
+        inliers: eval.inliers,
+        start_cost: eval.cost / n,
+        cost: eval.cost / n,
+        rmse_m: 0.0,
+        steps: 0,
+        accepted: 0,
+        min_eigenvalue: 0.0,
+    };
+    let mut lambda = 1e-3;
+    for _ in 0..steps {
+        let mut a = eval.h;
+        for k in 0..6 {
+            a[(k, k)] += lambda * eval.h[(k, k)].max(1e-9);
+        }
+        let Some(chol) = a.cholesky() else { break };
+        let delta = -chol.solve(&eval.b);
+        out.steps += 1;
+        let next = Se3::exp(&delta) * pose;
+        let e = evaluate(&next)?;
+        if e.cost < eval.cost {
+            (pose, eval) = (next, e);
+            out.accepted += 1;
+            lambda = (lambda / 3.0).max(1e-7);
+            let (dt, dr) = (delta.fixed_rows::<3>(0).norm(), delta.fixed_rows::<3>(3).norm());
+            if dt < 1e-5 && dr < 1e-5 {
+                break;
+            }
+        } else {
+            lambda *= 10.0;
+            if lambda > 1e4 {
+                break;
+            }
+        }
+    }
+    let inl = eval.inliers.max(1) as f64;
+    out.world_from_cam = pose;
+    out.inliers = eval.inliers;
+    out.cost = eval.cost / n;
+    out.rmse_m = (eval.sq_m2 / inl).sqrt();
+    out.min_eigenvalue = (eval.h / inl).symmetric_eigenvalues().min();
+    Ok(Some(out))
+}
+
+/// The cost and normal equations of `points` at `pose` against the map's SDF.
+fn evaluate(engine: &mut Engine, field: &Field, points: &[Vec3], pose: &Se3, tr: f64) -> Result<Eval, SlamError> {
+    let h = GRAD_STEP_M;
+    let mut queries = Vec::with_capacity(points.len() * 7);
+    let world: Vec<Vec3> = points.iter().map(|p| pose.transform_point(p)).collect();
+    for q in &world {
+        let f = |dx: f64, dy: f64, dz: f64| [(q.x + dx) as f32, (q.y + dy) as f32, (q.z + dz) as f32];
+        queries.extend([f(0.0, 0.0, 0.0), f(h, 0.0, 0.0), f(-h, 0.0, 0.0), f(0.0, h, 0.0)]);
+        queries.extend([f(0.0, -h, 0.0), f(0.0, 0.0, h), f(0.0, 0.0, -h)]);
+    }
+    let v = engine.query(field, &queries, false)?;
+    let b = field.bound();
+    let inside = |q: &Vec3| (0..3).all(|k| q[k] > b.min[k] && q[k] < b.max[k]);
+    let mut e = Eval::new();
+    for (i, (p, q)) in points.iter().zip(&world).enumerate() {
+        let s = &v[7 * i..7 * i + 7];
+        let sigma = depth_sigma_m(p.z);
+        let sdf = s[0][0] as f64;
+        if !(sdf.abs() < BAND && inside(q)) {
+            e.outlier(BAND * tr / sigma);
+            continue;
+        }
+        let d = |a: usize| (s[a][0] - s[a + 1][0]) as f64 * tr / (2.0 * h);
+        e.add(tr * sdf, &Vec3::new(d(1), d(3), d(5)), q, sigma, BAND * tr);
+    }
+    Ok(e)
+}
+
+/// A keyframe as the target of point-to-plane ICP: its points and normals (camera frame) per
+/// pixel, and its pose.
+pub struct KeyframeSurface {
+    camera: PinholeCamera,
+    /// The keyframe's pose (bundle adjustment moves it: [`KeyframeSurface::set_pose`]).
+    pub world_from_cam: Se3,
+    /// Per pixel: point and unit normal (camera frame); None without depth, at a depth step, or
+    /// where the keyframe's motion mask is.
+    surfels: Vec<Option<(Vec3, Vec3)>>,
+}
+
+/// A neighbour farther in depth than this share of the pixel's depth (plus the noise) is across
+/// a depth step: no normal there.
+const STEP_REL: f64 = 0.05;
+
+/// Normals from the neighbours this far apart, pixels (Kinect depth is quantised: adjacent
+/// pixels give terraced planes).
+const NORMAL_PX: usize = 3;
+
+/// Associations farther than this from the keyframe's plane are outliers, metres.
+const ICP_CAP_M: f64 = 0.05;
+
+impl KeyframeSurface {
+    /// The keyframe `prepared` at `world_from_cam` (its static pixels with depth).
+    pub fn new(prepared: &Prepared, pre: &Preprocessor, world_from_cam: Se3) -> Self {
+        let camera = *pre.camera();
+        let (w, h) = (camera.width, camera.height);
+        let point = |x: usize, y: usize| {
+            let z = prepared.depth_m[(x, y)] as f64;
+            let d = pre.dir((x + w * y) as u32);
+            (z > 0.0).then(|| Vec3::new(d[0] as f64 * z, d[1] as f64 * z, z))
+        };
+        let mut surfels = vec![None; w * h];
+        for y in NORMAL_PX..h.saturating_sub(NORMAL_PX) {
+            for x in NORMAL_PX..w.saturating_sub(NORMAL_PX) {
+                if prepared.moving[(x, y)] {
+                    continue;
+                }
+                let (Some(p), Some(px), Some(mx), Some(py), Some(my)) = (
+                    point(x, y),
+                    point(x + NORMAL_PX, y),
+                    point(x - NORMAL_PX, y),
+                    point(x, y + NORMAL_PX),
+                    point(x, y - NORMAL_PX),
+                ) else {
+                    continue;
+                };
+                let tol = NORMAL_PX as f64 * STEP_REL * p.z + 3.0 * depth_sigma_m(p.z);
+                if [px, mx, py, my].iter().any(|q| (q.z - p.z).abs() > tol) {
+                    continue;
+                }
+                let n = (px - mx).cross(&(py - my));
+                let Some(n) = n.try_normalize(1e-12) else { continue };
+                // Facing the camera.
+                let n = if n.dot(&p) > 0.0 { -n } else { n };
+                surfels[x + w * y] = Some((p, n));
+            }
+        }
+        Self { camera, world_from_cam, surfels }
+    }
+
+    /// The cost and normal equations of `points` (the frame's, camera frame) at `pose`:
+    /// point-to-plane against the keyframe pixel each projects to.
+    fn evaluate(&self, points: &[Vec3], pose: &Se3) -> Eval {
+        let mut e = Eval::new();
+        self.add_to(&mut e, points, pose);
+        e
+    }
+
+    fn add_to(&self, e: &mut Eval, points: &[Vec3], pose: &Se3) {
+        let kf_from_cam = self.world_from_cam.inverse() * *pose;
+        let r_world = self.world_from_cam.rotation.matrix();
+        let (w, h) = (self.camera.width, self.camera.height);
+        for p in points {
+            let sigma = depth_sigma_m(p.z) * std::f64::consts::SQRT_2;
+            let k = kf_from_cam.transform_point(p);
+            let (u, v) = (self.camera.fx * k.x / k.z + self.camera.cx, self.camera.fy * k.y / k.z + self.camera.cy);
+            let (x, y) = (u.round(), v.round());
+            let surfel = (k.z > 0.0 && x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h)
+                .then(|| self.surfels[x as usize + w * y as usize])
+                .flatten();
+            let Some((s, n)) = surfel else {
+                e.outlier(ICP_CAP_M / sigma);
+                continue;
+            };
+            let r = n.dot(&(k - s));
+            if r.abs() >= ICP_CAP_M {
+                e.outlier(ICP_CAP_M / sigma);
+                continue;
+            }
+            let q = pose.transform_point(p);
+            e.add(r, &(r_world * n), &q, sigma, ICP_CAP_M);
+        }
+    }
+}
+
+/// Scale of an edge residual, pixels.
+const EDGE_SIGMA_PX: f64 = 1.0;
+
+/// The keyframe's edge points (world) against the frame's edge distance field at `pose`: the
+/// edge warp residual of SPEC 4 as a least-squares term (cap: `max_px`).
+fn add_edges(e: &mut Eval, edges: (&[Vec3], &EdgeTarget, &PinholeCamera), pose: &Se3, max_px: f64) {
+    let (points, target, camera) = edges;
+    let cam_from_world = pose.inverse();
+    for x_w in points {
+        let p = cam_from_world.transform_point(x_w);
+        let sample = (p.z > 1e-6)
+            .then(|| target.sample(camera.fx * p.x / p.z + camera.cx, camera.fy * p.y / p.z + camera.cy))
+            .flatten()
+            .filter(|s| (s.value as f64) < max_px);
+        let Some(s) = sample else {
+            e.outlier(max_px / EDGE_SIGMA_PX);
+            continue;
+        };
+        let iz = 1.0 / p.z;
+        let (du, dv) = (s.d_du as f64, s.d_dv as f64);
+        let g_c = Vec3::new(
+            du * camera.fx * iz,
+            dv * camera.fy * iz,
+            -(du * camera.fx * p.x + dv * camera.fy * p.y) * iz * iz,
+        );
+        // The point is fixed in the world: moving the camera by exp(xi) moves it by exp(-xi).
+        let g_w = -pose.rotation.rotate(&g_c);
+        e.add(s.value as f64, &g_w, x_w, EDGE_SIGMA_PX, max_px);
+    }
+}
+
+/// Joint edge and point-to-plane tracking from `start` (the edge pose): the keyframe's edge
+/// points against the frame's edges and the frame's points against the keyframe's surface, each
+/// residual scaled by its noise, in one Levenberg-Marquardt of at most `steps` steps.
+pub fn joint_track(
+    surface: Option<&KeyframeSurface>,
+    points: &[Vec3],
+    edges: Option<(&[Vec3], &EdgeTarget, &PinholeCamera)>,
+    max_edge_px: f64,
+    start: Se3,
+    steps: usize,
+) -> Option<SdfOutcome> {
+    let n = surface.map_or(0, |_| points.len()) + edges.map_or(0, |e| e.0.len());
+    let mut f = |pose: &Se3| {
+        let mut e = Eval::new();
+        if let Some(s) = surface {
+            s.add_to(&mut e, points, pose);
+        }
+        if let Some(edges) = edges {
+            add_edges(&mut e, edges, pose, max_edge_px);
+        }
+        Ok(e)
+    };
+    levenberg_marquardt(&mut f, n, start, steps).ok().flatten()
+}
+
+/// Tracks `points` (camera frame) against the keyframe `target` from `start` by point-to-plane
+/// ICP: at most `steps` LM steps. None if too few points associate at the start.
+pub fn icp_track(target: &KeyframeSurface, points: &[Vec3], start: Se3, steps: usize) -> Option<SdfOutcome> {
+    let mut f = |pose: &Se3| Ok(target.evaluate(points, pose));
+    levenberg_marquardt(&mut f, points.len(), start, steps).ok().flatten()
+}
+
+/// Huber's kernel at the scaled residual `e`.
+fn huber(e: f64) -> f64 {
+    let a = e.abs();
+    if a <= HUBER {
+        0.5 * a * a
+    } else {
+        HUBER * (a - 0.5 * HUBER)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::config::EdgeConfig;
+    use rodyn_geom::{Distortion, Image};
+
+    fn camera() -> PinholeCamera {
+        PinholeCamera::new(160, 120, 130.0, 132.0, 80.0, 60.0, Distortion::none()).unwrap()
+    }
+
+    fn pose() -> Se3 {
+        Se3::exp(&Vec6::new(0.1, -0.05, 0.2, 0.05, 0.1, -0.03))
+    }
+
+    /// `b` of the normal equations is the cost's gradient (Huber's weight times the scaled
+    /// residual is its derivative): checked by central differences in each tangent direction.
+    fn check_gradient(eval: impl Fn(&Se3) -> Eval, what: &str) {
+        let (t, e) = (pose(), eval(&pose()));
+        assert!(e.inliers > 50, "{what}: {} inliers", e.inliers);
+        for k in 0..6 {
+            let eps = 1e-6;
+            let mut d = Vec6::zeros();
+            d[k] = eps;
+            let fd = (eval(&(Se3::exp(&d) * t)).cost - eval(&(Se3::exp(&-d) * t)).cost) / (2.0 * eps);
+            let tol = 1e-2 * e.b.norm() + 1e-6;
+            assert!((fd - e.b[k]).abs() < tol, "{what}, direction {k}: finite differences {fd}, b {}", e.b[k]);
+        }
+    }
+
+    #[test]
+    fn the_edge_term_is_the_gradient_of_its_cost() {
+        let cam = camera();
+        let edges = Image::from_fn(160, 120, |x, y| {
+            x == 50 || y == 70 || x + y == 150 || (x as i32 - 110).pow(2) + (y as i32 - 40).pow(2) == 400
+        });
+        let target = EdgeTarget::from_edges(&edges, None, &EdgeConfig::default());
+        // World points in front of the camera at 1-2 m, spread over the image, off the pixel
+        // grid (the bilinear gradient changes on cell borders).
+        let points: Vec<Vec3> = (0..300)
+            .map(|i| {
+                let (u, v, z) =
+                    (10.37 + (i * 37 % 140) as f64, 10.61 + (i * 53 % 100) as f64, 1.0 + (i % 7) as f64 / 6.0);
+                pose().transform_point(&Vec3::new((u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z))
+            })
+            .collect();
+        let eval = |p: &Se3| {
+            let mut e = Eval::new();
+            add_edges(&mut e, (&points, &target, &cam), p, 10.0);
+            e
+        };
+        check_gradient(eval, "edges");
+    }
+
+    #[test]
+    fn the_point_to_plane_term_is_the_gradient_of_its_cost() {
+        let cam = camera();
+        // The keyframe sees a plane tilted about both image axes, 1.5 m away.
+        let n = Vec3::new(0.2, -0.3, -1.0).normalize();
+        let kf_pose = Se3::exp(&Vec6::new(0.12, -0.04, 0.15, 0.04, 0.09, -0.02));
+        let surfels = (0..160 * 120)
+            .map(|i| {
+                let d = Vec3::new((((i % 160) as f64) - cam.cx) / cam.fx, (((i / 160) as f64) - cam.cy) / cam.fy, 1.0);
+                let z = -1.5 / n.dot(&d);
+                Some((d * z, n))
+            })
+            .collect();
+        let surface = KeyframeSurface { camera: cam, world_from_cam: kf_pose, surfels };
+        // The frame's points: on the plane, moved 1 cm off it, so residuals are not zero.
+        let cam_from_kf = pose().inverse() * kf_pose;
+        let points: Vec<Vec3> = (0..400)
+            .map(|i| {
+                let d =
+                    Vec3::new((20 + i * 37 % 120) as f64 / 160.0 - 0.5, (15 + i * 53 % 90) as f64 / 120.0 - 0.5, 1.0);
+                let on_plane = d * (-1.5 / n.dot(&d)) + n * (0.01 * ((i % 5) as f64 - 2.0));
+                cam_from_kf.transform_point(&on_plane)
+            })
+            .collect();
+        check_gradient(|p: &Se3| surface.evaluate(&points, p), "point to plane");
+    }
+}
