@@ -143,10 +143,8 @@ pub struct FrameTiming {
     pose: [f64; 7],
     /// Edge tracking's pose, if it ran.
     edge_pose: Option<[f64; 7]>,
-    /// SDF tracking, if it ran.
-    sdf: Option<rodyn_slam::sdf_track::SdfOutcome>,
-    /// ICP against the last keyframe, if it ran.
-    icp: Option<rodyn_slam::sdf_track::SdfOutcome>,
+    /// The alignment against the last keyframe, if it ran.
+    align: Option<rodyn_slam::align::AlignOutcome>,
     /// From the frame's arrival (its read starting; with `--follow`, its appearance in the
     /// folder) to its pose, ms.
     latency_ms: f64,
@@ -192,8 +190,7 @@ impl FrameTiming {
             flowed: mask.parts.flow.is_some(),
             pose: r.world_from_cam.to_tum(),
             edge_pose: e.map(|e| e.world_from_cam.to_tum()),
-            sdf: r.tracking.sdf,
-            icp: r.tracking.icp,
+            align: r.tracking.align,
             latency_ms,
         }
     }
@@ -241,14 +238,13 @@ impl FrameTiming {
             "tracking_samples_per_ray": num(self.samples_per_ray),
             "pose": self.pose.map(num),
             "edge_pose": self.edge_pose.map_or(Value::Null, |p| json!(p.map(num))),
-            "sdf": self.sdf.as_ref().map_or(Value::Null, sdf_json),
-            "icp": self.icp.as_ref().map_or(Value::Null, sdf_json),
+            "align": self.align.as_ref().map_or(Value::Null, align_json),
         })
     }
 }
 
-/// SDF tracking's outcome on a frame, for timing.json.
-fn sdf_json(s: &rodyn_slam::sdf_track::SdfOutcome) -> Value {
+/// The alignment's outcome on a frame, for timing.json.
+fn align_json(s: &rodyn_slam::align::AlignOutcome) -> Value {
     json!({
         "pose": s.world_from_cam.to_tum().map(num),
         "points": s.points,
@@ -256,7 +252,7 @@ fn sdf_json(s: &rodyn_slam::sdf_track::SdfOutcome) -> Value {
         "inliers": s.inliers,
         "start_cost": num(s.start_cost),
         "cost": num(s.cost),
-        "rmse_mm": num(s.rmse_m * 1e3),
+        "rms": num(s.rms),
         "steps": s.steps,
         "accepted": s.accepted,
         "min_eigenvalue": num(s.min_eigenvalue),

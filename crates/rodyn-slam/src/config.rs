@@ -267,6 +267,12 @@ impl SlamConfig {
         positive("edge.lr_translation", e.lr_translation)?;
         positive("edge.huber_delta_px", e.huber_delta_px)?;
         positive("edge.max_residual_px", e.max_residual_px)?;
+        if !e.enabled && matches!(self.tracking.keyframe_align, KeyframeAlign::Edges | KeyframeAlign::EdgesAndDepth) {
+            return Err(bad(
+                "tracking.keyframe_align",
+                "the alignment's edge term needs the keyframe's edges: set edge.enabled = true, or keyframe_align = \"depth\" or \"off\"".into(),
+            ));
+        }
         if !(self.mesh.voxel_m.is_finite() && self.mesh.voxel_m >= 1e-3) {
             return Err(bad("mesh.voxel_m", format!("{} must be at least 0.001 m", self.mesh.voxel_m)));
         }
@@ -538,6 +544,21 @@ pub enum NonKeyframePose {
     Edge,
 }
 
+/// Which residuals align a frame to the last keyframe after edge tracking.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum KeyframeAlign {
+    /// No alignment: the edge pose.
+    #[default]
+    Off,
+    /// The edge warp residuals.
+    Edges,
+    /// Point-to-plane against the keyframe's depth.
+    Depth,
+    /// Both.
+    EdgesAndDepth,
+}
+
 /// Per-frame render tracking (SPEC 4 and 10).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -556,12 +577,9 @@ pub struct TrackingConfig {
     pub mask_margin_px: usize,
     /// What non-keyframes keep (keyframes are always render-tracked from the edge pose).
     pub non_keyframe_pose: NonKeyframePose,
-    /// Levenberg-Marquardt steps of SDF tracking (the frame's points onto the map's zero level
-    /// set) after edge tracking, before render tracking; 0: off.
-    pub sdf_steps: usize,
-    /// Levenberg-Marquardt steps of point-to-plane ICP against the last keyframe's depth after
-    /// edge tracking; 0: off.
-    pub icp_steps: usize,
+    /// After edge tracking, align the frame to the last keyframe by least squares on its edges,
+    /// its depth (point-to-plane), both, or not at all (`rodyn_slam::align`).
+    pub keyframe_align: KeyframeAlign,
 }
 
 impl Default for TrackingConfig {
@@ -574,8 +592,7 @@ impl Default for TrackingConfig {
             border_px: 20,
             mask_margin_px: 6,
             non_keyframe_pose: NonKeyframePose::RenderRefined,
-            sdf_steps: 0,
-            icp_steps: 0,
+            keyframe_align: KeyframeAlign::Off,
         }
     }
 }
@@ -599,7 +616,9 @@ pub struct EdgeConfig {
     /// Residuals at or beyond this are dropped, pixels (10).
     #[serde(skip)]
     pub max_residual_px: f64,
-    /// Edge pixels this close to a moving pixel (in either frame) are dropped, pixels (6).
+    /// Edge pixels this close to a moving pixel (in either frame) are dropped, pixels (6, as
+    /// `tracking.mask_margin_px`).
+    #[serde(skip)]
     pub mask_margin_px: usize,
 }
 

@@ -30,6 +30,7 @@
 //! Every random choice comes from the config's seed ([`rng`]): the same config, seed and thread
 //! count give the same trajectory, bit for bit.
 
+pub mod align;
 pub mod config;
 pub mod edge;
 mod error;
@@ -42,7 +43,6 @@ pub mod pose;
 pub mod preprocess;
 pub mod rng;
 pub mod scene_box;
-pub mod sdf_track;
 pub mod seen;
 mod slam;
 mod state;

@@ -1,6 +1,6 @@
 //! The per-frame loop: the stages in the paper's order.
 
-use crate::config::SlamConfig;
+use crate::config::{KeyframeAlign, SlamConfig};
 use crate::keyframes::KeyframeDb;
 use crate::mapper::{MapReport, Mapper};
 use crate::masks::{MaskReport, MaskStage};
@@ -73,6 +73,11 @@ impl Slam {
                 ("edge.enabled", "edge tracking", config.edge.enabled),
                 ("motion.depth_check", "the depth-consistency check", m.flow && m.depth_check),
                 ("motion.carry", "the carried mask", m.flow && m.carry),
+                (
+                    "tracking.keyframe_align",
+                    "the keyframe alignment",
+                    config.tracking.keyframe_align != KeyframeAlign::Off,
+                ),
             ];
             if let Some((field, what, _)) = pinhole.iter().find(|p| p.2) {
                 return Err(SlamError::Config {
@@ -136,7 +141,7 @@ impl Slam {
         }
         slam.first_pose = d.se3()?;
         slam.mapper.load_state(&mut d, dir)?;
-        slam.tracker.load_state(&mut d)?;
+        slam.tracker.load_state(&mut d, slam.pre.camera())?;
         slam.masks.load_state(&mut d)?;
         d.end()?;
         let kfs = slam.mapper.keyframes().len();
@@ -161,7 +166,6 @@ impl Slam {
         let usable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
         let start = self.pose_start();
         let mut tracking = self.tracker.edge(&prepared, &self.pre, start, usable, self.mapper.keyframes())?;
-        self.tracker.keyframe_moved(self.mapper.keyframes().last().map(|k| k.world_from_cam));
         if usable {
             // Beyond the paper: the seen-through and carried parts at the edge pose.
             let view = self.mapper.view(&self.pre, &mut self.engine);
@@ -171,8 +175,9 @@ impl Slam {
         let trackable = prepared.track_pixels.len() >= MIN_USABLE_PIXELS;
         let map = (&mut self.engine, self.mapper.field());
         let flags = (index, keyframe_due, trackable);
-        let world_from_cam =
-            self.tracker.refine(&mut tracking, map, (&prepared, &self.pre), (start, predicted), flags)?;
+        let keyframe = self.mapper.keyframes().last().map(|k| k.world_from_cam);
+        let poses = (start, predicted, keyframe);
+        let world_from_cam = self.tracker.refine(&mut tracking, map, (&prepared, &self.pre), poses, flags)?;
         if usable {
             // Beyond the paper: the depth-consistency check at the tracked pose, before the map.
             let view = self.mapper.view(&self.pre, &mut self.engine);
@@ -188,7 +193,7 @@ impl Slam {
             self.masks.keyframes_moved(self.mapper.keyframes());
             let frame_pose = (index, frame.timestamp_s, world_from_cam);
             let slot = self.mapper.add_keyframe(&mut mapping, frame_pose, (&prepared, &self.pre));
-            self.tracker.add_keyframe(&mut tracking, &prepared, &self.pre, world_from_cam)?;
+            self.tracker.add_keyframe(&mut tracking, &prepared, &self.pre)?;
             let view = self.mapper.view(&self.pre, &mut self.engine);
             self.masks.add_keyframe(&mut mask, &prepared, world_from_cam, slot, view)?;
         }

@@ -3,21 +3,22 @@
 //! of section 3 over rays drawn once per frame from usable pixels, a fresh optimiser per frame,
 //! the lowest-loss pose evaluated kept.
 
-use crate::config::{NonKeyframePose, SlamConfig};
+use crate::align::{align, track_points, AlignOutcome, KeyframeSurface};
+use crate::config::{KeyframeAlign, NonKeyframePose, SlamConfig};
 use crate::edge::{edge_track, keyframe_edges, EdgeOutcome, EdgePoints, EdgeTarget};
 use crate::keyframes::KeyframeDb;
 use crate::mapper::frame_rays;
 use crate::pose::{PoseAdam, PoseParam};
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::rng::{Purpose, Rng};
-use crate::sdf_track::{icp_track, joint_track, sdf_track, track_points, KeyframeSurface, SdfOutcome};
 use crate::state::{Dec, Enc};
 use crate::SlamError;
 use rodyn_field::{Engine, Field, LossBreakdown, Mode, RayBatch};
-use rodyn_geom::Se3;
+use rodyn_geom::{PinholeCamera, Se3};
 use std::time::Instant;
 
-/// The tracking stage: the last keyframe's edge points (edge tracking's reference).
+/// The tracking stage: the last keyframe's edge points (edge tracking's reference) and, with
+/// the alignment's depth term, its surface.
 pub struct Tracker {
     cfg: SlamConfig,
     keyframe_edges: Option<EdgePoints>,
@@ -33,10 +34,8 @@ pub struct TrackReport {
     pub edge_ms: f64,
     /// Edge tracking, if it ran.
     pub edge: Option<EdgeOutcome>,
-    /// ICP against the last keyframe, if it ran.
-    pub icp: Option<SdfOutcome>,
-    /// SDF tracking, if it ran (`tracking.sdf_steps` > 0, a map, enough points in its band).
-    pub sdf: Option<SdfOutcome>,
+    /// The alignment against the last keyframe, if it ran (`tracking.keyframe_align`).
+    pub align: Option<AlignOutcome>,
     /// Render tracking, if it ran (not on the first frame, frames without usable depth, or
     /// non-keyframes that keep the edge pose).
     pub render: Option<TrackOutcome>,
@@ -48,10 +47,9 @@ impl TrackReport {
         self.edge.map_or(start, |e| e.world_from_cam)
     }
 
-    /// The pose render tracking starts from: the SDF pose, else the ICP pose, else the edge
-    /// pose, else `start`.
+    /// The pose render tracking starts from: the aligned pose, else the edge pose, else `start`.
     pub fn before_render(&self, start: Se3) -> Se3 {
-        self.sdf.or(self.icp).map_or(self.edge_pose(start), |s| s.world_from_cam)
+        self.align.map_or(self.edge_pose(start), |s| s.world_from_cam)
     }
 
     /// Share of the render-tracking rays whose depth lies beyond the map box.
@@ -93,40 +91,25 @@ impl Tracker {
         Ok(report)
     }
 
-    /// Render tracking from the edge pose (else `start`) on `tracking.rays` usable pixels,
-    /// where the frame is `trackable` and a map exists; a non-keyframe may keep the edge pose
-    /// (`tracking.non_keyframe_pose`). Returns the frame's pose: the render pose, else the edge
-    /// pose, else `predicted` (the constant-velocity guess).
+    /// The alignment against the last keyframe (at `keyframe`) from the edge pose, if
+    /// `tracking.keyframe_align` asks; then render tracking from the aligned pose (else the edge
+    /// pose, else `start`) on `tracking.rays` usable pixels, where the frame is `trackable` and a
+    /// map exists; a non-keyframe may keep the pose before it (`tracking.non_keyframe_pose`).
+    /// Returns the frame's pose: the render pose, else the aligned pose, else the edge pose, else
+    /// `predicted` (the constant-velocity guess).
     pub fn refine(
         &self,
         report: &mut TrackReport,
         (engine, field): (&mut Engine, Option<&Field>),
         (prepared, pre): (&Prepared, &Preprocessor),
-        (start, predicted): (Se3, Se3),
+        (start, predicted, keyframe): (Se3, Se3, Option<Se3>),
         (index, keyframe_due, trackable): (usize, bool, bool),
     ) -> Result<Se3, SlamError> {
         let t = Instant::now();
         let edge_only =
             report.edge.is_some() && !keyframe_due && self.cfg.tracking.non_keyframe_pose == NonKeyframePose::Edge;
-        let points = track_points(prepared, pre, SDF_POINTS);
-        if let (true, steps @ 1..) = (trackable, self.cfg.tracking.icp_steps) {
-            let kf_pose = self.keyframe_surface.as_ref().map(|s| s.world_from_cam);
-            let surface = self.keyframe_surface.as_ref().filter(|_| std::env::var_os("RODYN_EXP_NO_ICP").is_none());
-            let target = match (&self.keyframe_edges, kf_pose, std::env::var_os("RODYN_EXP_JOINT").is_some()) {
-                (Some(e), Some(kf), true) => Some((e.transformed(&kf), EdgeTarget::new(prepared, &self.cfg.edge)?)),
-                _ => None,
-            };
-            let edges = target.as_ref().map(|(e, t)| (e.points.as_slice(), t, pre.camera()));
-            report.icp = match edges {
-                Some(_) => {
-                    joint_track(surface, &points, edges, self.cfg.edge.max_residual_px, report.edge_pose(start), steps)
-                }
-                None => surface.and_then(|kf| icp_track(kf, &points, report.edge_pose(start), steps)),
-            };
-        }
-        if let (true, Some(field), steps @ 1..) = (trackable, field, self.cfg.tracking.sdf_steps) {
-            let from = report.icp.map_or(report.edge_pose(start), |o| o.world_from_cam);
-            report.sdf = sdf_track(engine, field, &points, from, steps)?;
+        if let (true, Some(keyframe)) = (trackable, keyframe) {
+            report.align = self.align(report.edge_pose(start), keyframe, prepared, pre)?;
         }
         if let (true, false, Some(field)) = (trackable, edge_only, field) {
             let start = report.before_render(start);
@@ -139,14 +122,34 @@ impl Tracker {
         Ok(report.render.map_or(report.before_render(predicted), |r| r.world_from_cam))
     }
 
-    /// Bundle adjustment moved the last keyframe to `world_from_cam`.
-    pub fn keyframe_moved(&mut self, world_from_cam: Option<Se3>) {
-        if let (Some(s), Some(p)) = (&mut self.keyframe_surface, world_from_cam) {
-            s.world_from_cam = p;
-        }
+    /// The alignment against the last keyframe (at `keyframe`) from `start`
+    /// (`tracking.keyframe_align`).
+    fn align(
+        &self,
+        start: Se3,
+        keyframe: Se3,
+        prepared: &Prepared,
+        pre: &Preprocessor,
+    ) -> Result<Option<AlignOutcome>, SlamError> {
+        let (with_edges, with_depth) = match self.cfg.tracking.keyframe_align {
+            KeyframeAlign::Off => return Ok(None),
+            KeyframeAlign::Edges => (true, false),
+            KeyframeAlign::Depth => (false, true),
+            KeyframeAlign::EdgesAndDepth => (true, true),
+        };
+        // The edge term's target is the distance field edge tracking built, built again: the
+        // mask parts at the edge pose may have grown the excluded margin since.
+        let edges = match (&self.keyframe_edges, with_edges) {
+            (Some(e), true) => Some((e.transformed(&keyframe), EdgeTarget::new(prepared, &self.cfg.edge)?)),
+            _ => None,
+        };
+        let edges = edges.as_ref().map(|(e, t)| (e.points.as_slice(), t, pre.camera()));
+        let surface = self.keyframe_surface.as_ref().filter(|_| with_depth);
+        let points = if surface.is_some() { track_points(prepared, pre, ALIGN_POINTS) } else { Vec::new() };
+        Ok(align(surface.map(|s| (s, keyframe)), &points, edges, self.cfg.edge.max_residual_px, start, ALIGN_STEPS))
     }
 
-    /// Writes the stage's state (the last keyframe's edge points).
+    /// Writes the stage's state (the last keyframe's edge points and surface).
     pub(crate) fn save_state(&self, e: &mut Enc) {
         let points = self.keyframe_edges.as_ref().map(|p| p.points.as_slice());
         e.bool(points.is_some());
@@ -154,31 +157,39 @@ impl Tracker {
             e.usize(p.len());
             p.iter().for_each(|v| e.vec3(v));
         }
+        e.bool(self.keyframe_surface.is_some());
+        if let Some(s) = &self.keyframe_surface {
+            s.save_state(e);
+        }
     }
 
     /// Reads the state [`Tracker::save_state`] wrote.
-    pub(crate) fn load_state(&mut self, d: &mut Dec) -> Result<(), SlamError> {
+    pub(crate) fn load_state(&mut self, d: &mut Dec, camera: &PinholeCamera) -> Result<(), SlamError> {
         self.keyframe_edges = match d.bool()? {
             true => Some(EdgePoints { points: (0..d.len(24)?).map(|_| d.vec3()).collect::<Result<_, _>>()? }),
+            false => None,
+        };
+        self.keyframe_surface = match d.bool()? {
+            true => Some(KeyframeSurface::load_state(d, camera)?),
             false => None,
         };
         Ok(())
     }
 
-    /// The frame became a keyframe: its edge points are the next frames' reference.
+    /// The frame became a keyframe: its edge points (and surface, for the alignment's depth
+    /// term) are the next frames' reference.
     pub fn add_keyframe(
         &mut self,
         report: &mut TrackReport,
         prepared: &Prepared,
         pre: &Preprocessor,
-        world_from_cam: Se3,
     ) -> Result<(), SlamError> {
         let t = Instant::now();
         if self.cfg.edge.enabled {
             self.keyframe_edges = Some(keyframe_edges(prepared, pre, &self.cfg.edge)?);
         }
-        if self.cfg.tracking.icp_steps > 0 {
-            self.keyframe_surface = Some(KeyframeSurface::new(prepared, pre, world_from_cam));
+        if matches!(self.cfg.tracking.keyframe_align, KeyframeAlign::Depth | KeyframeAlign::EdgesAndDepth) {
+            self.keyframe_surface = Some(KeyframeSurface::new(prepared, pre));
         }
         report.ms += ms(t);
         Ok(())
@@ -222,8 +233,11 @@ pub struct TrackOutcome {
     pub valid_rays: usize,
 }
 
-/// Points SDF tracking uses per frame.
-const SDF_POINTS: usize = 4096;
+/// The frame's points the alignment's depth term uses.
+const ALIGN_POINTS: usize = 4096;
+
+/// Levenberg-Marquardt steps of the alignment.
+const ALIGN_STEPS: usize = 10;
 
 /// Adam's betas (torch's defaults, as the code).
 const ADAM_BETAS: (f64, f64) = (0.9, 0.999);
@@ -271,8 +285,7 @@ pub fn render_track(
     for it in 0..t.iterations {
         let pose = param.pose();
         batch.world_from_cam[0] = pose;
-        let jit = if std::env::var_os("RODYN_EXP_FIXED_JITTER").is_some() { 0 } else { it };
-        let render = cfg.render_config(Rng::for_(cfg.seed, Purpose::TrackJitter, frame, jit).next_u64());
+        let render = cfg.render_config(Rng::for_(cfg.seed, Purpose::TrackJitter, frame, it).next_u64());
         let stats = match &ratios {
             Some(r) => engine.run_with_ratios(field, batch, &render, &loss_cfg, Mode::Track, r)?,
             None => engine.run(field, batch, &render, &loss_cfg, Mode::Track)?,

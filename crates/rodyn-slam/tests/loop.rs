@@ -5,7 +5,7 @@ mod common;
 use common::*;
 use rodyn_field::{Adam, Engine, Field};
 use rodyn_geom::{Image, Se3, Vec6};
-use rodyn_slam::config::{GridConfig, MapCheckConfig, NonKeyframePose};
+use rodyn_slam::config::{GridConfig, KeyframeAlign, MapCheckConfig, NonKeyframePose};
 use rodyn_slam::keyframes::KeyframeDb;
 use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
 use rodyn_slam::motion::{map_veto, MotionMasker, VetoOutcome};
@@ -461,19 +461,28 @@ fn a_resumed_run_continues_bit_for_bit() {
     let (frames, gt) = sequence(16, 0.3);
     let mut cfg = small_config();
     cfg.motion.semantic = false;
-    let (whole, _) = run(cfg.clone(), &frames, gt[0]);
     let dir = rodyn_testdata::TestDir::new("slam-resume");
-    for stop in [7, 11] {
-        let state = dir.join(format!("state-{stop}"));
-        let (part, _) = run(cfg.clone(), &frames[..stop], gt[0]);
-        part.save_state(&state).unwrap();
-        let mut resumed = Slam::resume(cfg.clone(), camera(), &state).unwrap();
-        assert_eq!(resumed.frames(), stop);
-        for f in &frames[stop..] {
-            resumed.process(f).unwrap();
+    // With the keyframe alignment, the tracker's state also holds the keyframe's surface.
+    let mut trajectories = Vec::new();
+    for align in [KeyframeAlign::EdgesAndDepth, KeyframeAlign::Off] {
+        cfg.tracking.keyframe_align = align;
+        let (whole, reports) = run(cfg.clone(), &frames, gt[0]);
+        let aligned = reports.iter().filter(|r| r.tracking.align.is_some()).count();
+        assert_eq!(aligned > 10, align != KeyframeAlign::Off, "{align:?}: {aligned} frames aligned");
+        trajectories.push(bits(&whole.trajectory()));
+        for stop in [7, 11] {
+            let state = dir.join(format!("state-{stop}"));
+            let (part, _) = run(cfg.clone(), &frames[..stop], gt[0]);
+            part.save_state(&state).unwrap();
+            let mut resumed = Slam::resume(cfg.clone(), camera(), &state).unwrap();
+            assert_eq!(resumed.frames(), stop);
+            for f in &frames[stop..] {
+                resumed.process(f).unwrap();
+            }
+            assert!(bits(&resumed.trajectory()) == bits(&whole.trajectory()), "{align:?}: resumed after frame {stop}");
         }
-        assert!(bits(&resumed.trajectory()) == bits(&whole.trajectory()), "resumed after frame {stop}");
     }
+    assert!(trajectories[0] != trajectories[1], "the alignment changed nothing");
     let state = dir.join("state-7");
     let mut other = cfg.clone();
     other.tracking.iterations += 1;

@@ -1,31 +1,26 @@
-//! Frame-to-map tracking on the map's SDF: the frame's static points, moved by the pose, should
-//! lie on the map's zero level set (SDF tracking as Bylow et al., RSS 2013, on the neural map).
+//! Alignment against the last keyframe by Levenberg-Marquardt, from the edge pose: the
+//! keyframe's edge points against the frame's edge distance field (SPEC 4's edge warp residual
+//! as least squares) and the frame's points against the keyframe's surface (point-to-plane with
+//! projective association), each residual scaled by its noise (1 pixel; the sensor's depth noise
+//! at the point's depth, [`depth_sigma_m`]) under Huber's kernel. A residual at or beyond its cap,
+//! or without an association (no keyframe point where it projects, no edge field there), costs
+//! the kernel's value at the cap and gives no Jacobian: the cost is bounded per residual and
+//! continuous where a residual reaches its cap, piecewise where an association changes. A step is
+//! kept only if the cost falls.
 //!
-//! Per point `p` (camera frame, from its depth) at `q = T p`: the residual `r = tr s(q)` (metres,
-//! `s` the map's SDF in units of the truncation `tr`), its Jacobian for a left perturbation
-//! `exp(xi) T`, `xi = [rho; phi]`, is `[g; q x g]` with `g = tr grad s(q)` (central differences).
-//! Residuals are scaled by the sensor's depth noise at the point's depth ([`depth_sigma_m`]) and
-//! weighted by Huber's kernel; points where `|s|` reaches [`BAND`] (free space, unmapped or
-//! behind the surface: the SDF is flat or untrained there) cost the kernel's value at the band's
-//! edge and give no Jacobian, so the cost is continuous. Levenberg-Marquardt: a step is kept only
-//! if the cost falls.
+//! Jacobians are for a left perturbation `exp(xi) world_from_cam`, `xi = [rho; phi]`: a residual
+//! whose gradient in the world at the world point `q` is `g` has the row `[g; q x g]`.
 
 use crate::edge::EdgeTarget;
 use crate::preprocess::{Prepared, Preprocessor};
+use crate::state::{Dec, Enc};
 use crate::SlamError;
-use rodyn_field::{Engine, Field};
 use rodyn_geom::{Mat6, PinholeCamera, Se3, Vec3, Vec6};
 
-/// Points whose `|s|` (units of the truncation) reaches this are outside the SDF's trained band.
-pub const BAND: f64 = 0.9;
-
-/// Step of the central differences of the SDF, metres (a quarter of the finest grid voxel).
-const GRAD_STEP_M: f64 = 0.005;
-
-/// Huber's threshold, in units of the depth noise.
+/// Huber's threshold, in units of the residual's noise.
 const HUBER: f64 = 2.0;
 
-/// Fewer in-band points than this at the start and the pose is left as it is.
+/// Fewer residuals within their cap than this at the start and the pose is left as it is.
 const MIN_INLIERS: usize = 100;
 
 /// Axial depth noise of a structured-light / stereo RGB-D sensor at depth `z_m`, metres
@@ -34,16 +29,16 @@ pub fn depth_sigma_m(z_m: f64) -> f64 {
     0.0012 + 0.0019 * (z_m - 0.4).powi(2)
 }
 
-/// What SDF tracking did on a frame.
+/// What the alignment did on a frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SdfOutcome {
+pub struct AlignOutcome {
     /// The start pose.
     pub start: Se3,
     /// The pose kept.
     pub world_from_cam: Se3,
-    /// Points used (static pixels with depth, strided).
+    /// Residuals (edge points and the frame's points).
     pub points: usize,
-    /// Of which inside the SDF's band at the start and at the kept pose.
+    /// Of which within their cap at the start.
     pub start_inliers: usize,
     /// At the kept pose.
     pub inliers: usize,
@@ -51,14 +46,15 @@ pub struct SdfOutcome {
     pub start_cost: f64,
     /// At the kept pose.
     pub cost: f64,
-    /// RMS of the in-band residuals at the kept pose, metres.
-    pub rmse_m: f64,
-    /// Steps tried and kept.
+    /// RMS of the scaled residuals within their cap at the kept pose (units of their noise).
+    pub rms: f64,
+    /// Steps tried.
     pub steps: usize,
     /// Of which kept.
     pub accepted: usize,
-    /// Smallest eigenvalue of the Gauss-Newton matrix per inlier at the kept pose (translation
-    /// in metres, rotation in radians; 0 where a direction is unconstrained).
+    /// Smallest eigenvalue of the Gauss-Newton matrix per inlier at the kept pose, in the
+    /// camera's frame (scaled residuals; translation in metres, rotation in radians): how well the
+    /// pose is constrained (NaN if it could not be computed).
     pub min_eigenvalue: f64,
 }
 
@@ -72,23 +68,23 @@ pub fn track_points(prepared: &Prepared, pre: &Preprocessor, n: usize) -> Vec<Ve
         .filter_map(|&i| {
             let z = prepared.depth_m[(i as usize % w, i as usize / w)] as f64;
             let d = pre.dir(i);
-            (z > 0.0).then(|| Vec3::new(d[0] as f64 * z, d[1] as f64 * z, z))
+            (z > 0.0 && z.is_finite()).then(|| Vec3::new(d[0] as f64 * z, d[1] as f64 * z, z))
         })
         .collect()
 }
 
-/// What a target gives at a pose: its cost and normal equations.
-pub struct Eval {
+/// What the residuals give at a pose: the cost and the normal equations.
+struct Eval {
     cost: f64,
     h: Mat6,
     b: Vec6,
     inliers: usize,
-    sq_m2: f64,
+    sq: f64,
 }
 
 impl Eval {
     fn new() -> Self {
-        Self { cost: 0.0, h: Mat6::zeros(), b: Vec6::zeros(), inliers: 0, sq_m2: 0.0 }
+        Self { cost: 0.0, h: Mat6::zeros(), b: Vec6::zeros(), inliers: 0, sq: 0.0 }
     }
 
     /// A point with no usable residual: the kernel's value at the cap.
@@ -96,49 +92,35 @@ impl Eval {
         self.cost += huber(cap);
     }
 
-    /// A residual `r_m` (metres) with world-frame gradient `g` (d r / d point) at the world point
-    /// `q`, scaled by `sigma_m`; `cap_m` bounds its cost (the kernel's value there).
-    fn add(&mut self, r_m: f64, g: &Vec3, q: &Vec3, sigma_m: f64, cap_m: f64) {
-        let (g, en) = (g / sigma_m, r_m / sigma_m);
+    /// A residual `r` (below its cap) with world-frame gradient `g` (d r / d point) at the
+    /// world point `q`, scaled by `sigma`. Units: the residual's.
+    fn add(&mut self, r: f64, g: &Vec3, q: &Vec3, sigma: f64) {
+        let (g, en) = (g / sigma, r / sigma);
         let w = if en.abs() <= HUBER { 1.0 } else { HUBER / en.abs() };
         let c = q.cross(&g);
         let j = Vec6::new(g.x, g.y, g.z, c.x, c.y, c.z);
         self.h += j * j.transpose() * w;
         self.b += j * (w * en);
-        self.cost += huber(en).min(huber(cap_m / sigma_m));
+        self.cost += huber(en);
         self.inliers += 1;
-        self.sq_m2 += r_m * r_m;
+        self.sq += en * en;
     }
 }
 
-/// Tracks `points` (camera frame) against the map's SDF from `start`: at most `steps` LM
-/// steps. None if too few points lie in the SDF's band at the start.
-pub fn sdf_track(
-    engine: &mut Engine,
-    field: &Field,
-    points: &[Vec3],
-    start: Se3,
-    steps: usize,
-) -> Result<Option<SdfOutcome>, SlamError> {
-    let tr = field.config().truncation_m;
-    let mut f = |pose: &Se3| evaluate(engine, field, points, pose, tr);
-    levenberg_marquardt(&mut f, points.len(), start, steps)
-}
-
-/// Levenberg-Marquardt on the pose from `start` with `evaluate` (over `points` points).
-pub fn levenberg_marquardt(
-    evaluate: &mut impl FnMut(&Se3) -> Result<Eval, SlamError>,
+/// Levenberg-Marquardt on the pose from `start` with `evaluate` (over `points` residuals).
+fn levenberg_marquardt(
+    evaluate: &mut impl FnMut(&Se3) -> Eval,
     points: usize,
     start: Se3,
     steps: usize,
-) -> Result<Option<SdfOutcome>, SlamError> {
+) -> Option<AlignOutcome> {
     let mut pose = start;
-    let mut eval = evaluate(&pose)?;
+    let mut eval = evaluate(&pose);
     if eval.inliers < MIN_INLIERS {
-        return Ok(None);
+        return None;
     }
     let n = points.max(1) as f64;
-    let mut out = SdfOutcome {
+    let mut out = AlignOutcome {
         start,
         world_from_cam: start,
         points,
@@ -146,7 +128,7 @@ pub fn levenberg_marquardt(
         inliers: eval.inliers,
         start_cost: eval.cost / n,
         cost: eval.cost / n,
-        rmse_m: 0.0,
+        rms: 0.0,
         steps: 0,
         accepted: 0,
         min_eigenvalue: 0.0,
@@ -161,7 +143,7 @@ pub fn levenberg_marquardt(
         let delta = -chol.solve(&eval.b);
         out.steps += 1;
         let next = Se3::exp(&delta) * pose;
-        let e = evaluate(&next)?;
+        let e = evaluate(&next);
         if e.cost < eval.cost {
             (pose, eval) = (next, e);
             out.accepted += 1;
@@ -181,52 +163,29 @@ pub fn levenberg_marquardt(
     out.world_from_cam = pose;
     out.inliers = eval.inliers;
     out.cost = eval.cost / n;
-    out.rmse_m = (eval.sq_m2 / inl).sqrt();
-    out.min_eigenvalue = (eval.h / inl).symmetric_eigenvalues().min();
-    Ok(Some(out))
+    out.rms = (eval.sq / inl).sqrt();
+    // In the camera's frame (a left perturbation mixes translation and rotation by the world
+    // origin's distance): H_cam = Ad^T H Ad.
+    let ad = pose.adjoint();
+    let h = ad.transpose() * eval.h * ad / inl;
+    out.min_eigenvalue = match h.iter().all(|v| v.is_finite()) {
+        true => smallest_eigenvalue(h),
+        false => f64::NAN,
+    };
+    Some(out)
 }
 
-/// The cost and normal equations of `points` at `pose` against the map's SDF.
-fn evaluate(engine: &mut Engine, field: &Field, points: &[Vec3], pose: &Se3, tr: f64) -> Result<Eval, SlamError> {
-    let h = GRAD_STEP_M;
-    let mut queries = Vec::with_capacity(points.len() * 7);
-    let world: Vec<Vec3> = points.iter().map(|p| pose.transform_point(p)).collect();
-    for q in &world {
-        let f = |dx: f64, dy: f64, dz: f64| [(q.x + dx) as f32, (q.y + dy) as f32, (q.z + dz) as f32];
-        queries.extend([f(0.0, 0.0, 0.0), f(h, 0.0, 0.0), f(-h, 0.0, 0.0), f(0.0, h, 0.0)]);
-        queries.extend([f(0.0, -h, 0.0), f(0.0, 0.0, h), f(0.0, 0.0, -h)]);
-    }
-    let v = engine.query(field, &queries, false)?;
-    let b = field.bound();
-    let inside = |q: &Vec3| (0..3).all(|k| q[k] > b.min[k] && q[k] < b.max[k]);
-    let mut e = Eval::new();
-    for (i, (p, q)) in points.iter().zip(&world).enumerate() {
-        let s = &v[7 * i..7 * i + 7];
-        let sigma = depth_sigma_m(p.z);
-        let sdf = s[0][0] as f64;
-        if !(sdf.abs() < BAND && inside(q)) {
-            e.outlier(BAND * tr / sigma);
-            continue;
-        }
-        let d = |a: usize| (s[a][0] - s[a + 1][0]) as f64 * tr / (2.0 * h);
-        e.add(tr * sdf, &Vec3::new(d(1), d(3), d(5)), q, sigma, BAND * tr);
-    }
-    Ok(e)
-}
-
-/// A keyframe as the target of point-to-plane ICP: its points and normals (camera frame) per
-/// pixel, and its pose.
+/// A keyframe as the target of point-to-plane alignment: its points and normals (camera frame)
+/// per pixel.
 pub struct KeyframeSurface {
     camera: PinholeCamera,
-    /// The keyframe's pose (bundle adjustment moves it: [`KeyframeSurface::set_pose`]).
-    pub world_from_cam: Se3,
     /// Per pixel: point and unit normal (camera frame); None without depth, at a depth step, or
     /// where the keyframe's motion mask is.
     surfels: Vec<Option<(Vec3, Vec3)>>,
 }
 
-/// A neighbour farther in depth than this share of the pixel's depth (plus the noise) is across
-/// a depth step: no normal there.
+/// A neighbour [`NORMAL_PX`] pixels away farther in depth than `NORMAL_PX` times this share of
+/// the pixel's depth (plus 3 sigma of the noise) is across a depth step: no normal there.
 const STEP_REL: f64 = 0.05;
 
 /// Normals from the neighbours this far apart, pixels (Kinect depth is quantised: adjacent
@@ -237,8 +196,8 @@ const NORMAL_PX: usize = 3;
 const ICP_CAP_M: f64 = 0.05;
 
 impl KeyframeSurface {
-    /// The keyframe `prepared` at `world_from_cam` (its static pixels with depth).
-    pub fn new(prepared: &Prepared, pre: &Preprocessor, world_from_cam: Se3) -> Self {
+    /// The keyframe `prepared` (its static pixels with depth).
+    pub fn new(prepared: &Prepared, pre: &Preprocessor) -> Self {
         let camera = *pre.camera();
         let (w, h) = (camera.width, camera.height);
         let point = |x: usize, y: usize| {
@@ -272,22 +231,43 @@ impl KeyframeSurface {
                 surfels[x + w * y] = Some((p, n));
             }
         }
-        Self { camera, world_from_cam, surfels }
+        Self { camera, surfels }
     }
 
-    /// The cost and normal equations of `points` (the frame's, camera frame) at `pose`:
-    /// point-to-plane against the keyframe pixel each projects to.
-    fn evaluate(&self, points: &[Vec3], pose: &Se3) -> Eval {
-        let mut e = Eval::new();
-        self.add_to(&mut e, points, pose);
-        e
+    /// Writes the surface (per pixel, its point and normal if any).
+    pub(crate) fn save_state(&self, e: &mut Enc) {
+        e.usize(self.surfels.len());
+        for s in &self.surfels {
+            e.bool(s.is_some());
+            if let Some((p, n)) = s {
+                e.vec3(p);
+                e.vec3(n);
+            }
+        }
     }
 
-    fn add_to(&self, e: &mut Eval, points: &[Vec3], pose: &Se3) {
-        let kf_from_cam = self.world_from_cam.inverse() * *pose;
-        let r_world = self.world_from_cam.rotation.matrix();
+    /// Reads the surface [`KeyframeSurface::save_state`] wrote, seen by `camera`.
+    pub(crate) fn load_state(d: &mut Dec, camera: &PinholeCamera) -> Result<Self, SlamError> {
+        let n = d.len(1)?;
+        if n != camera.width * camera.height {
+            return Err(
+                d.bad(format!("a keyframe surface of {n} pixels for a {}x{} camera", camera.width, camera.height))
+            );
+        }
+        let surfels = (0..n)
+            .map(|_| Ok(if d.bool()? { Some((d.vec3()?, d.vec3()?)) } else { None }))
+            .collect::<Result<_, SlamError>>()?;
+        Ok(Self { camera: *camera, surfels })
+    }
+
+    /// Adds the residuals of `points` (the frame's, camera frame) at `pose` to `e`, the
+    /// keyframe at `world_from_kf`: point-to-plane against the keyframe pixel each projects to.
+    fn add_to(&self, e: &mut Eval, points: &[Vec3], pose: &Se3, world_from_kf: &Se3) {
+        let kf_from_cam = world_from_kf.inverse() * *pose;
+        let r_world = world_from_kf.rotation.matrix();
         let (w, h) = (self.camera.width, self.camera.height);
         for p in points {
+            // The frame's depth noise and the keyframe's, taken as equal.
             let sigma = depth_sigma_m(p.z) * std::f64::consts::SQRT_2;
             let k = kf_from_cam.transform_point(p);
             let (u, v) = (self.camera.fx * k.x / k.z + self.camera.cx, self.camera.fy * k.y / k.z + self.camera.cy);
@@ -305,7 +285,7 @@ impl KeyframeSurface {
                 continue;
             }
             let q = pose.transform_point(p);
-            e.add(r, &(r_world * n), &q, sigma, ICP_CAP_M);
+            e.add(r, &(r_world * n), &q, sigma);
         }
     }
 }
@@ -337,40 +317,38 @@ fn add_edges(e: &mut Eval, edges: (&[Vec3], &EdgeTarget, &PinholeCamera), pose: 
         );
         // The point is fixed in the world: moving the camera by exp(xi) moves it by exp(-xi).
         let g_w = -pose.rotation.rotate(&g_c);
-        e.add(s.value as f64, &g_w, x_w, EDGE_SIGMA_PX, max_px);
+        e.add(s.value as f64, &g_w, x_w, EDGE_SIGMA_PX);
     }
 }
 
-/// Joint edge and point-to-plane tracking from `start` (the edge pose): the keyframe's edge
-/// points against the frame's edges and the frame's points against the keyframe's surface, each
-/// residual scaled by its noise, in one Levenberg-Marquardt of at most `steps` steps.
-pub fn joint_track(
-    surface: Option<&KeyframeSurface>,
+/// Alignment from `start` (the edge pose) with the edge term if `edges` is given and the
+/// point-to-plane term if `surface` (the keyframe's surface and pose) is: at most `steps`
+/// Levenberg-Marquardt steps. None if too few residuals are within their cap at the start.
+pub fn align(
+    surface: Option<(&KeyframeSurface, Se3)>,
     points: &[Vec3],
     edges: Option<(&[Vec3], &EdgeTarget, &PinholeCamera)>,
     max_edge_px: f64,
     start: Se3,
     steps: usize,
-) -> Option<SdfOutcome> {
+) -> Option<AlignOutcome> {
     let n = surface.map_or(0, |_| points.len()) + edges.map_or(0, |e| e.0.len());
     let mut f = |pose: &Se3| {
         let mut e = Eval::new();
-        if let Some(s) = surface {
-            s.add_to(&mut e, points, pose);
+        if let Some((s, world_from_kf)) = &surface {
+            s.add_to(&mut e, points, pose, world_from_kf);
         }
         if let Some(edges) = edges {
             add_edges(&mut e, edges, pose, max_edge_px);
         }
-        Ok(e)
+        e
     };
-    levenberg_marquardt(&mut f, n, start, steps).ok().flatten()
+    levenberg_marquardt(&mut f, n, start, steps)
 }
 
-/// Tracks `points` (camera frame) against the keyframe `target` from `start` by point-to-plane
-/// ICP: at most `steps` LM steps. None if too few points associate at the start.
-pub fn icp_track(target: &KeyframeSurface, points: &[Vec3], start: Se3, steps: usize) -> Option<SdfOutcome> {
-    let mut f = |pose: &Se3| Ok(target.evaluate(points, pose));
-    levenberg_marquardt(&mut f, points.len(), start, steps).ok().flatten()
+/// The smallest eigenvalue of the symmetric `h` (NaN if the iteration does not converge).
+fn smallest_eigenvalue(h: Mat6) -> f64 {
+    h.try_symmetric_eigen(1e-12, 1000).map_or(f64::NAN, |e| e.eigenvalues.min())
 }
 
 /// Huber's kernel at the scaled residual `e`.
@@ -408,7 +386,7 @@ mod tests {
             let mut d = Vec6::zeros();
             d[k] = eps;
             let fd = (eval(&(Se3::exp(&d) * t)).cost - eval(&(Se3::exp(&-d) * t)).cost) / (2.0 * eps);
-            let tol = 1e-2 * e.b.norm() + 1e-6;
+            let tol = 1e-2 * e.b[k].abs() + 1e-4 * e.b.norm();
             assert!((fd - e.b[k]).abs() < tol, "{what}, direction {k}: finite differences {fd}, b {}", e.b[k]);
         }
     }
@@ -450,7 +428,7 @@ mod tests {
                 Some((d * z, n))
             })
             .collect();
-        let surface = KeyframeSurface { camera: cam, world_from_cam: kf_pose, surfels };
+        let surface = KeyframeSurface { camera: cam, surfels };
         // The frame's points: on the plane, moved 1 cm off it, so residuals are not zero.
         let cam_from_kf = pose().inverse() * kf_pose;
         let points: Vec<Vec3> = (0..400)
@@ -461,6 +439,11 @@ mod tests {
                 cam_from_kf.transform_point(&on_plane)
             })
             .collect();
-        check_gradient(|p: &Se3| surface.evaluate(&points, p), "point to plane");
+        let eval = |p: &Se3| {
+            let mut e = Eval::new();
+            surface.add_to(&mut e, &points, p, &kf_pose);
+            e
+        };
+        check_gradient(eval, "point to plane");
     }
 }
