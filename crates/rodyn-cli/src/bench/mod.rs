@@ -180,10 +180,14 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 /// A job's arguments with the bench folder written as `$BENCH`: what identifies the job, so
-/// a bench folder moved elsewhere keeps its finished jobs.
+/// a bench folder moved elsewhere keeps its finished jobs. `--no-state` is left out: it changes
+/// no result (jobs finished before it was passed stay finished).
 fn spec(args: &[String], out: &Path) -> Vec<String> {
     let out = out.display().to_string();
-    args.iter().map(|a| a.strip_prefix(&out).map_or_else(|| a.clone(), |rest| format!("$BENCH{rest}"))).collect()
+    args.iter()
+        .filter(|a| *a != "--no-state")
+        .map(|a| a.strip_prefix(&out).map_or_else(|| a.clone(), |rest| format!("$BENCH{rest}")))
+        .collect()
 }
 
 /// The commit this binary was built from (`+dirty` with uncommitted changes; build.rs).
@@ -764,5 +768,18 @@ mod tests {
         assert!(!matches("bonn*", "tum_rpy/default/seed0"));
         assert!(matches("*", "x"));
         assert!(!matches("ab*ba", "aba"));
+    }
+
+    /// A job's identity is its arguments with the bench folder as `$BENCH`, without
+    /// `--no-state`: a job finished by a build that did not pass it is still finished.
+    #[test]
+    fn the_spec_leaves_out_the_folder_and_no_state() {
+        let out = Path::new("/b");
+        let args: Vec<String> = ["run", "/d/tum", "--out", "/b/runs/t/v/seed0", "--force", "--no-state", "--seed", "0"]
+            .map(String::from)
+            .into();
+        let old: Vec<String> = args.iter().filter(|a| *a != "--no-state").cloned().collect();
+        assert_eq!(spec(&args, out), ["run", "/d/tum", "--out", "$BENCH/runs/t/v/seed0", "--force", "--seed", "0"]);
+        assert_eq!(spec(&args, out), spec(&old, out));
     }
 }
