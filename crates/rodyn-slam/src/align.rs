@@ -67,8 +67,7 @@ pub fn track_points(prepared: &Prepared, pre: &Preprocessor, n: usize) -> Vec<Ve
         .step_by(stride)
         .filter_map(|&i| {
             let z = prepared.depth_m[(i as usize % w, i as usize / w)] as f64;
-            let d = pre.dir(i);
-            (z > 0.0 && z.is_finite()).then(|| Vec3::new(d[0] as f64 * z, d[1] as f64 * z, z))
+            (z > 0.0 && z.is_finite()).then(|| pre.point(i, z))
         })
         .collect()
 }
@@ -202,8 +201,7 @@ impl KeyframeSurface {
         let (w, h) = (camera.width, camera.height);
         let point = |x: usize, y: usize| {
             let z = prepared.depth_m[(x, y)] as f64;
-            let d = pre.dir((x + w * y) as u32);
-            (z > 0.0).then(|| Vec3::new(d[0] as f64 * z, d[1] as f64 * z, z))
+            (z > 0.0).then(|| pre.point((x + w * y) as u32, z))
         };
         let mut surfels = vec![None; w * h];
         for y in NORMAL_PX..h.saturating_sub(NORMAL_PX) {
@@ -265,16 +263,12 @@ impl KeyframeSurface {
     fn add_to(&self, e: &mut Eval, points: &[Vec3], pose: &Se3, world_from_kf: &Se3) {
         let kf_from_cam = world_from_kf.inverse() * *pose;
         let r_world = world_from_kf.rotation.matrix();
-        let (w, h) = (self.camera.width, self.camera.height);
+        let w = self.camera.width;
         for p in points {
             // The frame's depth noise and the keyframe's, taken as equal.
             let sigma = depth_sigma_m(p.z) * std::f64::consts::SQRT_2;
             let k = kf_from_cam.transform_point(p);
-            let (u, v) = (self.camera.fx * k.x / k.z + self.camera.cx, self.camera.fy * k.y / k.z + self.camera.cy);
-            let (x, y) = (u.round(), v.round());
-            let surfel = (k.z > 0.0 && x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h)
-                .then(|| self.surfels[x as usize + w * y as usize])
-                .flatten();
+            let surfel = self.camera.nearest_pixel(&k).and_then(|(x, y)| self.surfels[x + w * y]);
             let Some((s, n)) = surfel else {
                 e.outlier(ICP_CAP_M / sigma);
                 continue;
@@ -300,10 +294,7 @@ fn add_edges(e: &mut Eval, edges: (&[Vec3], &EdgeTarget, &PinholeCamera), pose: 
     let cam_from_world = pose.inverse();
     for x_w in points {
         let p = cam_from_world.transform_point(x_w);
-        let sample = (p.z > 1e-6)
-            .then(|| target.sample(camera.fx * p.x / p.z + camera.cx, camera.fy * p.y / p.z + camera.cy))
-            .flatten()
-            .filter(|s| (s.value as f64) < max_px);
+        let sample = camera.project(&p).and_then(|(u, v)| target.sample(u, v)).filter(|s| (s.value as f64) < max_px);
         let Some(s) = sample else {
             e.outlier(max_px / EDGE_SIGMA_PX);
             continue;

@@ -233,12 +233,8 @@ impl SlamConfig {
         }
         positive_usize("motion.grid.stride_px", self.motion.grid.stride_px)?;
         non_negative("motion.grid.depth_step_rel", self.motion.grid.depth_step_rel)?;
-        if !(mc.witness_rel.is_finite() && mc.witness_rel >= 0.0) {
-            return Err(bad("motion.map_check.witness_rel", format!("{} must be a share >= 0", mc.witness_rel)));
-        }
-        if !(mc.witness_abs_m.is_finite() && mc.witness_abs_m >= 0.0) {
-            return Err(bad("motion.map_check.witness_abs_m", format!("{} must be metres >= 0", mc.witness_abs_m)));
-        }
+        non_negative("motion.map_check.witness_rel", mc.witness_rel)?;
+        non_negative("motion.map_check.witness_abs_m", mc.witness_abs_m)?;
         positive("motion.trim.tolerance_m", self.motion.trim.tolerance_m)?;
         let sc = &self.motion.seen;
         if !(sc.voxel_m.is_finite() && sc.voxel_m >= 0.005) {
@@ -251,10 +247,7 @@ impl SlamConfig {
         keyframe_count("motion.seen.min_keyframes", sc.min_keyframes)?;
         keyframe_count("motion.seen.static_keyframes", sc.static_keyframes)?;
         keyframe_count("motion.seen.static_after", sc.static_after)?;
-        let share = self.motion.min_region_share;
-        if !(share.is_finite() && (0.0..1.0).contains(&share)) {
-            return Err(bad("motion.min_region_share", format!("{share} must be in [0, 1)")));
-        }
+        beta("motion.min_region_share", self.motion.min_region_share)?;
         if self.motion.trim.radius_px > 256 {
             return Err(bad(
                 "motion.trim.radius_px",

@@ -4,7 +4,7 @@
 
 use crate::config::SlamConfig;
 use crate::SlamError;
-use rodyn_geom::{Image, PinholeCamera, Rgb8, UndistortMap};
+use rodyn_geom::{Image, PinholeCamera, Rgb8, UndistortMap, Vec3};
 use rodyn_vision::{dilate, distance_to_mask, luma, resize_bilinear_rgb, resize_nearest, Mask, Structuring};
 
 /// An RGB-D frame as recorded (the camera's own images).
@@ -126,6 +126,12 @@ impl Preprocessor {
     /// Camera-frame ray direction (z = 1) of processed pixel index `i` (`x + width y`).
     pub fn dir(&self, i: u32) -> [f32; 3] {
         self.dirs[i as usize]
+    }
+
+    /// The camera-frame point of processed pixel index `i` at depth `z_m` (along z).
+    pub fn point(&self, i: u32, z_m: f64) -> Vec3 {
+        let d = self.dirs[i as usize];
+        Vec3::new(d[0] as f64 * z_m, d[1] as f64 * z_m, z_m)
     }
 
     /// Prepares `frame` (frame `index` of the run, for errors).

@@ -13,7 +13,7 @@ use crate::config::SlamConfig;
 use crate::preprocess::{Prepared, Preprocessor};
 use crate::SlamError;
 use rodyn_field::SceneBox;
-use rodyn_geom::{Se3, Vec3};
+use rodyn_geom::Se3;
 
 /// The box of the run, from the first frame if automatic.
 pub fn scene_box(
@@ -40,8 +40,7 @@ pub fn scene_box(
     for &i in &first.map_pixels {
         let (x, y) = (i as usize % w, i as usize / w);
         let d = first.depth_m[(x, y)] as f64;
-        let dir = pre.dir(i);
-        let p = world_from_cam.transform_point(&Vec3::new(dir[0] as f64 * d, dir[1] as f64 * d, d));
+        let p = world_from_cam.transform_point(&pre.point(i, d));
         for k in 0..3 {
             lo[k] = lo[k].min(p[k]);
             hi[k] = hi[k].max(p[k]);

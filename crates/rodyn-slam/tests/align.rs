@@ -7,20 +7,26 @@ use common::*;
 use rodyn_geom::{Se3, Vec6};
 use rodyn_slam::align::{align, track_points, KeyframeSurface};
 use rodyn_slam::edge::{keyframe_edges, EdgeTarget};
-use rodyn_slam::Preprocessor;
+use rodyn_slam::{Prepared, Preprocessor, SlamConfig};
 
-/// From 2 cm and 1.5 degrees off, point-to-plane alignment against the keyframe three frames
-/// back lands on the true
-/// pose (exact depth: what is left is the association's rounding and the normals' 3-pixel stencil on
-/// the sphere), and its cost falls (what stays
-/// is the points the keyframe does not see).
-#[test]
-fn point_to_plane_alignment_recovers_the_pose() {
+/// The small config, its preprocessor, and the room seen at frame 0 (the keyframe) and frame 3,
+/// with their true poses.
+fn keyframe_and_frame() -> (SlamConfig, Preprocessor, (Prepared, Se3), (Prepared, Se3)) {
     let cfg = small_config();
     let pre = Preprocessor::new(&cfg, &camera()).unwrap();
     let (kf_pose, pose) = (gt_pose(0, 0.3), gt_pose(3, 0.3));
     let kf = pre.prepare(&render(&kf_pose, &camera(), 0.0), 0).unwrap();
     let frame = pre.prepare(&render(&pose, &camera(), 0.1), 3).unwrap();
+    (cfg, pre, (kf, kf_pose), (frame, pose))
+}
+
+/// From 2 cm and 1.5 degrees off, point-to-plane alignment against the keyframe three frames
+/// back lands on the true pose (exact depth: what is left is the association's rounding and the
+/// normals' 3-pixel stencil on the sphere), and its cost falls (what stays is the points the
+/// keyframe does not see).
+#[test]
+fn point_to_plane_alignment_recovers_the_pose() {
+    let (_, pre, (kf, kf_pose), (frame, pose)) = keyframe_and_frame();
     let target = KeyframeSurface::new(&kf, &pre);
     let points = track_points(&frame, &pre, 3000);
     assert!(points.len() > 2000, "{} points", points.len());
@@ -30,7 +36,7 @@ fn point_to_plane_alignment_recovers_the_pose() {
     let out = align(Some((&target, kf_pose)), &points, None, 10.0, start, 20).unwrap();
     let (t, r) = out.world_from_cam.distance_to(&pose);
     eprintln!(
-        "ICP: {:.2} mm, {:.3} deg from the truth ({} inliers, {} of {} steps)",
+        "point to plane: {:.2} mm, {:.3} deg from the truth ({} inliers, {} of {} steps)",
         t * 1e3,
         r.to_degrees(),
         out.inliers,
@@ -47,11 +53,7 @@ fn point_to_plane_alignment_recovers_the_pose() {
 /// frame sees elsewhere, so their minimum is off; Adam's edge tracking stops 13 mm away.)
 #[test]
 fn joint_edge_and_depth_tracking_recovers_the_pose() {
-    let cfg = small_config();
-    let pre = Preprocessor::new(&cfg, &camera()).unwrap();
-    let (kf_pose, pose) = (gt_pose(0, 0.3), gt_pose(3, 0.3));
-    let kf = pre.prepare(&render(&kf_pose, &camera(), 0.0), 0).unwrap();
-    let frame = pre.prepare(&render(&pose, &camera(), 0.1), 3).unwrap();
+    let (cfg, pre, (kf, kf_pose), (frame, pose)) = keyframe_and_frame();
     let edges = keyframe_edges(&kf, &pre, &cfg.edge).unwrap().transformed(&kf_pose);
     let target = EdgeTarget::new(&frame, &cfg.edge).unwrap();
     assert!(edges.points.len() > 100, "{} edge points", edges.points.len());

@@ -79,8 +79,7 @@ pub fn keyframe_edges(
         if d <= 0.0 || near.as_ref().is_some_and(|n| n[(x, y)] <= cfg.mask_margin_px as f32) {
             continue;
         }
-        let dir = pre.dir(i as u32);
-        points.push(Vec3::new(dir[0] as f64 * d, dir[1] as f64 * d, d));
+        points.push(pre.point(i as u32, d));
     }
     Ok(EdgePoints { points })
 }
