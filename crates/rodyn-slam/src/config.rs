@@ -979,6 +979,10 @@ mod tests {
             ("[map]\nfinest_voxel_m = 1e-7\n", "map.finest_voxel_m"),
             ("[map]\nbase_resolution = 1e9\n", "map.base_resolution"),
             ("[tracking]\nnon_keyframe_pose = \"paper\"\n", "non_keyframe_pose"),
+            ("[tracking]\nkeyframe_align = \"colour\"\n", "keyframe_align"),
+            // The alignment's edge term without edges.
+            ("[tracking]\nkeyframe_align = \"edges\"\n[edge]\nenabled = false\n", "tracking.keyframe_align"),
+            ("[tracking]\nkeyframe_align = \"edges_and_depth\"\n[edge]\nenabled = false\n", "edge.enabled = true"),
         ] {
             let e = SlamConfig::from_toml(toml, "x").unwrap_err().to_string();
             assert!(e.contains(field), "{toml}: {e}");

@@ -327,6 +327,9 @@ mod tests {
         cfg.motion.depth_check = false;
         assert_eq!(refused(&cfg).as_deref(), Some("motion.carry"));
         cfg.motion.carry = false;
+        cfg.tracking.keyframe_align = KeyframeAlign::Depth;
+        assert_eq!(refused(&cfg).as_deref(), Some("tracking.keyframe_align"));
+        cfg.tracking.keyframe_align = KeyframeAlign::Off;
         assert_eq!(refused(&cfg), None, "the flow-warp mask alone works on distorted pixels");
         let mut flow_off = cfg.clone();
         (flow_off.motion.depth_check, flow_off.motion.carry, flow_off.motion.flow) = (true, true, false);
