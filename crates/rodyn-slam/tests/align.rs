@@ -50,7 +50,7 @@ fn point_to_plane_alignment_recovers_the_pose() {
 /// The keyframe's edges against the frame's and the frame's points against the keyframe's
 /// surface, in one least-squares problem, bring a pose 1.5 cm and 1 degree off back to the
 /// truth. (The edges alone do not here: the sphere's outline is an edge of the keyframe that the
-/// frame sees elsewhere, so their minimum is off; Adam's edge tracking stops 13 mm away.)
+/// frame sees elsewhere, so their minimum is off.)
 #[test]
 fn joint_edge_and_depth_tracking_recovers_the_pose() {
     let (cfg, pre, (kf, kf_pose), (frame, pose)) = keyframe_and_frame();
