@@ -39,6 +39,14 @@ impl Progress {
     /// After frame `done` (1-based count) with its report and the trajectory so far.
     pub fn update(&mut self, done: usize, report: &FrameReport, gt: &Trajectory, trajectory: &[StampedPose]) {
         let now = Instant::now();
+        if let Some(f) = report.tracking.failure {
+            let start = if self.tty { "\r\x1b[2K" } else { "" };
+            eprintln!(
+                "{start}rodyn run: frame {}: tracking failed: {f}; its pose is the constant-velocity \
+                 prediction, and it neither maps nor becomes a keyframe",
+                report.index
+            );
+        }
         if self.after_first.is_none() {
             self.after_first = Some((now, done));
         }

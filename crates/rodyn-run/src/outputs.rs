@@ -126,6 +126,8 @@ pub struct FrameTiming {
     mapping_samples: usize,
     mapping_colour_samples: usize,
     no_depth: bool,
+    /// Why tracking failed, if it did.
+    tracking_failed: Option<String>,
     rays_outside_box: f64,
     moving_fraction: f64,
     vetoed_fraction: f64,
@@ -177,6 +179,7 @@ impl FrameTiming {
             mapping_samples: m.map_or(0, |m| m.samples),
             mapping_colour_samples: m.map_or(0, |m| m.colour_samples),
             no_depth: r.no_depth,
+            tracking_failed: r.tracking.failure.map(|f| f.to_string()),
             rays_outside_box: r.tracking.rays_outside_box(),
             moving_fraction: mask.moving_fraction,
             vetoed_fraction: mask.vetoed_fraction,
@@ -232,6 +235,7 @@ impl FrameTiming {
             "mapping_colour_samples": self.mapping_colour_samples,
             "rejected_iterations": self.rejected_iterations,
             "no_depth": self.no_depth,
+            "tracking_failed": self.tracking_failed,
             "rays_outside_box": num(self.rays_outside_box),
             "moving_fraction": num(self.moving_fraction),
             "vetoed_fraction": num(self.vetoed_fraction),
@@ -511,6 +515,8 @@ impl RunOutputs {
             "peak_rss_mb": peak_rss_mb(),
             "frames_without_depth": self.timings.iter().filter(|t| t.no_depth).count()
                 + self.prior.iter().filter(|f| f["no_depth"] == true).count(),
+            "frames_tracking_failed": self.timings.iter().filter(|t| t.tracking_failed.is_some()).count()
+                + self.prior.iter().filter(|f| f["tracking_failed"].is_string()).count(),
             "rejected_iterations": self.timings.iter().map(|t| t.rejected_iterations).sum::<usize>()
                 + self.prior.iter().filter_map(|f| f["rejected_iterations"].as_u64()).sum::<u64>() as usize,
         });

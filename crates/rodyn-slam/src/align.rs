@@ -8,8 +8,10 @@
 //! continuous where a residual reaches its cap, piecewise where an association changes. A step is
 //! kept only if the cost falls.
 //!
-//! Jacobians are for a left perturbation `exp(xi) world_from_cam`, `xi = [rho; phi]`: a residual
-//! whose gradient in the world at the world point `q` is `g` has the row `[g; q x g]`.
+//! Jacobians are for a perturbation in the camera's frame, `world_from_cam exp(xi)`,
+//! `xi = [rho; phi]`: a residual whose gradient at the camera-frame point `q` is `g` has the row
+//! `[g; q x g]`. Damping and the stopping test are then in the camera's frame, not about the
+//! world's origin.
 
 use crate::edge::EdgeTarget;
 use crate::preprocess::{Prepared, Preprocessor};
@@ -91,8 +93,8 @@ impl Eval {
         self.cost += huber(cap);
     }
 
-    /// A residual `r` (below its cap) with world-frame gradient `g` (d r / d point) at the
-    /// world point `q`, scaled by `sigma`. Units: the residual's.
+    /// A residual `r` (below its cap) with gradient `g` (d r / d point, camera frame) at the
+    /// camera-frame point `q`, scaled by `sigma`. Units: the residual's.
     fn add(&mut self, r: f64, g: &Vec3, q: &Vec3, sigma: f64) {
         let (g, en) = (g / sigma, r / sigma);
         let w = if en.abs() <= HUBER { 1.0 } else { HUBER / en.abs() };
@@ -141,7 +143,7 @@ fn levenberg_marquardt(
         let Some(chol) = a.cholesky() else { break };
         let delta = -chol.solve(&eval.b);
         out.steps += 1;
-        let next = Se3::exp(&delta) * pose;
+        let next = pose * Se3::exp(&delta);
         let e = evaluate(&next);
         if e.cost < eval.cost {
             (pose, eval) = (next, e);
@@ -163,10 +165,7 @@ fn levenberg_marquardt(
     out.inliers = eval.inliers;
     out.cost = eval.cost / n;
     out.rms = (eval.sq / inl).sqrt();
-    // In the camera's frame (a left perturbation mixes translation and rotation by the world
-    // origin's distance): H_cam = Ad^T H Ad.
-    let ad = pose.adjoint();
-    let h = ad.transpose() * eval.h * ad / inl;
+    let h = eval.h / inl;
     out.min_eigenvalue = match h.iter().all(|v| v.is_finite()) {
         true => smallest_eigenvalue(h),
         false => f64::NAN,
@@ -262,7 +261,7 @@ impl KeyframeSurface {
     /// keyframe at `world_from_kf`: point-to-plane against the keyframe pixel each projects to.
     fn add_to(&self, e: &mut Eval, points: &[Vec3], pose: &Se3, world_from_kf: &Se3) {
         let kf_from_cam = world_from_kf.inverse() * *pose;
-        let r_world = world_from_kf.rotation.matrix();
+        let cam_from_kf = kf_from_cam.rotation.inverse();
         let w = self.camera.width;
         for p in points {
             // The frame's depth noise and the keyframe's, taken as equal.
@@ -278,8 +277,7 @@ impl KeyframeSurface {
                 e.outlier(ICP_CAP_M / sigma);
                 continue;
             }
-            let q = pose.transform_point(p);
-            e.add(r, &(r_world * n), &q, sigma);
+            e.add(r, &cam_from_kf.rotate(&n), p, sigma);
         }
     }
 }
@@ -307,8 +305,7 @@ fn add_edges(e: &mut Eval, edges: (&[Vec3], &EdgeTarget, &PinholeCamera), pose: 
             -(du * camera.fx * p.x + dv * camera.fy * p.y) * iz * iz,
         );
         // The point is fixed in the world: moving the camera by exp(xi) moves it by exp(-xi).
-        let g_w = -pose.rotation.rotate(&g_c);
-        e.add(s.value as f64, &g_w, x_w, EDGE_SIGMA_PX);
+        e.add(s.value as f64, &-g_c, &p, EDGE_SIGMA_PX);
     }
 }
 
@@ -376,7 +373,7 @@ mod tests {
             let eps = 1e-6;
             let mut d = Vec6::zeros();
             d[k] = eps;
-            let fd = (eval(&(Se3::exp(&d) * t)).cost - eval(&(Se3::exp(&-d) * t)).cost) / (2.0 * eps);
+            let fd = (eval(&(t * Se3::exp(&d))).cost - eval(&(t * Se3::exp(&-d))).cost) / (2.0 * eps);
             let tol = 1e-2 * e.b[k].abs() + 1e-4 * e.b.norm();
             assert!((fd - e.b[k]).abs() < tol, "{what}, direction {k}: finite differences {fd}, b {}", e.b[k]);
         }
@@ -406,10 +403,10 @@ mod tests {
         check_gradient(eval, "edges");
     }
 
-    #[test]
-    fn the_point_to_plane_term_is_the_gradient_of_its_cost() {
+    /// A keyframe seeing a plane tilted about both image axes 1.5 m away, and the frame's points
+    /// (at `pose()`, camera frame) on it, moved up to 2 cm off it so residuals are not zero.
+    fn plane_problem() -> (KeyframeSurface, Vec<Vec3>, Se3) {
         let cam = camera();
-        // The keyframe sees a plane tilted about both image axes, 1.5 m away.
         let n = Vec3::new(0.2, -0.3, -1.0).normalize();
         let kf_pose = Se3::exp(&Vec6::new(0.12, -0.04, 0.15, 0.04, 0.09, -0.02));
         let surfels = (0..160 * 120)
@@ -420,7 +417,6 @@ mod tests {
             })
             .collect();
         let surface = KeyframeSurface { camera: cam, surfels };
-        // The frame's points: on the plane, moved 1 cm off it, so residuals are not zero.
         let cam_from_kf = pose().inverse() * kf_pose;
         let points: Vec<Vec3> = (0..400)
             .map(|i| {
@@ -430,11 +426,34 @@ mod tests {
                 cam_from_kf.transform_point(&on_plane)
             })
             .collect();
+        (surface, points, kf_pose)
+    }
+
+    #[test]
+    fn the_point_to_plane_term_is_the_gradient_of_its_cost() {
+        let (surface, points, kf_pose) = plane_problem();
         let eval = |p: &Se3| {
             let mut e = Eval::new();
             surface.add_to(&mut e, &points, p, &kf_pose);
             e
         };
         check_gradient(eval, "point to plane");
+    }
+
+    /// Moving the world's origin far away (every pose composed with one rigid motion) moves the
+    /// solution with it, step for step: damping and stopping act in the camera's frame.
+    #[test]
+    fn the_solution_does_not_depend_on_the_world_origin() {
+        let (surface, points, kf_pose) = plane_problem();
+        let start = pose() * Se3::exp(&Vec6::new(0.01, -0.02, 0.015, 0.01, -0.015, 0.02));
+        let solve = |g: &Se3| align(Some((&surface, *g * kf_pose)), &points, None, 10.0, *g * start, 10).unwrap();
+        let near = solve(&Se3::identity());
+        let g = Se3::exp(&Vec6::new(40.0, -25.0, 60.0, 0.9, -0.4, 1.3));
+        let far = solve(&g);
+        assert!(near.accepted >= 2, "{near:?}");
+        assert_eq!((near.steps, near.accepted), (far.steps, far.accepted));
+        let d = (g * near.world_from_cam).inverse() * far.world_from_cam;
+        assert!(d.translation.norm() < 1e-9 && d.rotation.angle() < 1e-9, "{d:?}");
+        assert!((near.cost - far.cost).abs() < 1e-9 * near.cost.max(1.0));
     }
 }

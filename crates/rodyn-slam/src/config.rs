@@ -863,7 +863,8 @@ impl Default for MotionConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MappingConfig {
-    /// A keyframe and a bundle adjustment every this many frames (5).
+    /// A keyframe and a bundle adjustment every this many frames (5); a due frame without
+    /// usable depth or whose tracking failed passes it to the next frame.
     pub keyframe_every: usize,
     /// BA iterations (30).
     pub iterations: usize,

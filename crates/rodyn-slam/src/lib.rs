@@ -56,4 +56,4 @@ pub use masks::{MaskPart, MaskParts, MaskReport};
 pub use mesh::{extract_mesh, Mesh, Views};
 pub use preprocess::{Frame, Prepared, Preprocessor};
 pub use slam::{FrameReport, Slam, MIN_USABLE_PIXELS};
-pub use tracker::TrackReport;
+pub use tracker::{TrackFailure, TrackReport};

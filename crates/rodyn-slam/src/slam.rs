@@ -152,10 +152,11 @@ impl Slam {
     }
 
     /// Processes the next frame: preprocess, motion mask, track, and on keyframes (every
-    /// `mapping.keyframe_every` frames) bundle adjustment and the keyframe.
+    /// `mapping.keyframe_every` frames, the first well-tracked frame with depth once due) bundle
+    /// adjustment and the keyframe.
     pub fn process(&mut self, frame: &Frame) -> Result<FrameReport, SlamError> {
         let index = self.frames.len();
-        let keyframe_due = index.is_multiple_of(self.cfg.mapping.keyframe_every);
+        let keyframe_due = self.keyframe_due(index);
         // SPEC 7/10: undistort, resize, crop; the frame's own motion mask, if it has one.
         let (mut prepared, own_mask) = self.prepare(frame, index)?;
         let predicted = self.constant_velocity();
@@ -184,9 +185,9 @@ impl Slam {
             self.masks.at_tracked_pose(&mut mask, &mut prepared, world_from_cam, view)?;
         }
         // SPEC 5: the first frame's map, else global bundle adjustment on keyframes; a frame
-        // with only a guessed pose neither maps nor becomes a keyframe.
+        // with only a guessed pose, or whose tracking failed, neither maps nor becomes a keyframe.
         let usable = usable && trackable;
-        let keyframe = index == 0 || (usable && keyframe_due);
+        let keyframe = index == 0 || (usable && keyframe_due && tracking.failure.is_none());
         let mut mapping =
             self.mapper.map(&mut self.engine, (&prepared, &self.pre), world_from_cam, (index, keyframe))?;
         if keyframe {
@@ -212,6 +213,12 @@ impl Slam {
             return Ok((self.pre.prepare(&without, index)?, false));
         }
         Ok((self.pre.prepare(frame, index)?, frame.motion_mask.is_some()))
+    }
+
+    /// Frame `index` is due to be a keyframe: `mapping.keyframe_every` frames after the last one
+    /// (a due frame that could not be one passes it on).
+    fn keyframe_due(&self, index: usize) -> bool {
+        self.mapper.keyframes().last().is_none_or(|k| index >= k.frame + self.cfg.mapping.keyframe_every)
     }
 
     /// Stores the frame's pose relative to the newest keyframe (itself if it is one).

@@ -23,7 +23,50 @@ pub struct Tracker {
     cfg: SlamConfig,
     keyframe_edges: Option<EdgePoints>,
     keyframe_surface: Option<KeyframeSurface>,
+    /// Render-tracking losses of the last well-tracked frames (at most [`LOSS_HISTORY`]).
+    recent_losses: Vec<f64>,
 }
+
+/// Why a frame's tracking is taken as failed: evidence that no pose tried fits the frame, far
+/// beyond what tracking gives on the sequences it was measured on (docs/DECISIONS.md).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TrackFailure {
+    /// The alignment kept this share of its residuals within their cap (below
+    /// [`MIN_ALIGN_INLIER_SHARE`]).
+    AlignInliers(f64),
+    /// The render loss at the kept pose was this many times the median of the last
+    /// well-tracked frames' (above [`MAX_LOSS_RATIO`]).
+    RenderLoss(f64),
+}
+
+impl std::fmt::Display for TrackFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::AlignInliers(s) => write!(
+                f,
+                "the keyframe alignment kept {:.0}% of its residuals (at least {:.0}% expected)",
+                100.0 * s,
+                100.0 * MIN_ALIGN_INLIER_SHARE
+            ),
+            Self::RenderLoss(r) => {
+                write!(
+                    f,
+                    "the render loss is {r:.1} times the recent frames' median (at most {MAX_LOSS_RATIO} expected)"
+                )
+            }
+        }
+    }
+}
+
+/// An alignment keeping a smaller share of its residuals within their cap failed.
+pub const MIN_ALIGN_INLIER_SHARE: f64 = 0.25;
+
+/// A render loss more than this many times the recent frames' median failed.
+pub const MAX_LOSS_RATIO: f64 = 10.0;
+
+/// Render losses kept for the failure test, and how many it needs before it judges.
+const LOSS_HISTORY: usize = 10;
+const MIN_LOSS_HISTORY: usize = 5;
 
 /// What the tracking stage did on a frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -39,6 +82,9 @@ pub struct TrackReport {
     /// Render tracking, if it ran (not on the first frame, frames without usable depth, or
     /// non-keyframes that keep the edge pose).
     pub render: Option<TrackOutcome>,
+    /// Set when tracking failed ([`TrackFailure`]): the frame's pose is then the
+    /// constant-velocity prediction, and it neither maps nor becomes a keyframe.
+    pub failure: Option<TrackFailure>,
 }
 
 impl TrackReport {
@@ -61,7 +107,7 @@ impl TrackReport {
 impl Tracker {
     /// The stage of a run with `cfg`.
     pub fn new(cfg: &SlamConfig) -> Self {
-        Self { cfg: cfg.clone(), keyframe_edges: None, keyframe_surface: None }
+        Self { cfg: cfg.clone(), keyframe_edges: None, keyframe_surface: None, recent_losses: Vec::new() }
     }
 
     /// Edge tracking of the frame against the last keyframe from `start` (not where `usable`
@@ -96,9 +142,10 @@ impl Tracker {
     /// pose, else `start`) on `tracking.rays` usable pixels, where the frame is `trackable` and a
     /// map exists; a non-keyframe may keep the pose before it (`tracking.non_keyframe_pose`).
     /// Returns the frame's pose: the render pose, else the aligned pose, else the edge pose, else
-    /// `predicted` (the constant-velocity guess).
+    /// `predicted` (the constant-velocity guess), which is also the pose of a frame whose
+    /// tracking failed.
     pub fn refine(
-        &self,
+        &mut self,
         report: &mut TrackReport,
         (engine, field): (&mut Engine, Option<&Field>),
         (prepared, pre): (&Prepared, &Preprocessor),
@@ -118,8 +165,37 @@ impl Tracker {
             let mut batch = RayBatch { rays, world_from_cam: vec![start] };
             report.render = Some(render_track(engine, field, &self.cfg, &mut batch, start, index)?);
         }
+        report.failure = self.judge(report);
         report.ms += ms(t);
+        if report.failure.is_some() {
+            return Ok(predicted);
+        }
         Ok(report.render.map_or(report.before_render(predicted), |r| r.world_from_cam))
+    }
+
+    /// Whether the frame's tracking failed; a well-tracked frame's render loss joins the
+    /// history.
+    fn judge(&mut self, report: &TrackReport) -> Option<TrackFailure> {
+        if let Some(a) = report.align {
+            let share = a.inliers as f64 / a.points.max(1) as f64;
+            if share < MIN_ALIGN_INLIER_SHARE {
+                return Some(TrackFailure::AlignInliers(share));
+            }
+        }
+        let loss = report.render.filter(|r| r.best_iteration.is_some()).map(|r| r.best_loss)?;
+        if self.recent_losses.len() >= MIN_LOSS_HISTORY {
+            let mut sorted = self.recent_losses.clone();
+            sorted.sort_by(f64::total_cmp);
+            let ratio = loss / sorted[sorted.len() / 2];
+            if ratio > MAX_LOSS_RATIO {
+                return Some(TrackFailure::RenderLoss(ratio));
+            }
+        }
+        if self.recent_losses.len() == LOSS_HISTORY {
+            self.recent_losses.remove(0);
+        }
+        self.recent_losses.push(loss);
+        None
     }
 
     /// The alignment against the last keyframe (at `keyframe`) from `start`
@@ -161,6 +237,8 @@ impl Tracker {
         if let Some(s) = &self.keyframe_surface {
             s.save_state(e);
         }
+        e.usize(self.recent_losses.len());
+        self.recent_losses.iter().for_each(|&l| e.f64(l));
     }
 
     /// Reads the state [`Tracker::save_state`] wrote.
@@ -173,6 +251,10 @@ impl Tracker {
             true => Some(KeyframeSurface::load_state(d, camera)?),
             false => None,
         };
+        self.recent_losses = (0..d.len(8)?).map(|_| d.f64()).collect::<Result<_, _>>()?;
+        if self.recent_losses.len() > LOSS_HISTORY {
+            return Err(d.bad(format!("{} recent losses (at most {LOSS_HISTORY})", self.recent_losses.len())));
+        }
         Ok(())
     }
 
@@ -319,4 +401,78 @@ pub fn render_track(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rendered(loss: f64) -> TrackReport {
+        let render = TrackOutcome {
+            start: Se3::identity(),
+            world_from_cam: Se3::identity(),
+            best_loss: loss,
+            start_terms: None,
+            start_outliers: 0,
+            start_no_surface: 0,
+            iterations: 20,
+            best_iteration: Some(10),
+            rejected: 0,
+            outside_box: 0,
+            rays: 1024,
+            samples_per_ray: 30.0,
+            valid_rays: 900,
+        };
+        TrackReport { render: Some(render), ..TrackReport::default() }
+    }
+
+    fn aligned(inliers: usize, points: usize) -> AlignOutcome {
+        let p = Se3::identity();
+        AlignOutcome {
+            start: p,
+            world_from_cam: p,
+            points,
+            start_inliers: inliers,
+            inliers,
+            start_cost: 1.0,
+            cost: 1.0,
+            rms: 1.0,
+            steps: 10,
+            accepted: 5,
+            min_eigenvalue: 100.0,
+        }
+    }
+
+    /// The render-loss test judges from the fifth well-tracked frame on, against the median of
+    /// the last ten; a failed frame's loss stays out of that history; the alignment's inlier
+    /// share fails a frame whatever its loss.
+    #[test]
+    fn tracking_fails_on_a_loss_jump_or_too_few_alignment_inliers() {
+        let mut t = Tracker::new(&SlamConfig::default());
+        // Too little history to judge: even a huge loss passes (and joins it).
+        for loss in [1.0, 100.0, 1.0, 1.0] {
+            assert_eq!(t.judge(&rendered(loss)), None);
+        }
+        // Median of [1, 100, 1, 1, 2] is 1.
+        assert_eq!(t.judge(&rendered(2.0)), None);
+        assert_eq!(t.judge(&rendered(10.5)), Some(TrackFailure::RenderLoss(10.5)));
+        assert_eq!(t.judge(&rendered(10.0)), None, "at the ratio: not above it");
+        assert_eq!(t.recent_losses, [1.0, 100.0, 1.0, 1.0, 2.0, 10.0]);
+        for _ in 0..10 {
+            t.judge(&rendered(3.0));
+        }
+        assert_eq!(t.recent_losses, [3.0; LOSS_HISTORY]);
+        assert_eq!(t.judge(&rendered(30.5)), Some(TrackFailure::RenderLoss(30.5 / 3.0)));
+        let mut r = rendered(3.0);
+        r.align = Some(aligned(24, 100));
+        assert_eq!(t.judge(&r), Some(TrackFailure::AlignInliers(0.24)));
+        r.align = Some(aligned(25, 100));
+        assert_eq!(t.judge(&r), None);
+        // Without a pose kept by render tracking, only the alignment is judged.
+        let mut none = rendered(1e9);
+        none.render = none.render.map(|o| TrackOutcome { best_iteration: None, ..o });
+        assert_eq!(t.judge(&none), None);
+        assert!(TrackFailure::RenderLoss(12.0).to_string().contains("12.0 times"));
+        assert!(TrackFailure::AlignInliers(0.2).to_string().contains("20%"));
+    }
 }

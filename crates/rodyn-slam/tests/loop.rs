@@ -10,6 +10,7 @@ use rodyn_slam::keyframes::KeyframeDb;
 use rodyn_slam::mapper::{bundle_adjust, first_frame, Map};
 use rodyn_slam::motion::{map_veto, MotionMasker, VetoOutcome};
 use rodyn_slam::rng::{Purpose, Rng};
+use rodyn_slam::tracker::{TrackFailure, MAX_LOSS_RATIO};
 use rodyn_slam::{Preprocessor, Slam};
 
 /// ATE bound of the 21-frame run: measured 0.56 cm without the segmentation network (the run is
@@ -146,7 +147,7 @@ fn a_frame_without_depth_is_carried_by_constant_velocity() {
 /// A frame whose static pixels all stand where the keyframes saw through is masked whole by
 /// the seen-through part after it was found usable: render tracking has no ray left. The frame
 /// keeps its edge pose (here edge tracking finds too few edges: the constant-velocity guess),
-/// neither maps nor becomes a keyframe, and the run goes on. It stopped with "invalid ray
+/// neither maps nor becomes a keyframe (the next frame does), and the run goes on. It stopped with "invalid ray
 /// batch: no rays", as the TUM composite did at frame 185 with `--no-edge --fast` after the
 /// pose went 25 cm off. Keyframe-due frame 10 sees the room at half its depth; a first run tells
 /// which of its pixels the part masks, and in the second its given mask covers all the others.
@@ -180,7 +181,8 @@ fn a_frame_masked_whole_after_the_usable_check_keeps_its_pose_guess() {
     assert_eq!(r.mask.moving_fraction, 1.0);
     assert!(r.mask.parts.seen.is_some() && r.tracking.render.is_none(), "no ray left to render-track");
     assert!(r.no_depth && r.mapping.outcome.is_none() && !r.keyframe);
-    assert_eq!(slam.keyframes().keyframes().iter().map(|k| k.frame).collect::<Vec<_>>(), [0, 5]);
+    // Frame 10 passes the keyframe on to frame 11.
+    assert_eq!(slam.keyframes().keyframes().iter().map(|k| k.frame).collect::<Vec<_>>(), [0, 5, 11]);
     let traj = slam.trajectory();
     let guess = match r.tracking.edge {
         Some(e) => e.world_from_cam,
@@ -188,6 +190,51 @@ fn a_frame_masked_whole_after_the_usable_check_keeps_its_pose_guess() {
     };
     assert!(traj[10].1.distance_to(&guess).0 < 1e-9, "{:?} vs {guess:?}", traj[10].1);
     assert!(reports[11].tracking.render.is_some());
+}
+
+/// A keyframe-due frame seen from elsewhere (the camera turned 30 degrees for one frame, as a
+/// glitch or a wrong timestamp association would give) fails tracking: its pose is the
+/// constant-velocity prediction, it neither maps nor becomes a keyframe, the next frame becomes
+/// the keyframe instead, and the other frames track as in the run without the glitch. (Turned
+/// 70 degrees, the motion mask covers the whole frame: the path of a frame without depth.)
+#[test]
+fn a_frame_whose_tracking_fails_neither_maps_nor_becomes_a_keyframe() {
+    let (mut frames, gt) = sequence(14, 0.3);
+    let clean = frames.clone();
+    let turned = gt[10] * Se3::exp(&Vec6::new(0.0, 0.0, 0.0, 0.0, 30f64.to_radians(), 0.0));
+    frames[10] = render(&turned, &camera(), frames[10].timestamp_s);
+    let mut cfg = small_config();
+    cfg.motion.semantic = false;
+    for align in [KeyframeAlign::Off, KeyframeAlign::Depth] {
+        cfg.tracking.keyframe_align = align;
+        let (slam, reports) = run(cfg.clone(), &frames, gt[0]);
+        let r = &reports[10];
+        eprintln!("{align:?}: frame 10: {:?}", r.tracking.failure);
+        // The turned view shares a third of its static pixels with the map: render tracking
+        // finds no pose that fits them (the alignment still keeps more than its floor).
+        let Some(TrackFailure::RenderLoss(ratio)) = r.tracking.failure else {
+            panic!("{align:?}: frame 10's tracking failure: {:?}", r.tracking.failure)
+        };
+        assert!(ratio > MAX_LOSS_RATIO);
+        assert!(reports.iter().enumerate().all(|(i, r)| r.tracking.failure.is_none() == (i != 10)));
+        assert!(!r.keyframe && r.mapping.outcome.is_none() && !r.no_depth);
+        assert_eq!(slam.keyframes().keyframes().iter().map(|k| k.frame).collect::<Vec<_>>(), [0, 5, 11]);
+        let traj = slam.trajectory();
+        let predicted = traj[9].1 * (traj[8].1.inverse() * traj[9].1);
+        assert!(traj[10].1.distance_to(&predicted).0 < 1e-9, "{:?} vs {predicted:?}", traj[10].1);
+        let (reference, _) = run(cfg.clone(), &clean, gt[0]);
+        let others = |s: &Slam| -> Vec<Se3> {
+            s.trajectory().iter().enumerate().filter(|(i, _)| *i != 10).map(|(_, p)| p.1).collect()
+        };
+        let gt_others: Vec<Se3> = gt.iter().enumerate().filter(|(i, _)| *i != 10).map(|(_, p)| *p).collect();
+        let (glitch, without) = (ate_rmse(&others(&slam), &gt_others), ate_rmse(&others(&reference), &gt_others));
+        eprintln!(
+            "{align:?}: ATE without frame 10: {:.2} cm; the run without the glitch {:.2} cm",
+            glitch * 100.0,
+            without * 100.0
+        );
+        assert!(glitch < ATE_BOUND_M && glitch < without + 0.005, "{glitch} m against {without} m");
+    }
 }
 
 /// A keyframe masked whole (a person at the lens) leaves the fundamental matrix no
