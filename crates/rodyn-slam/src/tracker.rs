@@ -35,7 +35,7 @@ pub enum TrackFailure {
     /// [`MIN_ALIGN_INLIER_SHARE`]).
     AlignInliers(f64),
     /// The render loss at the kept pose was this many times the median of the last
-    /// well-tracked frames' (above [`MAX_LOSS_RATIO`]).
+    /// well-tracked frames' (above [`MAX_LOSS_RATIO`]), on a view the map covers.
     RenderLoss(f64),
 }
 
@@ -63,6 +63,10 @@ pub const MIN_ALIGN_INLIER_SHARE: f64 = 0.25;
 
 /// A render loss more than this many times the recent frames' median failed.
 pub const MAX_LOSS_RATIO: f64 = 10.0;
+
+/// The render-loss test judges only views where at most this share of the rays has no surface
+/// in the map: a view turning into unmapped space raises the loss without a wrong pose.
+pub const MAX_UNMAPPED_SHARE: f64 = 0.25;
 
 /// Render losses kept for the failure test, and how many it needs before it judges.
 const LOSS_HISTORY: usize = 10;
@@ -173,8 +177,8 @@ impl Tracker {
         Ok(report.render.map_or(report.before_render(predicted), |r| r.world_from_cam))
     }
 
-    /// Whether the frame's tracking failed; a well-tracked frame's render loss joins the
-    /// history.
+    /// Whether the frame's tracking failed; the render loss of a well-tracked frame whose view
+    /// the map covers joins the history.
     fn judge(&mut self, report: &TrackReport) -> Option<TrackFailure> {
         if let Some(a) = report.align {
             let share = a.inliers as f64 / a.points.max(1) as f64;
@@ -182,7 +186,8 @@ impl Tracker {
                 return Some(TrackFailure::AlignInliers(share));
             }
         }
-        let loss = report.render.filter(|r| r.best_iteration.is_some()).map(|r| r.best_loss)?;
+        let covered = |r: &TrackOutcome| r.start_no_surface as f64 <= MAX_UNMAPPED_SHARE * r.rays as f64;
+        let loss = report.render.filter(|r| r.best_iteration.is_some() && covered(r)).map(|r| r.best_loss)?;
         if self.recent_losses.len() >= MIN_LOSS_HISTORY {
             let mut sorted = self.recent_losses.clone();
             sorted.sort_by(f64::total_cmp);
@@ -468,6 +473,13 @@ mod tests {
         assert_eq!(t.judge(&r), Some(TrackFailure::AlignInliers(0.24)));
         r.align = Some(aligned(25, 100));
         assert_eq!(t.judge(&r), None);
+        // A view mostly outside the map is not judged on its loss, nor joins the history.
+        let mut unmapped = rendered(1e9);
+        unmapped.render = unmapped.render.map(|o| TrackOutcome { start_no_surface: 257, ..o });
+        assert_eq!(t.judge(&unmapped), None);
+        assert_eq!(t.recent_losses, [3.0; LOSS_HISTORY]);
+        unmapped.render = unmapped.render.map(|o| TrackOutcome { start_no_surface: 256, ..o });
+        assert_eq!(t.judge(&unmapped), Some(TrackFailure::RenderLoss(1e9 / 3.0)));
         // Without a pose kept by render tracking, only the alignment is judged.
         let mut none = rendered(1e9);
         none.render = none.render.map(|o| TrackOutcome { best_iteration: None, ..o });
