@@ -410,6 +410,7 @@ pub fn render_track(
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
 
     fn rendered(loss: f64) -> TrackReport {
@@ -486,5 +487,26 @@ mod tests {
         assert_eq!(t.judge(&none), None);
         assert!(TrackFailure::RenderLoss(12.0).to_string().contains("12.0 times"));
         assert!(TrackFailure::AlignInliers(0.2).to_string().contains("20%"));
+    }
+
+    /// A saved state with more recent losses than the test keeps is refused, naming the file.
+    #[test]
+    fn a_state_with_too_many_recent_losses_is_refused() {
+        let dir = rodyn_testdata::TestDir::new("tracker-losses");
+        let camera = PinholeCamera::new(8, 6, 5.0, 5.0, 4.0, 3.0, rodyn_geom::Distortion::none()).unwrap();
+        let mut t = Tracker::new(&SlamConfig::default());
+        t.recent_losses = vec![1.0; LOSS_HISTORY];
+        let mut e = Enc::new("cfg");
+        t.save_state(&mut e);
+        e.finish(dir.path()).unwrap();
+        let mut back = Tracker::new(&SlamConfig::default());
+        back.load_state(&mut Dec::open(dir.path(), "cfg").unwrap(), &camera).unwrap();
+        assert_eq!(back.recent_losses, t.recent_losses);
+        t.recent_losses.push(1.0);
+        let mut e = Enc::new("cfg");
+        t.save_state(&mut e);
+        e.finish(dir.path()).unwrap();
+        let err = back.load_state(&mut Dec::open(dir.path(), "cfg").unwrap(), &camera).unwrap_err().to_string();
+        assert!(err.contains("slam.bin") && err.contains("11 recent losses"), "{err}");
     }
 }
