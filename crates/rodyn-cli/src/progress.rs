@@ -39,14 +39,6 @@ impl Progress {
     /// After frame `done` (1-based count) with its report and the trajectory so far.
     pub fn update(&mut self, done: usize, report: &FrameReport, gt: &Trajectory, trajectory: &[StampedPose]) {
         let now = Instant::now();
-        if let Some(f) = report.tracking.failure {
-            let start = if self.tty { "\r\x1b[2K" } else { "" };
-            eprintln!(
-                "{start}rodyn run: frame {}: tracking failed: {f}; its pose is the constant-velocity \
-                 prediction, and it neither maps nor becomes a keyframe",
-                report.index
-            );
-        }
         if self.after_first.is_none() {
             self.after_first = Some((now, done));
         }
@@ -85,6 +77,13 @@ impl Progress {
             let _ = writeln!(err, "{line}");
         }
         let _ = err.flush();
+    }
+
+    /// Prints `line` on a line of its own (over the live line on a terminal, which the next
+    /// update redraws).
+    pub fn say(&self, line: &str) {
+        let start = if self.tty { "\r\x1b[2K" } else { "" };
+        eprintln!("{start}{line}");
     }
 
     /// Ends the live line.

@@ -491,6 +491,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
      -> Result<()> {
         let entry = &seq.entries()[i];
         outputs.record(FrameTiming::of(i, report, latency_ms));
+        if let Some(f) = report.tracking.failure {
+            // Named as timing.json names it: the frame's index in the sequence.
+            progress.say(&format!(
+                "rodyn run: frame {i}: tracking failed: {f}; its pose is the constant-velocity prediction, \
+                 and it neither maps nor becomes a keyframe"
+            ));
+        }
         if !args.no_mask_output {
             outputs.write_mask(&entry.rgb_path, &slam.mask_at_input_size(&report.mask.found))?;
         }
