@@ -19,10 +19,6 @@ use std::path::{Path, PathBuf};
 /// Marks a folder as written by `rodyn demo`, so a rerun may overwrite it.
 const MARKER: &str = ".rodyn-demo";
 
-/// The demo's SLAM settings on top of the fast profile: a shorter first frame (a 320x240
-/// sequence of 60 frames) so the whole demo runs in a couple of minutes.
-const DEMO_CONFIG: &str = "[mapping]\nfirst_frame_iterations = 300\n";
-
 #[derive(Args, Debug)]
 pub struct DemoArgs {
     /// Output folder (created; must be empty or a previous demo's output).
@@ -31,7 +27,7 @@ pub struct DemoArgs {
     /// Number of frames (30 Hz).
     #[arg(long, default_value_t = 60)]
     pub frames: usize,
-    /// SLAM settings applied on top of the demo's (a TOML file, as `rodyn run --config`).
+    /// SLAM settings applied on top of the synthetic preset's fast profile (a TOML file, as `rodyn run --config`).
     #[arg(long)]
     pub config: Option<PathBuf>,
 }
@@ -68,7 +64,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         summary.wall_s,
         100.0 * summary.masked_fraction_mean
     );
-    let mut slam_cfg = SlamConfig::resolve(rodyn_slam::Preset::Synthetic, true, Some((DEMO_CONFIG, "the demo")))?;
+    let mut slam_cfg = SlamConfig::resolve(rodyn_slam::Preset::Synthetic, true, None)?;
     if let Some(extra) = &args.config {
         let text = std::fs::read_to_string(extra).with_context(|| format!("reading --config {}", extra.display()))?;
         slam_cfg = SlamConfig::overlay(&slam_cfg, &text, &extra.display().to_string())?;

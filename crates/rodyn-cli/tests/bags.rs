@@ -128,7 +128,7 @@ fn the_tum_slice_as_a_ros2_bag_runs_as_the_tum_folder_of_its_pixels() {
     std::fs::write(
         &small,
         "threads = 2\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\nrays = 256\n[mapping]\niterations = 5\n\
-         rays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_rays = 512\n",
+         rays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_fit_iterations = 0\nfirst_frame_rays = 512\n",
     )
     .unwrap();
     let run = |seq: &Path, name: &str| {

@@ -24,7 +24,7 @@ fn suite(dir: &Path, broken: bool) -> PathBuf {
         "seeds = \"0..2\"\nmesh = false\n\
          [settings]\nthreads = 1\n[settings.preprocess]\nscale = 1.0\n[settings.map]\nlog2_table_size = 14\n\
          [settings.tracking]\niterations = 6\nrays = 256\nborder_px = 8\n\
-         [settings.mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_rays = 512\nsmoothness_every = 5\n\
+         [settings.mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_fit_iterations = 0\nfirst_frame_rays = 512\nsmoothness_every = 5\n\
          [[sequence]]\nname = \"walking\"\nsynth = { preset = \"walking_xyz\", frames = 12, size = \"160x120\", exact = true }\n",
     );
     if broken {

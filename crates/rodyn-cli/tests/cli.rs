@@ -307,9 +307,9 @@ fn bad_inputs_fail_cleanly() {
 fn demo_runs_and_refuses_to_overwrite_foreign_folders() {
     let dir = temp_dir("demo");
     let out = dir.join("out");
-    // The demo's pipeline with fewer iterations (overrides of the demo's own settings).
+    // The demo's pipeline with fewer iterations (on top of its fast profile).
     let quick = dir.join("quick.toml");
-    std::fs::write(&quick, "[tracking]\niterations = 4\nrays = 256\n[mapping]\nfirst_frame_iterations = 60\niterations = 4\n[mesh]\nvoxel_m = 0.08\n").unwrap();
+    std::fs::write(&quick, "[tracking]\niterations = 4\nrays = 256\n[mapping]\nfirst_frame_iterations = 60\nfirst_frame_fit_iterations = 0\nfirst_frame_rays = 2048\niterations = 4\n[mesh]\nvoxel_m = 0.08\n").unwrap();
     let demo = |frames: &str| {
         rodyn(&["demo", "--out", out.to_str().unwrap(), "--frames", frames, "--config", quick.to_str().unwrap()])
     };

@@ -16,7 +16,7 @@ fn stderr(o: &Output) -> String {
 }
 
 const CONFIG: &str = "threads = 2\n[preprocess]\nscale = 1.0\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\n\
-    rays = 256\nborder_px = 8\n[mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\n\
+    rays = 256\nborder_px = 8\n[mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_fit_iterations = 0\n\
     first_frame_rays = 512\n";
 
 /// The data lines of a TUM list.

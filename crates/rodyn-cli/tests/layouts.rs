@@ -126,7 +126,7 @@ fn replica_and_scannet_exports_run_as_the_tum_folder_of_their_pixels() {
     std::fs::write(
         &cfg,
         "threads = 2\n[preprocess]\nscale = 1.0\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\nrays = 256\n\
-         border_px = 8\n[mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\n\
+         border_px = 8\n[mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_fit_iterations = 0\n\
          first_frame_rays = 512\n",
     )
     .unwrap();

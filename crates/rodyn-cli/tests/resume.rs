@@ -17,7 +17,7 @@ fn stderr(o: &Output) -> String {
 // No `threads`: the default (every core), which the saved state records resolved.
 const CONFIG: &str = "[preprocess]\nscale = 1.0\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\n\
     rays = 256\nborder_px = 8\n[mapping]\nkeyframe_every = 2\niterations = 5\nrays = 512\nkeyframe_rays = 1500\n\
-    first_frame_iterations = 60\nfirst_frame_rays = 512\n";
+    first_frame_iterations = 60\nfirst_frame_fit_iterations = 0\nfirst_frame_rays = 512\n";
 
 fn frames_in(out: &Path) -> usize {
     std::fs::read_dir(out.join("masks")).map_or(0, |d| d.count())

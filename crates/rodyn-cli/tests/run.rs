@@ -50,7 +50,7 @@ fn small_config(dir: &Path) -> PathBuf {
     std::fs::write(
         &p,
         "threads = 2\n[preprocess]\nscale = 1.0\n[map]\nlog2_table_size = 14\n[tracking]\niterations = 6\nrays = 256\nborder_px = 8\n\
-         [mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_rays = 512\nsmoothness_every = 5\n\
+         [mapping]\niterations = 5\nrays = 512\nkeyframe_rays = 1500\nfirst_frame_iterations = 60\nfirst_frame_fit_iterations = 0\nfirst_frame_rays = 512\nsmoothness_every = 5\n\
          [mesh]\nvoxel_m = 0.06\n",
     )
     .unwrap();

@@ -882,12 +882,12 @@ pub struct MappingConfig {
     pub pose_step_every: usize,
     /// Rays stored per keyframe (the code's int(0.05 x 464 x 624) = 14476).
     pub keyframe_rays: usize,
-    /// First-frame iterations on the SDF terms alone, before the rendered ones (no rendering:
-    /// a blank map costs only the samples in front of the depth).
+    /// First-frame iterations on the SDF terms alone, before the rendered ones (1000; no
+    /// rendering: a blank map costs only the samples in front of the depth).
     pub first_frame_fit_iterations: usize,
-    /// First-frame rendered iterations (TUM 2000, BONN 1000).
+    /// First-frame rendered iterations (250; the code: TUM 2000, BONN 1000).
     pub first_frame_iterations: usize,
-    /// Rays per first-frame iteration (2048).
+    /// Rays per first-frame iteration (512; the code: 2048).
     pub first_frame_rays: usize,
     /// Smoothness weight (TUM 1e-4, BONN 0).
     pub smoothness_weight: f64,
@@ -906,9 +906,9 @@ impl Default for MappingConfig {
             pose_lr: 0.001,
             pose_step_every: 5,
             keyframe_rays: 14476,
-            first_frame_fit_iterations: 0,
-            first_frame_iterations: 2000,
-            first_frame_rays: 2048,
+            first_frame_fit_iterations: 1000,
+            first_frame_iterations: 250,
+            first_frame_rays: 512,
             smoothness_weight: 1e-4,
             smoothness_every: 5,
         }

@@ -70,6 +70,7 @@ pub fn small_config() -> SlamConfig {
     cfg.mapping.keyframe_rays = 2000;
     cfg.mapping.first_frame_iterations = 150;
     cfg.mapping.first_frame_rays = 1024;
+    cfg.mapping.first_frame_fit_iterations = 0;
     cfg.mapping.smoothness_every = 5;
     cfg.map.log2_table_size = 14;
     // The room is 2.4 m: a box reaching 1.5 m around the first camera holds it.
