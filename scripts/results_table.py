@@ -16,19 +16,23 @@ RESULTS = ROOT / "docs" / "RESULTS.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- results table: scripts/results_table.py -->", "<!-- end of results table -->"
 
-# The variant of docs/RESULTS.md that is today's default (`no-look-ahead`: the causal default,
-# byte-identical to it; docs/DECISIONS.md).
-VARIANT = "no-look-ahead"
+# The variant of docs/RESULTS.md (`suites/dev.toml` at 5 seeds) that is today's default: the
+# first frame of 1000 Fit and 250 rendered iterations (docs/DECISIONS.md).
+VARIANT = "first-frame-fit-250"
 
 # sequence -> (what it is, RoDyn-SLAM's published figure, the peers a user would pick), SPEC.md
-# and the papers' own tables.
+# and the papers' own tables; the synthetic scenes are `rodyn synth` presets, 100 frames at 320x240.
 SEQUENCES = {
-    "tum_rpy": ("TUM fr1/rpy, frames 0-99 (static, fast rotation)", "2.8 cm (whole sequence)",
+    "tum_rpy": ("TUM fr1/rpy, frames 0-249 (static, fast rotation)", "2.8 cm (whole sequence)",
                 "DVO-SLAM 2.0 cm, ORB-SLAM3 2.2 (whole sequence)"),
-    "bonn_crowd": ("BONN crowd, frames 0-79 (people walking)", "12.3 cm (BONN average)",
+    "bonn_crowd": ("BONN crowd, frames 200-319 (people walking)", "12.3 cm (BONN average)",
                    "DynaSLAM 1.6 cm, DDN-SLAM 1.8 (whole sequence)"),
-    "walking_static": ("synthetic walking_static, 60 frames (`rodyn synth`)", "-", "-"),
-    "balloon": ("synthetic balloon, 60 frames (`rodyn synth`)", "-", "-"),
+    "tum_composite": ("TUM fr1/rpy with synthetic walkers inserted (`rodyn synth --composite`)", "-", "-"),
+    "walking_xyz": ("synthetic walking_xyz", "-", "-"),
+    "walking_static": ("synthetic walking_static", "-", "-"),
+    "walking_halfsphere": ("synthetic walking_halfsphere", "-", "-"),
+    "balloon": ("synthetic balloon", "-", "-"),
+    "moving_box": ("synthetic moving_box", "-", "-"),
 }
 
 
