@@ -46,6 +46,8 @@ struct FrameRecord {
     timestamp_s: f64,
     anchor: usize,
     anchor_from_cam: Se3,
+    /// The pose as tracked (before any bundle adjustment moved its keyframes).
+    tracked: Se3,
 }
 
 /// A dense neural RGB-D SLAM run: feed frames in order with [`Slam::process`]; a frame's pose
@@ -122,6 +124,7 @@ impl Slam {
             e.f64(r.timestamp_s);
             e.usize(r.anchor);
             e.se3(&r.anchor_from_cam);
+            e.se3(&r.tracked);
         }
         e.se3(&self.first_pose);
         self.mapper.save_state(&mut e, dir)?;
@@ -136,8 +139,8 @@ impl Slam {
         let mut slam = Self::new(config, camera)?;
         let mut d = Dec::open(dir, &slam.cfg.to_toml()?)?;
         for _ in 0..d.len(8)? {
-            let (timestamp_s, anchor, anchor_from_cam) = (d.f64()?, d.usize()?, d.se3()?);
-            slam.frames.push(FrameRecord { timestamp_s, anchor, anchor_from_cam });
+            let (timestamp_s, anchor, anchor_from_cam, tracked) = (d.f64()?, d.usize()?, d.se3()?, d.se3()?);
+            slam.frames.push(FrameRecord { timestamp_s, anchor, anchor_from_cam, tracked });
         }
         slam.first_pose = d.se3()?;
         slam.mapper.load_state(&mut d, dir)?;
@@ -226,7 +229,7 @@ impl Slam {
         let anchor = self.mapper.keyframes().len().saturating_sub(1);
         let anchor_pose = self.mapper.keyframes().last().map_or(Se3::identity(), |k| k.world_from_cam);
         let anchor_from_cam = if keyframe { Se3::identity() } else { anchor_pose.inverse() * world_from_cam };
-        self.frames.push(FrameRecord { timestamp_s, anchor, anchor_from_cam });
+        self.frames.push(FrameRecord { timestamp_s, anchor, anchor_from_cam, tracked: world_from_cam });
     }
 
     /// The current estimate of frame `i`'s pose.
@@ -258,10 +261,32 @@ impl Slam {
         }
     }
 
-    /// Every processed frame's timestamp and current pose estimate (keyframes as bundle
-    /// adjustment left them, other frames relative to their keyframe).
+    /// Every processed frame's timestamp and current pose estimate: keyframes as bundle
+    /// adjustment left them; a frame after the last keyframe relative to it (its pose as
+    /// tracking uses it); a frame between two keyframes blended from its pose relative to each,
+    /// by time, so the corrections bundle adjustment made to the two do not meet in a jump.
     pub fn trajectory(&self) -> Vec<(f64, Se3)> {
-        (0..self.frames.len()).map(|i| (self.frames[i].timestamp_s, self.pose_of(i))).collect()
+        (0..self.frames.len()).map(|i| (self.frames[i].timestamp_s, self.bridged_pose(i))).collect()
+    }
+
+    /// Frame `i`'s pose relative to its keyframe `a`, moved a time share `s` of the way to its
+    /// pose relative to the next keyframe `b` (`world_from_b * b_tracked^-1 * i_tracked`).
+    fn bridged_pose(&self, i: usize) -> Se3 {
+        let r = &self.frames[i];
+        let from_a = self.pose_of(i);
+        let kfs = self.mapper.keyframes().keyframes();
+        let (Some(a), Some(b)) = (kfs.get(r.anchor), kfs.get(r.anchor + 1)) else { return from_a };
+        if a.frame >= i || b.frame <= i {
+            return from_a; // a keyframe itself (or a record the database does not bracket)
+        }
+        let from_b = b.world_from_cam * self.frames[b.frame].tracked.inverse() * r.tracked;
+        let span = b.timestamp_s - a.timestamp_s;
+        let s = if span > 0.0 {
+            ((r.timestamp_s - a.timestamp_s) / span).clamp(0.0, 1.0)
+        } else {
+            (i - a.frame) as f64 / (b.frame - a.frame) as f64
+        };
+        from_a * Se3::exp(&((from_a.inverse() * from_b).log() * s))
     }
 
     /// The map, after the first frame.

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 const MAGIC: &[u8; 8] = b"RODYNSLM";
 /// 2: the tracker also stores the keyframe surface of `tracking.keyframe_align`; 3: and the
 /// recent render losses of its failure test.
-const VERSION: u32 = 3;
+const VERSION: u32 = 4;
 
 fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3))

@@ -42,16 +42,33 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     assert_eq!(slam.keyframes().len(), 5);
     assert!(reports.iter().skip(1).all(|r| r.tracking.render.is_some() && !r.no_depth));
     assert!(reports.iter().all(|r| r.tracking.rays_outside_box() < 0.05), "the automatic box holds the room");
-    // Frames follow the keyframe they were tracked against: frame 6 is keyframe 5's pose (as
-    // bundle adjustment left it) times the relative pose at tracking time.
+    // Keyframes are where bundle adjustment left them. A frame between keyframes a and b is its
+    // pose relative to a (a's pose times the relative pose at tracking time) moved the time share
+    // s of the way to its pose relative to b, so the two keyframes' corrections meet without a
+    // jump: the step from frame b - 1 into b is nearer the tracked step than a's anchoring gives.
     let kfs = slam.keyframes().keyframes();
-    for (i, r) in reports.iter().enumerate().filter(|(i, _)| i % 5 != 0) {
-        let anchor = &kfs[i / 5];
-        let at_tracking = reports[anchor.frame].world_from_cam;
-        let expect = anchor.world_from_cam * (at_tracking.inverse() * r.world_from_cam);
-        let (dt, dr) = est[i].distance_to(&expect);
-        assert!(dt < 1e-9 && dr < 1e-9, "frame {i}: {dt} m, {dr} rad from its keyframe's");
+    let tracked = |i: usize| reports[i].world_from_cam;
+    let relative_to = |k: &rodyn_slam::keyframes::Keyframe, i: usize| k.world_from_cam * tracked(k.frame).inverse() * tracked(i);
+    for k in kfs {
+        let (dt, dr) = est[k.frame].distance_to(&k.world_from_cam);
+        assert!(dt < 1e-12 && dr < 1e-12, "keyframe {}: {dt} m, {dr} rad", k.frame);
     }
+    let mut nearer = 0;
+    for w in kfs.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        for i in a.frame + 1..b.frame {
+            let (from_a, from_b) = (relative_to(a, i), relative_to(b, i));
+            let share = (frames[i].timestamp_s - a.timestamp_s) / (b.timestamp_s - a.timestamp_s);
+            let expect = from_a * Se3::exp(&((from_a.inverse() * from_b).log() * share));
+            let (dt, dr) = est[i].distance_to(&expect);
+            assert!(dt < 1e-9 && dr < 1e-9, "frame {i}: {dt} m, {dr} rad from the blend");
+        }
+        let step = |p: Se3| (p.inverse() * est[b.frame]).distance_to(&(tracked(b.frame - 1).inverse() * tracked(b.frame))).0;
+        let (bridged, anchored) = (step(est[b.frame - 1]), step(relative_to(a, b.frame - 1)));
+        assert!(bridged <= anchored + 1e-12, "into keyframe {}: {bridged} m against {anchored} m", b.frame);
+        nearer += usize::from(bridged < anchored);
+    }
+    assert!(nearer > 0, "bundle adjustment moved no keyframe relative to the next");
     // Bundle adjustment did move keyframes after they were added.
     let moved = kfs.iter().skip(1).any(|k| k.world_from_cam.distance_to(&reports[k.frame].world_from_cam).0 > 1e-6);
     assert!(moved);
