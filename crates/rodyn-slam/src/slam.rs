@@ -151,6 +151,16 @@ impl Slam {
         if slam.frames.iter().any(|r| r.anchor >= kfs.max(1)) || (slam.frames.is_empty() != (kfs == 0)) {
             return Err(d.bad(format!("{} frames anchored to {kfs} keyframes", slam.frames.len())));
         }
+        // Keyframe k is frame `frame` of the run, anchored to itself, in increasing order.
+        let kf_frames: Vec<usize> = slam.mapper.keyframes().keyframes().iter().map(|k| k.frame).collect();
+        let consistent = kf_frames.windows(2).all(|w| w[0] < w[1])
+            && kf_frames.iter().enumerate().all(|(k, &f)| slam.frames.get(f).is_some_and(|r| r.anchor == k));
+        if !consistent {
+            return Err(d.bad(format!(
+                "keyframes at frames {kf_frames:?} do not match the {} frames' anchors",
+                slam.frames.len()
+            )));
+        }
         Ok(slam)
     }
 
@@ -276,10 +286,10 @@ impl Slam {
         let from_a = self.pose_of(i);
         let kfs = self.mapper.keyframes().keyframes();
         let (Some(a), Some(b)) = (kfs.get(r.anchor), kfs.get(r.anchor + 1)) else { return from_a };
-        if a.frame >= i || b.frame <= i {
+        let Some(b_record) = self.frames.get(b.frame).filter(|_| a.frame < i && i < b.frame) else {
             return from_a; // a keyframe itself (or a record the database does not bracket)
-        }
-        let from_b = b.world_from_cam * self.frames[b.frame].tracked.inverse() * r.tracked;
+        };
+        let from_b = b.world_from_cam * b_record.tracked.inverse() * r.tracked;
         let span = b.timestamp_s - a.timestamp_s;
         let s = if span > 0.0 {
             ((r.timestamp_s - a.timestamp_s) / span).clamp(0.0, 1.0)

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"RODYNSLM";
 /// 2: the tracker also stores the keyframe surface of `tracking.keyframe_align`; 3: and the
-/// recent render losses of its failure test.
+/// recent render losses of its failure test; 4: and each frame's pose as tracked.
 const VERSION: u32 = 4;
 
 fn fnv1a(bytes: &[u8]) -> u64 {

@@ -13,7 +13,7 @@ use rodyn_slam::rng::{Purpose, Rng};
 use rodyn_slam::tracker::{TrackFailure, MAX_LOSS_RATIO};
 use rodyn_slam::{Preprocessor, Slam};
 
-/// ATE bound of the 21-frame run: measured 0.56 cm without the segmentation network (the run is
+/// ATE bound of the 23-frame run: measured 0.57 cm without the segmentation network (the run is
 /// deterministic: seeded, 2 workers); identity poses give 8.5 cm.
 const ATE_BOUND_M: f64 = 0.015;
 
@@ -25,7 +25,11 @@ fn run(cfg: rodyn_slam::SlamConfig, frames: &[rodyn_slam::Frame], first: Se3) ->
 
 #[test]
 fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
-    let (frames, gt) = sequence(21, 0.3);
+    let (mut frames, gt) = sequence(23, 0.3);
+    // Uneven frame times (still increasing): the blend between keyframes goes by time.
+    for (k, f) in frames.iter_mut().enumerate() {
+        f.timestamp_s += 0.004 * (k % 3) as f64;
+    }
     // Without the segmentation network: it marks ~26% of this toy room as a person on frame 0,
     // where no map exists yet to veto it, and the ATE then spreads over 1.0-3.0 cm across seeds
     // (measured 3.03, 1.87, 1.23 cm for seeds 0-2; 1.03, 1.83, 2.71 cm without the depth trim).
@@ -36,7 +40,7 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     let est: Vec<Se3> = slam.trajectory().iter().map(|p| p.1).collect();
     let ate = ate_rmse(&est, &gt);
     let identity = ate_rmse(&vec![gt[0]; gt.len()], &gt);
-    eprintln!("static scene, 21 frames: ATE {:.2} cm (identity poses: {:.2} cm)", 100.0 * ate, 100.0 * identity);
+    eprintln!("static scene, 23 frames: ATE {:.2} cm (identity poses: {:.2} cm)", 100.0 * ate, 100.0 * identity);
     assert!(ate < ATE_BOUND_M, "ATE {ate} m");
     assert!(identity > 4.0 * ATE_BOUND_M, "the motion is too small to tell: {identity} m");
     assert_eq!(slam.keyframes().len(), 5);
@@ -48,7 +52,8 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     // jump: the step from frame b - 1 into b is nearer the tracked step than a's anchoring gives.
     let kfs = slam.keyframes().keyframes();
     let tracked = |i: usize| reports[i].world_from_cam;
-    let relative_to = |k: &rodyn_slam::keyframes::Keyframe, i: usize| k.world_from_cam * tracked(k.frame).inverse() * tracked(i);
+    let relative_to =
+        |k: &rodyn_slam::keyframes::Keyframe, i: usize| k.world_from_cam * tracked(k.frame).inverse() * tracked(i);
     for k in kfs {
         let (dt, dr) = est[k.frame].distance_to(&k.world_from_cam);
         assert!(dt < 1e-12 && dr < 1e-12, "keyframe {}: {dt} m, {dr} rad", k.frame);
@@ -63,12 +68,20 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
             let (dt, dr) = est[i].distance_to(&expect);
             assert!(dt < 1e-9 && dr < 1e-9, "frame {i}: {dt} m, {dr} rad from the blend");
         }
-        let step = |p: Se3| (p.inverse() * est[b.frame]).distance_to(&(tracked(b.frame - 1).inverse() * tracked(b.frame))).0;
+        let step =
+            |p: Se3| (p.inverse() * est[b.frame]).distance_to(&(tracked(b.frame - 1).inverse() * tracked(b.frame))).0;
         let (bridged, anchored) = (step(est[b.frame - 1]), step(relative_to(a, b.frame - 1)));
         assert!(bridged <= anchored + 1e-12, "into keyframe {}: {bridged} m against {anchored} m", b.frame);
         nearer += usize::from(bridged < anchored);
     }
     assert!(nearer > 0, "bundle adjustment moved no keyframe relative to the next");
+    // Frames after the last keyframe stay relative to it.
+    let last = kfs.last().unwrap();
+    for i in last.frame + 1..frames.len() {
+        let (dt, dr) = est[i].distance_to(&relative_to(last, i));
+        assert!(dt < 1e-9 && dr < 1e-9, "frame {i}: {dt} m, {dr} rad from the last keyframe's");
+    }
+    assert!(last.frame + 1 < frames.len(), "no frame after the last keyframe");
     // Bundle adjustment did move keyframes after they were added.
     let moved = kfs.iter().skip(1).any(|k| k.world_from_cam.distance_to(&reports[k.frame].world_from_cam).0 > 1e-6);
     assert!(moved);
@@ -236,9 +249,10 @@ fn a_frame_whose_tracking_fails_neither_maps_nor_becomes_a_keyframe() {
         assert!(reports.iter().enumerate().all(|(i, r)| r.tracking.failure.is_none() == (i != 10)));
         assert!(!r.keyframe && r.mapping.outcome.is_none() && !r.no_depth);
         assert_eq!(slam.keyframes().keyframes().iter().map(|k| k.frame).collect::<Vec<_>>(), [0, 5, 11]);
-        let traj = slam.trajectory();
-        let predicted = traj[9].1 * (traj[8].1.inverse() * traj[9].1);
-        assert!(traj[10].1.distance_to(&predicted).0 < 1e-9, "{:?} vs {predicted:?}", traj[10].1);
+        // Its pose is the constant-velocity prediction from the two frames before, as tracked.
+        let pose = |i: usize| reports[i].world_from_cam;
+        let predicted = pose(9) * (pose(8).inverse() * pose(9));
+        assert!(pose(10).distance_to(&predicted).0 < 1e-9, "{:?} vs {predicted:?}", pose(10));
         let (reference, _) = run(cfg.clone(), &clean, gt[0]);
         let others = |s: &Slam| -> Vec<Se3> {
             s.trajectory().iter().enumerate().filter(|(i, _)| *i != 10).map(|(_, p)| p.1).collect()
