@@ -14,7 +14,7 @@ use rodyn_slam::tracker::{TrackFailure, MAX_LOSS_RATIO};
 use rodyn_slam::{Preprocessor, Slam};
 
 /// ATE bound of the 23-frame run: measured 0.57 cm without the segmentation network (the run is
-/// deterministic: seeded, 2 workers); identity poses give 8.5 cm.
+/// deterministic: seeded, 2 workers); identity poses give 9.0 cm.
 const ATE_BOUND_M: f64 = 0.015;
 
 fn run(cfg: rodyn_slam::SlamConfig, frames: &[rodyn_slam::Frame], first: Se3) -> (Slam, Vec<rodyn_slam::FrameReport>) {
@@ -33,7 +33,7 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     // Without the segmentation network: it marks ~26% of this toy room as a person on frame 0,
     // where no map exists yet to veto it, and the ATE then spreads over 1.0-3.0 cm across seeds
     // (measured 3.03, 1.87, 1.23 cm for seeds 0-2; 1.03, 1.83, 2.71 cm without the depth trim).
-    // The loop's accuracy is what this test is about: 0.56 cm without the network.
+    // The loop's accuracy is what this test is about: 0.57 cm without the network.
     let mut cfg = small_config();
     cfg.motion.semantic = false;
     let (slam, reports) = run(cfg, &frames, gt[0]);
