@@ -77,8 +77,8 @@ fn tracks_a_static_scene_and_keyframes_carry_their_frames() {
     assert!(nearer > 0, "bundle adjustment moved no keyframe relative to the next");
     // Frames after the last keyframe stay relative to it.
     let last = kfs.last().unwrap();
-    for i in last.frame + 1..frames.len() {
-        let (dt, dr) = est[i].distance_to(&relative_to(last, i));
+    for (i, pose) in est.iter().enumerate().skip(last.frame + 1) {
+        let (dt, dr) = pose.distance_to(&relative_to(last, i));
         assert!(dt < 1e-9 && dr < 1e-9, "frame {i}: {dt} m, {dr} rad from the last keyframe's");
     }
     assert!(last.frame + 1 < frames.len(), "no frame after the last keyframe");
